@@ -1,0 +1,246 @@
+"""Set operations (the paper's min, max and negation), offsets and smooth blends.
+
+Union, intersection and difference of exact SDFs are in general only lower
+bounds of the true distance (exact outside for the union); every operation
+here keeps the Lipschitz bound max(L_a, L_b), so a tracer that divides by L
+never oversteps. Smooth operations use Quilez's quadratic polynomial blend,
+whose gradient is a convex combination of the children's.
+"""
+
+import functools
+
+import drjit as dr
+
+from . import validate as v
+from .node import Node, infinite_bbox, scalar_bbox
+
+
+def _bbox_union(boxes):
+    lo = [min(b.min[i] for b in boxes) for i in range(3)]
+    hi = [max(b.max[i] for b in boxes) for i in range(3)]
+    return scalar_bbox(lo, hi)
+
+
+def _bbox_intersection(boxes):
+    lo = [max(b.min[i] for b in boxes) for i in range(3)]
+    hi = [min(b.max[i] for b in boxes) for i in range(3)]
+    # Disjoint operands: an empty solid. Keep a degenerate box at the first
+    # operand's clipped corner so bounds stay finite and ordered.
+    hi = [max(h, l) for l, h in zip(lo, hi)]
+    return scalar_bbox(lo, hi)
+
+
+class _Combine(Node):
+    """Shared machinery of the n-ary min/max operations."""
+
+    def __init__(self, *children):
+        if len(children) < 2:
+            raise ValueError(f"{self.TYPE}(): needs at least 2 children, got {len(children)}")
+        super().__init__(children=children)
+
+    def _properties(self):
+        return False, max(c.lipschitz for c in self.children)
+
+    def _fold(self, pick_first):
+        def step(acc, child_result):
+            (da, ga), (db, gb) = acc, child_result
+            first = pick_first(da, db)
+            return dr.select(first, da, db), dr.select(first, ga, gb)
+        return step
+
+
+class Union(_Combine):
+    TYPE = "union"
+
+    def eval_grad(self, p):
+        return functools.reduce(self._fold(lambda a, b: a <= b),
+                                [c.eval_grad(p) for c in self.children])
+
+    def bbox(self, dilation=0.0):
+        return _bbox_union([c.bbox(dilation) for c in self.children])
+
+
+class Intersection(_Combine):
+    TYPE = "intersection"
+
+    def eval_grad(self, p):
+        return functools.reduce(self._fold(lambda a, b: a >= b),
+                                [c.eval_grad(p) for c in self.children])
+
+    def bbox(self, dilation=0.0):
+        return _bbox_intersection([c.bbox(dilation) for c in self.children])
+
+
+class Complement(Node):
+    TYPE = "complement"
+
+    def __init__(self, child):
+        super().__init__(children=(child,))
+
+    def _properties(self):
+        c = self.children[0]
+        return c.exact, c.lipschitz
+
+    def eval_grad(self, p):
+        d, g = self.children[0].eval_grad(p)
+        return -d, -g
+
+    def bbox(self, dilation=0.0):
+        return infinite_bbox()
+
+
+class Difference(_Combine):
+    """``a`` minus the union of the other children: max(a, -b)."""
+    TYPE = "difference"
+
+    def eval_grad(self, p):
+        results = [c.eval_grad(p) for c in self.children]
+        da, ga = results[0]
+        for db, gb in results[1:]:
+            keep = da >= -db
+            da, ga = dr.select(keep, da, -db), dr.select(keep, ga, -gb)
+        return da, ga
+
+    def bbox(self, dilation=0.0):
+        # {max(a, -b) <= r} lies inside {a <= r}.
+        return self.children[0].bbox(dilation)
+
+
+class Offset(Node):
+    """f - radius: dilates (radius > 0) or erodes (radius < 0)."""
+    TYPE = "offset"
+    PARAMS = {"radius": (v.real, 0.0)}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _properties(self):
+        return False, self.children[0].lipschitz
+
+    def eval_grad(self, p):
+        d, g = self.children[0].eval_grad(p)
+        return d - self.p["radius"], g
+
+    def bbox(self, dilation=0.0):
+        return self.children[0].bbox(dilation + self.p["radius"])
+
+
+class Shell(Node):
+    """|f| - thickness: a hollow layer of width 2·thickness around the surface."""
+    TYPE = "shell"
+    PARAMS = {"thickness": (v.positive, 0.01)}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _properties(self):
+        return False, self.children[0].lipschitz
+
+    def eval_grad(self, p):
+        d, g = self.children[0].eval_grad(p)
+        return dr.abs(d) - self.p["thickness"], dr.select(d < 0, -g, g)
+
+    def bbox(self, dilation=0.0):
+        # {|f| - t <= r} lies inside {f <= r + t}.
+        return self.children[0].bbox(dilation + self.p["thickness"])
+
+
+def _smooth_min(da, ga, db, gb, k):
+    """Quadratic polynomial smooth minimum and its gradient."""
+    h = dr.maximum(k - dr.abs(da - db), 0.0) / k
+    a_first = da <= db
+    m = dr.select(a_first, da, db)
+    # d(smin)/d(min) = 1 - h/2, d(smin)/d(other) = h/2: a convex combination.
+    w_other = 0.5 * h
+    g = dr.select(a_first, ga * (1 - w_other) + gb * w_other, gb * (1 - w_other) + ga * w_other)
+    return m - h * h * k * 0.25, g
+
+
+class _Smooth(Node):
+    PARAMS = {"k": (v.positive, 0.1)}
+
+    def __init__(self, a, b, **params):
+        super().__init__(children=(a, b), **params)
+
+    def _properties(self):
+        return False, max(c.lipschitz for c in self.children)
+
+
+class SmoothUnion(_Smooth):
+    TYPE = "smooth_union"
+
+    def eval_grad(self, p):
+        (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
+        return _smooth_min(da, ga, db, gb, self.p["k"])
+
+    def bbox(self, dilation=0.0):
+        # smin >= min - k/4, so {smin <= r} lies inside {min <= r + k/4}.
+        r = dilation + self.p["k"] * 0.25
+        return _bbox_union([c.bbox(r) for c in self.children])
+
+
+class SmoothIntersection(_Smooth):
+    TYPE = "smooth_intersection"
+
+    def eval_grad(self, p):
+        (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
+        d, g = _smooth_min(-da, -ga, -db, -gb, self.p["k"])
+        return -d, -g
+
+    def bbox(self, dilation=0.0):
+        # smax >= max, so {smax <= r} lies inside {max <= r}.
+        return _bbox_intersection([c.bbox(dilation) for c in self.children])
+
+
+class SmoothDifference(_Smooth):
+    TYPE = "smooth_difference"
+
+    def eval_grad(self, p):
+        (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
+        d, g = _smooth_min(-da, -ga, db, gb, self.p["k"])
+        return -d, -g
+
+    def bbox(self, dilation=0.0):
+        return self.children[0].bbox(dilation)
+
+
+def union(*nodes):
+    return Union(*nodes)
+
+
+def intersection(*nodes):
+    return Intersection(*nodes)
+
+
+def difference(a, *subtract):
+    return Difference(a, *subtract)
+
+
+def complement(a):
+    return Complement(a)
+
+
+def offset(a, radius):
+    return Offset(a, radius=radius)
+
+
+def shell(a, thickness):
+    return Shell(a, thickness=thickness)
+
+
+def _smooth(cls, plain, a, b, k):
+    k = v.non_negative(cls.TYPE, "k", k)
+    # k = 0 is the hard operation; the polynomial blend would divide by zero.
+    return plain(a, b) if k == 0 else cls(a, b, k=k)
+
+
+def smooth_union(a, b, k=0.1):
+    return _smooth(SmoothUnion, union, a, b, k)
+
+
+def smooth_intersection(a, b, k=0.1):
+    return _smooth(SmoothIntersection, intersection, a, b, k)
+
+
+def smooth_difference(a, b, k=0.1):
+    return _smooth(SmoothDifference, difference, a, b, k)

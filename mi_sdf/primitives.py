@@ -1,0 +1,402 @@
+"""Primitive SDFs with analytic gradients.
+
+Formulas follow Inigo Quilez's distance-function catalogue. All primitives
+except ``ellipsoid`` are exact SDFs (|f| is the Euclidean distance to the
+surface, Lipschitz constant 1). Every primitive takes a ``center``; rotate or
+transform it with the node methods.
+"""
+
+import drjit as dr
+import mitsuba as mi
+
+from . import validate as v
+from .node import INF, TINY, Node, safe_norm, scalar_bbox, vec
+
+_ORIGIN = (0.0, 0.0, 0.0)
+
+
+def _around(center, extent, dilation):
+    """Box center ± (extent + dilation), for exact fields (L = 1)."""
+    r = max(dilation, 0.0)
+    return scalar_bbox([c - e - r for c, e in zip(center, extent)],
+                       [c + e + r for c, e in zip(center, extent)])
+
+
+def _sign(x):
+    """+1 or -1 (never 0, so gradients stay unit length on symmetry planes)."""
+    return dr.select(x < 0, -1.0, 1.0)
+
+
+def _box_eval_grad(q, h):
+    """Exact box SDF and gradient for a point ``q`` relative to the centre."""
+    s = mi.Vector3f(_sign(q.x), _sign(q.y), _sign(q.z))
+    d = dr.abs(q) - h
+    outside = dr.maximum(d, 0.0)
+    n_out, den = safe_norm(outside)
+    inner = dr.minimum(dr.max(d), 0.0)
+    # Inside: the face with the largest d is nearest; its axis is the gradient.
+    ax_x = (d.x >= d.y) & (d.x >= d.z)
+    ax_y = ~ax_x & (d.y >= d.z)
+    g_in = mi.Vector3f(dr.select(ax_x, 1.0, 0.0), dr.select(ax_y, 1.0, 0.0),
+                       dr.select(ax_x | ax_y, 0.0, 1.0))
+    is_out = n_out > 0
+    g = dr.select(is_out, outside / den, g_in) * s
+    return n_out + inner, g
+
+
+def _round_2d(dx, dy):
+    """SDF and 2D gradient of a 'box' in (radial, axial) coordinates."""
+    ox, oy = dr.maximum(dx, 0.0), dr.maximum(dy, 0.0)
+    n_out = dr.sqrt(ox * ox + oy * oy)
+    den = dr.maximum(n_out, TINY)
+    inner = dr.minimum(dr.maximum(dx, dy), 0.0)
+    is_out = n_out > 0
+    along_x = dx >= dy
+    gx = dr.select(is_out, ox / den, dr.select(along_x, 1.0, 0.0))
+    gy = dr.select(is_out, oy / den, dr.select(along_x, 0.0, 1.0))
+    return n_out + inner, gx, gy
+
+
+def _radial(q):
+    """Distance from the y axis and the unit radial direction in xz
+    (an arbitrary fixed direction on the axis itself)."""
+    rho = dr.sqrt(q.x * q.x + q.z * q.z)
+    on_axis = rho <= TINY
+    den = dr.maximum(rho, TINY)
+    ux = dr.select(on_axis, 1.0, q.x / den)
+    uz = dr.select(on_axis, 0.0, q.z / den)
+    return rho, ux, uz
+
+
+class Sphere(Node):
+    TYPE = "sphere"
+    PARAMS = {"radius": (v.positive, 1.0), "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        q = p - vec(self.p["center"])
+        n, den = safe_norm(q)
+        # At the centre every direction is a gradient; pick +z.
+        g = dr.select(n > 0, q / den, mi.Vector3f(0, 0, 1))
+        return n - self.p["radius"], g
+
+    def bbox(self, dilation=0.0):
+        return _around(self.p["center"], (self.p["radius"],) * 3, dilation)
+
+
+class Box(Node):
+    TYPE = "box"
+    PARAMS = {"half_extents": (v.positive_vector3, (1.0, 1.0, 1.0)),
+              "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        return _box_eval_grad(p - vec(self.p["center"]), vec(self.p["half_extents"]))
+
+    def bbox(self, dilation=0.0):
+        return _around(self.p["center"], self.p["half_extents"], dilation)
+
+
+class RoundedBox(Box):
+    TYPE = "rounded_box"
+    PARAMS = {"half_extents": (v.positive_vector3, (1.0, 1.0, 1.0)),
+              "radius": (v.non_negative, 0.1), "center": (v.vector3, _ORIGIN)}
+
+    def _check(self, p):
+        if p["radius"] > min(p["half_extents"]):
+            raise ValueError(f"rounded_box(): parameter 'radius' ({p['radius']}) must not "
+                             f"exceed the smallest half extent ({min(p['half_extents'])})")
+
+    def eval_grad(self, p):
+        r = self.p["radius"]
+        d, g = _box_eval_grad(p - vec(self.p["center"]),
+                              vec(self.p["half_extents"]) - r)
+        return d - r, g
+
+
+class Torus(Node):
+    """Ring in the xz-plane around the y axis."""
+    TYPE = "torus"
+    PARAMS = {"major_radius": (v.positive, 1.0), "minor_radius": (v.positive, 0.25),
+              "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        q = p - vec(self.p["center"])
+        rho, ux, uz = _radial(q)
+        a = rho - self.p["major_radius"]
+        n = dr.sqrt(a * a + q.y * q.y)
+        on_core = n <= TINY
+        den = dr.maximum(n, TINY)
+        # On the tube's core circle every direction in its normal plane is a
+        # gradient; pick the outward radial one.
+        ga = dr.select(on_core, 1.0, a / den)
+        gy = dr.select(on_core, 0.0, q.y / den)
+        return n - self.p["minor_radius"], mi.Vector3f(ga * ux, gy, ga * uz)
+
+    def bbox(self, dilation=0.0):
+        R, r = self.p["major_radius"] + self.p["minor_radius"], self.p["minor_radius"]
+        return _around(self.p["center"], (R, r, R), dilation)
+
+
+class Capsule(Node):
+    """Segment from ``a`` to ``b`` dilated by ``radius``."""
+    TYPE = "capsule"
+    PARAMS = {"a": (v.vector3, (0.0, -0.5, 0.0)), "b": (v.vector3, (0.0, 0.5, 0.0)),
+              "radius": (v.positive, 0.25)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        a, b = vec(self.p["a"]), vec(self.p["b"])
+        pa, ba = p - a, b - a
+        h = dr.clip(dr.dot(pa, ba) / dr.maximum(dr.dot(ba, ba), TINY), 0.0, 1.0)
+        w = pa - ba * h
+        n, den = safe_norm(w)
+        g = dr.select(n > 0, w / den, mi.Vector3f(0, 0, 1))
+        return n - self.p["radius"], g
+
+    def bbox(self, dilation=0.0):
+        a, b, r = self.p["a"], self.p["b"], self.p["radius"] + max(dilation, 0.0)
+        return scalar_bbox([min(x, y) - r for x, y in zip(a, b)],
+                           [max(x, y) + r for x, y in zip(a, b)])
+
+
+class CappedCylinder(Node):
+    """Cylinder along the y axis from y=-half_height to y=+half_height."""
+    TYPE = "capped_cylinder"
+    PARAMS = {"radius": (v.positive, 0.5), "half_height": (v.positive, 0.5),
+              "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        q = p - vec(self.p["center"])
+        rho, ux, uz = _radial(q)
+        d, gr, gy = _round_2d(rho - self.p["radius"], dr.abs(q.y) - self.p["half_height"])
+        return d, mi.Vector3f(gr * ux, gy * _sign(q.y), gr * uz)
+
+    def bbox(self, dilation=0.0):
+        r, h = self.p["radius"], self.p["half_height"]
+        return _around(self.p["center"], (r, h, r), dilation)
+
+
+class InfiniteCylinder(Node):
+    """Cylinder of infinite length along the y axis (unbounded: intersect it)."""
+    TYPE = "infinite_cylinder"
+    PARAMS = {"radius": (v.positive, 0.5), "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        rho, ux, uz = _radial(p - vec(self.p["center"]))
+        return rho - self.p["radius"], mi.Vector3f(ux, 0.0, uz)
+
+    def bbox(self, dilation=0.0):
+        r = self.p["radius"]
+        return _around(self.p["center"], (r, INF, r), dilation)
+
+
+class CappedCone(Node):
+    """Frustum along y: radius ``bottom_radius`` at y=-half_height and
+    ``top_radius`` at y=+half_height (either may be 0, not both)."""
+    TYPE = "capped_cone"
+    PARAMS = {"half_height": (v.positive, 0.5), "bottom_radius": (v.non_negative, 0.5),
+              "top_radius": (v.non_negative, 0.0), "center": (v.vector3, _ORIGIN)}
+
+    def _check(self, p):
+        if p["bottom_radius"] == 0 and p["top_radius"] == 0:
+            raise ValueError("capped_cone(): parameters 'bottom_radius' and 'top_radius' "
+                             "must not both be 0")
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        h, r1, r2 = self.p["half_height"], self.p["bottom_radius"], self.p["top_radius"]
+        q = p - vec(self.p["center"])
+        rho, ux, uz = _radial(q)
+        qy = q.y
+        # Nearest point on the caps (ca) and on the slanted side (cb), in 2D.
+        ca_x = rho - dr.minimum(rho, dr.select(qy < 0, r1, r2))
+        ca_y = dr.abs(qy) - h
+        k2x, k2y = r2 - r1, 2.0 * h
+        t = dr.clip(((r2 - rho) * k2x + (h - qy) * k2y) / (k2x * k2x + k2y * k2y), 0.0, 1.0)
+        cb_x = rho - r2 + k2x * t
+        cb_y = qy - h + k2y * t
+        inside = (cb_x < 0) & (ca_y < 0)
+        s = dr.select(inside, -1.0, 1.0)
+        na2 = ca_x * ca_x + ca_y * ca_y
+        nb2 = cb_x * cb_x + cb_y * cb_y
+        use_a = na2 < nb2
+        wx = dr.select(use_a, ca_x, cb_x)
+        wy = dr.select(use_a, ca_y * _sign(qy), cb_y)
+        n = dr.sqrt(dr.minimum(na2, nb2))
+        den = dr.maximum(n, TINY)
+        # On the surface itself w vanishes: use the cap's or the side's normal.
+        side_nx, side_ny = k2y, -k2x
+        sn = (side_nx * side_nx + side_ny * side_ny) ** 0.5
+        on = n <= TINY
+        on_gx = dr.select(use_a, 0.0, side_nx / sn)
+        on_gy = dr.select(use_a, _sign(qy), side_ny / sn)
+        gx = dr.select(on, on_gx, s * wx / den)
+        gy = dr.select(on, on_gy, s * wy / den)
+        return s * n, mi.Vector3f(gx * ux, gy, gx * uz)
+
+    def bbox(self, dilation=0.0):
+        h, r = self.p["half_height"], max(self.p["bottom_radius"], self.p["top_radius"])
+        return _around(self.p["center"], (r, h, r), dilation)
+
+
+class Plane(Node):
+    """Half-space {p : dot(p, normal) <= offset} (unbounded: intersect it)."""
+    TYPE = "plane"
+    PARAMS = {"normal": (v.nonzero_vector3, (0.0, 1.0, 0.0)), "offset": (v.real, 0.0)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def _unit(self):
+        n = self.p["normal"]
+        length = sum(x * x for x in n) ** 0.5
+        return tuple(x / length for x in n)
+
+    def eval_grad(self, p):
+        n = vec(self._unit())
+        return dr.dot(p, n) - self.p["offset"], n
+
+    def bbox(self, dilation=0.0):
+        n, o = self._unit(), self.p["offset"] + max(dilation, 0.0)
+        lo, hi = [-INF] * 3, [INF] * 3
+        # An axis-aligned half-space is bounded on one side.
+        for i in range(3):
+            if abs(n[i]) == 1.0:
+                if n[i] > 0:
+                    hi[i] = o
+                else:
+                    lo[i] = -o
+        return scalar_bbox(lo, hi)
+
+
+class Octahedron(Node):
+    """Regular octahedron with vertices at distance ``size`` on each axis."""
+    TYPE = "octahedron"
+    PARAMS = {"size": (v.positive, 1.0), "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return True, 1.0
+
+    def eval_grad(self, p):
+        s = self.p["size"]
+        q0 = p - vec(self.p["center"])
+        sg = mi.Vector3f(_sign(q0.x), _sign(q0.y), _sign(q0.z))
+        a = dr.abs(q0)
+        m = a.x + a.y + a.z - s
+        cx, cy, cz = 3 * a.x < m, 3 * a.y < m, 3 * a.z < m
+        use_x = cx
+        use_y = ~cx & cy
+        use_z = ~cx & ~cy & cz
+        face = ~(cx | cy | cz)
+        # Rotate the coordinates so the nearest edge region is the same case.
+        qx = dr.select(use_x, a.x, dr.select(use_y, a.y, a.z))
+        qy = dr.select(use_x, a.y, dr.select(use_y, a.z, a.x))
+        qz = dr.select(use_x, a.z, dr.select(use_y, a.x, a.y))
+        k_raw = 0.5 * (qz - qy + s)
+        k = dr.clip(k_raw, 0.0, s)
+        wx, wy, wz = qx, qy - s + k, qz - k
+        n = dr.sqrt(wx * wx + wy * wy + wz * wz)
+        den = dr.maximum(n, TINY)
+        interior_k = (k_raw > 0) & (k_raw < s)
+        gyz = 0.5 * (wy + wz)
+        g1 = dr.select(interior_k, gyz, wy) / den
+        g2 = dr.select(interior_k, gyz, wz) / den
+        g0 = wx / den
+        # Undo the rotation: (qx, qy, qz) was (a.x,a.y,a.z), (a.y,a.z,a.x) or (a.z,a.x,a.y).
+        gx = dr.select(use_x, g0, dr.select(use_y, g2, g1))
+        gy = dr.select(use_x, g1, dr.select(use_y, g0, g2))
+        gz = dr.select(use_x, g2, dr.select(use_y, g1, g0))
+        inv3 = 3 ** -0.5
+        g = dr.select(face | (n <= TINY), mi.Vector3f(inv3, inv3, inv3),
+                      mi.Vector3f(gx, gy, gz))
+        d = dr.select(face, m * inv3, n)
+        return d, g * sg
+
+    def bbox(self, dilation=0.0):
+        return _around(self.p["center"], (self.p["size"],) * 3, dilation)
+
+
+class Ellipsoid(Node):
+    """Axis-aligned ellipsoid. Not an exact SDF: (|q/r| - 1)·min(r) is
+    1-Lipschitz and vanishes exactly on the surface, hence a distance bound."""
+    TYPE = "ellipsoid"
+    PARAMS = {"radii": (v.positive_vector3, (1.0, 0.5, 0.5)), "center": (v.vector3, _ORIGIN)}
+
+    def _properties(self):
+        return False, 1.0
+
+    def eval_grad(self, p):
+        r = vec(self.p["radii"])
+        rmin = min(self.p["radii"])
+        u = (p - vec(self.p["center"])) / r
+        n, den = safe_norm(u)
+        g = dr.select(n > 0, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
+        return (n - 1.0) * rmin, g
+
+    def bbox(self, dilation=0.0):
+        # f <= dilation  <=>  |q/r| <= 1 + dilation / min(r)
+        grow = 1.0 + max(dilation, 0.0) / min(self.p["radii"])
+        return _around(self.p["center"], [x * grow for x in self.p["radii"]], 0.0)
+
+
+def sphere(radius=1.0, center=_ORIGIN):
+    return Sphere(radius=radius, center=center)
+
+
+def box(half_extents=(1.0, 1.0, 1.0), center=_ORIGIN):
+    return Box(half_extents=half_extents, center=center)
+
+
+def rounded_box(half_extents=(1.0, 1.0, 1.0), radius=0.1, center=_ORIGIN):
+    return RoundedBox(half_extents=half_extents, radius=radius, center=center)
+
+
+def torus(major_radius=1.0, minor_radius=0.25, center=_ORIGIN):
+    return Torus(major_radius=major_radius, minor_radius=minor_radius, center=center)
+
+
+def capsule(a=(0.0, -0.5, 0.0), b=(0.0, 0.5, 0.0), radius=0.25):
+    return Capsule(a=a, b=b, radius=radius)
+
+
+def capped_cylinder(radius=0.5, half_height=0.5, center=_ORIGIN):
+    return CappedCylinder(radius=radius, half_height=half_height, center=center)
+
+
+def infinite_cylinder(radius=0.5, center=_ORIGIN):
+    return InfiniteCylinder(radius=radius, center=center)
+
+
+def capped_cone(half_height=0.5, bottom_radius=0.5, top_radius=0.0, center=_ORIGIN):
+    return CappedCone(half_height=half_height, bottom_radius=bottom_radius,
+                      top_radius=top_radius, center=center)
+
+
+def plane(normal=(0.0, 1.0, 0.0), offset=0.0):
+    return Plane(normal=normal, offset=offset)
+
+
+def octahedron(size=1.0, center=_ORIGIN):
+    return Octahedron(size=size, center=center)
+
+
+def ellipsoid(radii=(1.0, 0.5, 0.5), center=_ORIGIN):
+    return Ellipsoid(radii=radii, center=center)

@@ -1,0 +1,389 @@
+"""Domain transforms: affine maps, twist, bend, elongation, finite repetition.
+
+Each transform evaluates its child at warped coordinates q(p) and rescales so
+that the Lipschitz bound stays the child's: f(p) = child(q(p)) / ||Dq||.
+Similarities (rotation, translation, uniform scale) keep exact SDFs exact.
+"""
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import validate as v
+from .node import INF, TINY, Node, infinite_bbox, scalar_bbox
+
+
+# --------------------------------------------------------------------- affine
+def matrix4(func, name, value):
+    """A finite, affine, invertible 4x4 matrix (``mi.ScalarTransform4f``,
+    ``ScalarAffineTransform4d``, nested lists or numpy) -> tuple of 16 floats."""
+    m = getattr(value, "matrix", value)
+    try:
+        m = np.array(m, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{func}(): parameter '{name}' must be a 4x4 transform, "
+                        f"got {type(value).__name__}") from None
+    if m.shape != (4, 4):
+        raise ValueError(f"{func}(): parameter '{name}' must be 4x4, got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{func}(): parameter '{name}' has non-finite entries")
+    if not np.allclose(m[3], (0, 0, 0, 1)):
+        raise ValueError(f"{func}(): parameter '{name}' must be affine "
+                         f"(last row 0 0 0 1), got {m[3].tolist()}")
+    sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        raise ValueError(f"{func}(): parameter '{name}' is singular (not invertible): "
+                         f"singular values {sv.tolist()}")
+    return tuple(float(x) for x in m.ravel())
+
+
+class Transform(Node):
+    """Child placed by an affine ``to_world`` matrix.
+
+    f(p) = s_min · child(A⁻¹(p - t)), with s_min the smallest singular value
+    of A: exact for similarities, a Lipschitz-preserving bound otherwise.
+    """
+    TYPE = "transform"
+    PARAMS = {"to_world": (matrix4, tuple(np.eye(4).ravel()))}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _check(self, p):
+        m = np.array(p["to_world"]).reshape(4, 4)
+        a = m[:3, :3]
+        sv = np.linalg.svd(a, compute_uv=False)
+        self._a = a
+        self._t = m[:3, 3]
+        self._inv = np.linalg.inv(a)
+        self._s_min = float(sv[-1])
+        self._similar = bool(sv[0] - sv[-1] <= 1e-6 * sv[0])
+
+    def matrix(self):
+        return np.array(self.p["to_world"]).reshape(4, 4)
+
+    def _properties(self):
+        c = self.children[0]
+        return c.exact and self._similar, c.lipschitz
+
+    def eval_grad(self, p):
+        inv, b = self._inv, -self._inv @ self._t
+        rows = [mi.Vector3f(*(float(x) for x in inv[i])) for i in range(3)]
+        q = mi.Point3f(*(dr.dot(rows[i], p) + float(b[i]) for i in range(3)))
+        d, g = self.children[0].eval_grad(q)
+        # Chain rule: grad = s_min · A⁻ᵀ g.
+        gw = rows[0] * g.x + rows[1] * g.y + rows[2] * g.z
+        return d * self._s_min, gw * self._s_min
+
+    def bbox(self, dilation=0.0):
+        b = self.children[0].bbox(dilation / self._s_min)
+        if not all(math.isfinite(x) for i in range(3) for x in (b.min[i], b.max[i])):
+            return _transform_unbounded(self._a, b, self._t)
+        corners = np.array([[(b.min, b.max)[(k >> i) & 1][i] for i in range(3)]
+                            for k in range(8)])
+        world = corners @ self._a.T + self._t
+        return scalar_bbox(world.min(axis=0), world.max(axis=0))
+
+
+def _transform_unbounded(a, b, t):
+    """Box of a transformed, partly infinite box: an axis stays bounded only
+    if it depends on bounded local axes alone."""
+    lo, hi = [-INF] * 3, [INF] * 3
+    for i in range(3):
+        terms = []
+        for j in range(3):
+            if a[i, j] == 0:
+                continue
+            ends = (a[i, j] * b.min[j], a[i, j] * b.max[j])
+            terms.append((min(ends), max(ends)))
+        if all(math.isfinite(x) for tr in terms for x in tr):
+            lo[i] = t[i] + sum(tr[0] for tr in terms)
+            hi[i] = t[i] + sum(tr[1] for tr in terms)
+    return scalar_bbox(lo, hi)
+
+
+def _rotation(axis, angle_deg):
+    x, y, z = np.array(axis) / np.linalg.norm(axis)
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
+                     [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
+                     [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)]])
+
+
+def _then(node, m):
+    """Apply world-space matrix ``m`` after ``node``'s own placement; consecutive
+    transforms fold into one node."""
+    if isinstance(node, Transform):
+        return Transform(node.children[0], to_world=m @ node.matrix())
+    return Transform(node, to_world=m)
+
+
+def transform(node, to_world):
+    m = np.array(matrix4("transform", "to_world", to_world)).reshape(4, 4)
+    return _then(v.node("transform", "node", node), m)
+
+
+def translate(node, offset):
+    o = v.vector3("translate", "offset", offset)
+    m = np.eye(4)
+    m[:3, 3] = o
+    return _then(v.node("translate", "node", node), m)
+
+
+def rotate(node, axis, angle):
+    """Rotate by ``angle`` degrees around ``axis`` (like mi.ScalarTransform4f.rotate)."""
+    axis = v.nonzero_vector3("rotate", "axis", axis)
+    angle = v.real("rotate", "angle", angle)
+    m = np.eye(4)
+    m[:3, :3] = _rotation(axis, angle)
+    return _then(v.node("rotate", "node", node), m)
+
+
+def scale(node, factor):
+    """Uniform (a number: exact) or non-uniform (3 numbers: a bound) scale."""
+    if isinstance(factor, (int, float)) and not isinstance(factor, bool):
+        f = (v.positive("scale", "factor", factor),) * 3
+    else:
+        f = v.positive_vector3("scale", "factor", factor)
+    m = np.diag([*f, 1.0])
+    return _then(v.node("scale", "node", node), m)
+
+
+# ------------------------------------------------------------ twist and bend
+def _xz_radius(b):
+    """Largest distance from the y axis of a point in box ``b``."""
+    return math.hypot(max(abs(b.min[0]), abs(b.max[0])), max(abs(b.min[2]), abs(b.max[2])))
+
+
+def _xy_radius(b):
+    return math.hypot(max(abs(b.min[0]), abs(b.max[0])), max(abs(b.min[1]), abs(b.max[1])))
+
+
+class _RadialWarp(Node):
+    """Shared form of twist and bend: a rotation whose angle varies along
+    one axis. Its Jacobian norm is at most sqrt(1 + k²ρ²) for points within
+    radius ρ of the rotation axis, which is unbounded, so the warp is
+    evaluated at p clamped to the cylinder ρ <= R that contains the shape,
+    and the result is max'ed with the cylinder's own distance:
+
+        f(p) = max(child(q(clamp_R(p))) / sqrt(1 + k²R²), ρ(p) - R)
+
+    Both terms are L_child-Lipschitz, so f is (a bound, never an overstep).
+    """
+    PARAMS = {"rate": (v.real, 0.0)}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _check(self, p):
+        b = self.children[0].bbox()
+        radius = self._radius_of(b)
+        if not math.isfinite(radius):
+            raise ValueError(f"{self.TYPE}(): child must be bounded around the warp axis "
+                             f"(its bounding box is {b})")
+        self._R = radius
+
+    def _k(self):
+        return math.radians(self.p["rate"])
+
+    def _stretch(self, radius):
+        return math.sqrt(1.0 + (self._k() * radius) ** 2)
+
+    def _properties(self):
+        c = self.children[0]
+        return c.exact and self.p["rate"] == 0, c.lipschitz
+
+    def eval_grad(self, p):
+        R, k = self._R, self._k()
+        a, b = self._plane(p)
+        rho = dr.sqrt(a * a + b * b)
+        den = dr.maximum(rho, TINY)
+        clamp = dr.minimum(1.0, R / den)
+        pc = self._with_plane(p, a * clamp, b * clamp)
+        q, jt = self._warp(pc, k)
+        d, g = self.children[0].eval_grad(q)
+        stretch = self._stretch(R)
+        gw = jt(g) / stretch
+        # Through the radial clamp: (R/ρ)(I - u uᵀ) in the plane where ρ > R.
+        ga, gb = self._plane(gw)
+        ua, ub = a / den, b / den
+        along = ga * ua + gb * ub
+        outside = rho > R
+        ga = dr.select(outside, clamp * (ga - along * ua), ga)
+        gb = dr.select(outside, clamp * (gb - along * ub), gb)
+        gw = self._with_plane(gw, ga, gb)
+        warped = d / stretch
+        cyl = rho - R
+        g_cyl = self._with_plane(mi.Vector3f(0.0), ua, ub)
+        use_cyl = cyl > warped
+        return dr.select(use_cyl, cyl, warped), dr.select(use_cyl, g_cyl, gw)
+
+
+class Twist(_RadialWarp):
+    """Twist around the y axis by ``rate`` degrees per unit length of y."""
+    TYPE = "twist"
+
+    _radius_of = staticmethod(_xz_radius)
+
+    @staticmethod
+    def _plane(p):
+        return p.x, p.z
+
+    @staticmethod
+    def _with_plane(p, a, b):
+        return type(p)(a, p.y, b)
+
+    @staticmethod
+    def _warp(p, k):
+        c, s = dr.cos(k * p.y), dr.sin(k * p.y)
+        q = mi.Point3f(c * p.x - s * p.z, p.y, s * p.x + c * p.z)
+
+        def jt(g):
+            return mi.Vector3f(c * g.x + s * g.z,
+                               g.y + k * (q.x * g.z - q.z * g.x),
+                               -s * g.x + c * g.z)
+        return q, jt
+
+    def bbox(self, dilation=0.0):
+        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._R))
+        r = self._R + max(dilation, 0.0)  # the clamped term reaches r past R
+        return scalar_bbox((-r, b.min[1], -r), (r, b.max[1], r))
+
+
+class Bend(_RadialWarp):
+    """Bend in the xy-plane: rotate (x, y) by ``rate`` degrees per unit of x."""
+    TYPE = "bend"
+
+    _radius_of = staticmethod(_xy_radius)
+
+    @staticmethod
+    def _plane(p):
+        return p.x, p.y
+
+    @staticmethod
+    def _with_plane(p, a, b):
+        return type(p)(a, b, p.z)
+
+    @staticmethod
+    def _warp(p, k):
+        c, s = dr.cos(k * p.x), dr.sin(k * p.x)
+        q = mi.Point3f(c * p.x - s * p.y, s * p.x + c * p.y, p.z)
+
+        def jt(g):
+            return mi.Vector3f((c - k * q.y) * g.x + (s + k * q.x) * g.y,
+                               -s * g.x + c * g.y,
+                               g.z)
+        return q, jt
+
+    def bbox(self, dilation=0.0):
+        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._R))
+        r = self._R + max(dilation, 0.0)
+        return scalar_bbox((-r, -r, b.min[2]), (r, r, b.max[2]))
+
+
+# ------------------------------------------------------- elongate and repeat
+class Elongate(Node):
+    """Stretch the child by inserting a slab of half-width ``amount`` at each
+    centre plane (Quilez's elongation): q = p - clamp(p, -h, h)."""
+    TYPE = "elongate"
+    PARAMS = {"amount": (v.non_negative_vector3, (0.0, 0.0, 0.0))}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _properties(self):
+        return False, self.children[0].lipschitz
+
+    def eval_grad(self, p):
+        h = mi.Vector3f(*self.p["amount"])
+        q = p - dr.clip(p, -h, h)
+        d, g = self.children[0].eval_grad(mi.Point3f(q))
+        # dq/dp is 1 outside the slab and 0 inside it, per axis.
+        return d, dr.select(dr.abs(p) >= h, g, 0.0)
+
+    def bbox(self, dilation=0.0):
+        b, h = self.children[0].bbox(dilation), self.p["amount"]
+        return scalar_bbox([b.min[i] - h[i] for i in range(3)],
+                           [b.max[i] + h[i] for i in range(3)])
+
+
+class Repeat(Node):
+    """(2·count+1) copies per axis, ``spacing`` apart, centred on the origin.
+
+    Each point sees its own cell's copy. A neighbour's copy is at least
+    (distance to the shared cell face + clearance) away, where clearance is
+    the gap between the child's bounding box and its cell, so
+    f = min(child(q), d_face + clearance) never oversteps. The child must
+    fit in its cell; otherwise the nearest-copy rule is wrong and we refuse.
+    """
+    TYPE = "repeat"
+    PARAMS = {"spacing": (v.positive_vector3, (1.0, 1.0, 1.0)),
+              "count": (v.count3, (1, 1, 1))}
+
+    def __init__(self, child, **params):
+        super().__init__(children=(child,), **params)
+
+    def _check(self, p):
+        b = self.children[0].bbox()
+        gaps = []
+        for i in range(3):
+            if p["count"][i] == 0:
+                continue
+            extent = max(abs(b.min[i]), abs(b.max[i]))
+            gap = p["spacing"][i] / 2 - extent
+            if not gap >= 0:
+                raise ValueError(
+                    f"repeat(): parameter 'spacing[{i}]' ({p['spacing'][i]}) is smaller than "
+                    f"the child's extent on that axis (2 x {extent}): copies would overlap")
+            gaps.append(gap)
+        self._clearance = min(gaps) if gaps else INF
+
+    def _properties(self):
+        return False, max(self.children[0].lipschitz, 1.0)
+
+    def eval_grad(self, p):
+        s, n = self.p["spacing"], self.p["count"]
+        q, d_face, g_face = [], mi.Float(INF), mi.Vector3f(0.0)
+        for i in range(3):
+            if n[i] == 0:
+                q.append(p[i])
+                continue
+            cell = dr.clip(dr.round(p[i] / s[i]), -n[i], n[i])
+            qi = p[i] - s[i] * cell
+            q.append(qi)
+            e = mi.Vector3f(*(1.0 if j == i else 0.0 for j in range(3)))
+            for dist, has_face, grad in ((s[i] / 2 - qi, cell < n[i], -e),
+                                         (s[i] / 2 + qi, cell > -n[i], e)):
+                closer = has_face & (dist < d_face)
+                d_face = dr.select(closer, dist, d_face)
+                g_face = dr.select(closer, grad, g_face)
+        d, g = self.children[0].eval_grad(mi.Point3f(*q))
+        wall = d_face + self._clearance
+        use_wall = wall < d
+        return dr.select(use_wall, wall, d), dr.select(use_wall, g_face, g)
+
+    def bbox(self, dilation=0.0):
+        if dilation >= self._clearance:
+            return infinite_bbox()  # the cell walls themselves come within reach
+        b, s, n = self.children[0].bbox(dilation), self.p["spacing"], self.p["count"]
+        return scalar_bbox([b.min[i] - s[i] * n[i] for i in range(3)],
+                           [b.max[i] + s[i] * n[i] for i in range(3)])
+
+
+def twist(node, rate):
+    return Twist(node, rate=rate)
+
+
+def bend(node, rate):
+    return Bend(node, rate=rate)
+
+
+def elongate(node, amount):
+    return Elongate(node, amount=amount)
+
+
+def repeat(node, spacing, count=(1, 1, 1)):
+    return Repeat(node, spacing=spacing, count=count)
