@@ -18,3 +18,7 @@ from .transforms import bend, elongate, repeat, rotate, scale, transform, transl
 from .tracing import TraceResult, trace  # noqa: E402
 
 __version__ = "0.1.0"
+
+from . import plugins as _plugins  # noqa: E402  (the Mitsuba layer, shipped alongside)
+
+_plugins.install()

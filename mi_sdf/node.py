@@ -44,6 +44,8 @@ class Node:
     #: Name of the node in the scene format (``<texture type="sdf_NAME">``).
     TYPE = None
     PARAMS = {}
+    #: (min, max) number of child nodes; max None means unlimited.
+    ARITY = (0, 0)
     REQUIRED = object()
 
     def __init__(self, children=(), **params):

@@ -32,6 +32,7 @@ def _bbox_intersection(boxes):
 
 class _Combine(Node):
     """Shared machinery of the n-ary min/max operations."""
+    ARITY = (2, None)
 
     def __init__(self, *children):
         if len(children) < 2:
@@ -73,6 +74,7 @@ class Intersection(_Combine):
 
 class Complement(Node):
     TYPE = "complement"
+    ARITY = (1, 1)
 
     def __init__(self, child):
         super().__init__(children=(child,))
@@ -109,6 +111,7 @@ class Difference(_Combine):
 class Offset(Node):
     """f - radius: dilates (radius > 0) or erodes (radius < 0)."""
     TYPE = "offset"
+    ARITY = (1, 1)
     PARAMS = {"radius": (v.real, 0.0)}
 
     def __init__(self, child, **params):
@@ -128,6 +131,7 @@ class Offset(Node):
 class Shell(Node):
     """|f| - thickness: a hollow layer of width 2·thickness around the surface."""
     TYPE = "shell"
+    ARITY = (1, 1)
     PARAMS = {"thickness": (v.positive, 0.01)}
 
     def __init__(self, child, **params):
@@ -158,6 +162,7 @@ def _smooth_min(da, ga, db, gb, k):
 
 class _Smooth(Node):
     PARAMS = {"k": (v.positive, 0.1)}
+    ARITY = (2, 2)
 
     def __init__(self, a, b, **params):
         super().__init__(children=(a, b), **params)

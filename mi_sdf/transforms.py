@@ -46,6 +46,7 @@ class Transform(Node):
     of A: exact for similarities, a Lipschitz-preserving bound otherwise.
     """
     TYPE = "transform"
+    ARITY = (1, 1)
     PARAMS = {"to_world": (matrix4, tuple(np.eye(4).ravel()))}
 
     def __init__(self, child, **params):
@@ -174,6 +175,7 @@ class _RadialWarp(Node):
     Both terms are L_child-Lipschitz, so f is (a bound, never an overstep).
     """
     PARAMS = {"rate": (v.real, 0.0)}
+    ARITY = (1, 1)
 
     def __init__(self, child, **params):
         super().__init__(children=(child,), **params)
@@ -289,6 +291,7 @@ class Elongate(Node):
     """Stretch the child by inserting a slab of half-width ``amount`` at each
     centre plane (Quilez's elongation): q = p - clamp(p, -h, h)."""
     TYPE = "elongate"
+    ARITY = (1, 1)
     PARAMS = {"amount": (v.non_negative_vector3, (0.0, 0.0, 0.0))}
 
     def __init__(self, child, **params):
@@ -320,6 +323,7 @@ class Repeat(Node):
     fit in its cell; otherwise the nearest-copy rule is wrong and we refuse.
     """
     TYPE = "repeat"
+    ARITY = (1, 1)
     PARAMS = {"spacing": (v.positive_vector3, (1.0, 1.0, 1.0)),
               "count": (v.count3, (1, 1, 1))}
 

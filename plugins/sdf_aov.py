@@ -1,0 +1,69 @@
+"""The ``sdf_aov`` integrator."""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from .resolve import SceneTracer
+
+#: channel name -> (component names, function of (hit, ray) -> list of Floats)
+CHANNELS = {
+    "depth": (("depth.T",), lambda h, r: [dr.select(h.si.is_valid(), h.si.t, 0.0)]),
+    "position": (("position.X", "position.Y", "position.Z"),
+                 lambda h, r: [dr.select(h.si.is_valid(), h.si.p[i], 0.0) for i in range(3)]),
+    "normal": (("normal.X", "normal.Y", "normal.Z"),
+               lambda h, r: [dr.select(h.si.is_valid(), h.si.sh_frame.n[i], 0.0)
+                             for i in range(3)]),
+    "iterations": (("iterations.Y",), lambda h, r: [mi.Float(h.iterations)]),
+    "residual": (("residual.Y",), lambda h, r: [h.residual]),
+}
+
+
+class SDFAOVIntegrator(mi.SamplingIntegrator):
+    r"""
+    .. _integrator-sdf_aov:
+
+    SDF arbitrary output variables (:monosp:`sdf_aov`)
+    --------------------------------------------------
+
+    .. pluginparameters::
+
+     * - aovs
+       - |string|
+       - Comma-separated channels among ``depth``, ``position``, ``normal``,
+         ``iterations`` and ``residual``. (Default: all of them)
+
+    Primary-ray quantities of scenes with ``sdf`` shapes. ``iterations`` is
+    the number of distance evaluations sphere tracing spent on the pixel's
+    ray, the picture of where set operations slow tracing down; ``residual``
+    is |f| at the SDF hit. The colour channels hold the shading normal
+    mapped to [0, 1] (black where the ray escapes). Only the requested
+    channels are computed.
+    """
+
+    def __init__(self, props):
+        super().__init__(props)
+        names = [s.strip() for s in props.get("aovs", ",".join(CHANNELS)).split(",") if s.strip()]
+        unknown = [n for n in names if n not in CHANNELS]
+        if unknown or not names:
+            raise ValueError(f"sdf_aov: parameter 'aovs' has unknown channel(s) {unknown}; "
+                             f"choose among {list(CHANNELS)}")
+        self.channels = names
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        hit = SceneTracer(scene).ray_intersect(mi.Ray3f(ray), active)
+        valid = hit.si.is_valid()
+        colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
+        aovs = [x for name in self.channels for x in CHANNELS[name][1](hit, ray)]
+        return mi.Spectrum(colour), mi.Bool(True), aovs
+
+    def aov_names(self):
+        return [c for name in self.channels for c in CHANNELS[name][0]]
+
+    def to_string(self):
+        return f"SDFAOVIntegrator[aovs={self.channels}]"
+
+
+def register():
+    mi.register_integrator("sdf_aov", lambda props: SDFAOVIntegrator(props))

@@ -1,0 +1,152 @@
+"""The ``sdf`` shape plugin.
+
+.. list-table::
+   :widths: 20 15 65
+
+   * - (nested node)
+     - ``sdf_*``
+     - Exactly one SDF node element: the root of the CSG tree.
+   * - bsdf
+     - BSDF
+     - Any Mitsuba BSDF (default: diffuse).
+   * - to_world
+     - transform
+     - Places the whole tree (composed with the nodes' own ``to_world``).
+   * - eps
+     - float
+     - Convergence threshold of sphere tracing, in world units (default: 1e-4).
+   * - max_iter
+     - integer
+     - Distance evaluations per ray before giving up (default: 256).
+   * - method
+     - string
+     - Tracing strategy (default: ``hart``).
+
+Mitsuba 3.9.1 cannot run Python intersection code inside its own ray
+traversal, so the shape hands Mitsuba a *proxy*: a zero-area triangle whose
+bounds are the SDF's bounding box. It is never hit by Embree, but it carries
+the BSDF, the id and the bounds (scene bounding sphere) of the SDF. The
+integrators of this package (``sdf_path``, ``sdf_aov``) find SDF hits by
+sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
+``direct``, ...) never see the SDF: it is invisible to them, and the
+``mi-sdf`` command refuses such scenes.
+"""
+
+import mitsuba as mi
+import numpy as np
+
+from mi_sdf import tracing
+from .nodes import NodePlugin, SceneError
+
+
+class SDFShape(mi.Mesh):
+    def __init__(self, props):
+        where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
+        roots, mesh_props = [], mi.Properties()
+        settings = {"eps": 1e-4, "max_iter": 256, "method": "hart"}
+        to_world = None
+        for key in props.keys():
+            value = props[key]
+            if isinstance(value, NodePlugin):
+                roots.append(value.node)
+            elif isinstance(value, mi.BSDF):
+                mesh_props[key] = value
+            elif isinstance(value, mi.Emitter):
+                raise SceneError(f"{where}: area emitters on SDF shapes are not supported; "
+                                 f"put the emitter on a mesh")
+            elif isinstance(value, mi.Object):
+                raise SceneError(f"{where}: unexpected child '{key}' "
+                                 f"({value.class_name()}); expected SDF nodes (sdf_*) "
+                                 f"and a BSDF")
+            elif key == "to_world":
+                to_world = value
+            elif key in settings:
+                settings[key] = value
+            else:
+                raise SceneError(f"{where}: unknown parameter '{key}'; expected "
+                                 f"{sorted(settings) + ['to_world', 'bsdf']}")
+        if len(roots) != 1:
+            raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
+                             f"got {len(roots)}")
+        try:
+            self.eps, self.max_iter, self.method = tracing.check_settings(
+                "sdf", settings["eps"], settings["max_iter"], settings["method"])
+            self.root = roots[0] if to_world is None else roots[0].transform(to_world)
+            tracing.bounded_box(self.root, "sdf")
+        except (TypeError, ValueError) as e:
+            raise SceneError(f"{where}: {e}") from None
+
+        super().__init__(props.id() or "sdf", 3, 1, mesh_props)
+        self.set_id(props.id())
+        self._jit_params = {}
+        self._update_proxy()
+
+    # ---------------------------------------------------------------- proxy
+    def _update_proxy(self):
+        """Fill the zero-area proxy triangle spanning the SDF's bounds."""
+        b = self.root.bbox()
+        lo, hi = list(b.min), list(b.max)
+        self._own_traversal = False
+        params = mi.traverse(self)
+        params["vertex_positions"] = mi.Float(lo + hi + lo)
+        params["faces"] = mi.UInt32([0, 1, 2])
+        params.update()
+        self._own_traversal = True
+
+    # ----------------------------------------------------- scene parameters
+    def traverse(self, callback):
+        if not self._own_traversal:
+            return super().traverse(callback)
+        callback.put("bsdf", self.bsdf(), mi.ParamFlags.Differentiable)
+        self._jit_params = {}
+        for path, node in self.root.walk("root"):
+            for name, value in node.p.items():
+                key = f"{path}.{name}"
+                self._jit_params[key] = (node, name, _to_jit(value))
+                callback.put(key, self._jit_params[key][2], mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys=()):
+        if not self._own_traversal:
+            return super().parameters_changed(keys)
+        changes = {}
+        for key in keys:
+            if key in self._jit_params:
+                node, name, array = self._jit_params[key]
+                changes.setdefault(id(node), (node, {}))[1][name] = _from_jit(array)
+        try:
+            for node, values in changes.values():
+                node.set_params(values)
+            # Re-derive bounds and Lipschitz constants of every ancestor.
+            for _, node in reversed(list(self.root.walk())):
+                node.set_params({})
+            tracing.bounded_box(self.root, "sdf")
+        except (TypeError, ValueError) as e:
+            raise SceneError(f"sdf shape '{self.id()}': {e}") from None
+        self._update_proxy()
+
+    def to_string(self):
+        return (f"SDFShape[id={self.id()!r}, eps={self.eps}, max_iter={self.max_iter}, "
+                f"method={self.method!r}, root={self.root!r}]")
+
+
+def _to_jit(value):
+    if isinstance(value, tuple) and len(value) == 16:
+        return mi.Transform4f(np.array(value).reshape(4, 4))
+    if isinstance(value, tuple):
+        return mi.Vector3f(*value)
+    if isinstance(value, str):
+        return value
+    return mi.Float(value)
+
+
+def _from_jit(array):
+    if isinstance(array, mi.Transform4f):
+        return np.array(array.matrix)[..., 0] if np.array(array.matrix).ndim == 3 \
+            else np.array(array.matrix)
+    if isinstance(array, mi.Vector3f):
+        return tuple(float(array[i][0]) for i in range(3))
+    return float(array[0])
+
+
+def register():
+    mi.register_shape("sdf", lambda props: SDFShape(props))
