@@ -1,0 +1,66 @@
+"""Writing renders: EXR, tonemapped PNG and iteration heatmaps.
+
+Every file is written to a temporary name in the destination folder and
+renamed into place only when complete, so a failed or interrupted render
+never leaves a partial file under the requested name.
+"""
+
+import contextlib
+import os
+import tempfile
+
+import mitsuba as mi
+import numpy as np
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success,
+    delete it on any failure."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    suffix = os.path.splitext(path)[1]
+    fd, tmp = tempfile.mkstemp(prefix=".partial-", suffix=suffix, dir=folder)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; match a plain open()
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+        raise
+
+
+def write_exr(image, path):
+    """Write a rendered tensor (H, W, C) as an OpenEXR file."""
+    with atomic_path(path) as tmp:
+        mi.Bitmap(image).write(tmp)
+
+
+def write_png(image, path):
+    """Write the first three channels tonemapped to 8-bit sRGB."""
+    rgb = np.array(image)[..., :3]
+    with atomic_path(path) as tmp:
+        bmp = mi.Bitmap(np.ascontiguousarray(rgb), mi.Bitmap.PixelFormat.RGB)
+        bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True).write(tmp)
+
+
+def write_heatmap(values, path, title="sphere-tracing evaluations per pixel"):
+    """Write a 2D array as a heatmap with a colour bar (matplotlib)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    values = np.asarray(values)
+    h, w = values.shape
+    fig, ax = plt.subplots(figsize=(max(3.0, w / 80 + 1.5), max(2.5, h / 80)), dpi=100)
+    im = ax.imshow(values, cmap="inferno", interpolation="nearest")
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, bbox_inches="tight", format=os.path.splitext(path)[1][1:] or "png")
+    plt.close(fig)
