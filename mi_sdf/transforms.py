@@ -165,12 +165,12 @@ def _xy_radius(b):
 
 class _RadialWarp(Node):
     """Shared form of twist and bend: a rotation whose angle varies along
-    one axis. Its Jacobian norm is at most sqrt(1 + k²ρ²) for points within
-    radius ρ of the rotation axis, which is unbounded, so the warp is
-    evaluated at p clamped to the cylinder ρ <= R that contains the shape,
-    and the result is max'ed with the cylinder's own distance:
+    one axis. Its Jacobian norm (``_stretch``) grows with the distance ρ
+    from the rotation axis, without bound, so the warp is evaluated at p
+    clamped to the cylinder ρ <= R that contains the shape, and the result
+    is max'ed with the cylinder's own distance:
 
-        f(p) = max(child(q(clamp_R(p))) / sqrt(1 + k²R²), ρ(p) - R)
+        f(p) = max(child(q(clamp_R(p))) / stretch(R), ρ(p) - R)
 
     Both terms are L_child-Lipschitz, so f is (a bound, never an overstep).
     """
@@ -191,8 +191,6 @@ class _RadialWarp(Node):
     def _k(self):
         return math.radians(self.p["rate"])
 
-    def _stretch(self, radius):
-        return math.sqrt(1.0 + (self._k() * radius) ** 2)
 
     def _properties(self):
         c = self.children[0]
@@ -228,6 +226,12 @@ class Twist(_RadialWarp):
     """Twist around the y axis by ``rate`` degrees per unit length of y."""
     TYPE = "twist"
 
+    def _stretch(self, radius):
+        # Dq = rotation · (I + shear of size c = kρ along y): its largest
+        # singular value is (c + sqrt(c² + 4)) / 2.
+        c = abs(self._k()) * radius
+        return 0.5 * (c + math.sqrt(c * c + 4.0))
+
     _radius_of = staticmethod(_xz_radius)
 
     @staticmethod
@@ -258,6 +262,10 @@ class Twist(_RadialWarp):
 class Bend(_RadialWarp):
     """Bend in the xy-plane: rotate (x, y) by ``rate`` degrees per unit of x."""
     TYPE = "bend"
+
+    def _stretch(self, radius):
+        # Dq = rotation · (I + k N) with |N| = ρ: norm at most 1 + kρ.
+        return 1.0 + abs(self._k()) * radius
 
     _radius_of = staticmethod(_xy_radius)
 
