@@ -1,0 +1,138 @@
+"""Hart sphere tracing against analytic intersections."""
+
+import numpy as np
+import pytest
+import mitsuba as mi
+
+import mi_sdf
+from helpers import unit
+
+
+def rays(o, d, maxt=None):
+    o = np.asarray(o, np.float32)
+    d = np.asarray(d, np.float32)
+    r = mi.Ray3f(mi.Point3f(*o.T), mi.Vector3f(*d.T))
+    if maxt is not None:
+        r.maxt = mi.Float(np.asarray(maxt, np.float32))
+    return r
+
+
+def sphere_t(o, d, r):
+    b = (o * d).sum(1)
+    c = (o * o).sum(1) - r * r
+    disc = b * b - c
+    t = -b - np.sqrt(np.maximum(disc, 0))
+    t_exit = -b + np.sqrt(np.maximum(disc, 0))
+    return np.where(disc > 0, np.where(t >= 0, t, t_exit), np.inf)
+
+
+def box_t(o, d, h):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (-h - o) / d, (h - o) / d
+    tn = np.minimum(t1, t2).max(1)
+    tf = np.maximum(t1, t2).min(1)
+    hit = (tn <= tf) & (tf >= 0)
+    return np.where(hit, np.where(tn >= 0, tn, tf), np.inf)
+
+
+def _camera_rays(rng, n, target_radius):
+    """Rays from a shell of radius 3 aimed at points within target_radius."""
+    o = unit(rng, n) * 3.0
+    aim = rng.uniform(-target_radius, target_radius, size=(n, 3))
+    d = aim - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_hits_analytic_sphere_to_1e5_relative(rng):
+    o, d = _camera_rays(rng, 4000, 0.6)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6, max_iter=512)
+    t = sphere_t(o, d, 1.0)
+    hit = np.array(r.hit)
+    np.testing.assert_array_equal(hit, np.isfinite(t))
+    assert hit.mean() > 0.9
+    # Away from grazing incidence the eps-shell maps to < 1e-5 relative error.
+    cos = np.abs((o + d * np.where(hit, t, 0)[:, None]) * d).sum(1)
+    ok = hit & (cos > 0.2)
+    np.testing.assert_allclose(np.array(r.t)[ok], t[ok], rtol=1e-5)
+    assert not np.any(np.array(r.exhausted))
+
+
+def test_hits_analytic_box_to_1e5_relative(rng):
+    h = np.array([0.8, 0.5, 0.6])
+    o, d = _camera_rays(rng, 4000, 0.4)
+    r = mi_sdf.trace(mi_sdf.box(half_extents=tuple(h)), rays(o, d), eps=1e-6, max_iter=512)
+    t = box_t(o, d, h)
+    hit = np.array(r.hit)
+    np.testing.assert_array_equal(hit, np.isfinite(t))
+    np.testing.assert_allclose(np.array(r.t)[hit], t[hit], rtol=1e-5)
+
+
+def test_missing_rays_report_no_hit(rng):
+    n = 1000
+    o = unit(rng, n) * 3.0
+    # Directions pointing away from the origin never meet the unit sphere.
+    d = unit(rng, n)
+    d = np.where(((d * o).sum(1) < 0)[:, None], -d, d)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d))
+    assert not np.any(np.array(r.hit))
+    assert np.all(np.isinf(np.array(r.t)))
+
+
+def test_rays_from_inside_find_the_exit(rng):
+    o = unit(rng, 1000) * rng.uniform(0, 0.9, size=(1000, 1))
+    d = unit(rng, 1000)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6)
+    assert np.all(np.array(r.hit)) and np.all(np.array(r.inside))
+    np.testing.assert_allclose(np.array(r.t), sphere_t(o, d, 1.0), rtol=1e-5, atol=1e-6)
+
+
+def test_hit_is_never_reported_beyond_maxt(rng):
+    o, d = _camera_rays(rng, 1000, 0.5)
+    t = sphere_t(o, d, 1.0)
+    maxt = np.where(rng.uniform(size=1000) < 0.5, t * 0.999, t * 1.001)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d, maxt), eps=1e-6)
+    hit, rt = np.array(r.hit), np.array(r.t)
+    assert np.all(rt[hit] <= maxt[hit])
+    np.testing.assert_array_equal(hit, np.isfinite(t) & (maxt > t))
+
+
+def test_exhausted_rays_are_flagged_not_hits():
+    # A ray parallel to a box face at distance just above eps crawls along it.
+    o = np.array([[-3.0, 0.5 + 2e-4, 0.0]])
+    d = np.array([[1.0, 0.0, 0.0]])
+    r = mi_sdf.trace(mi_sdf.sphere(radius=0.6) | mi_sdf.box(half_extents=(2, 0.5, 2)),
+                     rays(o, d), eps=1e-4, max_iter=8)
+    assert not r.hit[0] and r.exhausted[0] and np.isinf(r.t[0])
+    assert r.iterations[0] == 8
+
+
+def test_lipschitz_above_one_never_tunnels(rng):
+    # A sphere scaled non-uniformly through a raw shear: L stays 1 by the
+    # transform's rescaling; an offset of a scaled field keeps it too.
+    node = mi_sdf.sphere(radius=0.5).scale((3.0, 0.2, 1.0))
+    o, d = _camera_rays(rng, 2000, 0.2)
+    r = mi_sdf.trace(node, rays(o, d), eps=1e-5)
+    # Ground truth: the ellipsoid x²/1.5² + y²/0.1² + z²/0.5² = 1.
+    s = np.array([1.5, 0.1, 0.5])
+    oo, dd = o / s, d / s
+    a = (dd * dd).sum(1)
+    b = (oo * dd).sum(1)
+    c = (oo * oo).sum(1) - 1
+    disc = b * b - a * c
+    t = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, np.inf)
+    hit, exhausted = np.array(r.hit), np.array(r.exhausted)
+    # The loose bound (0.2 · child) crawls near grazing incidence: such rays
+    # may exhaust max_iter, and are then flagged, never reported as hits.
+    assert exhausted.mean() < 0.01
+    grazing = np.abs(disc) < 1e-3 * a
+    np.testing.assert_array_equal(hit[~grazing & ~exhausted],
+                                  np.isfinite(t)[~grazing & ~exhausted])
+    ok = hit & ~grazing
+    np.testing.assert_allclose(np.array(r.t)[ok], t[ok], rtol=1e-3)
+
+
+def test_unbounded_tree_is_rejected_before_tracing():
+    with pytest.raises(ValueError, match="unbounded"):
+        mi_sdf.trace(mi_sdf.plane(), rays([[0, 0, -3]], [[0, 0, 1]]))
+    with pytest.raises(ValueError, match="unbounded"):
+        mi_sdf.trace(-mi_sdf.sphere(), rays([[0, 0, -3]], [[0, 0, 1]]))
