@@ -1,0 +1,61 @@
+"""Small comparison scenes: the same camera, lights and BSDF around either an
+SDF or Mitsuba's analytic counterpart."""
+
+import mitsuba as mi
+import numpy as np
+
+BSDFS = {
+    "diffuse": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.4, 0.2]}},
+    "roughconductor": {"type": "roughconductor", "material": "Au", "alpha": 0.2},
+    "dielectric": {"type": "dielectric", "int_ior": 1.5},
+}
+
+
+def studio(obj, integrator="sdf_path", size=48, spp=32, max_depth=6, extra=None):
+    T = mi.ScalarTransform4f
+    scene = {
+        "type": "scene",
+        "integrator": {"type": integrator, "max_depth": max_depth},
+        "sensor": {
+            "type": "perspective", "fov": 35,
+            "to_world": T().look_at(origin=[0.8, 1.6, 4.2], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": size, "height": size,
+                     "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.35, 0.4]}},
+        "light": {"type": "rectangle",
+                  "to_world": T().translate([1.0, 3.0, 1.0]).rotate([1, 0, 0], 90).scale(0.8),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [8, 8, 8]}}},
+        "floor": {"type": "rectangle",
+                  "to_world": T().translate([0, -1.0, 0]).rotate([1, 0, 0], -90).scale(6),
+                  "bsdf": {"type": "diffuse"}},
+    }
+    if obj is not None:
+        scene["obj"] = obj
+    scene.update(extra or {})
+    return mi.load_dict(scene)
+
+
+def render(scene, seed, spp=None):
+    return np.array(mi.render(scene, seed=seed, spp=spp or 0), dtype=np.float64)
+
+
+def blocks(img, k=4):
+    h, w, c = img.shape
+    return img[:h // k * k, :w // k * k].reshape(h // k, k, w // k, k, c).mean(axis=(1, 3))
+
+
+def _trimmed_mean(x, trim=0.05):
+    x = np.sort(np.ravel(x))
+    return x[:int(len(x) * (1 - trim))].mean()
+
+
+def noise_ratio(test, ref_a, ref_b):
+    """Mean |test - ref_a| over 4x4 blocks, in units of the Monte Carlo noise
+    |ref_b - ref_a| of two independent reference renders: about 1 when test
+    and reference agree in expectation, larger when they differ. The largest
+    5 % of block differences are dropped from both means, so that a few
+    fireflies (rough metal reflecting a small light) do not decide it."""
+    noise = _trimmed_mean(np.abs(blocks(ref_b) - blocks(ref_a)))
+    return _trimmed_mean(np.abs(blocks(test) - blocks(ref_a))) / noise
