@@ -184,8 +184,11 @@ class Node:
 
 def _to_scene_value(value):
     """Python parameter value -> a value ``mi.load_dict`` accepts."""
+    if isinstance(value, tuple) and len(value) == 16:  # a 4x4 transform
+        import numpy as np
+        return mi.ScalarTransform4f(np.array(value).reshape(4, 4))
     if isinstance(value, tuple):
-        return mi.ScalarVector3f(*value) if len(value) == 3 else list(value)
+        return mi.ScalarVector3f(*value)
     return value
 
 

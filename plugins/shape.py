@@ -108,11 +108,13 @@ class SDFShape(mi.Mesh):
     def parameters_changed(self, keys=()):
         if not self._own_traversal:
             return super().parameters_changed(keys)
+        # Mitsuba passes only the last component of each key ('radius'), which
+        # is ambiguous in a tree, so compare every exposed value instead.
         changes = {}
-        for key in keys:
-            if key in self._jit_params:
-                node, name, array = self._jit_params[key]
-                changes.setdefault(id(node), (node, {}))[1][name] = _from_jit(array)
+        for node, name, array in self._jit_params.values():
+            value = _from_jit(array)
+            if not _same(value, node.p[name]):
+                changes.setdefault(id(node), (node, {}))[1][name] = value
         try:
             for node, values in changes.values():
                 node.set_params(values)
@@ -137,6 +139,10 @@ def _to_jit(value):
     if isinstance(value, str):
         return value
     return mi.Float(value)
+
+
+def _same(a, b):
+    return np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float), rtol=0, atol=0)
 
 
 def _from_jit(array):

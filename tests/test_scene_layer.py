@@ -1,0 +1,148 @@
+"""The Mitsuba layer: scene format, parameters, AOVs against Mitsuba's own."""
+
+import glob
+import os
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from conftest import SCENES
+from helpers import evaluate
+from scenes_util import studio
+
+
+def _load_string(body):
+    return mi.load_string(f'<scene version="3.0.0">{body}</scene>')
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(SCENES, "*.xml"))),
+                         ids=os.path.basename)
+def test_every_scene_file_loads_and_renders_small(path):
+    scene = mi.load_file(path, resx=16, resy=12)
+    img = np.array(mi.render(scene, spp=2, seed=0))
+    assert img.shape[:2] == (12, 16)
+    assert np.all(np.isfinite(img)) and img.mean() > 0.01
+
+
+AOV_SPHERE = {**mi_sdf.sphere(radius=1.0).to_dict(eps=1e-5)}
+
+
+def test_aov_depth_and_normal_match_mitsubas_analytic_sphere():
+    ref = studio({"type": "sphere", "radius": 1.0},
+                 extra={"integrator": {"type": "aov", "aovs": "dd:depth,nn:sh_normal,pp:position"}})
+    test = studio(AOV_SPHERE, extra={"integrator": {"type": "sdf_aov",
+                                                    "aovs": "depth,normal"}})
+    a = np.array(mi.render(ref, spp=1, seed=7))
+    b = np.array(mi.render(test, spp=1, seed=7))[..., 3:]  # after the RGB channels
+    da, db = a[..., 0], b[..., 0]
+    na, nb, pa = a[..., 1:4], b[..., 1:4], a[..., 4:7]
+    hit_a, hit_b = da > 0, db > 0
+    # Identical camera rays: only rays grazing within eps may disagree.
+    assert (hit_a != hit_b).sum() <= 0.005 * hit_a.sum()
+    both = hit_a & hit_b
+    # A hit lies where f <= eps, i.e. within eps / cos(incidence) before the
+    # surface (plus float32 rounding of t).
+    view = pa - np.array([0.8, 1.6, 4.2])
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    cos = np.abs((view * na).sum(-1))[both]
+    err = (da - db)[both]
+    eps = 1e-5
+    assert np.all(err >= -1e-6 * da[both])  # never behind the surface
+    steep = cos > 0.05
+    assert np.all(err[steep] <= eps / cos[steep] + 1e-6 * da[both][steep])
+    normal_cos = (na[both] * nb[both]).sum(-1)
+    assert np.percentile(normal_cos, 1) > 0.9999 and normal_cos.min() > 0.999
+
+
+def test_aov_iterations_and_residual_are_reported():
+    csg = mi_sdf.box(half_extents=(0.7, 0.7, 0.7)) - mi_sdf.sphere(radius=0.85)
+    test = studio(csg.to_dict(),
+                  extra={"integrator": {"type": "sdf_aov", "aovs": "iterations,residual"}})
+    b = np.array(mi.render(test, spp=1, seed=0))
+    it, res = b[..., 3], b[..., 4]
+    # Rays that miss the bounds cost nothing; rays near the CSG edges many steps.
+    assert it.min() == 0 and it.max() >= 8
+    assert np.all(res <= 1e-4 + 1e-7)
+
+
+def test_parameters_appear_in_traverse_and_update_the_shape():
+    scene = studio({**mi_sdf.sphere(radius=1.0).to_dict(), "id": "ball"},
+                   extra={"integrator": {"type": "sdf_aov", "aovs": "depth"}})
+    params = mi.traverse(scene)
+    assert "ball.root.radius" in params and "ball.root.center" in params
+    camera = np.linalg.norm([0.8, 1.6, 4.2])
+
+    def centre_depth():
+        img = np.array(mi.render(scene, spp=1, seed=0))
+        return img[24, 24, 3]
+
+    assert abs(centre_depth() - (camera - 1.0)) < 0.02
+    params["ball.root.radius"] = 0.5
+    params.update()
+    assert abs(centre_depth() - (camera - 0.5)) < 0.02
+    params["ball.root.radius"] = -1.0
+    with pytest.raises(ValueError, match="'radius'"):
+        params.update()
+
+
+def test_to_dict_round_trips_through_the_scene_format(rng):
+    tree = mi_sdf.smooth_union(
+        mi_sdf.box(half_extents=(0.5, 0.3, 0.4)).rotate((0, 1, 0), 30),
+        mi_sdf.twist(mi_sdf.torus(center=(0, 0.2, 0)), rate=20) - mi_sdf.sphere(radius=0.3),
+        k=0.1)
+    scene = mi.load_dict({"type": "scene", "s": tree.to_dict()})
+    shape = [s for s in scene.shapes() if s.id() == "s"][0]
+    q = rng.uniform(-1.5, 1.5, size=(500, 3))
+    np.testing.assert_allclose(evaluate(shape.root, q), evaluate(tree, q), atol=1e-6)
+
+
+def test_xml_nodes_with_to_world_and_shape_to_world():
+    scene = _load_string('''
+        <shape type="sdf" id="s">
+            <transform name="to_world"><translate x="2"/></transform>
+            <texture type="sdf_box">
+                <vector name="half_extents" value="1, 0.5, 0.25"/>
+                <transform name="to_world"><rotate y="1" angle="90"/></transform>
+            </texture>
+        </shape>''')
+    shape = [s for s in scene.shapes() if s.id() == "s"][0]
+    b = shape.root.bbox()
+    np.testing.assert_allclose(list(b.min), [1.75, -0.5, -1], atol=1e-6)
+    np.testing.assert_allclose(list(b.max), [2.25, 0.5, 1], atol=1e-6)
+
+
+BAD_SCENES = [
+    ('<shape type="sdf"><texture type="sdf_spheer"/></shape>', "sdf_spheer"),
+    ('<shape type="sdf"><texture type="sdf_union"><texture type="sdf_sphere"/></texture></shape>',
+     r"sdf_union.*at least 2 child"),
+    ('<shape type="sdf"><texture type="sdf_complement"/></shape>', r"sdf_complement.*1 child"),
+    ('<shape type="sdf"><texture type="sdf_sphere"><string name="radius" value="big"/>'
+     '</texture></shape>', r"sdf_sphere.*'radius' must be a number"),
+    ('<shape type="sdf"><texture type="sdf_sphere" id="ball"><float name="radius" value="-1"/>'
+     '</texture></shape>', r"sdf_sphere 'ball'.*'radius' must be > 0"),
+    ('<shape type="sdf"><texture type="sdf_sphere"><float name="radiuss" value="1"/>'
+     '</texture></shape>', r"sdf_sphere.*unknown parameter.*radiuss"),
+    ('<shape type="sdf" id="s"/>', r"sdf shape 's'.*exactly one SDF node"),
+    ('<shape type="sdf"><texture type="sdf_plane"/></shape>', r"sdf shape.*unbounded"),
+    ('<shape type="sdf"><texture type="sdf_sphere"/><float name="eps" value="-1"/></shape>',
+     r"sdf shape.*'eps'"),
+    ('<shape type="sdf"><texture type="sdf_sphere"/><emitter type="area"/></shape>',
+     r"area emitters on SDF shapes are not supported"),
+    ('<shape type="sdf"><texture type="sdf_union"><texture type="sdf_sphere"/>'
+     '<bsdf type="diffuse"/></texture></shape>', r"sdf_union.*not an SDF node"),
+    ('<shape type="sdf"><texture type="sdf_sphere"><transform name="to_world">'
+     '<scale x="0"/></transform></texture></shape>', r"sdf_sphere.*singular"),
+]
+
+
+@pytest.mark.parametrize("body,pattern", BAD_SCENES, ids=[p for _, p in BAD_SCENES])
+def test_malformed_scenes_fail_at_load_naming_node_and_parameter(body, pattern):
+    with pytest.raises(Exception, match=pattern):
+        _load_string(body)
+
+
+def test_sdf_aov_rejects_unknown_channels():
+    with pytest.raises(Exception, match="sdf_aov.*'aovs'.*colour"):
+        mi.load_dict({"type": "sdf_aov", "aovs": "depth,colour"})
