@@ -68,13 +68,15 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
             si = hit.si
 
             # ---- emission found by the BSDF-sampled ray (MIS with emitter sampling)
-            ds = mi.DirectionSample3f(scene, si, prev_si)
-            em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_bsdf_delta)
-            mis_bsdf = dr.select(prev_bsdf_delta, 1.0, mis_weight(prev_bsdf_pdf, em_pdf))
-            visible = ~(self.hide_emitters & (depth == 0))
             emitter = si.emitter(scene)
-            L += dr.select(active & visible,
-                           beta * mis_bsdf * emitter.eval(si, active & (prev_bsdf_pdf > 0)), 0.0)
+            # Masks keep the emitter's virtual calls off lanes that hit none.
+            active_hit_em = active & (emitter != None) & ~(self.hide_emitters & (depth == 0))  # noqa: E711
+            ds = mi.DirectionSample3f(scene, si, prev_si)
+            em_pdf = scene.pdf_emitter_direction(prev_si, ds, active_hit_em & ~prev_bsdf_delta)
+            mis_bsdf = dr.select(prev_bsdf_delta, 1.0, mis_weight(prev_bsdf_pdf, em_pdf))
+            L += dr.select(active_hit_em,
+                           beta * mis_bsdf * emitter.eval(si, active_hit_em & (prev_bsdf_pdf > 0)),
+                           0.0)
 
             active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
             bsdf = si.bsdf(ray)

@@ -1,0 +1,44 @@
+"""Shared timing helpers for the benchmarks (medians of repeats, warm JIT)."""
+
+import statistics
+import time
+
+import drjit as dr
+import mitsuba as mi
+
+
+def time_render(scene, spp, repeats=5, seed=0, integrator=None):
+    """Time a render: returns a dict with ``first`` (seconds of the first call:
+    Python tracing + Dr.Jit code generation + LLVM compilation + run),
+    ``warm`` (median seconds of ``repeats`` later calls, which reuse the
+    compiled kernel), ``backend_ms`` (LLVM compile time of the first call,
+    0 when Dr.Jit's on-disk kernel cache already held it) and ``image``."""
+    def once(k):
+        start = time.perf_counter()
+        img = mi.render(scene, integrator=integrator, spp=spp, seed=seed + k)
+        dr.eval(img)
+        dr.sync_thread()
+        return time.perf_counter() - start, img
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    dr.kernel_history()  # clear
+    first, img = once(0)
+    history = dr.kernel_history()
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    backend = sum(k.get("backend_time") or 0.0 for k in history)
+    warm = [once(k + 1)[0] for k in range(repeats)]
+    return {"first": first, "warm": statistics.median(warm), "backend_ms": backend,
+            "image": img}
+
+
+def cornell(obj, integrator, res=256, spp=64, max_depth=6):
+    """Mitsuba's Cornell box (its cbox dict) with ``obj`` in place of the two
+    boxes."""
+    scene = mi.cornell_box()
+    for key in ("small-box", "large-box"):
+        scene.pop(key)
+    scene["integrator"] = {"type": integrator, "max_depth": max_depth}
+    scene["sensor"]["film"]["width"] = res
+    scene["sensor"]["film"]["height"] = res
+    scene["sensor"]["sampler"]["sample_count"] = spp
+    scene["obj"] = obj
+    return mi.load_dict(scene)
