@@ -9,6 +9,12 @@ with three additions that rendering needs: the march is clipped to the ray's
 [0, maxt] and to the node's bounding box; the step is f / L so that bounds
 with Lipschitz constant L > 1 never overstep; and a ray whose start lies
 inside the solid (f < 0) marches on -f and so finds where it leaves.
+
+Options beyond Hart: over-relaxation (``method="relaxed"``), a relative
+threshold eps·t (``relative=True``, a cone matched to a pixel footprint of
+angle eps), and a final refinement (``refine=True``) that brackets the sign
+change just past the converged point and narrows it by bisection/secant, so
+the hit error is no longer bounded below by eps.
 """
 
 import math
@@ -16,7 +22,16 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-METHODS = ("hart",)
+#: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
+#: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014).
+METHODS = ("hart", "relaxed")
+
+#: Over-relaxation factor of ``relaxed`` (Keinert et al. recommend 1.2-1.8).
+DEFAULT_OMEGA = 1.6
+
+#: Refinement: bracket-search probes, then bisection/secant iterations.
+REFINE_PROBES = 4
+REFINE_STEPS = 8
 
 #: 8 float32 ulps, relative: the finest resolvable distance at a coordinate.
 FLOAT_REL_EPS = 8 * 2.0 ** -24
@@ -31,18 +46,20 @@ class TraceResult:
     without converging or leaving the bounds; it is reported as a miss, never
     as a hit at the last position. ``inside``: the ray started inside the
     solid, so ``t`` is where it leaves. ``residual``: |f| at the last point.
+    ``t_last``: the last point the march reached, hit or not (for analysis).
     """
 
-    def __init__(self, t, hit, iterations, exhausted, inside, residual):
+    def __init__(self, t, hit, iterations, exhausted, inside, residual, t_last):
         self.t, self.hit, self.iterations = t, hit, iterations
         self.exhausted, self.inside, self.residual = exhausted, inside, residual
+        self.t_last = t_last
 
     def __repr__(self):
         return (f"TraceResult(t={self.t}, hit={self.hit}, iterations={self.iterations}, "
                 f"exhausted={self.exhausted})")
 
 
-def check_settings(func, eps, max_iter, method):
+def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
     """Validate tracer settings; raise ValueError naming the parameter."""
     from . import validate
     eps = validate.positive(func, "eps", eps)
@@ -52,6 +69,9 @@ def check_settings(func, eps, max_iter, method):
     if method not in METHODS:
         raise ValueError(f"{func}(): parameter 'method' must be one of {METHODS}, "
                          f"got {method!r}")
+    omega = validate.real(func, "omega", omega)
+    if not 1.0 <= omega < 2.0:
+        raise ValueError(f"{func}(): parameter 'omega' must be in [1, 2), got {omega}")
     return eps, max_iter, method
 
 
@@ -65,13 +85,14 @@ def bounded_box(node, func="trace"):
     return mi.BoundingBox3f(mi.Point3f(*b.min), mi.Point3f(*b.max))
 
 
-def trace(node, ray, eps=1e-4, max_iter=256, method="hart", active=True):
+def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refine=False,
+          omega=DEFAULT_OMEGA, active=True):
     """Sphere-trace ``node`` along ``ray`` (``mi.Ray3f`` with unit direction).
 
-    Returns a :class:`TraceResult`. ``eps`` is the absolute convergence
-    threshold on f / L.
+    Returns a :class:`TraceResult`. ``eps`` is the convergence threshold on
+    f / L: absolute, or relative to t when ``relative`` is set.
     """
-    eps, max_iter, method = check_settings("trace", eps, max_iter, method)
+    eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
     box = bounded_box(node)
     inv_l = 1.0 / node.lipschitz
 
@@ -85,28 +106,121 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", active=True):
     inside = active & (f_start < 0)
     sign = dr.select(inside, -1.0, 1.0)
 
+    def field(t):
+        return sign * node.eval(ray(t)) * inv_l
+
     # Float32 cannot resolve distances finer than a few ulps of the
     # coordinates, so the threshold never drops below that (far-away objects
     # would otherwise exhaust max_iter instead of converging).
     scale = dr.max(dr.abs(ray.o))
 
     def tolerance(t):
-        return dr.maximum(eps, FLOAT_REL_EPS * (scale + t))
+        return dr.maximum(eps * t if relative else eps, FLOAT_REL_EPS * (scale + t))
 
+    start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
+    march = _hart if method == "hart" or omega == 1.0 else _relaxed
+    t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega)
+
+    hit = marching & (f <= tolerance(t))
+    exhausted = marching & ~hit
+    if refine:
+        t, f, i = _refine(field, tolerance, t, f, i, hit, t_end)
+    return TraceResult(t=dr.select(hit, t, math.inf), hit=hit, iterations=i,
+                       exhausted=exhausted, inside=inside, residual=dr.abs(f), t_last=t)
+
+
+def _hart(field, tolerance, t_end, max_iter, start, omega):
+    """The paper's Figure 1: step by f while f > eps and i < i_max."""
     def cond(t, f, i, marching):
         return marching & (f > tolerance(t)) & (i < max_iter)
 
     def body(t, f, i, marching):
         t = t + f
         marching = t <= t_end
-        f = dr.select(marching, sign * node.eval(ray(t)) * inv_l, f)
+        f = dr.select(marching, field(t), f)
         return t, f, i + dr.select(marching, 1, 0), marching
 
-    t, f, i, marching = dr.while_loop(
-        (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active)),
-        cond, body, labels=("t", "f", "i", "marching"), label="sphere_trace")
+    return dr.while_loop(start, cond, body, labels=("t", "f", "i", "marching"),
+                         label="sphere_trace_hart")
 
-    hit = marching & (f <= tolerance(t))
-    exhausted = marching & ~hit
-    return TraceResult(t=dr.select(hit, t, math.inf), hit=hit, iterations=i,
-                       exhausted=exhausted, inside=inside, residual=dr.abs(f))
+
+def _relaxed(field, tolerance, t_end, max_iter, start, omega):
+    """Over-relaxed sphere tracing (Keinert et al. 2014): step omega·f from
+    the last accepted point. The step is safe when the unbounding spheres at
+    both ends overlap (|f_base| + |f_new| >= step): together they cover the
+    segment. When they do not, the new point is rejected, the march resumes
+    with a plain Hart step from the accepted point and stays unrelaxed, so
+    the no-overshoot guarantee of Hart's method is kept. One distance
+    evaluation per iteration."""
+    t0, f0, i0, marching0 = start
+
+    def cond(t, f, t_base, f_base, step, w, i, marching):
+        return marching & (f_base > tolerance(t_base)) & (i < max_iter)
+
+    def body(t, f, t_base, f_base, step, w, i, marching):
+        f = field(t)
+        # A sign change means the step crossed the surface; spheres that only
+        # touch (step == f_base + |f|) do not cover the segment either.
+        fail = (f < 0) | (step >= f_base + dr.abs(f))
+        accept = ~fail
+        t_base = dr.select(accept, t, t_base)
+        f_base = dr.select(accept, f, f_base)
+        w = dr.select(fail, 1.0, w)
+        step = w * f_base
+        t = t_base + step
+        marching = t_base <= t_end
+        return t, f, t_base, f_base, step, w, i + 1, marching
+
+    w0 = mi.Float(omega)
+    state = (t0 + w0 * f0, f0, t0, f0, w0 * f0, w0, i0, marching0)
+    t, f, t_base, f_base, step, w, i, marching = dr.while_loop(
+        state, cond, body, labels=("t", "f", "t_base", "f_base", "step", "w", "i", "marching"),
+        label="sphere_trace_relaxed")
+    return t_base, f_base, i, marching
+
+
+def _refine(field, tolerance, t, f, i, hit, t_end):
+    """Bracket the sign change just past a converged point, then narrow it.
+
+    Probes at t + tol·2^k (k < REFINE_PROBES) look for f < 0. Where one is
+    found, [lo, hi] with f(lo) > 0 > f(hi) brackets the surface and
+    REFINE_STEPS Illinois (regula falsi) steps shrink it; the result
+    is lo, the outside end, so a hit never lies behind the surface. Where no
+    probe changes sign (grazing rays, or a near miss) t is kept as it is.
+    """
+    tol = tolerance(t)
+
+    def probe_cond(s, k, f_hi, i):
+        return hit & (f_hi >= 0) & (k < REFINE_PROBES)
+
+    def probe_body(s, k, f_hi, i):
+        s = s * 2.0
+        f_hi = dr.select(t + s <= t_end, field(t + s), f_hi)
+        return s, k + 1, f_hi, i + 1
+
+    s, _, f_hi, i = dr.while_loop((tol * 0.5, mi.UInt32(0), mi.Float(f), i), probe_cond,
+                                  probe_body, label="sphere_trace_bracket")
+    bracketed = hit & (f_hi < 0)
+    lo, f_lo, hi = mi.Float(t), mi.Float(f), t + s
+
+    # Illinois variant of regula falsi: superlinear, and the bracket always
+    # shrinks (an end kept twice in a row has its value halved).
+    def cond(lo, f_lo, hi, f_hi, side, k, i):
+        return bracketed & (k < REFINE_STEPS)
+
+    def body(lo, f_lo, hi, f_hi, side, k, i):
+        mid = lo + f_lo * (hi - lo) / dr.maximum(f_lo - f_hi, 1e-30)
+        mid = dr.clip(mid, lo, hi)
+        f_mid = field(mid)
+        outside = f_mid >= 0
+        f_hi = dr.select(outside & (side > 0), f_hi * 0.5, f_hi)
+        f_lo = dr.select(~outside & (side < 0), f_lo * 0.5, f_lo)
+        lo, f_lo = dr.select(outside, mid, lo), dr.select(outside, f_mid, f_lo)
+        hi, f_hi = dr.select(outside, hi, mid), dr.select(outside, f_hi, f_mid)
+        side = dr.select(outside, 1, -1)
+        return lo, f_lo, hi, f_hi, side, k + 1, i + 1
+
+    lo, f_lo, hi, f_hi, _, _, i = dr.while_loop(
+        (lo, f_lo, hi, f_hi, mi.Int32(0), mi.UInt32(0), i), cond, body,
+        label="sphere_trace_refine")
+    return lo, f_lo, i

@@ -53,7 +53,7 @@ class SceneTracer:
         for shape in self.sdfs:
             clipped = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, si.t), ray.time,
                                ray.wavelengths)
-            res = trace(shape.root, clipped, shape.eps, shape.max_iter, shape.method, active)
+            res = trace(shape.root, clipped, active=active, **shape.settings)
             iterations += res.iterations
             closer = res.hit
             si = dr.select(closer, self._interaction(shape, ray, res), si)
@@ -65,8 +65,7 @@ class SceneTracer:
         """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
         blocked = self.scene.ray_test(ray, active)
         for shape in self.sdfs:
-            res = trace(shape.root, ray, shape.eps, shape.max_iter, shape.method,
-                        mi.Bool(active) & ~blocked)
+            res = trace(shape.root, ray, active=mi.Bool(active) & ~blocked, **shape.settings)
             blocked |= res.hit
         return blocked
 

@@ -20,7 +20,17 @@
      - Distance evaluations per ray before giving up (default: 256).
    * - method
      - string
-     - Tracing strategy (default: ``hart``).
+     - Tracing strategy: ``hart`` (the paper's Figure 1) or ``relaxed``
+       (over-relaxation with a safe fallback). (Default: ``hart``)
+   * - omega
+     - float
+     - Over-relaxation factor of ``relaxed``, in [1, 2). (Default: 1.6)
+   * - relative
+     - boolean
+     - Threshold eps·t instead of eps (a cone of half-angle eps). (Default: false)
+   * - refine
+     - boolean
+     - Refine hits by bracketing and regula falsi, below eps. (Default: false)
 
 Mitsuba 3.9.1 cannot run Python intersection code inside its own ray
 traversal, so the shape hands Mitsuba a *proxy*: a zero-area triangle whose
@@ -43,7 +53,8 @@ class SDFShape(mi.Mesh):
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
-        settings = {"eps": 1e-4, "max_iter": 256, "method": "hart"}
+        settings = {"eps": 1e-4, "max_iter": 256, "method": "hart",
+                    "omega": tracing.DEFAULT_OMEGA, "relative": False, "refine": False}
         to_world = None
         for key in props.keys():
             value = props[key]
@@ -70,7 +81,15 @@ class SDFShape(mi.Mesh):
                              f"got {len(roots)}")
         try:
             self.eps, self.max_iter, self.method = tracing.check_settings(
-                "sdf", settings["eps"], settings["max_iter"], settings["method"])
+                "sdf", settings["eps"], settings["max_iter"], settings["method"],
+                settings["omega"])
+            for flag in ("relative", "refine"):
+                if not isinstance(settings[flag], bool):
+                    raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
+                                    f"got {settings[flag]!r}")
+            self.settings = {"eps": self.eps, "max_iter": self.max_iter,
+                             "method": self.method, "omega": float(settings["omega"]),
+                             "relative": settings["relative"], "refine": settings["refine"]}
             self.root = roots[0] if to_world is None else roots[0].transform(to_world)
             tracing.bounded_box(self.root, "sdf")
         except (TypeError, ValueError) as e:
@@ -127,8 +146,7 @@ class SDFShape(mi.Mesh):
         self._update_proxy()
 
     def to_string(self):
-        return (f"SDFShape[id={self.id()!r}, eps={self.eps}, max_iter={self.max_iter}, "
-                f"method={self.method!r}, root={self.root!r}]")
+        return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
 
 
 def _to_jit(value):
