@@ -160,8 +160,9 @@ def _relaxed(field, tolerance, t_end, max_iter, start, omega):
     def body(t, f, t_base, f_base, step, w, i, marching):
         f = field(t)
         # A sign change means the step crossed the surface; spheres that only
-        # touch (step == f_base + |f|) do not cover the segment either.
-        fail = (f < 0) | (step >= f_base + dr.abs(f))
+        # touch (step == f_base + |f|) do not cover the segment either. Plain
+        # Hart steps (w = 1) are always safe and always accepted.
+        fail = (w > 1.0) & ((f < 0) | (step >= f_base + dr.abs(f)))
         accept = ~fail
         t_base = dr.select(accept, t, t_base)
         f_base = dr.select(accept, f, f_base)

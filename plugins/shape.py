@@ -14,7 +14,9 @@
      - Places the whole tree (composed with the nodes' own ``to_world``).
    * - eps
      - float
-     - Convergence threshold of sphere tracing, in world units (default: 1e-4).
+     - Convergence threshold of sphere tracing, in world units. (Default:
+       5e-5 x the diagonal of the tree's bounding box, so that hits are
+       rendering-grade, below 1e-4 of the object's size, at any scale)
    * - max_iter
      - integer
      - Distance evaluations per ray before giving up (default: 256).
@@ -49,11 +51,21 @@ from mi_sdf import tracing
 from .nodes import NodePlugin, SceneError
 
 
+#: Default eps as a fraction of the bounding-box diagonal (see the
+#: accuracy-versus-time benchmark: Hart at this eps keeps the 99th-percentile
+#: hit error below 1e-4 of the object's size).
+DEFAULT_RELATIVE_EPS = 5e-5
+
+
+def _diagonal(b):
+    return float(np.linalg.norm(np.array(b.max) - np.array(b.min)))
+
+
 class SDFShape(mi.Mesh):
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
-        settings = {"eps": 1e-4, "max_iter": 256, "method": "hart",
+        settings = {"eps": None, "max_iter": 256, "method": "hart",
                     "omega": tracing.DEFAULT_OMEGA, "relative": False, "refine": False}
         to_world = None
         for key in props.keys():
@@ -80,6 +92,10 @@ class SDFShape(mi.Mesh):
             raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
                              f"got {len(roots)}")
         try:
+            self.root = roots[0] if to_world is None else roots[0].transform(to_world)
+            tracing.bounded_box(self.root, "sdf")
+            if settings["eps"] is None:
+                settings["eps"] = DEFAULT_RELATIVE_EPS * _diagonal(self.root.bbox())
             self.eps, self.max_iter, self.method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])
@@ -90,8 +106,6 @@ class SDFShape(mi.Mesh):
             self.settings = {"eps": self.eps, "max_iter": self.max_iter,
                              "method": self.method, "omega": float(settings["omega"]),
                              "relative": settings["relative"], "refine": settings["refine"]}
-            self.root = roots[0] if to_world is None else roots[0].transform(to_world)
-            tracing.bounded_box(self.root, "sdf")
         except (TypeError, ValueError) as e:
             raise SceneError(f"{where}: {e}") from None
 

@@ -64,7 +64,10 @@ def test_aov_iterations_and_residual_are_reported():
     it, res = b[..., 3], b[..., 4]
     # Rays that miss the bounds cost nothing; rays near the CSG edges many steps.
     assert it.min() == 0 and it.max() >= 8
-    assert np.all(res <= 1e-4 + 1e-7)
+    eps = [s for s in test.shapes() if hasattr(s, "settings")][0].eps
+    # The default eps follows the object's size (5e-5 of its diagonal).
+    assert eps == pytest.approx(5e-5 * np.sqrt(3) * 1.4)
+    assert np.all(res <= eps * (1 + 1e-6))
 
 
 def test_parameters_appear_in_traverse_and_update_the_shape():
