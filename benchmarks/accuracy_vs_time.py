@@ -228,7 +228,7 @@ def measure(args):
                 else:
                     false_hit = float("nan")
                 rows.append({
-                    "scene": name, "strategy": sname, "eps": eps,
+                    "scene": name, "strategy": sname, "eps": eps, "eps_over_size": eps / size,
                     "mean_iter": float(it.mean()), "p95_iter": float(np.percentile(it, 95)),
                     "ns_per_ray": warm / len(o) * 1e9, "first_call_s": first,
                     "median_err": float(np.median(err)) if len(err) else 0.0,
@@ -358,7 +358,7 @@ def summary(rows):
     """Per scene and strategy: the largest (cheapest) eps whose 99th-percentile
     hit error is below 1e-4 of the scene size, with no false hit and at most
     0.1 % false misses."""
-    print(f"\n{'scene':12s} {'strategy':18s} {'eps':>7s} {'mean it':>8s} {'p95 it':>7s} "
+    print(f"\n{'scene':12s} {'strategy':18s} {'eps':>7s} {'eps/size':>8s} {'mean it':>8s} {'p95 it':>7s} "
           f"{'ns/ray':>8s} {'p99 err':>9s} {'f.hit':>6s} {'f.miss':>6s}")
     best = {}
     for r in rows:
@@ -367,7 +367,7 @@ def summary(rows):
         if ok and (key not in best or r["eps"] > best[key]["eps"]):
             best[key] = r
     for (scene, strategy), r in sorted(best.items()):
-        print(f"{scene:12s} {strategy:18s} {r['eps']:7.0e} {r['mean_iter']:8.1f} "
+        print(f"{scene:12s} {strategy:18s} {r['eps']:7.0e} {r['eps_over_size']:8.1e} {r['mean_iter']:8.1f} "
               f"{r['p95_iter']:7.0f} {r['ns_per_ray']:8.1f} {r['p99_err']:9.1e} "
               f"{r['false_miss']:6.3f}")
     thin = [r for r in rows if r["scene"] == "thin_plates"]

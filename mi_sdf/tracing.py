@@ -93,26 +93,48 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     f / L: absolute, or relative to t when ``relative`` is set.
     """
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
-    box = bounded_box(node)
+    bounded_box(node)
     inv_l = 1.0 / node.lipschitz
 
-    in_box, t0, t1 = box.ray_intersect(ray)
+    # March in coordinates centred on the node's bounds: a transform placing
+    # the object far from the origin folds the shift into its own (double
+    # precision) translation, so float32 resolves the object at its own
+    # scale rather than at the scale of its distance from the origin.
+    b = node.bbox()
+    centre = [0.5 * (b.min[i] + b.max[i]) for i in range(3)]
+    local = _centred(node, centre)
+    box = mi.BoundingBox3f(mi.Point3f(*[b.min[i] - centre[i] for i in range(3)]),
+                           mi.Point3f(*[b.max[i] - centre[i] for i in range(3)]))
+    # Directions are normalised here (t is reported in units of the given
+    # direction's length); a zero direction is a miss, never a NaN.
+    length = dr.norm(ray.d)
+    valid_dir = length > 0
+    scale_t = dr.select(valid_dir, length, 1.0)
+    o = ray.o - mi.Vector3f(*centre)
+    d = ray.d / scale_t
+    maxt = ray.maxt * scale_t
+
+    def at(t):
+        return o + d * t
+
+    local_ray = mi.Ray3f(o, d)
+    in_box, t0, t1 = box.ray_intersect(local_ray)
     t_start = dr.maximum(t0, 0.0)
-    t_end = dr.minimum(t1, ray.maxt)
-    active = mi.Bool(active) & in_box & (t_start <= t_end)
+    t_end = dr.minimum(t1, maxt)
+    active = mi.Bool(active) & valid_dir & in_box & (t_start <= t_end)
     t_start = dr.select(active, t_start, 0.0)
 
-    f_start = node.eval(ray(t_start)) * inv_l
+    f_start = local.eval(at(t_start)) * inv_l
     inside = active & (f_start < 0)
     sign = dr.select(inside, -1.0, 1.0)
 
     def field(t):
-        return sign * node.eval(ray(t)) * inv_l
+        return sign * local.eval(at(t)) * inv_l
 
     # Float32 cannot resolve distances finer than a few ulps of the
     # coordinates, so the threshold never drops below that (far-away objects
     # would otherwise exhaust max_iter instead of converging).
-    scale = dr.max(dr.abs(ray.o))
+    scale = dr.max(dr.abs(o))
 
     def tolerance(t):
         return dr.maximum(eps * t if relative else eps, FLOAT_REL_EPS * (scale + t))
@@ -125,8 +147,16 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     exhausted = marching & ~hit
     if refine:
         t, f, i = _refine(field, tolerance, t, f, i, hit, t_end)
+    t = t / scale_t
     return TraceResult(t=dr.select(hit, t, math.inf), hit=hit, iterations=i,
                        exhausted=exhausted, inside=inside, residual=dr.abs(f), t_last=t)
+
+
+def _centred(node, centre):
+    """``node`` evaluated at p + centre (a no-op for centre 0)."""
+    if not any(centre):
+        return node
+    return node.translate([-c for c in centre])
 
 
 def _hart(field, tolerance, t_end, max_iter, start, omega):

@@ -197,6 +197,8 @@ class _RadialWarp(Node):
         return c.exact and self.p["rate"] == 0, c.lipschitz
 
     def eval_grad(self, p):
+        if self.p["rate"] == 0:  # the identity warp: the child, exact if it is
+            return self.children[0].eval_grad(p)
         R, k = self._R, self._k()
         a, b = self._plane(p)
         rho = dr.sqrt(a * a + b * b)

@@ -15,11 +15,13 @@
    * - eps
      - float
      - Convergence threshold of sphere tracing, in world units. (Default:
-       5e-5 x the diagonal of the tree's bounding box, so that hits are
+       4e-6 x the diagonal of the tree's bounding box, so that hits are
        rendering-grade, below 1e-4 of the object's size, at any scale)
    * - max_iter
      - integer
-     - Distance evaluations per ray before giving up (default: 256).
+     - Distance evaluations per ray before giving up; only rays crawling
+       along a surface (grazing, or inside near-tangent chords) come near it.
+       (Default: 1024)
    * - method
      - string
      - Tracing strategy: ``hart`` (the paper's Figure 1) or ``relaxed``
@@ -51,10 +53,11 @@ from mi_sdf import tracing
 from .nodes import NodePlugin, SceneError
 
 
-#: Default eps as a fraction of the bounding-box diagonal (see the
-#: accuracy-versus-time benchmark: Hart at this eps keeps the 99th-percentile
-#: hit error below 1e-4 of the object's size).
-DEFAULT_RELATIVE_EPS = 5e-5
+#: Default eps as a fraction of the bounding-box diagonal. The accuracy-
+#: versus-time benchmark finds Hart at eps ~ 4e-6 of the scene size the
+#: cheapest setting whose 99th-percentile hit error stays below 1e-4 of the
+#: size on every scene (grazing hits, error eps/cos, set the 99th percentile).
+DEFAULT_RELATIVE_EPS = 4e-6
 
 
 def _diagonal(b):
@@ -65,7 +68,7 @@ class SDFShape(mi.Mesh):
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
-        settings = {"eps": None, "max_iter": 256, "method": "hart",
+        settings = {"eps": None, "max_iter": 1024, "method": "hart",
                     "omega": tracing.DEFAULT_OMEGA, "relative": False, "refine": False}
         to_world = None
         for key in props.keys():

@@ -65,8 +65,8 @@ def test_aov_iterations_and_residual_are_reported():
     # Rays that miss the bounds cost nothing; rays near the CSG edges many steps.
     assert it.min() == 0 and it.max() >= 8
     eps = [s for s in test.shapes() if hasattr(s, "settings")][0].eps
-    # The default eps follows the object's size (5e-5 of its diagonal).
-    assert eps == pytest.approx(5e-5 * np.sqrt(3) * 1.4)
+    # The default eps follows the object's size (4e-6 of its diagonal).
+    assert eps == pytest.approx(4e-6 * np.sqrt(3) * 1.4)
     assert np.all(res <= eps * (1 + 1e-6))
 
 
