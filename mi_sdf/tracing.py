@@ -86,11 +86,13 @@ def bounded_box(node, func="trace"):
 
 
 def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refine=False,
-          omega=DEFAULT_OMEGA, active=True):
+          omega=DEFAULT_OMEGA, two_sided=True, active=True):
     """Sphere-trace ``node`` along ``ray`` (``mi.Ray3f`` with unit direction).
 
     Returns a :class:`TraceResult`. ``eps`` is the convergence threshold on
     f / L: absolute, or relative to t when ``relative`` is set.
+    ``two_sided=False`` leaves out tracing from inside the solid (for shapes
+    no ray can enter): a ray starting inside then reports a hit at its start.
     """
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
     bounded_box(node)
@@ -125,8 +127,11 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     t_start = dr.select(active, t_start, 0.0)
 
     f_start = local.eval(at(t_start)) * inv_l
-    inside = active & (f_start < 0)
-    sign = dr.select(inside, -1.0, 1.0)
+    if two_sided:
+        inside = active & (f_start < 0)
+        sign = dr.select(inside, -1.0, 1.0)
+    else:
+        inside, sign = mi.Bool(False), 1.0
 
     def field(t):
         return sign * local.eval(at(t)) * inv_l
@@ -141,7 +146,8 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
 
     start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
     march = _hart if method == "hart" or omega == 1.0 else _relaxed
-    t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega)
+    label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
+    t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
 
     hit = marching & (f <= tolerance(t))
     exhausted = marching & ~hit
@@ -159,7 +165,7 @@ def _centred(node, centre):
     return node.translate([-c for c in centre])
 
 
-def _hart(field, tolerance, t_end, max_iter, start, omega):
+def _hart(field, tolerance, t_end, max_iter, start, omega, label):
     """The paper's Figure 1: step by f while f > eps and i < i_max."""
     def cond(t, f, i, marching):
         return marching & (f > tolerance(t)) & (i < max_iter)
@@ -170,11 +176,10 @@ def _hart(field, tolerance, t_end, max_iter, start, omega):
         f = dr.select(marching, field(t), f)
         return t, f, i + dr.select(marching, 1, 0), marching
 
-    return dr.while_loop(start, cond, body, labels=("t", "f", "i", "marching"),
-                         label="sphere_trace_hart")
+    return dr.while_loop(start, cond, body, labels=("t", "f", "i", "marching"), label=label)
 
 
-def _relaxed(field, tolerance, t_end, max_iter, start, omega):
+def _relaxed(field, tolerance, t_end, max_iter, start, omega, label):
     """Over-relaxed sphere tracing (Keinert et al. 2014): step omega·f from
     the last accepted point. The step is safe when the unbounding spheres at
     both ends overlap (|f_base| + |f_new| >= step): together they cover the
@@ -206,7 +211,7 @@ def _relaxed(field, tolerance, t_end, max_iter, start, omega):
     state = (t0 + w0 * f0, f0, t0, f0, w0 * f0, w0, i0, marching0)
     t, f, t_base, f_base, step, w, i, marching = dr.while_loop(
         state, cond, body, labels=("t", "f", "t_base", "f_base", "step", "w", "i", "marching"),
-        label="sphere_trace_relaxed")
+        label=label)
     return t_base, f_base, i, marching
 
 

@@ -40,20 +40,38 @@ class Hit:
 
 
 class SceneTracer:
-    def __init__(self, scene):
+    def __init__(self, scene, plan=None):
+        from .plan import ScenePlan
         self.scene = scene
-        self.sdfs = sdf_shapes(scene)
+        self.plan = plan or ScenePlan(scene)
+        self.sdfs = self.plan.sdfs
+
+    def _trace(self, k, ray, active):
+        shape = self.sdfs[k]
+        return trace(shape.root, ray, active=active, two_sided=self.plan.is_two_sided(k),
+                     **shape.settings)
+
+    def _mesh_intersect(self, ray, active):
+        if self.plan.embree:
+            return self.scene.ray_intersect(ray, active)
+        # Only SDF proxies, which are never hit: skip Embree altogether.
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.o))
+        si.t = dr.inf
+        si.wavelengths = ray.wavelengths
+        si.time = ray.time
+        si.wi = -ray.d
+        return si
 
     # ------------------------------------------------------------ queries
     def ray_intersect(self, ray, active=True):
         """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`."""
         active = mi.Bool(active)
-        si = self.scene.ray_intersect(ray, active)
+        si = self._mesh_intersect(ray, active)
         offset, iterations, residual = mi.Float(0.0), mi.UInt32(0), mi.Float(0.0)
-        for shape in self.sdfs:
+        for k, shape in enumerate(self.sdfs):
             clipped = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, si.t), ray.time,
                                ray.wavelengths)
-            res = trace(shape.root, clipped, active=active, **shape.settings)
+            res = self._trace(k, clipped, active)
             iterations += res.iterations
             closer = res.hit
             si = dr.select(closer, self._interaction(shape, ray, res), si)
@@ -63,10 +81,9 @@ class SceneTracer:
 
     def ray_test(self, ray, active=True):
         """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
-        blocked = self.scene.ray_test(ray, active)
-        for shape in self.sdfs:
-            res = trace(shape.root, ray, active=mi.Bool(active) & ~blocked, **shape.settings)
-            blocked |= res.hit
+        blocked = self.scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
+        for k in range(len(self.sdfs)):
+            blocked |= self._trace(k, ray, mi.Bool(active) & ~blocked).hit
         return blocked
 
     # ---------------------------------------------------- secondary rays

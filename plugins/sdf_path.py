@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight
 
+from .plan import ScenePlan
 from .resolve import SceneTracer
 
 
@@ -49,7 +50,10 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
 
     @dr.syntax
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        tracer = SceneTracer(scene)
+        # Decided per scene before tracing: only the effects it calls for.
+        plan = ScenePlan(scene, self.max_depth)
+        tracer = SceneTracer(scene, plan)
+        emitter_sampling = plan.emitter_sampling
         bsdf_ctx = mi.BSDFContext()
 
         ray = mi.Ray3f(ray)
@@ -82,18 +86,25 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
             bsdf = si.bsdf(ray)
 
             # ---- emitter sampling, with a shadow ray that sees SDFs
-            active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False, active_em)
-            active_em &= ds.pdf != 0.0
-            shadow = tracer.spawn_ray_to(hit, ds.p)
-            active_em &= ~tracer.ray_test(shadow, active_em)
-
-            wo = si.to_local(ds.d)
-            sample_1, sample_2 = sampler.next_1d(), sampler.next_2d()
-            bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
-                bsdf_ctx, si, wo, sample_1, sample_2, active_next)
-            mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
-            L += dr.select(active_em, beta * em_weight * bsdf_val * mis_em, 0.0)
+            # (Samples are drawn in the order of Mitsuba's `path`, so that the
+            # same seed gives the same paths.)
+            if dr.hint(emitter_sampling, mode="scalar"):
+                active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                ds, em_weight = scene.sample_emitter_direction(si, sampler.next_2d(), False,
+                                                               active_em)
+                sample_1, sample_2 = sampler.next_1d(), sampler.next_2d()
+                active_em &= ds.pdf != 0.0
+                shadow = tracer.spawn_ray_to(hit, ds.p)
+                active_em &= ~tracer.ray_test(shadow, active_em)
+                wo = si.to_local(ds.d)
+                bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                    bsdf_ctx, si, wo, sample_1, sample_2, active_next)
+                mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
+                L += dr.select(active_em, beta * em_weight * bsdf_val * mis_em, 0.0)
+            else:
+                sample_1, sample_2 = sampler.next_1d(), sampler.next_2d()
+                bsdf_sample, bsdf_weight = bsdf.sample(bsdf_ctx, si, sample_1, sample_2,
+                                                       active_next)
 
             # ---- continue along the BSDF sample
             ray = tracer.spawn_ray(hit, si.to_world(bsdf_sample.wo))

@@ -118,10 +118,11 @@ def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
 
 
 def test_refracted_rays_find_the_exit(rng):
-    """Rays spawned into the solid trace the inside and leave where the
-    analytic sphere says."""
+    """Rays spawned into a transmissive SDF trace its inside and leave where
+    the analytic sphere says."""
     from mi_sdf.plugins.resolve import SceneTracer
-    scene = mi.load_dict({"type": "scene", "obj": mi_sdf.sphere(radius=1.0).to_dict()})
+    scene = mi.load_dict({"type": "scene", "obj": mi_sdf.sphere(radius=1.0).to_dict(
+        bsdf={"type": "dielectric"})})
     tracer = SceneTracer(scene)
     o, d = _hits_on(None, rng, 2000)
     hit = tracer.ray_intersect(rays(o, d))

@@ -1,0 +1,65 @@
+"""What a scene calls for: decided from the loaded scene before any kernel is
+traced, so that code for an absent effect is never generated.
+
+- SDF tracing only for scenes with ``sdf`` shapes; inside-the-solid tracing
+  (two-sided marching) only for SDFs whose BSDF transmits.
+- Embree only when the scene has shapes other than SDF proxies.
+- Emitter sampling only when there is an emitter, a BSDF with a smooth
+  (non-delta) component to evaluate it with, and a bounce to use it.
+"""
+
+import mitsuba as mi
+
+from .shape import SDFShape
+
+
+def _has(flags, flag):
+    return mi.has_flag(flags, flag)
+
+
+class ScenePlan:
+    def __init__(self, scene, max_depth=None):
+        shapes = scene.shapes()
+        self.sdfs = [s for s in shapes if isinstance(s, SDFShape)]
+        self.meshes = [s for s in shapes if not isinstance(s, SDFShape)]
+        self.emitters = list(scene.emitters())
+        bsdfs = [s.bsdf() for s in shapes if s.bsdf() is not None]
+        self.smooth_bsdf = any(_has(b.flags(), mi.BSDFFlags.Smooth) for b in bsdfs)
+        self.max_depth = max_depth
+        bounce = max_depth is None or max_depth > 1
+        self.emitter_sampling = bool(self.emitters) and self.smooth_bsdf and bounce
+        #: Per SDF shape: does its BSDF transmit (so rays travel inside it)?
+        self.two_sided = {s.id() or str(k): _has(s.bsdf().flags(), mi.BSDFFlags.Transmission)
+                          for k, s in enumerate(self.sdfs)}
+        self.embree = bool(self.meshes)
+
+    def is_two_sided(self, index):
+        return list(self.two_sided.values())[index]
+
+    def explain(self):
+        """Human-readable lines: what will be simulated, what is left out, why."""
+        yes, no = "simulated", "left out"
+        lines = []
+        if self.sdfs:
+            for k, s in enumerate(self.sdfs):
+                st = s.settings
+                side = ("two-sided (its BSDF transmits: rays refracted into it trace the inside)"
+                        if self.is_two_sided(k) else
+                        "one-sided (its BSDF does not transmit: no inside tracing)")
+                lines.append(f"sdf '{s.id()}': {st['method']} sphere tracing, eps={st['eps']:.3g}"
+                             f"{' relative' if st['relative'] else ''}, max_iter={st['max_iter']}"
+                             f"{', refined' if st['refine'] else ''}; exact={s.root.exact}, "
+                             f"L={s.root.lipschitz:g}; {side}")
+        else:
+            lines.append(f"SDF tracing: {no} (the scene has no 'sdf' shape)")
+        lines.append(f"Embree ray queries: {yes if self.embree else no} "
+                     f"({len(self.meshes)} Mitsuba shape(s))")
+        if self.emitter_sampling:
+            lines.append(f"emitter sampling (next-event estimation, MIS): {yes} "
+                         f"({len(self.emitters)} emitter(s))")
+        else:
+            why = ("no emitters" if not self.emitters else
+                   "every BSDF is delta (specular)" if not self.smooth_bsdf else
+                   "max_depth <= 1: no bounce to light")
+            lines.append(f"emitter sampling: {no} ({why})")
+        return lines
