@@ -1,7 +1,12 @@
 """The ``mi-sdf`` command.
 
     mi-sdf render SCENE.xml -o OUT.exr [--spp N] [--seed S] [--variant V] [--resolution WxH]
+                  [--explain]
     mi-sdf aov    SCENE.xml -o HEAT.png [--spp N] [--variant V] [--resolution WxH]
+
+``--variant auto`` (the default) picks the cheapest variant that represents
+the scene faithfully and says why; ``--explain`` prints what the render will
+simulate and what it leaves out.
 
 Scenes may declare ``<default name="resx" .../>`` and ``resy`` for their
 film size; ``--resolution`` overrides them.
@@ -15,7 +20,7 @@ import time
 
 import numpy as np
 
-DEFAULT_VARIANT = "llvm_ad_rgb"
+DEFAULT_VARIANT = "auto"
 #: Samples per pass: each pass is one kernel launch, and the progress line
 #: advances once per pass.
 PASS_SPP = 16
@@ -45,14 +50,22 @@ def _positive_int(text):
     return value
 
 
-def load_scene(path, variant, resolution):
+def load_scene(path, variant, resolution, quiet=False):
     import mitsuba as mi
     import mi_sdf  # noqa: F401  (registers the plugins for the variant)
+    if not os.path.isfile(path):
+        raise CLIError(f"scene file not found: {path}")
+    if variant == "auto":
+        from .variant import choose_variant
+        try:
+            variant, reason = choose_variant(path)
+        except ValueError as e:
+            raise CLIError(str(e)) from None
+        if not quiet:
+            print(f"variant: {variant} ({reason})")
     if variant not in mi.variants():
         raise CLIError(f"unknown variant {variant!r}; available: {', '.join(mi.variants())}")
     mi.set_variant(variant)
-    if not os.path.isfile(path):
-        raise CLIError(f"scene file not found: {path}")
     params = {}
     if resolution:
         params = {"resx": resolution[0], "resy": resolution[1]}
@@ -108,8 +121,10 @@ def cmd_render(args):
     from . import output
     if not args.output.lower().endswith(".exr"):
         raise CLIError(f"-o must name an .exr file, got {args.output!r}")
-    scene = load_scene(args.scene, args.variant, args.resolution)
+    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet)
     check_integrator(scene)
+    if args.explain:
+        explain(scene)
     image = render_passes(scene, _spp(scene, args), args.seed, progress=not args.quiet)
     if not np.all(np.isfinite(image)):
         raise CLIError("the render produced non-finite pixels; nothing was written")
@@ -119,10 +134,19 @@ def cmd_render(args):
     print(f"wrote {args.output} and {png}")
 
 
+def explain(scene):
+    from mi_sdf.plugins.plan import ScenePlan
+    integrator = scene.integrator()
+    plan = ScenePlan(scene, getattr(integrator, "max_depth", None))
+    print(f"integrator: {type(integrator).__name__} ({integrator.to_string().split(chr(91))[0]})")
+    for line in plan.explain():
+        print(f"  {line}")
+
+
 def cmd_aov(args):
     import mitsuba as mi
     from . import output
-    scene = load_scene(args.scene, args.variant, args.resolution)
+    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet)
     integrator = mi.load_dict({"type": "sdf_aov", "aovs": "iterations"})
     image = render_passes(scene, args.spp or 1, 0, integrator=integrator,
                           progress=not args.quiet)
@@ -139,7 +163,8 @@ def build_parser():
         sp.add_argument("scene", help="Mitsuba XML scene file")
         sp.add_argument("-o", "--output", required=True)
         sp.add_argument("--variant", default=DEFAULT_VARIANT,
-                        help=f"Mitsuba variant (default {DEFAULT_VARIANT})")
+                        help="Mitsuba variant, or 'auto' (default): the cheapest that "
+                             "represents the scene")
         sp.add_argument("--resolution", type=_resolution, help="film size WxH")
         sp.add_argument("--spp", type=_positive_int, help="samples per pixel")
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress line")
@@ -147,6 +172,8 @@ def build_parser():
     r = sub.add_parser("render", help="render to EXR and a tonemapped PNG")
     common(r)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--explain", action="store_true",
+                   help="print what will be simulated, what is left out and why")
     r.set_defaults(func=cmd_render)
     a = sub.add_parser("aov", help="write the sphere-tracing iteration heatmap")
     common(a)

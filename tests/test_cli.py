@@ -99,3 +99,50 @@ def test_aov_writes_an_iteration_heatmap(tmp_path):
     assert cli.main(["aov", SCENE, "-o", str(out), "--resolution", "32x24", "-q"]) == 0
     img = np.array(mi.Bitmap(str(out)))
     assert img.shape[0] > 24 and img.shape[1] > 32  # the picture plus its colour bar
+
+
+SPECTRAL_SCENE = '''<scene version="3.0.0">
+  <integrator type="sdf_path"/>
+  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>
+    <integer name="height" value="8"/></film></sensor>
+  <shape type="sdf"><texture type="sdf_sphere"/>
+    <bsdf type="diffuse"><spectrum name="reflectance" value="400:0.1, 700:0.9"/></bsdf></shape>
+  <emitter type="constant"/>
+</scene>'''
+
+
+@pytest.mark.parametrize("body,variant", [
+    (SPECTRAL_SCENE, "llvm_ad_spectral"),
+    (SPECTRAL_SCENE.replace('<spectrum name="reflectance" value="400:0.1, 700:0.9"/>',
+                            '<rgb name="reflectance" value="0.5, 0.2, 0.1"/>'), "llvm_ad_rgb"),
+    (SPECTRAL_SCENE.replace('<bsdf type="diffuse">', '<bsdf type="pplastic">').replace(
+        '<spectrum name="reflectance" value="400:0.1, 700:0.9"/>', ''),
+     "llvm_ad_spectral_polarized"),
+])
+def test_variant_auto_picks_the_cheapest_faithful_variant(tmp_path, body, variant):
+    from mi_sdf.variant import choose_variant
+    scene = tmp_path / "s.xml"
+    scene.write_text(body)
+    chosen, reason = choose_variant(str(scene))
+    assert chosen == variant and reason
+
+
+def test_auto_variant_renders_spectral_scenes_and_explains(tmp_path, capsys):
+    scene = tmp_path / "s.xml"
+    scene.write_text(SPECTRAL_SCENE)
+    try:
+        assert cli.main(["render", str(scene), "-o", str(tmp_path / "s.exr"), "--spp", "2",
+                         "--explain", "-q"]) == 0
+    finally:
+        mi.set_variant("llvm_ad_rgb")
+    out = capsys.readouterr().out
+    assert "variant: llvm_ad_spectral" not in out  # -q hides the variant line...
+    assert "emitter sampling (next-event estimation, MIS): simulated" in out  # ...not --explain
+    assert (tmp_path / "s.exr").exists()
+
+
+def test_malformed_xml_is_a_clear_error(tmp_path, capsys):
+    scene = tmp_path / "bad.xml"
+    scene.write_text("<scene version='3.0.0'><shape type='sdf'>")
+    assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr")]) == 2
+    assert "malformed scene file" in capsys.readouterr().err

@@ -1,0 +1,95 @@
+"""Code for an effect the scene does not call for is absent from the
+generated kernel (read from Dr.Jit's kernel history)."""
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+import mi_sdf
+from scenes_util import BSDFS, studio
+
+
+def kernel_ir(scene, integrator=None):
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=0))
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    return "\n".join(k["ir"].getvalue() for k in history if "ir" in k)
+
+
+SPHERE = mi_sdf.sphere(radius=1.0)
+
+
+def test_no_sphere_tracing_without_sdf_shapes():
+    ir = kernel_ir(studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8))
+    assert "Symbolic loop: sdf_path" in ir
+    assert "Symbolic loop: sphere_trace" not in ir
+    ir = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
+    assert "Symbolic loop: sphere_trace" in ir
+
+
+def test_inside_tracing_only_for_transmissive_sdfs():
+    opaque = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["roughconductor"]}, size=8))
+    assert "Symbolic loop: sphere_trace_hart" in opaque
+    assert "two_sided" not in opaque
+    glass = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["dielectric"]}, size=8))
+    assert "Symbolic loop: sphere_trace_hart_two_sided" in glass
+
+
+def _dark_scene(obj, emitters):
+    T = mi.ScalarTransform4f
+    d = {"type": "scene", "integrator": {"type": "sdf_path"},
+         "sensor": {"type": "perspective",
+                    "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+         "obj": obj}
+    d.update(emitters)
+    return mi.load_dict(d)
+
+
+def test_no_emitter_sampling_without_emitters_or_smooth_bsdfs():
+    lit = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
+                                {"sky": {"type": "constant"}}))
+    assert "Call: Emitter::sample_direction()" in lit
+    dark = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, {}))
+    assert "Call: Emitter::sample_direction()" not in dark
+    mirror = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": {"type": "conductor"}},
+                                   {"sky": {"type": "constant"}}))
+    assert "Call: Emitter::sample_direction()" not in mirror
+
+
+def test_only_requested_aov_channels_are_computed():
+    scene = studio(SPHERE.to_dict(), size=8)
+    depth = kernel_ir(scene, mi.load_dict({"type": "sdf_aov", "aovs": "depth"}))
+    full = kernel_ir(scene, mi.load_dict({"type": "sdf_aov"}))
+    count = lambda ir: ir.count("\n")  # noqa: E731
+    assert count(depth) < count(full)
+
+
+def test_scene_plan_explains_what_is_simulated():
+    from mi_sdf.plugins.plan import ScenePlan
+    scene = _dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["dielectric"], "id": "glass"}, {})
+    text = "\n".join(ScenePlan(scene, 6).explain())
+    assert "sdf 'glass'" in text and "two-sided" in text
+    assert "emitter sampling: left out (no emitters)" in text
+    assert "Embree ray queries: left out" in text
+
+
+def test_sdf_only_scenes_skip_embree_and_render_the_same():
+    """Without Mitsuba shapes the Embree queries are left out; adding a tiny
+    mesh far behind the camera (so Embree runs) changes no pixel."""
+    import numpy as np
+    from mi_sdf.plugins.plan import ScenePlan
+    far_mesh = {"speck": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
+        [0, 0, 50]).scale(0.01)}}
+    images = []
+    for extra in ({}, far_mesh):
+        scene = _dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
+                            {"sky": {"type": "constant"}, **extra})
+        assert ScenePlan(scene).embree == bool(extra)
+        images.append(np.array(mi.render(scene, spp=16, seed=0)))
+    assert 0.05 < images[0].mean() < 1.0
+    np.testing.assert_allclose(images[0], images[1], rtol=1e-5, atol=1e-6)
