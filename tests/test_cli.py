@@ -127,18 +127,21 @@ def test_variant_auto_picks_the_cheapest_faithful_variant(tmp_path, body, varian
     assert chosen == variant and reason
 
 
-def test_auto_variant_renders_spectral_scenes_and_explains(tmp_path, capsys):
+def test_auto_variant_renders_spectral_scenes_and_explains(tmp_path):
+    # A separate process: the spectral variant is set there, not in this one.
+    import subprocess
+    import sys
     scene = tmp_path / "s.xml"
     scene.write_text(SPECTRAL_SCENE)
-    try:
-        assert cli.main(["render", str(scene), "-o", str(tmp_path / "s.exr"), "--spp", "2",
-                         "--explain", "-q"]) == 0
-    finally:
-        mi.set_variant("llvm_ad_rgb")
-    out = capsys.readouterr().out
-    assert "variant: llvm_ad_spectral" not in out  # -q hides the variant line...
-    assert "emitter sampling (next-event estimation, MIS): simulated" in out  # ...not --explain
-    assert (tmp_path / "s.exr").exists()
+    run = subprocess.run([sys.executable, "-m", "mi_sdf.cli", "render", str(scene), "-o",
+                          str(tmp_path / "s.exr"), "--spp", "2", "--explain"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "variant: llvm_ad_spectral (wavelength-sampled spectral data" in run.stdout
+    assert "emitter sampling (next-event estimation, MIS): simulated" in run.stdout
+    assert "Embree ray queries: left out" in run.stdout
+    with OpenEXR.File(str(tmp_path / "s.exr")) as f:
+        assert np.all(np.isfinite(f.channels()["RGB"].pixels))
 
 
 def test_malformed_xml_is_a_clear_error(tmp_path, capsys):
