@@ -114,6 +114,10 @@ class SDFShape(mi.Mesh):
 
         super().__init__(props.id() or "sdf", 3, 1, mesh_props)
         self.set_id(props.id())
+        # Mitsuba's scene loader merges plain meshes that share a BSDF into one
+        # mesh, which would replace the proxies by a single C++ Mesh. Meshes
+        # with attributes are never merged: mark the proxy with one.
+        self.add_attribute("face_sdf_proxy", 1, [1.0])
         self._jit_params = {}
         self._update_proxy()
 

@@ -149,3 +149,15 @@ def test_malformed_scenes_fail_at_load_naming_node_and_parameter(body, pattern):
 def test_sdf_aov_rejects_unknown_channels():
     with pytest.raises(Exception, match="sdf_aov.*'aovs'.*colour"):
         mi.load_dict({"type": "sdf_aov", "aovs": "depth,colour"})
+
+
+def test_sdf_shapes_sharing_a_bsdf_are_not_merged_by_the_loader():
+    """Mitsuba merges meshes with the same BSDF at load time; the SDF proxies
+    must survive it (each keeps its own tree)."""
+    bsdf = {"type": "roughplastic"}
+    scene = mi.load_dict({"type": "scene",
+                          "a": {**mi_sdf.sphere().to_dict(), "bsdf": bsdf},
+                          "b": {**mi_sdf.box().translate((3, 0, 0)).to_dict(), "bsdf": bsdf},
+                          "c": {**mi_sdf.torus().translate((-3, 0, 0)).to_dict(), "bsdf": bsdf}})
+    from mi_sdf.plugins.resolve import sdf_shapes
+    assert sorted(s.id() for s in sdf_shapes(scene)) == ["a", "b", "c"]
