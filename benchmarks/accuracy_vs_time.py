@@ -243,10 +243,24 @@ def measure(args):
 
 
 # ------------------------------------------------------------------ figures
-def plot_pareto(rows, path):
+def _pyplot():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
+
+
+def _finish_line_plot(fig, ax, path, xlabel, ylabel, title):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, title=title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    _pyplot().close(fig)
+
+
+def plot_pareto(rows, path):
+    plt = _pyplot()
     names = ["sphere", "box", "csg_part", "deep_csg", "smooth", "twist", "thin_plates",
              "wedge_20"]
     fig, axes = plt.subplots(2, 4, figsize=(16, 7.5))
@@ -270,70 +284,49 @@ def plot_pareto(rows, path):
 def wedge_iterations(path, deltas=np.logspace(-4, -0.5, 24)):
     """Iterations of rays that pass the wedge's edge at distance delta, for
     each wedge angle: the slowdown the paper attributes to max-based bounds."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _pyplot().subplots(figsize=(6, 4))
     out = {}
     for a in WEDGE_ANGLES:
         node, _ = wedge(a)
-        # Rays along -y towards the edge (the z axis), displaced sideways by delta
-        # in x: they pass beside the apex, outside the wedge for small angles.
+        # Rays along -y, parallel to the wedge's bisector at distance delta
+        # from it: they pass the apex at distance delta, then enter the wedge.
         o = np.stack([deltas, np.full_like(deltas, 0.99), np.zeros_like(deltas)], axis=1)
-        o = o[:, [0, 1, 2]]
         d = np.tile([0.0, -1.0, 0.0], (len(deltas), 1))
-        # Start above the apex, aim parallel to the bisector, beside it.
-        o[:, 1] = 0.99
-        o[:, 0] = deltas + 0.0
         r = mi_sdf.trace(node, to_ray(o, d), eps=1e-4, max_iter=4096)
-        it = np.array(r.iterations)
-        out[a] = it
-        ax.semilogx(deltas, it, label=f"{a}°")
-    ax.set_xlabel("distance of the ray from the edge")
-    ax.set_ylabel("evaluations (hart, eps=1e-4)")
-    ax.legend(fontsize=7, title="wedge angle")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+        out[a] = np.array(r.iterations)
+        ax.semilogx(deltas, out[a], label=f"{a}°")
+    _finish_line_plot(fig, ax, path, "distance of the ray from the edge",
+                      "evaluations (hart, eps=1e-4)", "wedge angle")
     return out
 
 
 def bound_ratio(path):
     """q = f(p) / true distance around the edge of each wedge (2D cross-section)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _pyplot().subplots(figsize=(6, 4))
     phis = np.linspace(0, 2 * np.pi, 721)[:-1]
     result = {}
     for a in WEDGE_ANGLES:
         node, _ = wedge(a)
         p = np.stack([0.3 * np.sin(phis), 0.3 * np.cos(phis), np.zeros_like(phis)], axis=1)
-        f = np.array(node.eval(to_ray(p, p).o), dtype=np.float64)
+        f = np.array(node.eval(mi.Point3f(*(p[:, i].astype(np.float32) for i in range(3)))),
+                     dtype=np.float64)
         # Exact distance to the 2D wedge boundary (two rays from the apex).
         half = math.radians(a) / 2
         s = np.linspace(0, 1.0, 20001)
         dirs = [(math.sin(half), -math.cos(half)), (-math.sin(half), -math.cos(half))]
         bound = np.concatenate([np.outer(s, dd) for dd in dirs])
         dist = np.sqrt(((p[:, None, :2] - bound[None]) ** 2).sum(-1)).min(1)
-        outside = f > 0
-        q = np.where(outside, f / np.maximum(dist, 1e-12), np.nan)
+        q = np.where(f > 0, f / np.maximum(dist, 1e-12), np.nan)
         result[a] = float(np.nanmin(q))
         ax.plot(np.degrees(phis), q, label=f"{a}°")
-    ax.set_xlabel("direction around the edge (degrees, 0 = away from the wedge)")
-    ax.set_ylabel("q = f / true distance (outside)")
-    ax.legend(fontsize=7, title="wedge angle")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _finish_line_plot(fig, ax, path, "direction around the edge (degrees, 0 = away from the wedge)",
+                      "q = f / true distance (outside)", "wedge angle")
     return result
 
 
 def heatmaps(path, res):
-    """sdf_aov iteration counts of the CSG scenes, one column per strategy."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Iteration counts of the CSG scenes' camera rays, one column per strategy."""
+    plt = _pyplot()
     sc = scenes()
     names = ["csg_part", "deep_csg"]
     fig, axes = plt.subplots(len(names), len(STRATEGIES), figsize=(3 * len(STRATEGIES), 6))
@@ -359,7 +352,7 @@ def summary(rows):
     hit error is below 1e-4 of the scene size, with no false hit and at most
     0.1 % false misses."""
     print(f"\n{'scene':12s} {'strategy':18s} {'eps':>7s} {'eps/size':>8s} {'mean it':>8s} {'p95 it':>7s} "
-          f"{'ns/ray':>8s} {'p99 err':>9s} {'f.hit':>6s} {'f.miss':>6s}")
+          f"{'ns/ray':>8s} {'p99 err':>9s} {'f.miss':>6s}")
     best = {}
     for r in rows:
         ok = r["p99_err"] < 1e-4 and r["false_miss"] <= 1e-3 and not r["false_hit"] > 0

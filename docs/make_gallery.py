@@ -71,6 +71,8 @@ def render(nodes, path, spp=48):
 def main():
     mi.set_variant("llvm_ad_rgb")
     os.makedirs(OUT, exist_ok=True)
+    scene = mi.load_file(os.path.join(os.path.dirname(__file__), "..", "scenes", "default.xml"))
+    mi.util.write_bitmap(os.path.join(OUT, "default.png"), mi.render(scene, spp=128))
     for name, nodes in families().items():
         path = os.path.join(OUT, f"{name}.png")
         render(nodes, path)
