@@ -62,3 +62,82 @@ def test_sdf_path_matches_path_on_a_scene_without_sdfs():
     # agree to float rounding, a far tighter check than the noise level.
     same = render(test, seed=1, spp=SPP)
     np.testing.assert_allclose(same, a, rtol=1e-3, atol=1e-4)
+
+
+MORE_BSDFS = {
+    "plastic": {"type": "plastic", "diffuse_reflectance": {"type": "rgb", "value": [0.2, 0.4, 0.7]}},
+    "roughplastic": {"type": "roughplastic", "alpha": 0.2},
+    "principled": {"type": "principled", "roughness": 0.4, "metallic": 0.3},
+    "roughdielectric": {"type": "roughdielectric", "alpha": 0.15},
+    "thindielectric": {"type": "thindielectric"},
+    "twosided": {"type": "twosided", "bsdf": {"type": "diffuse"}},
+    "blendbsdf": {"type": "blendbsdf", "weight": 0.4, "bsdf_0": {"type": "diffuse"},
+                  "bsdf_1": {"type": "roughconductor", "alpha": 0.1}},
+    "mask": {"type": "mask", "opacity": 0.5, "bsdf": {"type": "diffuse"}},
+}
+
+
+@pytest.mark.parametrize("name", sorted(MORE_BSDFS))
+def test_every_bsdf_on_an_sdf_sphere_matches_the_analytic_sphere(name):
+    bsdf = MORE_BSDFS[name]
+    ref = studio({"type": "sphere", "radius": 1.0, "bsdf": bsdf}, integrator="path")
+    test = studio({**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": bsdf})
+    a, b = render(ref, seed=1, spp=SPP), render(ref, seed=2, spp=SPP)
+    t = render(test, seed=3, spp=SPP)
+    assert np.all(np.isfinite(t))
+    assert noise_ratio(t, a, b) < MAX_RATIO
+
+
+def _envmap(tmp_path):
+    import mitsuba as mi
+    v = np.linspace(0, 1, 16)[:, None, None]
+    img = np.broadcast_to((1 - v) * [1.0, 0.9, 0.8] + v * [0.1, 0.2, 0.4], (16, 32, 3))
+    path = str(tmp_path / "sky.exr")
+    mi.Bitmap(np.ascontiguousarray(img, dtype=np.float32)).write(path)
+    return path
+
+
+def _emitters(kind, tmp_path):
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    return {
+        "point": {"sky": {"type": "point", "position": [1.5, 2.5, 2.0], "intensity": {
+            "type": "rgb", "value": [15, 15, 15]}}},
+        "spot": {"sky": {"type": "spot", "cutoff_angle": 30, "intensity": {
+            "type": "rgb", "value": [30, 30, 30]},
+            "to_world": T().look_at(origin=[1.5, 2.5, 2.0], target=[0, 0, 0], up=[0, 1, 0])}},
+        "directional": {"sky": {"type": "directional", "direction": [-0.3, -1, -0.4],
+                                "irradiance": {"type": "rgb", "value": [2, 2, 2]}}},
+        "envmap": {"sky": {"type": "envmap", "filename": _envmap(tmp_path)}},
+    }[kind]
+
+
+@pytest.mark.parametrize("kind", ["point", "spot", "directional", "envmap"])
+def test_every_emitter_lights_sdfs_like_analytic_shapes(kind, tmp_path):
+    extra = _emitters(kind, tmp_path)
+    ref = studio({"type": "sphere", "bsdf": BSDFS["roughconductor"]}, integrator="path",
+                 extra=extra)
+    test = studio({**mi_sdf.sphere().to_dict(), "bsdf": BSDFS["roughconductor"]}, extra=extra)
+    a, b = render(ref, seed=1, spp=SPP), render(ref, seed=2, spp=SPP)
+    assert noise_ratio(render(test, seed=3, spp=SPP), a, b) < MAX_RATIO
+
+
+@pytest.mark.parametrize("sensor", ["orthographic", "thinlens"])
+def test_other_sensors(sensor):
+    import mitsuba as mi
+    T = mi.ScalarTransform4f
+    cam = {"type": sensor, "to_world": T().look_at(origin=[0.8, 1.6, 4.2], target=[0, 0, 0],
+                                                   up=[0, 1, 0]),
+           "film": {"type": "hdrfilm", "width": 48, "height": 48, "rfilter": {"type": "box"}},
+           "sampler": {"type": "independent", "sample_count": SPP}}
+    if sensor == "orthographic":
+        cam["to_world"] = cam["to_world"] @ T().scale([1.6, 1.6, 1])
+    else:
+        cam.update({"aperture_radius": 0.1, "focus_distance": 4.0, "fov": 35})
+    extra = {"sensor": cam}
+    ref = studio({"type": "cube", "to_world": T().scale(0.7), "bsdf": BSDFS["diffuse"]},
+                 integrator="path", extra=extra)
+    test = studio({**mi_sdf.box(half_extents=(0.7, 0.7, 0.7)).to_dict(),
+                   "bsdf": BSDFS["diffuse"]}, extra=extra)
+    a, b = render(ref, seed=1, spp=SPP), render(ref, seed=2, spp=SPP)
+    assert noise_ratio(render(test, seed=3, spp=SPP), a, b) < MAX_RATIO
