@@ -111,6 +111,26 @@ def main():
     for name, t in rows:
         print(f"{name:52s} {t:10.3f} {t / base:6.2f}")
 
+    # A scene made only of SDFs: Embree left out, against the same scene with
+    # a tiny mesh far behind the camera, which makes every ray query Embree.
+    def sdf_only(speck):
+        T = mi.ScalarTransform4f
+        d = {"type": "scene", "integrator": {"type": "sdf_path", "max_depth": 4},
+             "sensor": {"type": "perspective", "fov": 35,
+                        "to_world": T().look_at(origin=[3.2, 2.4, 3.6], target=[0, 0, 0],
+                                                up=[0, 1, 0]),
+                        "film": {"type": "hdrfilm", "width": r, "height": r}},
+             "sky": {"type": "constant"}, "obj": part().to_dict()}
+        if speck:
+            d["speck"] = {"type": "rectangle", "to_world": T().translate([0, 0, 60]).scale(0.01)}
+        return mi.load_dict(d)
+    skip, query = [], []
+    for _ in range(3):
+        skip.append(time_render(sdf_only(False), spp, args.repeats)["warm"])
+        query.append(time_render(sdf_only(True), spp, args.repeats)["warm"])
+    print(f"\nSDF-only scene, depth 4: Embree left out {statistics.median(skip):.3f} s, "
+          f"queried {statistics.median(query):.3f} s (medians of 3 interleaved runs)")
+
     # A scene without SDFs: sdf_path against Mitsuba's path, same spp,
     # interleaved so that machine noise hits both alike.
     ratios = []
