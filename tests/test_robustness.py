@@ -284,3 +284,40 @@ def test_eps_larger_than_a_feature():
     plate = mi_sdf.box(half_extents=(1, 1e-3, 1))
     r = mi_sdf.trace(plate, rays([[0.2, 2.0, 0.1]], [[0.0, -1.0, 0.0]]), eps=0.05)
     assert r.hit[0] and 2.0 - 1e-3 - 0.05 <= r.t[0] <= 2.0 - 1e-3
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_zero_acne_pixels_against_the_analytic_shape(shape):
+    """Direct light from a single directional emitter (no random light
+    sampling) on a diffuse SDF and on Mitsuba's analytic shape, same seed:
+    away from silhouettes every pixel agrees; a self-shadowed (acne) pixel
+    would be dark in the SDF image."""
+    from scenes_util import studio
+    T = mi.ScalarTransform4f
+    sun = {"sky": {"type": "directional", "direction": [-0.4, -1.0, -0.6],
+                   "irradiance": {"type": "rgb", "value": [3, 3, 3]}},
+           # the studio's area light, switched off
+           "light": {"type": "rectangle", "to_world": T().translate([0, 0, 40]).scale(0.01)}}
+    if shape == "sphere":
+        sdf, ana = mi_sdf.sphere(radius=1.0), {"type": "sphere", "radius": 1.0}
+    else:
+        sdf = mi_sdf.box(half_extents=(0.7, 0.7, 0.7))
+        ana = {"type": "cube", "to_world": T().scale(0.7)}
+    bsdf = {"type": "diffuse"}
+    ref = studio({**ana, "bsdf": bsdf}, integrator="path", size=64, max_depth=2, extra=sun)
+    test = studio({**sdf.to_dict(), "bsdf": bsdf}, size=64, max_depth=2, extra=sun)
+    a = np.array(mi.render(ref, spp=4, seed=5))
+    b = np.array(mi.render(test, spp=4, seed=5))
+    aov = {"integrator": {"type": "aov", "aovs": "pp:position"}, **sun}
+    pos = np.array(mi.render(studio(ana, size=64, extra=aov), spp=4, seed=5))[..., :3]
+    # Pixels whose 3x3 neighbourhood lies wholly on the object (its surface,
+    # not the floor): no silhouette.
+    on = (np.abs(evaluate(sdf, pos.reshape(-1, 3))) < 1e-3).reshape(pos.shape[:2])
+    inner = on.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            inner &= np.roll(np.roll(on, dy, 0), dx, 1)
+    assert inner.sum() > 200
+    lum_a, lum_b = a[..., :3].mean(-1)[inner], b[..., :3].mean(-1)[inner]
+    acne = lum_b < lum_a - 0.05 * np.maximum(lum_a, 0.05)
+    assert acne.sum() == 0, acne.sum()
