@@ -28,13 +28,13 @@ class ScenePlan:
         self.max_depth = max_depth
         bounce = max_depth is None or max_depth > 1
         self.emitter_sampling = bool(self.emitters) and self.smooth_bsdf and bounce
-        #: Per SDF shape: does its BSDF transmit (so rays travel inside it)?
-        self.two_sided = {s.id() or str(k): _has(s.bsdf().flags(), mi.BSDFFlags.Transmission)
-                          for k, s in enumerate(self.sdfs)}
+        #: Per SDF shape (in ``sdfs`` order): does its BSDF transmit, so that
+        #: rays travel inside it?
+        self.two_sided = [_has(s.bsdf().flags(), mi.BSDFFlags.Transmission) for s in self.sdfs]
         self.embree = bool(self.meshes)
 
     def is_two_sided(self, index):
-        return list(self.two_sided.values())[index]
+        return self.two_sided[index]
 
     def explain(self):
         """Human-readable lines: what will be simulated, what is left out, why."""

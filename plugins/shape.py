@@ -181,13 +181,14 @@ def _to_jit(value):
 
 
 def _same(a, b):
-    return np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float), rtol=0, atol=0)
+    return np.array_equal(np.ravel(np.asarray(a, dtype=float)), np.ravel(np.asarray(b, dtype=float)))
 
 
 def _from_jit(array):
+    """Back from the JIT value a scene update wrote (width 1) to the Python
+    value the node validators take."""
     if isinstance(array, mi.Transform4f):
-        return np.array(array.matrix)[..., 0] if np.array(array.matrix).ndim == 3 \
-            else np.array(array.matrix)
+        return np.array(array.matrix)[..., 0]
     if isinstance(array, mi.Vector3f):
         return tuple(float(array[i][0]) for i in range(3))
     return float(array[0])

@@ -161,3 +161,16 @@ def test_sdf_shapes_sharing_a_bsdf_are_not_merged_by_the_loader():
                           "c": {**mi_sdf.torus().translate((-3, 0, 0)).to_dict(), "bsdf": bsdf}})
     from mi_sdf.plugins.resolve import sdf_shapes
     assert sorted(s.id() for s in sdf_shapes(scene)) == ["a", "b", "c"]
+
+
+def test_transform_parameters_update_through_traverse():
+    scene = mi.load_dict({"type": "scene", "s": mi_sdf.sphere(radius=0.5).translate(
+        (1, 0, 0)).to_dict()})
+    params = mi.traverse(scene)
+    key = "s.root.to_world"
+    assert key in params
+    params[key] = mi.Transform4f().translate([0, 2, 0])
+    params.update()
+    shape = [s for s in scene.shapes() if s.id() == "s"][0]
+    b = shape.root.bbox()
+    np.testing.assert_allclose([b.min[1], b.max[1]], [1.5, 2.5], atol=1e-6)
