@@ -71,8 +71,11 @@ def render(nodes, path, spp=48):
 def main():
     mi.set_variant("llvm_ad_rgb")
     os.makedirs(OUT, exist_ok=True)
-    scene = mi.load_file(os.path.join(os.path.dirname(__file__), "..", "scenes", "default.xml"))
-    mi.util.write_bitmap(os.path.join(OUT, "default.png"), mi.render(scene, spp=128))
+    default = os.path.join(os.path.dirname(__file__), "..", "scenes", "default.xml")
+    mi.util.write_bitmap(os.path.join(OUT, "default.png"), mi.render(mi.load_file(default),
+                                                                     spp=128))
+    from mi_sdf import cli
+    cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations.png"), "-q"])
     for name, nodes in families().items():
         path = os.path.join(OUT, f"{name}.png")
         render(nodes, path)

@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 DEFAULT_VARIANT = "auto"
+DEFAULT_RGB = "llvm_ad_rgb"
 #: Samples per pass: each pass is one kernel launch, and the progress line
 #: advances once per pass.
 PASS_SPP = 16
@@ -146,7 +147,9 @@ def explain(scene):
 def cmd_aov(args):
     import mitsuba as mi
     from . import output
-    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet)
+    # Iteration counts do not depend on colour: auto means RGB here.
+    variant = DEFAULT_RGB if args.variant == "auto" else args.variant
+    scene = load_scene(args.scene, variant, args.resolution, args.quiet)
     integrator = mi.load_dict({"type": "sdf_aov", "aovs": "iterations"})
     image = render_passes(scene, args.spp or 1, 0, integrator=integrator,
                           progress=not args.quiet)

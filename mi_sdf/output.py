@@ -49,17 +49,21 @@ def write_png(image, path):
 
 
 def write_heatmap(values, path, title="sphere-tracing evaluations per pixel"):
-    """Write a 2D array as a heatmap with a colour bar (matplotlib)."""
+    """Write a 2D array as a heatmap with a colour bar (matplotlib). The
+    colour scale ends at the 99.5th percentile, so that a few crawling
+    grazing rays do not wash out the picture; the title gives the maximum."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     values = np.asarray(values)
     h, w = values.shape
-    fig, ax = plt.subplots(figsize=(max(3.0, w / 80 + 1.5), max(2.5, h / 80)), dpi=100)
-    im = ax.imshow(values, cmap="inferno", interpolation="nearest")
+    top = max(float(np.percentile(values, 99.5)), 1.0)
+    fig, ax = plt.subplots(figsize=(w / 100 + 1.4, h / 100 + 0.6), dpi=100)
+    im = ax.imshow(values, cmap="inferno", interpolation="nearest", vmin=0, vmax=top)
     ax.set_axis_off()
-    ax.set_title(title, fontsize=9)
+    ax.set_title(f"{title}\n(mean {values.mean():.1f}, max {values.max():.0f}; "
+                 f"scale clipped at {top:.0f})", fontsize=8)
     fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, bbox_inches="tight", format=os.path.splitext(path)[1][1:] or "png")

@@ -38,8 +38,8 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
     the number of distance evaluations sphere tracing spent on the pixel's
     ray, the picture of where set operations slow tracing down; ``residual``
     is |f| at the SDF hit. The colour channels hold the shading normal
-    mapped to [0, 1] (black where the ray escapes). Only the requested
-    channels are computed.
+    mapped to [0, 1] (its mean in spectral and mono variants; black where the
+    ray escapes). Only the requested channels are computed.
     """
 
     def __init__(self, props):
@@ -55,6 +55,8 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
         hit = SceneTracer(scene).ray_intersect(mi.Ray3f(ray), active)
         valid = hit.si.is_valid()
         colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
+        if not mi.is_rgb:  # spectral / mono variants: the grey level
+            colour = (colour.x + colour.y + colour.z) / 3.0
         aovs = [x for name in self.channels for x in CHANNELS[name][1](hit, ray)]
         return mi.Spectrum(colour), mi.Bool(True), aovs
 
