@@ -152,7 +152,7 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     hit = marching & (f <= tolerance(t))
     exhausted = marching & ~hit
     if refine:
-        t, f, i = _refine(field, tolerance, t, f, i, hit, t_end)
+        t, f, i = _refine(field, tolerance, t, f, i, hit, t_end, FLOAT_REL_EPS * (scale + t))
     t = t / scale_t
     return TraceResult(t=dr.select(hit, t, math.inf), hit=hit, iterations=i,
                        exhausted=exhausted, inside=inside, residual=dr.abs(f), t_last=t)
@@ -215,14 +215,16 @@ def _relaxed(field, tolerance, t_end, max_iter, start, omega, label):
     return t_base, f_base, i, marching
 
 
-def _refine(field, tolerance, t, f, i, hit, t_end):
+def _refine(field, tolerance, t, f, i, hit, t_end, resolution):
     """Bracket the sign change just past a converged point, then narrow it.
 
     Probes at t + tol·2^k (k < REFINE_PROBES) look for f < 0. Where one is
     found, [lo, hi] with f(lo) > 0 > f(hi) brackets the surface and
-    REFINE_STEPS Illinois (regula falsi) steps shrink it; the result
-    is lo, the outside end, so a hit never lies behind the surface. Where no
-    probe changes sign (grazing rays, or a near miss) t is kept as it is.
+    at most REFINE_STEPS Illinois (regula falsi) steps shrink it, stopping
+    once it is narrower than ``resolution`` (what float32 can tell apart
+    there); the result is lo, the outside end, so a hit never lies behind the
+    surface. Where no probe changes sign (grazing rays, or a near miss) t is
+    kept as it is.
     """
     tol = tolerance(t)
 
@@ -242,7 +244,7 @@ def _refine(field, tolerance, t, f, i, hit, t_end):
     # Illinois variant of regula falsi: superlinear, and the bracket always
     # shrinks (an end kept twice in a row has its value halved).
     def cond(lo, f_lo, hi, f_hi, side, k, i):
-        return bracketed & (k < REFINE_STEPS)
+        return bracketed & (k < REFINE_STEPS) & (hi - lo > resolution)
 
     def body(lo, f_lo, hi, f_hi, side, k, i):
         mid = lo + f_lo * (hi - lo) / dr.maximum(f_lo - f_hi, 1e-30)
