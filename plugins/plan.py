@@ -13,6 +13,10 @@ import mitsuba as mi
 from .shape import SDFShape
 
 
+def sdf_shapes(scene):
+    return [s for s in scene.shapes() if isinstance(s, SDFShape)]
+
+
 def _has(flags, flag):
     return mi.has_flag(flags, flag)
 
@@ -20,7 +24,7 @@ def _has(flags, flag):
 class ScenePlan:
     def __init__(self, scene, max_depth=None):
         shapes = scene.shapes()
-        self.sdfs = [s for s in shapes if isinstance(s, SDFShape)]
+        self.sdfs = sdf_shapes(scene)
         self.meshes = [s for s in shapes if not isinstance(s, SDFShape)]
         self.emitters = list(scene.emitters())
         bsdfs = [s.bsdf() for s in shapes if s.bsdf() is not None]

@@ -11,15 +11,11 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_sdf.tracing import trace
-from .shape import SDFShape
+from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
 #: they start outside the eps-shell where the tracer would report a hit again.
 SPAWN_EPS_FACTOR = 4.0
-
-
-def sdf_shapes(scene):
-    return [s for s in scene.shapes() if isinstance(s, SDFShape)]
 
 
 def _spherical_uv(d):
@@ -41,7 +37,6 @@ class Hit:
 
 class SceneTracer:
     def __init__(self, scene, plan=None):
-        from .plan import ScenePlan
         self.scene = scene
         self.plan = plan or ScenePlan(scene)
         self.sdfs = self.plan.sdfs
