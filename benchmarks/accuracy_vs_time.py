@@ -29,6 +29,7 @@ STRATEGIES = {
     "hart+refine": {"method": "hart", "refine": True},
     "relaxed+refine": {"method": "relaxed", "refine": True},
     "relaxed+relative": {"method": "relaxed", "relative": True},
+    "local": {"method": "local"},
 }
 EPS = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7]
 WEDGE_ANGLES = [5, 20, 45, 90, 135, 175]

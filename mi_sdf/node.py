@@ -94,6 +94,16 @@ class Node:
         """Signed distance (negative inside) or a lower bound of it."""
         return self.eval_grad(mi.Point3f(p))[0]
 
+    def step(self, p, radius):
+        """A signed lower bound of the distance to the surface that holds
+        wherever it is at most ``radius`` (|step| <= distance when |step| <=
+        radius): the step of local-bound tracing. The default divides by the
+        global Lipschitz bound, valid at any radius; set operations combine
+        their children's steps and warps use the Lipschitz bound of the ball
+        of ``radius`` around p, which is smaller than the global one near
+        their axis."""
+        return self.eval(p) / self.lipschitz
+
     def grad(self, p):
         """Gradient of :meth:`eval`; zero only where the field is singular."""
         return self.eval_grad(mi.Point3f(p))[1]

@@ -53,6 +53,10 @@ class _Combine(Node):
 class Union(_Combine):
     TYPE = "union"
 
+    def step(self, p, radius):
+        # The distance to a union is the smallest distance to a member.
+        return functools.reduce(dr.minimum, [c.step(p, radius) for c in self.children])
+
     def eval_grad(self, p):
         return functools.reduce(self._fold(lambda a, b: a <= b),
                                 [c.eval_grad(p) for c in self.children])
@@ -63,6 +67,10 @@ class Union(_Combine):
 
 class Intersection(_Combine):
     TYPE = "intersection"
+
+    def step(self, p, radius):
+        # Reaching the intersection means entering every member.
+        return functools.reduce(dr.maximum, [c.step(p, radius) for c in self.children])
 
     def eval_grad(self, p):
         return functools.reduce(self._fold(lambda a, b: a >= b),
@@ -87,6 +95,9 @@ class Complement(Node):
         d, g = self.children[0].eval_grad(p)
         return -d, -g
 
+    def step(self, p, radius):
+        return -self.children[0].step(p, radius)
+
     def bbox(self, dilation=0.0):
         return infinite_bbox()
 
@@ -102,6 +113,10 @@ class Difference(_Combine):
             keep = da >= -db
             da, ga = dr.select(keep, da, -db), dr.select(keep, ga, -gb)
         return da, ga
+
+    def step(self, p, radius):
+        steps = [c.step(p, radius) for c in self.children]
+        return functools.reduce(dr.maximum, [-x for x in steps[1:]], steps[0])
 
     def bbox(self, dilation=0.0):
         # {max(a, -b) <= r} lies inside {a <= r}.

@@ -23,8 +23,14 @@ import drjit as dr
 import mitsuba as mi
 
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
-#: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014).
-METHODS = ("hart", "relaxed")
+#: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014);
+#: ``local`` steps by local distance bounds (Node.step: Lipschitz bounds of a
+#: ball around the point instead of global ones), in the spirit of segment
+#: tracing (Galin et al. 2020).
+METHODS = ("hart", "relaxed", "local")
+
+#: ``local``: the ball for the next step is this many times the last step.
+LOCAL_GROWTH = 2.0
 
 #: Over-relaxation factor of ``relaxed`` (Keinert et al. recommend 1.2-1.8).
 DEFAULT_OMEGA = 1.6
@@ -145,9 +151,14 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
         return dr.maximum(eps * t if relative else eps, FLOAT_REL_EPS * (scale + t))
 
     start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
-    march = _hart if method == "hart" or omega == 1.0 else _relaxed
     label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
-    t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
+    if method == "local":
+        def local_step(t, radius):
+            return sign * local.step(at(t), radius)
+        t, f, i, marching = _local_bounds(local_step, tolerance, t_end, max_iter, start, label)
+    else:
+        march = _hart if method == "hart" or omega == 1.0 else _relaxed
+        t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
 
     hit = marching & (f <= tolerance(t))
     exhausted = marching & ~hit
@@ -213,6 +224,33 @@ def _relaxed(field, tolerance, t_end, max_iter, start, omega, label):
         state, cond, body, labels=("t", "f", "t_base", "f_base", "step", "w", "i", "marching"),
         label=label)
     return t_base, f_base, i, marching
+
+
+def _local_bounds(local_step, tolerance, t_end, max_iter, start, label):
+    """March by steps that are distance bounds valid within a ball: at each
+    point the ball's radius is LOCAL_GROWTH times the last step, the step is
+    the node's local bound for that ball, capped at the radius (beyond it
+    the bound says nothing). Each step stays inside a ball the surface does
+    not enter, so, like Hart's, the march never passes the surface. The
+    first ball is sized from the global bound ``f`` at the start."""
+    t0, f0, i0, marching0 = start
+
+    def cond(t, s, i, marching):
+        return marching & (s > tolerance(t)) & (i < max_iter)
+
+    def body(t, s, i, marching):
+        t = t + s
+        marching = t <= t_end
+        radius = LOCAL_GROWTH * s
+        s = dr.select(marching, dr.minimum(local_step(t, radius), radius), s)
+        return t, s, i + dr.select(marching, 1, 0), marching
+
+    radius0 = LOCAL_GROWTH * dr.abs(f0)
+    s0 = dr.minimum(local_step(t0, radius0), radius0)
+    # (f0 is the global bound: never larger than the local one, always valid.)
+    s0 = dr.select(f0 <= tolerance(t0), f0, dr.maximum(s0, f0))
+    return dr.while_loop((t0, s0, i0, marching0), cond, body,
+                         labels=("t", "s", "i", "marching"), label=label)
 
 
 def _refine(field, tolerance, t, f, i, hit, t_end, resolution):

@@ -69,14 +69,23 @@ class Transform(Node):
         c = self.children[0]
         return c.exact and self._similar, c.lipschitz
 
-    def eval_grad(self, p):
+    def _local(self, p):
+        """A⁻¹(p - t) and the rows of A⁻¹ (for the chain rule)."""
         inv, b = self._inv, -self._inv @ self._t
         rows = [mi.Vector3f(*(float(x) for x in inv[i])) for i in range(3)]
-        q = mi.Point3f(*(dr.dot(rows[i], p) + float(b[i]) for i in range(3)))
+        return mi.Point3f(*(dr.dot(rows[i], p) + float(b[i]) for i in range(3))), rows
+
+    def eval_grad(self, p):
+        q, rows = self._local(p)
         d, g = self.children[0].eval_grad(q)
         # Chain rule: grad = s_min · A⁻ᵀ g.
         gw = rows[0] * g.x + rows[1] * g.y + rows[2] * g.z
         return d * self._s_min, gw * self._s_min
+
+    def step(self, p, radius):
+        # A world ball of radius r maps into a local ball of radius r / s_min,
+        # and local distances shrink world ones by at most s_min.
+        return self.children[0].step(self._local(p)[0], radius / self._s_min) * self._s_min
 
     def bbox(self, dilation=0.0):
         b = self.children[0].bbox(dilation / self._s_min)
@@ -223,6 +232,21 @@ class _RadialWarp(Node):
         use_cyl = cyl > warped
         return dr.select(use_cyl, cyl, warped), dr.select(use_cyl, g_cyl, gw)
 
+    def step(self, p, radius):
+        """Within a ball of ``radius`` the radius around the axis is at most
+        rho + radius, where the warp stretches lengths by stretch(rho +
+        radius), not by the global stretch(R)."""
+        if self.p["rate"] == 0:
+            return self.children[0].step(p, radius)
+        R = self._R
+        a, b = self._plane(p)
+        rho = dr.sqrt(a * a + b * b)
+        clamp = dr.minimum(1.0, R / dr.maximum(rho, TINY))
+        q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k())
+        local = self._stretch_array(dr.minimum(rho + radius, R))
+        inner = self.children[0].step(q, radius * local) / local
+        return dr.maximum(inner, rho - R)
+
 
 class Twist(_RadialWarp):
     """Twist around the y axis by ``rate`` degrees per unit length of y."""
@@ -233,6 +257,10 @@ class Twist(_RadialWarp):
         # singular value is (c + sqrt(c² + 4)) / 2.
         c = abs(self._k()) * radius
         return 0.5 * (c + math.sqrt(c * c + 4.0))
+
+    def _stretch_array(self, radius):
+        c = abs(self._k()) * radius
+        return 0.5 * (c + dr.sqrt(c * c + 4.0))
 
     _radius_of = staticmethod(_xz_radius)
 
@@ -268,6 +296,8 @@ class Bend(_RadialWarp):
     def _stretch(self, radius):
         # Dq = rotation · (I + k N) with |N| = ρ: norm at most 1 + kρ.
         return 1.0 + abs(self._k()) * radius
+
+    _stretch_array = _stretch
 
     _radius_of = staticmethod(_xy_radius)
 

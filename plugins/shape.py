@@ -24,8 +24,10 @@
        (Default: 1024)
    * - method
      - string
-     - Tracing strategy: ``hart`` (the paper's Figure 1) or ``relaxed``
-       (over-relaxation with a safe fallback). (Default: ``hart``)
+     - Tracing strategy: ``hart`` (the paper's Figure 1), ``relaxed``
+       (over-relaxation with a safe fallback) or ``local`` (steps by local
+       distance bounds: longer where a warp's global bound is loose).
+       (Default: ``hart``)
    * - omega
      - float
      - Over-relaxation factor of ``relaxed``, in [1, 2). (Default: 1.6)

@@ -14,6 +14,8 @@ STRATEGIES = [
     {"method": "hart", "refine": True},
     {"method": "relaxed", "refine": True},
     {"method": "relaxed", "relative": True},
+    {"method": "local"},
+    {"method": "local", "refine": True},
 ]
 IDS = ["-".join(f"{k}={v}" for k, v in s.items()) for s in STRATEGIES]
 
@@ -102,3 +104,40 @@ def test_relaxed_needs_fewer_evaluations_than_hart_at_shallow_incidence(rng):
 def test_bad_omega_is_rejected():
     with pytest.raises(ValueError, match="'omega'"):
         mi_sdf.trace(mi_sdf.sphere(), rays([[0, 0, -3]], [[0, 0, 1]]), omega=2.5)
+
+
+WARPED = {
+    "twist": lambda: mi_sdf.twist(mi_sdf.box(half_extents=(0.4, 0.8, 0.25)), rate=120),
+    "bend": lambda: mi_sdf.bend(mi_sdf.box(half_extents=(0.8, 0.1, 0.2)), rate=90),
+    "bend_in_csg": lambda: mi_sdf.bend(mi_sdf.box(half_extents=(0.8, 0.1, 0.2)), rate=90)
+    - mi_sdf.sphere(radius=0.2, center=(0.0, 0.3, 0.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(WARPED))
+def test_local_bounds_never_pass_the_surface_of_warped_shapes(rng, name):
+    """Ground truth from the sign of the field on 6000 samples per ray (the
+    sign is exact for bounds too): after every evaluation count k the local
+    march is still before the first sign change."""
+    node = WARPED[name]()
+    o, d = _rays(rng, 800, target=0.6)
+    ts = np.linspace(0, 6, 6001)
+    pts = (o[:, None, :] + ts[None, :, None] * d[:, None, :]).reshape(-1, 3)
+    from helpers import evaluate
+    inside = (evaluate(node, pts) <= 0).reshape(len(o), -1)
+    first = np.where(inside.any(1), ts[np.argmax(inside, axis=1)], np.inf)
+    for k in (1, 2, 3, 5, 8, 13, 21, 34):
+        r = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=k, method="local")
+        t_last = np.array(r.t_last)
+        reached = np.isfinite(first)
+        assert np.all(t_last[reached] <= first[reached] + 1e-3), k
+
+
+@pytest.mark.parametrize("name", ["bend", "bend_in_csg"])
+def test_local_bounds_take_fewer_steps_where_the_global_bound_is_loose(rng, name):
+    node = WARPED[name]()
+    o, d = _rays(rng, 3000, target=0.6)
+    hart = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=1024, method="hart")
+    local = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=1024, method="local")
+    np.testing.assert_array_equal(np.array(local.hit), np.array(hart.hit))
+    assert np.array(local.iterations).mean() < 0.9 * np.array(hart.iterations).mean()
