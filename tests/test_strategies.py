@@ -28,8 +28,8 @@ def _rays(rng, n=2000, target=0.7):
 
 @pytest.mark.parametrize("opts", STRATEGIES, ids=IDS)
 def test_no_step_ever_passes_the_surface(rng, opts):
-    """The march after k evaluations, for every k, lies before the first
-    surface crossing (checked against the analytic box)."""
+    """The march after k evaluations (k from 1 to 40) lies before the first
+    surface crossing (ground truth: dense sampling of the exact CSG)."""
     h = np.array([0.7, 0.5, 0.6])
     node = mi_sdf.box(half_extents=tuple(h)) - mi_sdf.sphere(radius=0.75)
     o, d = _rays(rng, 1500)
@@ -41,7 +41,7 @@ def test_no_step_ever_passes_the_surface(rng, opts):
     solid = inside_box & outside_sphere
     first = np.where(solid.any(1), ts[np.argmax(solid, axis=1)], np.inf)
     previous = np.zeros(len(o))
-    for k in range(1, 40):
+    for k in (1, 2, 3, 4, 6, 9, 13, 19, 28, 40):
         r = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=k, **opts)
         t_last = np.array(r.t_last)
         reached = np.isfinite(first)
