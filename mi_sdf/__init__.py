@@ -19,6 +19,15 @@ from .tracing import TraceResult, trace  # noqa: E402
 
 __version__ = "0.1.0"
 
+__all__ = [
+    "Node", "TraceResult", "trace",
+    "box", "capped_cone", "capped_cylinder", "capsule", "ellipsoid", "infinite_cylinder",
+    "octahedron", "plane", "rounded_box", "sphere", "torus",
+    "complement", "difference", "intersection", "offset", "shell", "smooth_difference",
+    "smooth_intersection", "smooth_union", "union",
+    "bend", "elongate", "repeat", "rotate", "scale", "transform", "translate", "twist",
+]
+
 from . import plugins as _plugins  # noqa: E402  (the Mitsuba layer, shipped alongside)
 
 _plugins.install()

@@ -302,9 +302,10 @@ class Octahedron(Node):
         a = dr.abs(q0)
         m = a.x + a.y + a.z - s
         cx, cy, cz = 3 * a.x < m, 3 * a.y < m, 3 * a.z < m
+        # Which coordinate's condition holds first (x, then y, else z) picks
+        # the edge region; none holding means the nearest point is on a face.
         use_x = cx
         use_y = ~cx & cy
-        use_z = ~cx & ~cy & cz
         face = ~(cx | cy | cz)
         # Rotate the coordinates so the nearest edge region is the same case.
         qx = dr.select(use_x, a.x, dr.select(use_y, a.y, a.z))

@@ -242,7 +242,6 @@ def test_object_far_from_the_origin():
     o_local, d = _hits_on(node, rng, 1000)
     o = o_local + far
     r = mi_sdf.trace(node, rays(o, d), eps=1e-4)
-    t = sphere_t(o_local, d, 1.0)
     hit = np.array(r.hit)
     assert hit.mean() > 0.9
     # float32 ray origins 2e4 away carry ~1e-3 of rounding themselves; the

@@ -3,7 +3,6 @@ generated kernel (read from Dr.Jit's kernel history)."""
 
 import drjit as dr
 import mitsuba as mi
-import pytest
 
 import mi_sdf
 from scenes_util import BSDFS, studio
