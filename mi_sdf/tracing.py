@@ -93,10 +93,12 @@ def bounded_box(node, func="trace"):
 
 def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refine=False,
           omega=DEFAULT_OMEGA, two_sided=True, active=True):
-    """Sphere-trace ``node`` along ``ray`` (``mi.Ray3f`` with unit direction).
+    """Sphere-trace ``node`` along ``ray`` (``mi.Ray3f``; a non-unit direction
+    is normalised and t reported in its units, a zero one is a miss).
 
     Returns a :class:`TraceResult`. ``eps`` is the convergence threshold on
-    f / L: absolute, or relative to t when ``relative`` is set.
+    f / L: absolute, or relative to t when ``relative`` is set. ``method``:
+    one of :data:`METHODS`; ``refine`` narrows hits below eps.
     ``two_sided=False`` leaves out tracing from inside the solid (for shapes
     no ray can enter): a ray starting inside then reports a hit at its start.
     """
