@@ -22,6 +22,7 @@ import mitsuba as mi
 import numpy as np
 
 import mi_sdf
+from common import csg_part
 
 STRATEGIES = {
     "hart": {"method": "hart"},
@@ -113,10 +114,6 @@ def plate_t(o, d, plate_nodes):
 
 
 def scenes():
-    box = mi_sdf.box(half_extents=(0.75, 0.75, 0.75))
-    cyl = mi_sdf.infinite_cylinder(radius=0.42)
-    csg_part = (box & mi_sdf.sphere(radius=1.0)) - mi_sdf.union(
-        cyl, cyl.rotate((1, 0, 0), 90), cyl.rotate((0, 0, 1), 90))
     holes = [mi_sdf.capped_cylinder(radius=0.12, half_height=1.2).rotate(
         (math.cos(k), 0.0, math.sin(k)), 90).translate((0.0, -0.6 + 0.12 * k, 0.0))
         for k in range(10)]
@@ -133,7 +130,7 @@ def scenes():
                                                     for j in range(3)), h[i])
                                              for i in range(3) for s in (1, -1)]),
                 lambda p: np.abs(box_distance(p, h))),
-        "csg_part": (csg_part, None, None),
+        "csg_part": (csg_part(), None, None),
         "deep_csg": (deep, None, None),
         "smooth": (mi_sdf.smooth_union(mi_sdf.sphere(radius=0.5, center=(-0.4, 0, 0)),
                                        mi_sdf.capsule(a=(0, -0.5, 0), b=(0.5, 0.5, 0),

@@ -6,6 +6,17 @@ import time
 import drjit as dr
 import mitsuba as mi
 
+import mi_sdf
+
+
+def csg_part():
+    """The classic CSG part of scenes/default.xml: (box ∩ sphere) minus three
+    cylinders."""
+    box = mi_sdf.box(half_extents=(0.75, 0.75, 0.75))
+    cyl = mi_sdf.infinite_cylinder(radius=0.42)
+    return (box & mi_sdf.sphere(radius=1.0)) - mi_sdf.union(
+        cyl, cyl.rotate((1, 0, 0), 90), cyl.rotate((0, 0, 1), 90))
+
 
 def time_render(scene, spp, repeats=5, seed=0, integrator=None):
     """Time a render: returns a dict with ``first`` (seconds of the first call:

@@ -16,17 +16,9 @@ import tempfile
 import mitsuba as mi
 import numpy as np
 
-import mi_sdf
-from common import time_render
+from common import csg_part, time_render
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-
-
-def part():
-    box = mi_sdf.box(half_extents=(0.75, 0.75, 0.75))
-    cyl = mi_sdf.infinite_cylinder(radius=0.42)
-    return (box & mi_sdf.sphere(radius=1.0)) - mi_sdf.union(
-        cyl, cyl.rotate((1, 0, 0), 90), cyl.rotate((0, 0, 1), 90))
 
 
 def envmap_file(folder):
@@ -53,7 +45,7 @@ def scene(res, spp, obj=None, bsdf=None, light="constant", max_depth=2, sensor="
                     "sampler": {"type": "independent", "sample_count": spp}},
          "floor": {"type": "rectangle", "to_world": T().translate([0, -0.75, 0]).rotate(
              [1, 0, 0], -90).scale(8), "bsdf": {"type": "diffuse"}},
-         "obj": {**(obj or part()).to_dict(), "bsdf": bsdf} if obj is not False else
+         "obj": {**(obj or csg_part()).to_dict(), "bsdf": bsdf} if obj is not False else
          {"type": "sphere", "radius": 0.9, "bsdf": bsdf}}
     if sensor == "thinlens":
         s["sensor"].update({"aperture_radius": 0.08, "focus_distance": 5.2})
@@ -72,7 +64,7 @@ def scene(res, spp, obj=None, bsdf=None, light="constant", max_depth=2, sensor="
 def spectral_ratio(res, spp, repeats):
     """The spectral variant must be set in its own process."""
     code = (f"import sys; sys.path.insert(0, {HERE!r}); import effect_costs as e, mitsuba as mi;"
-            f"mi.set_variant('llvm_ad_spectral'); from common import time_render;"
+            f"mi.set_variant('llvm_ad_spectral'); from common import csg_part, time_render;"
             f"print(time_render(e.scene({res}, {spp}, light='area'), {spp}, {repeats})['warm'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     return float(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else float("nan")
@@ -120,7 +112,7 @@ def main():
                         "to_world": T().look_at(origin=[3.2, 2.4, 3.6], target=[0, 0, 0],
                                                 up=[0, 1, 0]),
                         "film": {"type": "hdrfilm", "width": r, "height": r}},
-             "sky": {"type": "constant"}, "obj": part().to_dict()}
+             "sky": {"type": "constant"}, "obj": csg_part().to_dict()}
         if speck:
             d["speck"] = {"type": "rectangle", "to_world": T().translate([0, 0, 60]).scale(0.01)}
         return mi.load_dict(d)

@@ -119,8 +119,7 @@ class Node:
         raise NotImplementedError
 
     def is_bounded(self):
-        b = self.bbox()
-        return all(math.isfinite(b.min[i]) and math.isfinite(b.max[i]) for i in range(3))
+        return is_finite_box(self.bbox())
 
     # ---------------------------------------------------------- tree building
     def __or__(self, other):
@@ -212,6 +211,10 @@ def scalar_bbox(lo, hi):
 
 
 INF = float("inf")
+
+
+def is_finite_box(b):
+    return all(math.isfinite(b.min[i]) and math.isfinite(b.max[i]) for i in range(3))
 
 
 def infinite_bbox():

@@ -22,6 +22,8 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from .node import is_finite_box
+
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
 #: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014);
 #: ``local`` steps by local distance bounds (Node.step: Lipschitz bounds of a
@@ -82,13 +84,13 @@ def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
 
 
 def bounded_box(node, func="trace"):
-    """The node's bounding box as a JIT ``mi.BoundingBox3f``; refuses
-    unbounded trees (a half-space alone, a complement) with a clear error."""
+    """The node's (scalar) bounding box; refuses unbounded trees (a
+    half-space alone, a complement) with a clear error."""
     b = node.bbox()
-    if not node.is_bounded():
+    if not is_finite_box(b):
         raise ValueError(f"{func}(): the SDF tree {node.TYPE!r} is unbounded (bounding box "
                          f"{b}); intersect infinite primitives with a bounded shape")
-    return mi.BoundingBox3f(mi.Point3f(*b.min), mi.Point3f(*b.max))
+    return b
 
 
 def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refine=False,
@@ -103,14 +105,13 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     no ray can enter): a ray starting inside then reports a hit at its start.
     """
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
-    bounded_box(node)
+    b = bounded_box(node)
     inv_l = 1.0 / node.lipschitz
 
     # March in coordinates centred on the node's bounds: a transform placing
     # the object far from the origin folds the shift into its own (double
     # precision) translation, so float32 resolves the object at its own
     # scale rather than at the scale of its distance from the origin.
-    b = node.bbox()
     centre = [0.5 * (b.min[i] + b.max[i]) for i in range(3)]
     local = _centred(node, centre)
     box = mi.BoundingBox3f(mi.Point3f(*[b.min[i] - centre[i] for i in range(3)]),

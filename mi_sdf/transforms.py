@@ -12,7 +12,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import validate as v
-from .node import INF, TINY, Node, infinite_bbox, scalar_bbox
+from .node import INF, TINY, Node, infinite_bbox, is_finite_box, scalar_bbox
 
 
 # --------------------------------------------------------------------- affine
@@ -89,7 +89,7 @@ class Transform(Node):
 
     def bbox(self, dilation=0.0):
         b = self.children[0].bbox(dilation / self._s_min)
-        if not all(math.isfinite(x) for i in range(3) for x in (b.min[i], b.max[i])):
+        if not is_finite_box(b):
             return _transform_unbounded(self._a, b, self._t)
         corners = np.array([[(b.min, b.max)[(k >> i) & 1][i] for i in range(3)]
                             for k in range(8)])

@@ -98,9 +98,9 @@ class SDFShape(mi.Mesh):
                              f"got {len(roots)}")
         try:
             self.root = roots[0] if to_world is None else roots[0].transform(to_world)
-            tracing.bounded_box(self.root, "sdf")
+            bounds = tracing.bounded_box(self.root, "sdf")
             if settings["eps"] is None:
-                settings["eps"] = DEFAULT_RELATIVE_EPS * _diagonal(self.root.bbox())
+                settings["eps"] = DEFAULT_RELATIVE_EPS * _diagonal(bounds)
             self.eps, self.max_iter, self.method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])

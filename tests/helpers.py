@@ -5,22 +5,25 @@ import mitsuba as mi
 import numpy as np
 
 
+def _points(pts):
+    return mi.Point3f(*(np.ascontiguousarray(pts[:, i], dtype=np.float32) for i in range(3)))
+
+
+def _rows(v):
+    return np.stack([np.array(v[i]) for i in range(3)], axis=1).astype(np.float64)
+
+
 def evaluate(node, pts):
     """node.eval at an (N, 3) numpy array -> (N,) numpy array."""
-    p = mi.Point3f(*(np.ascontiguousarray(pts[:, i], dtype=np.float32) for i in range(3)))
-    return np.array(node.eval(p), dtype=np.float64)
+    return np.array(node.eval(_points(pts)), dtype=np.float64)
 
 
 def gradient(node, pts):
-    p = mi.Point3f(*(np.ascontiguousarray(pts[:, i], dtype=np.float32) for i in range(3)))
-    g = node.grad(p)
-    return np.stack([np.array(g[i]) for i in range(3)], axis=1).astype(np.float64)
+    return _rows(node.grad(_points(pts)))
 
 
 def normal(node, pts):
-    p = mi.Point3f(*(np.ascontiguousarray(pts[:, i], dtype=np.float32) for i in range(3)))
-    n = node.normal(p)
-    return np.stack([np.array(n[i]) for i in range(3)], axis=1).astype(np.float64)
+    return _rows(node.normal(_points(pts)))
 
 
 def brute_distance(queries, surface, chunk=64):

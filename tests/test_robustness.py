@@ -86,7 +86,8 @@ def test_ray_tangent_to_torus_tube():
 
 
 # --------------------------------------------------------- secondary rays
-def _hits_on(node, rng, n=4000):
+def _hits_on(rng, n=4000):
+    """Rays from a shell of radius 3 aimed near the origin."""
     o = unit(rng, n) * 3.0
     d = -o / 3.0 + rng.normal(scale=0.1, size=(n, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -102,7 +103,7 @@ def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
         half_extents=(0.8, 0.6, 0.7))
     scene = mi.load_dict({"type": "scene", "obj": node.to_dict()})
     tracer = SceneTracer(scene)
-    o, d = _hits_on(node, rng)
+    o, d = _hits_on(rng)
     hit = tracer.ray_intersect(rays(o, d))
     valid = np.array(hit.si.is_valid())
     assert valid.mean() > 0.95
@@ -124,7 +125,7 @@ def test_refracted_rays_find_the_exit(rng):
     scene = mi.load_dict({"type": "scene", "obj": mi_sdf.sphere(radius=1.0).to_dict(
         bsdf={"type": "dielectric"})})
     tracer = SceneTracer(scene)
-    o, d = _hits_on(None, rng, 2000)
+    o, d = _hits_on(rng, 2000)
     hit = tracer.ray_intersect(rays(o, d))
     valid = np.array(hit.si.is_valid())
     eps = [s for s in scene.shapes() if hasattr(s, "settings")][0].eps
@@ -150,7 +151,7 @@ def test_thin_plate_never_tunnels(rng, axis):
     """A plate 1e-3 thick (the object is 2 across), rotated to any
     orientation, is hit by every ray through it at every eps."""
     plate = mi_sdf.box(half_extents=(1.0, 0.5e-3, 1.0)).rotate(axis, 37.0)
-    o, d = _hits_on(plate, rng, 3000)
+    o, d = _hits_on(rng, 3000)
     m = plate.matrix()
     inv = m[:3, :3].T
     ol, dl = o @ inv.T, d @ inv.T
@@ -169,7 +170,7 @@ def test_thin_plate_never_tunnels(rng, axis):
 
 def test_thin_shell_is_hit_from_outside_and_inside(rng):
     shell = mi_sdf.sphere(radius=1.0).shell(0.5e-3)
-    o, d = _hits_on(shell, rng, 2000)
+    o, d = _hits_on(rng, 2000)
     r = mi_sdf.trace(shell, rays(o, d), eps=1e-4)
     t = sphere_t(o, d, 1.0005)
     hit = np.isfinite(t)
@@ -223,7 +224,7 @@ def test_tiny_and_huge_objects(rng, size):
     """With eps proportional to the object's size, relative hit error is the
     same at every scale (the sdf shape's default does exactly this)."""
     node = mi_sdf.sphere(radius=1.0).scale(size)
-    o, d = _hits_on(node, rng, 2000)
+    o, d = _hits_on(rng, 2000)
     o = o * size
     r = mi_sdf.trace(node, rays(o, d), eps=5e-5 * size)
     t = sphere_t(o / size, d, 1.0) * size
@@ -239,7 +240,7 @@ def test_object_far_from_the_origin():
     far = np.array([1e4, -2e4, 5e3])
     node = mi_sdf.sphere(radius=1.0).translate(tuple(far))
     rng = np.random.default_rng(3)
-    o_local, d = _hits_on(node, rng, 1000)
+    o_local, d = _hits_on(rng, 1000)
     o = o_local + far
     r = mi_sdf.trace(node, rays(o, d), eps=1e-4)
     hit = np.array(r.hit)
