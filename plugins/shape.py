@@ -173,12 +173,12 @@ class SDFShape(mi.Mesh):
 
 
 def _to_jit(value):
+    """A node parameter (number, 3-vector or 4x4 matrix) as the JIT value
+    ``mi.traverse`` exposes and scene updates write into."""
     if isinstance(value, tuple) and len(value) == 16:
         return mi.Transform4f(np.array(value).reshape(4, 4))
     if isinstance(value, tuple):
         return mi.Vector3f(*value)
-    if isinstance(value, str):
-        return value
     return mi.Float(value)
 
 
