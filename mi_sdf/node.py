@@ -104,6 +104,13 @@ class Node:
         their axis."""
         return self.eval(p) / self.lipschitz
 
+    def ray_interval(self, o, d):
+        """(t_in, t_out) with o + t·d inside the solid exactly for t_in <= t <
+        t_out, in closed form, for convex primitives that have one (the
+        leaves of ray-CSG tracing); None where there is none, and the tracer
+        then sphere-traces the node. ``d`` need not be unit length."""
+        return None
+
     def grad(self, p):
         """Gradient of :meth:`eval`; zero only where the field is singular."""
         return self.eval_grad(mi.Point3f(p))[1]

@@ -9,6 +9,7 @@ transform it with the node methods.
 import drjit as dr
 import mitsuba as mi
 
+from . import intervals
 from . import validate as v
 from .node import INF, TINY, Node, safe_norm, scalar_bbox, vec
 
@@ -82,6 +83,10 @@ class Sphere(Node):
         g = dr.select(n > 0, q / den, mi.Vector3f(0, 0, 1))
         return n - self.p["radius"], g
 
+    def ray_interval(self, o, d):
+        q = o - vec(self.p["center"])
+        return intervals.ball([q.x, q.y, q.z], [d.x, d.y, d.z], self.p["radius"])
+
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], (self.p["radius"],) * 3, dilation)
 
@@ -96,6 +101,10 @@ class Box(Node):
 
     def eval_grad(self, p):
         return _box_eval_grad(p - vec(self.p["center"]), vec(self.p["half_extents"]))
+
+    def ray_interval(self, o, d):
+        q, h = o - vec(self.p["center"]), self.p["half_extents"]
+        return intervals.intersect(*(intervals.slab(q[i], d[i], h[i]) for i in range(3)))
 
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], self.p["half_extents"], dilation)
@@ -116,6 +125,9 @@ class RoundedBox(Box):
         d, g = _box_eval_grad(p - vec(self.p["center"]),
                               vec(self.p["half_extents"]) - r)
         return d - r, g
+
+    def ray_interval(self, o, d):
+        return None  # rounded edges: not the box's slabs
 
 
 class Torus(Node):
@@ -184,6 +196,11 @@ class CappedCylinder(Node):
         d, gr, gy = _round_2d(rho - self.p["radius"], dr.abs(q.y) - self.p["half_height"])
         return d, mi.Vector3f(gr * ux, gy * _sign(q.y), gr * uz)
 
+    def ray_interval(self, o, d):
+        q = o - vec(self.p["center"])
+        return intervals.intersect(intervals.ball([q.x, q.z], [d.x, d.z], self.p["radius"]),
+                                   intervals.slab(q.y, d.y, self.p["half_height"]))
+
     def bbox(self, dilation=0.0):
         r, h = self.p["radius"], self.p["half_height"]
         return _around(self.p["center"], (r, h, r), dilation)
@@ -200,6 +217,10 @@ class InfiniteCylinder(Node):
     def eval_grad(self, p):
         rho, ux, uz = _radial(p - vec(self.p["center"]))
         return rho - self.p["radius"], mi.Vector3f(ux, 0.0, uz)
+
+    def ray_interval(self, o, d):
+        q = o - vec(self.p["center"])
+        return intervals.ball([q.x, q.z], [d.x, d.z], self.p["radius"])
 
     def bbox(self, dilation=0.0):
         r = self.p["radius"]
@@ -273,6 +294,10 @@ class Plane(Node):
     def eval_grad(self, p):
         n = vec(self._unit())
         return dr.dot(p, n) - self.p["offset"], n
+
+    def ray_interval(self, o, d):
+        n = vec(self._unit())
+        return intervals.half_space(dr.dot(o, n) - self.p["offset"], dr.dot(d, n))
 
     def bbox(self, dilation=0.0):
         n, o = self._unit(), self.p["offset"] + max(dilation, 0.0)

@@ -22,14 +22,17 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from . import raycsg
 from .node import is_finite_box
 
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
 #: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014);
 #: ``local`` steps by local distance bounds (Node.step: Lipschitz bounds of a
 #: ball around the point instead of global ones), in the spirit of segment
-#: tracing (Galin et al. 2020).
-METHODS = ("hart", "relaxed", "local")
+#: tracing (Galin et al. 2020); ``csg`` decides set operations on the ray
+#: (closed-form intervals of convex primitives, each other subtree traced on
+#: its own bound; see :mod:`mi_sdf.raycsg`).
+METHODS = ("hart", "relaxed", "local", "csg")
 
 #: ``local``: the ball for the next step is this many times the last step.
 LOCAL_GROWTH = 2.0
@@ -135,16 +138,6 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     active = mi.Bool(active) & valid_dir & in_box & (t_start <= t_end)
     t_start = dr.select(active, t_start, 0.0)
 
-    f_start = local.eval(at(t_start)) * inv_l
-    if two_sided:
-        inside = active & (f_start < 0)
-        sign = dr.select(inside, -1.0, 1.0)
-    else:
-        inside, sign = mi.Bool(False), 1.0
-
-    def field(t):
-        return sign * local.eval(at(t)) * inv_l
-
     # Float32 cannot resolve distances finer than a few ulps of the
     # coordinates, so the threshold never drops below that (far-away objects
     # would otherwise exhaust max_iter instead of converging).
@@ -153,18 +146,38 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     def tolerance(t):
         return dr.maximum(eps * t if relative else eps, FLOAT_REL_EPS * (scale + t))
 
-    start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
-    label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
-    if method == "local":
-        def local_step(t, radius):
-            return sign * local.step(at(t), radius)
-        t, f, i, marching = _local_bounds(local_step, tolerance, t_end, max_iter, start, label)
-    else:
-        march = _hart if method == "hart" or omega == 1.0 else _relaxed
-        t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
+    def field(t):
+        # (``sign`` is bound below: -1 marches out of a solid the ray starts in.)
+        return sign * local.eval(at(t)) * inv_l
 
-    hit = marching & (f <= tolerance(t))
-    exhausted = marching & ~hit
+    if method == "csg" and not raycsg.decomposes(local):
+        method = "hart"  # nothing to decide on the ray: ray-CSG is Hart's march
+    label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
+    if method == "csg":
+        t, hit, exhausted, inside, i = raycsg.first_hit(
+            local, o, d, t_start, t_end, active, tolerance, max_iter, two_sided, _hart)
+        sign = dr.select(inside, -1.0, 1.0)
+        t = dr.select(hit, t, dr.minimum(t, t_end))
+        f = field(t)
+    else:
+        f_start = local.eval(at(t_start)) * inv_l
+        if two_sided:
+            inside = active & (f_start < 0)
+            sign = dr.select(inside, -1.0, 1.0)
+        else:
+            inside, sign = mi.Bool(False), 1.0
+        start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
+        if method == "local":
+            def local_step(t, radius):
+                return sign * local.step(at(t), radius)
+            t, f, i, marching = _local_bounds(local_step, tolerance, t_end, max_iter, start,
+                                              label)
+        else:
+            march = _hart if method == "hart" or omega == 1.0 else _relaxed
+            t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
+        hit = marching & (f <= tolerance(t))
+        exhausted = marching & ~hit
+
     if refine:
         t, f, i = _refine(field, tolerance, t, f, i, hit, t_end, FLOAT_REL_EPS * (scale + t))
     t = t / scale_t

@@ -75,6 +75,12 @@ class Transform(Node):
         rows = [mi.Vector3f(*(float(x) for x in inv[i])) for i in range(3)]
         return mi.Point3f(*(dr.dot(rows[i], p) + float(b[i]) for i in range(3))), rows
 
+    def local_ray(self, o, d):
+        """The ray o + t·d in the child's frame, with the same t (the local
+        direction is not renormalised)."""
+        q, rows = self._local(o)
+        return q, mi.Vector3f(*(dr.dot(rows[i], d) for i in range(3)))
+
     def eval_grad(self, p):
         q, rows = self._local(p)
         d, g = self.children[0].eval_grad(q)

@@ -16,6 +16,8 @@ STRATEGIES = [
     {"method": "relaxed", "relative": True},
     {"method": "local"},
     {"method": "local", "refine": True},
+    {"method": "csg"},
+    {"method": "csg", "refine": True},
 ]
 IDS = ["-".join(f"{k}={v}" for k, v in s.items()) for s in STRATEGIES]
 
