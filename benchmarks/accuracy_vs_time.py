@@ -31,6 +31,7 @@ STRATEGIES = {
     "relaxed+refine": {"method": "relaxed", "refine": True},
     "relaxed+relative": {"method": "relaxed", "relative": True},
     "local": {"method": "local"},
+    "csg": {"method": "csg"},
 }
 EPS = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7]
 WEDGE_ANGLES = [5, 20, 45, 90, 135, 175]
@@ -281,7 +282,8 @@ def plot_pareto(rows, path):
 
 def wedge_iterations(path, deltas=np.logspace(-4, -0.5, 24)):
     """Iterations of rays that pass the wedge's edge at distance delta, for
-    each wedge angle: the slowdown the paper attributes to max-based bounds."""
+    each wedge angle: the slowdown the paper attributes to max-based bounds
+    (hart, solid lines), and ray-CSG, which has no such bound (dashed)."""
     fig, ax = _pyplot().subplots(figsize=(6, 4))
     out = {}
     for a in WEDGE_ANGLES:
@@ -290,11 +292,14 @@ def wedge_iterations(path, deltas=np.logspace(-4, -0.5, 24)):
         # from it: they pass the apex at distance delta, then enter the wedge.
         o = np.stack([deltas, np.full_like(deltas, 0.99), np.zeros_like(deltas)], axis=1)
         d = np.tile([0.0, -1.0, 0.0], (len(deltas), 1))
-        r = mi_sdf.trace(node, to_ray(o, d), eps=1e-4, max_iter=4096)
-        out[a] = np.array(r.iterations)
-        ax.semilogx(deltas, out[a], label=f"{a}°")
+        for method, style in (("hart", "-"), ("csg", "--")):
+            r = mi_sdf.trace(node, to_ray(o, d), eps=1e-4, max_iter=4096, method=method)
+            out[a, method] = np.array(r.iterations)
+            line, = ax.semilogx(deltas, out[a, method], style,
+                                label=f"{a}°" if method == "hart" else None,
+                                color=None if method == "hart" else line.get_color())
     _finish_line_plot(fig, ax, path, "distance of the ray from the edge",
-                      "evaluations (hart, eps=1e-4)", "wedge angle")
+                      "evaluations (eps=1e-4; hart solid, csg dashed)", "wedge angle")
     return out
 
 
@@ -361,6 +366,18 @@ def summary(rows):
         print(f"{scene:12s} {strategy:18s} {r['eps']:7.0e} {r['eps_over_size']:8.1e} {r['mean_iter']:8.1f} "
               f"{r['p95_iter']:7.0f} {r['ns_per_ray']:8.1f} {r['p99_err']:9.1e} "
               f"{r['false_miss']:6.3f}")
+    print("\ntargets, at the cheapest eps each strategy needs for that error "
+          "(iterations in whole-tree evaluations):")
+    for scene in ("csg_part", "deep_csg", "wedge_5", "wedge_20", "sphere", "box"):
+        hart = best.get((scene, "hart"))
+        if hart is None:
+            continue
+        others = [(r["mean_iter"], s, r) for (sc, s), r in best.items()
+                  if sc == scene and s != "hart"]
+        it, name, r = min(others)
+        print(f"  {scene:10s} best {name:16s}: {hart['mean_iter'] / max(it, 1e-9):5.2f}x fewer "
+              f"iterations than hart, time per ray {r['ns_per_ray'] / hart['ns_per_ray']:.2f} of "
+              f"hart's")
     thin = [r for r in rows if r["scene"] == "thin_plates"]
     print(f"\nthin plates, over all strategies and eps: max false-hit rate "
           f"{max(r['false_hit'] for r in thin):.4f}, max false-miss (tunnelling) rate "
@@ -389,8 +406,9 @@ def main():
     summary(rows)
     plot_pareto(rows, os.path.join(args.out, "pareto.png"))
     it = wedge_iterations(os.path.join(args.out, "wedge_iterations.png"))
-    print("\nwedge: evaluations of a ray passing 1e-4 from the edge:",
-          {a: int(v[0]) for a, v in it.items()})
+    for method in ("hart", "csg"):
+        print(f"\nwedge, {method}: evaluations of a ray passing 1e-4 from the edge:",
+              {a: round(float(v[0]), 2) for (a, m), v in it.items() if m == method})
     q = bound_ratio(os.path.join(args.out, "bound_ratio.png"))
     print("wedge: smallest q = f / distance outside, by angle:",
           {a: round(v, 3) for a, v in q.items()})

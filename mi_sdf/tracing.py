@@ -70,6 +70,19 @@ class TraceResult:
                 f"exhausted={self.exhausted})")
 
 
+def choose_method(node):
+    """The strategy the accuracy-versus-time benchmark finds cheapest for a
+    tree of this kind, and why (``method="auto"``)."""
+    from .transforms import WARPS
+    if raycsg.decomposes(node):
+        return "csg", ("its set operations and closed-form primitives are decided on the ray "
+                       "(ray-CSG: 2.6-3.2x fewer evaluations than hart on CSG parts, exact hits)")
+    if any(isinstance(n, WARPS) for _, n in node.walk()):
+        return "local", ("a twist/bend bound is loose away from its axis; local bounds step "
+                         "farther (7-27 % fewer evaluations)")
+    return "hart", "nothing for another strategy to exploit (no set operation or warp on top)"
+
+
 def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
     """Validate tracer settings; raise ValueError naming the parameter."""
     from . import validate
@@ -77,8 +90,8 @@ def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
         raise ValueError(f"{func}(): parameter 'max_iter' must be an integer >= 1, "
                          f"got {max_iter!r}")
-    if method not in METHODS:
-        raise ValueError(f"{func}(): parameter 'method' must be one of {METHODS}, "
+    if method not in METHODS + ("auto",):
+        raise ValueError(f"{func}(): parameter 'method' must be one of {METHODS + ('auto',)}, "
                          f"got {method!r}")
     omega = validate.real(func, "omega", omega)
     if not 1.0 <= omega < 2.0:
@@ -103,11 +116,14 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
 
     Returns a :class:`TraceResult`. ``eps`` is the convergence threshold on
     f / L: absolute, or relative to t when ``relative`` is set. ``method``:
-    one of :data:`METHODS`; ``refine`` narrows hits below eps.
+    one of :data:`METHODS`, or ``auto`` (:func:`choose_method`); ``refine``
+    narrows hits below eps.
     ``two_sided=False`` leaves out tracing from inside the solid (for shapes
     no ray can enter): a ray starting inside then reports a hit at its start.
     """
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
+    if method == "auto":
+        method = choose_method(node)[0]
     b = bounded_box(node)
     inv_l = 1.0 / node.lipschitz
 

@@ -333,6 +333,11 @@ class Bend(_RadialWarp):
 
 
 # ------------------------------------------------------- elongate and repeat
+#: Warps whose Lipschitz bound grows with the distance from their axis, so
+#: that local bounds (``trace(method="local")``) pay off.
+WARPS = (Twist, Bend)
+
+
 class Elongate(Node):
     """Stretch the child by inserting a slab of half-width ``amount`` at each
     centre plane (Quilez's elongation): q = p - clamp(p, -h, h)."""

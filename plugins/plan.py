@@ -50,7 +50,8 @@ class ScenePlan:
                 side = ("two-sided (its BSDF transmits: rays refracted into it trace the inside)"
                         if self.is_two_sided(k) else
                         "one-sided (its BSDF does not transmit: no inside tracing)")
-                lines.append(f"sdf '{s.id()}': {st['method']} sphere tracing, eps={st['eps']:.3g}"
+                lines.append(f"sdf '{s.id()}': {st['method']} tracing ({s.method_reason}), "
+                             f"eps={st['eps']:.3g}"
                              f"{' relative' if st['relative'] else ''}, max_iter={st['max_iter']}"
                              f"{', refined' if st['refine'] else ''}; exact={s.root.exact}, "
                              f"L={s.root.lipschitz:g}; {side}")

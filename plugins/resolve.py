@@ -62,12 +62,12 @@ class SceneTracer:
         """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`."""
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active)
-        offset, iterations, residual = mi.Float(0.0), mi.UInt32(0), mi.Float(0.0)
+        offset, iterations, residual = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
         for k, shape in enumerate(self.sdfs):
             clipped = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, si.t), ray.time,
                                ray.wavelengths)
             res = self._trace(k, clipped, active)
-            iterations += res.iterations
+            iterations += mi.Float(res.iterations)
             closer = res.hit
             si = dr.select(closer, self._interaction(shape, ray, res), si)
             offset = dr.select(closer, SPAWN_EPS_FACTOR * shape.eps, offset)

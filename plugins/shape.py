@@ -25,9 +25,13 @@
    * - method
      - string
      - Tracing strategy: ``hart`` (the paper's Figure 1), ``relaxed``
-       (over-relaxation with a safe fallback) or ``local`` (steps by local
-       distance bounds: longer where a warp's global bound is loose).
-       (Default: ``hart``)
+       (over-relaxation with a safe fallback), ``local`` (steps by local
+       distance bounds: longer where a warp's global bound is loose), ``csg``
+       (set operations decided on the ray, closed-form convex primitives,
+       other subtrees traced on their own bound) or ``auto``: ``csg`` for
+       trees with set operations or closed-form primitives on top, ``local``
+       for warps, else ``hart`` (``mi-sdf render --explain`` says which and
+       why). (Default: ``auto``)
    * - omega
      - float
      - Over-relaxation factor of ``relaxed``, in [1, 2). (Default: 1.6)
@@ -70,7 +74,7 @@ class SDFShape(mi.Mesh):
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
-        settings = {"eps": None, "max_iter": 1024, "method": "hart",
+        settings = {"eps": None, "max_iter": 1024, "method": "auto",
                     "omega": tracing.DEFAULT_OMEGA, "relative": False, "refine": False}
         to_world = None
         for key in props.keys():
@@ -104,6 +108,10 @@ class SDFShape(mi.Mesh):
             self.eps, self.max_iter, self.method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])
+            self.method_reason = "set in the scene"
+            if self.method == "auto":
+                self.method, self.method_reason = tracing.choose_method(self.root)
+                self.method_reason = "auto: " + self.method_reason
             for flag in ("relative", "refine"):
                 if not isinstance(settings[flag], bool):
                     raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "

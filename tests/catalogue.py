@@ -22,6 +22,8 @@ CATALOGUE = {
     "union": lambda: mi_sdf.sphere(radius=0.5) | _base().translate((0.4, 0, 0)),
     "intersection": lambda: mi_sdf.sphere(radius=0.6) & _base(),
     "difference": lambda: _base() - mi_sdf.sphere(radius=0.4, center=(0.3, 0.2, 0)),
+    "csg_part": lambda: (mi_sdf.box(half_extents=(0.75,) * 3) & mi_sdf.sphere(radius=1.0)) - mi_sdf.union(
+        *[mi_sdf.infinite_cylinder(radius=0.42).rotate(axis, 90) for axis in ((0, 1, 0), (1, 0, 0), (0, 0, 1))]),
     "complement_clip": lambda: mi_sdf.box() & -mi_sdf.sphere(radius=0.5),
     "offset": lambda: _base().offset(0.1),
     "erode": lambda: _base().offset(-0.1),

@@ -30,9 +30,9 @@ def _analytic(shape):
     return d
 
 
-def _ratio(sdf_node, shape, bsdf):
+def _ratio(sdf_node, shape, bsdf, **settings):
     ref = studio({**_analytic(shape), "bsdf": BSDFS[bsdf]}, integrator="path")
-    test = studio({**sdf_node.to_dict(), "bsdf": BSDFS[bsdf]})
+    test = studio({**sdf_node.to_dict(**settings), "bsdf": BSDFS[bsdf]})
     a, b = render(ref, seed=1, spp=SPP), render(ref, seed=2, spp=SPP)
     t = render(test, seed=3, spp=SPP)
     assert np.all(np.isfinite(t))
@@ -43,6 +43,12 @@ def _ratio(sdf_node, shape, bsdf):
 @pytest.mark.parametrize("shape", sorted(SHAPES))
 def test_sdf_matches_analytic_within_noise(shape, bsdf):
     assert _ratio(SHAPES[shape][0](), shape, bsdf) < MAX_RATIO
+
+
+@pytest.mark.parametrize("bsdf", ["diffuse", "dielectric"])
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_ray_csg_tracing_matches_analytic_within_noise(shape, bsdf):
+    assert _ratio(SHAPES[shape][0](), shape, bsdf, method="csg") < MAX_RATIO
 
 
 def test_comparison_detects_a_two_percent_geometric_error():

@@ -56,14 +56,21 @@ def test_aov_depth_and_normal_match_mitsubas_analytic_sphere():
     assert np.percentile(normal_cos, 1) > 0.9999 and normal_cos.min() > 0.999
 
 
-def test_aov_iterations_and_residual_are_reported():
+@pytest.mark.parametrize("method", ["hart", "auto"])
+def test_aov_iterations_and_residual_are_reported(method):
     csg = mi_sdf.box(half_extents=(0.7, 0.7, 0.7)) - mi_sdf.sphere(radius=0.85)
-    test = studio(csg.to_dict(),
+    test = studio(csg.to_dict(method=method),
                   extra={"integrator": {"type": "sdf_aov", "aovs": "iterations,residual"}})
     b = np.array(mi.render(test, spp=1, seed=0))
     it, res = b[..., 3], b[..., 4]
-    # Rays that miss the bounds cost nothing; rays near the CSG edges many steps.
-    assert it.min() == 0 and it.max() >= 8
+    assert it.min() == 0  # rays that miss the bounds cost nothing
+    if method == "hart":
+        assert it.max() >= 8  # rays near the CSG edges crawl
+    else:
+        # auto picks ray-CSG: two closed-form intervals, in units of the
+        # whole tree's evaluation (one-sided: no start test).
+        assert [s for s in test.shapes() if hasattr(s, "settings")][0].method == "csg"
+        assert it.max() == 1.0
     eps = [s for s in test.shapes() if hasattr(s, "settings")][0].eps
     # The default eps follows the object's size (4e-6 of its diagonal).
     assert eps == pytest.approx(4e-6 * np.sqrt(3) * 1.4)

@@ -20,22 +20,48 @@ def kernel_ir(scene, integrator=None):
 
 
 SPHERE = mi_sdf.sphere(radius=1.0)
+#: Marched with Hart's method, so that the tracing loops show in the kernel
+#: (``auto`` would intersect the sphere in closed form, without a loop).
+MARCHED_SPHERE = SPHERE.to_dict(method="hart")
 
 
 def test_no_sphere_tracing_without_sdf_shapes():
     ir = kernel_ir(studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8))
     assert "Symbolic loop: sdf_path" in ir
     assert "Symbolic loop: sphere_trace" not in ir
-    ir = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
+    ir = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["diffuse"]}, size=8))
     assert "Symbolic loop: sphere_trace" in ir
 
 
 def test_inside_tracing_only_for_transmissive_sdfs():
-    opaque = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["roughconductor"]}, size=8))
+    opaque = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["roughconductor"]}, size=8))
     assert "Symbolic loop: sphere_trace_hart" in opaque
     assert "two_sided" not in opaque
-    glass = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["dielectric"]}, size=8))
+    glass = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["dielectric"]}, size=8))
     assert "Symbolic loop: sphere_trace_hart_two_sided" in glass
+
+
+def _shape_and_ir(node):
+    scene = studio({**node.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8)
+    shape = [s for s in scene.shapes() if hasattr(s, "settings")][0]
+    return shape.method, kernel_ir(scene)
+
+
+def test_auto_strategy_follows_the_tree():
+    box = mi_sdf.box(half_extents=(0.7, 0.5, 0.6))
+    # Closed-form primitives under set operations: ray-CSG, no march at all.
+    method, ir = _shape_and_ir(box - mi_sdf.sphere(radius=0.8))
+    assert method == "csg"
+    assert "Symbolic loop: ray_csg_combine" in ir
+    assert "Symbolic loop: ray_csg_leaf" not in ir and "sphere_trace" not in ir
+    # A torus has no closed form: it alone is marched, inside the ray-CSG loop.
+    method, ir = _shape_and_ir(mi_sdf.torus() - box)
+    assert method == "csg" and "Symbolic loop: ray_csg_leaf" in ir
+    # A warp: local bounds.
+    method, ir = _shape_and_ir(mi_sdf.twist(box, rate=90))
+    assert method == "local" and "Symbolic loop: sphere_trace_local" in ir
+    method, ir = _shape_and_ir(mi_sdf.smooth_union(box, mi_sdf.torus(), k=0.2))
+    assert method == "hart" and "Symbolic loop: sphere_trace_hart" in ir
 
 
 def _dark_scene(obj, emitters):
