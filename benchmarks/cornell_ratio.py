@@ -1,6 +1,8 @@
 """Render-time ratio: SDF sphere with sdf_path versus Mitsuba's analytic
 sphere with path, in the Cornell box (256x256, 64 spp, max_depth 6), measured
-side by side in one run. Also Mitsuba's native sdfgrid for reference.
+side by side in one run: with the default strategy (``auto``, which for a
+sphere is its closed-form interval) and with Hart's march. Also Mitsuba's
+native sdfgrid for reference.
 
     .venv/bin/python benchmarks/cornell_ratio.py [--repeats 5]
 """
@@ -34,6 +36,9 @@ def main():
             {"type": "sphere", "center": centre, "radius": radius, "bsdf": bsdf}, "path"),
         "SDF sphere, sdf_path": (
             {**mi_sdf.sphere(radius=radius, center=centre).to_dict(), "bsdf": bsdf}, "sdf_path"),
+        "SDF sphere, hart march": (
+            {**mi_sdf.sphere(radius=radius, center=centre).to_dict(method="hart"), "bsdf": bsdf},
+            "sdf_path"),
         "sdfgrid sphere, path": (
             {"type": "sdfgrid", "grid": mi.TensorXf(grid.transpose(2, 1, 0)[..., None]),
              "to_world": mi.ScalarTransform4f().translate(centre).scale(2 * radius)

@@ -7,6 +7,8 @@ have zero area and are never hit). Each SDF is then sphere-traced along the
 ray, clipped to the nearest hit found so far, and the nearer hit wins.
 """
 
+import functools
+
 import drjit as dr
 import mitsuba as mi
 
@@ -16,6 +18,11 @@ from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
 #: they start outside the eps-shell where the tracer would report a hit again.
 SPAWN_EPS_FACTOR = 4.0
+
+#: Scenes with at least this many SDF shapes trace them front to back through
+#: one dispatch (:meth:`SceneTracer._nearest_by_dispatch`); fewer are traced
+#: one after another. (benchmarks/many_sdfs.py compares the two.)
+DISPATCH_MIN_SHAPES = 2
 
 
 def _spherical_uv(d):
@@ -40,6 +47,7 @@ class SceneTracer:
         self.scene = scene
         self.plan = plan or ScenePlan(scene)
         self.sdfs = self.plan.sdfs
+        self._eps = mi.Float([s.eps for s in self.sdfs])
 
     def _trace(self, k, ray, active):
         shape = self.sdfs[k]
@@ -59,26 +67,106 @@ class SceneTracer:
 
     # ------------------------------------------------------------ queries
     def ray_intersect(self, ray, active=True):
-        """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`."""
+        """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`.
+
+        Each SDF is traced clipped to the nearest hit so far; only scalars
+        are kept per shape. The surface interaction is built once, for the
+        winning shape: directly for one SDF, through one ``dr.switch`` over
+        the shapes for several (each lane runs only its own shape's normal)."""
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active)
-        offset, iterations, residual = mi.Float(0.0), mi.Float(0.0), mi.Float(0.0)
-        for k, shape in enumerate(self.sdfs):
-            clipped = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, si.t), ray.time,
-                               ray.wavelengths)
-            res = self._trace(k, clipped, active)
+        if len(self.sdfs) >= DISPATCH_MIN_SHAPES:
+            t_best, found, index, iterations, residual = self._nearest_by_dispatch(
+                ray, si.t, active)
+        else:
+            t_best, found, index, iterations, residual = self._nearest_by_chain(
+                ray, si.t, active)
+        if not self.sdfs:
+            return Hit(si, mi.Float(0.0), iterations, residual)
+        t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
+        if len(self.sdfs) == 1:
+            sdf_si = self._interaction(self.sdfs[0], ray, t)
+        else:
+            sdf_si = dr.switch(index, [functools.partial(self._interaction, s) for s in self.sdfs],
+                               ray, t, found)
+        sdf_si.t = dr.select(found, t_best, dr.inf)
+        offset = SPAWN_EPS_FACTOR * dr.gather(mi.Float, self._eps, index, found)
+        return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
+                   residual)
+
+    def _clipped(self, ray, t):
+        return mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, t), ray.time, ray.wavelengths)
+
+    def _nearest_by_chain(self, ray, t_best, active):
+        found, index = mi.Bool(False), mi.UInt32(0)
+        iterations, residual = mi.Float(0.0), mi.Float(0.0)
+        for k in range(len(self.sdfs)):
+            res = self._trace(k, self._clipped(ray, t_best), active)
             iterations += mi.Float(res.iterations)
-            closer = res.hit
-            si = dr.select(closer, self._interaction(shape, ray, res), si)
-            offset = dr.select(closer, SPAWN_EPS_FACTOR * shape.eps, offset)
-            residual = dr.select(closer, res.residual, residual)
-        return Hit(si, offset, iterations, residual)
+            t_best = dr.select(res.hit, res.t, t_best)
+            index = dr.select(res.hit, k, index)
+            residual = dr.select(res.hit, res.residual, residual)
+            found |= res.hit
+        return t_best, found, index, iterations, residual
+
+    def _nearest_by_dispatch(self, ray, t_best, active, any_hit=False):
+        """Front to back over the shapes whose bounds the ray enters before
+        its nearest hit so far, one ``dr.switch`` per step: each lane traces
+        only the shape it reaches next, and stops at the first box behind
+        its hit (at its first hit when ``any_hit``: shadow rays)."""
+        n = len(self.sdfs)
+        entries = []
+        for shape in self.sdfs:
+            b = shape.root.bbox()
+            box = mi.BoundingBox3f(mi.Point3f(*b.min), mi.Point3f(*b.max))
+            hit, t0, t1 = box.ray_intersect(ray)
+            entries.append(dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf))
+
+        def next_shape(t_best, t_last, k_last):
+            # The nearest box entry after the last one traced, ties broken by
+            # index: each shape is visited once, in order, for any N.
+            k, t_k = mi.UInt32(0), mi.Float(dr.inf)
+            for j in range(n):
+                after = (entries[j] > t_last) | ((entries[j] == t_last) & (j > k_last))
+                nearer = after & (entries[j] < t_k)
+                k, t_k = dr.select(nearer, j, k), dr.select(nearer, entries[j], t_k)
+            return k, t_k, t_k < t_best
+
+        def tracer(j):
+            def run(ray, live):
+                res = self._trace(j, ray, live)
+                return res.t, res.hit, mi.Float(res.iterations), res.residual
+            return run
+
+        def cond(t_best, found, index, iterations, residual, t_last, k_last):
+            more = active & next_shape(t_best, t_last, k_last)[2]
+            return more & ~found if any_hit else more
+
+        def body(t_best, found, index, iterations, residual, t_last, k_last):
+            k, t_k, live = next_shape(t_best, t_last, k_last)
+            live &= active
+            t, hit, it, res = dr.switch(k, [tracer(j) for j in range(n)],
+                                        self._clipped(ray, t_best), live)
+            hit &= live
+            return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
+                    iterations + dr.select(live, it, 0.0), dr.select(hit, res, residual),
+                    dr.select(live, t_k, t_last), dr.select(live, k, k_last))
+
+        state = (mi.Float(t_best), mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(0.0),
+                 mi.Float(-dr.inf), mi.UInt32(0))
+        t_best, found, index, iterations, residual, _, _ = dr.while_loop(
+            state, cond, body, label="sdf_dispatch")
+        return t_best, found, index, iterations, residual
 
     def ray_test(self, ray, active=True):
         """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
+        active = mi.Bool(active)
         blocked = self.scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
+        if len(self.sdfs) >= DISPATCH_MIN_SHAPES:
+            return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
+                                                       any_hit=True)[1]
         for k in range(len(self.sdfs)):
-            blocked |= self._trace(k, ray, mi.Bool(active) & ~blocked).hit
+            blocked |= self._trace(k, ray, active & ~blocked).hit
         return blocked
 
     # ---------------------------------------------------- secondary rays
@@ -108,14 +196,13 @@ class SceneTracer:
 
     # ------------------------------------------------- surface interaction
     @staticmethod
-    def _interaction(shape, ray, res):
-        """Complete SurfaceInteraction3f of an SDF hit, so that every Mitsuba
-        BSDF, texture and emitter query works unchanged."""
-        t = dr.select(res.hit, res.t, 0.0)  # finite everywhere: no inf·0
+    def _interaction(shape, ray, t, active=True):
+        """Complete SurfaceInteraction3f of a hit of ``shape`` at ``t``, so
+        that every Mitsuba BSDF, texture and emitter query works unchanged."""
         p = ray(t)
         n = shape.root.normal(p, fallback=-ray.d)
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(t))
-        si.t = res.t
+        si.t = t
         si.p = p
         si.n = n
         si.sh_frame = mi.Frame3f(n)

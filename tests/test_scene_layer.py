@@ -10,7 +10,7 @@ import pytest
 import mi_sdf
 from conftest import SCENES
 from helpers import evaluate
-from scenes_util import studio
+from scenes_util import BSDFS, studio
 
 
 def _load_string(body):
@@ -181,3 +181,57 @@ def test_transform_parameters_update_through_traverse():
     shape = [s for s in scene.shapes() if s.id() == "s"][0]
     b = shape.root.bbox()
     np.testing.assert_allclose([b.min[1], b.max[1]], [1.5, 2.5], atol=1e-6)
+
+
+def _several_sdfs():
+    """Overlapping shapes of different materials and strategies (their boxes
+    overlap, so the nearest hit must win whatever the order), plus glass."""
+    return {
+        "a": {**mi_sdf.sphere(radius=0.6, center=(-0.3, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]},
+        "b": {**(mi_sdf.box(half_extents=(0.5, 0.4, 0.5), center=(0.3, 0.1, 0.2))
+                 - mi_sdf.sphere(radius=0.3, center=(0.3, 0.4, 0.6))).to_dict(),
+              "bsdf": BSDFS["roughconductor"]},
+        "c": {**mi_sdf.torus(major_radius=0.5, minor_radius=0.15).translate((0, -0.6, 0.3)).to_dict(),
+              "bsdf": BSDFS["dielectric"]},
+    }
+
+
+def _dispatch_and_chain(monkeypatch, integrator):
+    import sys
+    from mi_sdf.plugins.resolve import SceneTracer
+    resolve = sys.modules[SceneTracer.__module__]
+    scene = studio(None, extra={**_several_sdfs(), "integrator": integrator})
+    dispatched = np.array(mi.render(scene, spp=8, seed=3))
+    with monkeypatch.context() as m:
+        m.setattr(resolve, "DISPATCH_MIN_SHAPES", 10 ** 9)
+        chained = np.array(mi.render(scene, spp=8, seed=3))
+    return dispatched, chained
+
+
+@pytest.mark.parametrize("integrator", [{"type": "sdf_path"},
+                                        {"type": "sdf_aov", "aovs": "depth,position,normal"}])
+def test_several_sdf_shapes_through_one_dispatch_render_as_a_chain_does(monkeypatch, integrator):
+    """Front-to-back dispatch over the shapes and one surface interaction for
+    the winner give the same image as tracing the shapes one after another."""
+    dispatched, chained = _dispatch_and_chain(monkeypatch, integrator)
+    assert np.all(np.isfinite(dispatched)) and dispatched.max() > 0
+    np.testing.assert_allclose(dispatched, chained, rtol=1e-4, atol=1e-5)
+
+
+def test_dispatch_skips_shapes_behind_the_nearest_hit(monkeypatch):
+    """Marched spheres one behind another on the view axis, listed far to
+    near: the chain traces the far ones first (clipped only by the floor),
+    the dispatch traces the near one first and skips boxes behind its hit."""
+    import sys
+    from mi_sdf.plugins.resolve import SceneTracer
+    camera = np.array([0.8, 1.6, 4.2])
+    spheres = {f"s{k}": mi_sdf.sphere(radius=0.3, center=tuple(s * camera)).to_dict(method="hart")
+               for k, s in enumerate((-0.3, 0.0, 0.3))}
+    scene = studio(None, extra={**spheres, "integrator": {"type": "sdf_aov", "aovs": "iterations"}})
+    assert [s.id() for s in SceneTracer(scene).sdfs] == ["s0", "s1", "s2"]
+    dispatched = np.array(mi.render(scene, spp=1, seed=0))[..., -1]
+    with monkeypatch.context() as m:
+        m.setattr(sys.modules[SceneTracer.__module__], "DISPATCH_MIN_SHAPES", 10 ** 9)
+        chained = np.array(mi.render(scene, spp=1, seed=0))[..., -1]
+    assert np.all(dispatched <= chained + 1e-6)
+    assert dispatched.sum() < 0.7 * chained.sum()

@@ -118,3 +118,11 @@ def test_sdf_only_scenes_skip_embree_and_render_the_same():
         images.append(np.array(mi.render(scene, spp=16, seed=0)))
     assert 0.05 < images[0].mean() < 1.0
     np.testing.assert_allclose(images[0], images[1], rtol=1e-5, atol=1e-6)
+
+
+def test_several_sdfs_share_one_dispatch_and_one_sdf_has_none():
+    one = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
+    assert "Symbolic loop: sdf_dispatch" not in one
+    extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
+    two = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra))
+    assert "Symbolic loop: sdf_dispatch" in two
