@@ -2,6 +2,7 @@
 generated kernel (read from Dr.Jit's kernel history)."""
 
 import drjit as dr
+import pytest
 import mitsuba as mi
 
 import mi_sdf
@@ -126,3 +127,22 @@ def test_several_sdfs_share_one_dispatch_and_one_sdf_has_none():
     extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
     two = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra))
     assert "Symbolic loop: sdf_dispatch" in two
+
+
+def test_direct_lighting_has_no_bounce_loop():
+    for depth, looped in ((1, False), (2, False), (3, True)):
+        ir = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8,
+                              max_depth=depth))
+        assert ("Symbolic loop: sdf_path" in ir) == looped, depth
+
+
+@pytest.mark.parametrize("max_depth", [1, 2, 3])
+def test_sdf_path_is_mitsubas_path_on_meshes_at_every_depth(max_depth):
+    """Same seed, same scene without SDFs: the unrolled direct-lighting
+    integrator (depth <= 2) and the bounce loop give Mitsuba's image."""
+    import numpy as np
+    extra = {"ball": {"type": "sphere", "radius": 0.8, "bsdf": BSDFS["roughconductor"]}}
+    images = [np.array(mi.render(studio(None, integrator=name, max_depth=max_depth, extra=extra),
+                                 spp=4, seed=7)) for name in ("path", "sdf_path")]
+    assert images[0].max() > 0
+    np.testing.assert_allclose(images[1], images[0], rtol=1e-4, atol=1e-5)
