@@ -123,6 +123,20 @@ def main():
     print(f"\nSDF-only scene, depth 4: Embree left out {statistics.median(skip):.3f} s, "
           f"queried {statistics.median(query):.3f} s (medians of 3 interleaved runs)")
 
+    # Direct lighting (depth 2) unrolled, against the same integrator forced
+    # into its bounce loop.
+    from mi_sdf.plugins import sdf_path
+    unrolled, looped = [], []
+    for _ in range(5):
+        for unroll, out in ((2, unrolled), (0, looped)):
+            sdf_path.UNROLL_MAX_DEPTH = unroll
+            out.append(time_render(scene(r, spp, light="area"), spp, args.repeats)["warm"])
+    sdf_path.UNROLL_MAX_DEPTH = 2
+    pairs = [a / b for a, b in zip(unrolled, looped)]
+    print(f"\ndirect lighting (depth 2, area light): unrolled / bounce loop = "
+          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
+          f"{[round(x, 3) for x in pairs]})")
+
     # A scene without SDFs: sdf_path against Mitsuba's path, same spp,
     # interleaved so that machine noise hits both alike.
     ratios = []
