@@ -29,6 +29,19 @@ def intersect(*intervals):
     return empty_where(t_in >= t_out, t_in, t_out)
 
 
+def hull(*intervals):
+    """Union of overlapping intervals, for a convex solid made of pieces
+    (a capsule: its cylinder and two end balls), whose line sections are
+    single intervals however the pieces overlap."""
+    empties = [a >= INF for a, _ in intervals]
+    t_in = intervals[0][0]
+    t_out = dr.select(empties[0], -INF, intervals[0][1])
+    for (a, b), empty in zip(intervals[1:], empties[1:]):
+        t_in = dr.minimum(t_in, a)
+        t_out = dr.maximum(t_out, dr.select(empty, -INF, b))
+    return empty_where(t_in >= t_out, t_in, t_out)
+
+
 def slab(o, d, half):
     """|o + t·d| <= half along one axis (components as Dr.Jit floats)."""
     parallel = d == 0

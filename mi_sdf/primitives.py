@@ -175,6 +175,22 @@ class Capsule(Node):
         g = dr.select(n > 0, w / den, mi.Vector3f(0, 0, 1))
         return n - self.p["radius"], g
 
+    def ray_interval(self, o, d):
+        r = self.p["radius"]
+        qa, qb = o - vec(self.p["a"]), o - vec(self.p["b"])
+        caps = [intervals.ball([q.x, q.y, q.z], [d.x, d.y, d.z], r) for q in (qa, qb)]
+        axis = [y - x for x, y in zip(self.p["a"], self.p["b"])]
+        length = sum(x * x for x in axis) ** 0.5
+        if length == 0:
+            return caps[0]
+        u = mi.Vector3f(*[x / length for x in axis])
+        # The side: a cylinder around the axis, between the end planes.
+        o_perp, d_perp = qa - u * dr.dot(qa, u), d - u * dr.dot(d, u)
+        side = intervals.intersect(
+            intervals.ball([o_perp.x, o_perp.y, o_perp.z], [d_perp.x, d_perp.y, d_perp.z], r),
+            intervals.slab(dr.dot(qa, u) - 0.5 * length, dr.dot(d, u), 0.5 * length))
+        return intervals.hull(side, *caps)
+
     def bbox(self, dilation=0.0):
         a, b, r = self.p["a"], self.p["b"], self.p["radius"] + max(dilation, 0.0)
         return scalar_bbox([min(x, y) - r for x, y in zip(a, b)],
@@ -356,6 +372,13 @@ class Octahedron(Node):
         d = dr.select(face, m * inv3, n)
         return d, g * sg
 
+    def ray_interval(self, o, d):
+        # |x| + |y| + |z| <= s: four slabs |n·q| <= s, n = (±1, ±1, 1).
+        q, s = o - vec(self.p["center"]), self.p["size"]
+        normals = [mi.Vector3f(*n) for n in ((1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1))]
+        return intervals.intersect(*(intervals.slab(dr.dot(q, n), dr.dot(d, n), s)
+                                     for n in normals))
+
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], (self.p["size"],) * 3, dilation)
 
@@ -376,6 +399,12 @@ class Ellipsoid(Node):
         n, den = safe_norm(u)
         g = dr.select(n > 0, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
         return (n - 1.0) * rmin, g
+
+    def ray_interval(self, o, d):
+        # The unit ball in coordinates scaled by the radii (t is unchanged).
+        r = vec(self.p["radii"])
+        q, e = (o - vec(self.p["center"])) / r, d / r
+        return intervals.ball([q.x, q.y, q.z], [e.x, e.y, e.z], 1.0)
 
     def bbox(self, dilation=0.0):
         # f <= dilation  <=>  |q/r| <= 1 + dilation / min(r)

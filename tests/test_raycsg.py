@@ -37,6 +37,10 @@ CLOSED_FORM = {
     "capped_cylinder": mi_sdf.capped_cylinder(radius=0.5, half_height=0.7),
     "infinite_cylinder": mi_sdf.infinite_cylinder(radius=0.4, center=(0.1, 0, 0)),
     "plane": mi_sdf.plane(normal=(0.3, 1.0, -0.2), offset=0.1),
+    "capsule": mi_sdf.capsule(a=(-0.5, -0.2, 0.1), b=(0.4, 0.5, -0.2), radius=0.3),
+    "capsule_point": mi_sdf.capsule(a=(0.1, 0.2, 0.0), b=(0.1, 0.2, 0.0), radius=0.5),
+    "octahedron": mi_sdf.octahedron(size=0.8, center=(0.1, 0.0, -0.1)),
+    "ellipsoid": mi_sdf.ellipsoid(radii=(0.9, 0.4, 0.6), center=(0.0, 0.1, 0.0)),
 }
 
 
