@@ -31,7 +31,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .operations import Complement, Difference, Intersection, Union
-from .transforms import Transform
+from .transforms import WARPS, Transform
 
 INF = math.inf
 
@@ -44,10 +44,11 @@ def primitive_count(node):
 class _Context:
     """What every query needs: the tolerance, the end of the ray's range,
     the iteration cap of each march and of each intersection loop, and the
-    march itself (Hart's)."""
+    marches of :mod:`mi_sdf.tracing` by name (``hart``, ``local``)."""
 
-    def __init__(self, tolerance, t_end, max_iter, march):
-        self.tolerance, self.t_end, self.max_iter, self.march = tolerance, t_end, max_iter, march
+    def __init__(self, tolerance, t_end, max_iter, marches):
+        self.tolerance, self.t_end, self.max_iter = tolerance, t_end, max_iter
+        self.marches = marches
 
 
 def _pick(mask, a, b):
@@ -77,24 +78,36 @@ class _Closed:
 
 class _Marched:
     """A subtree without a closed form, sphere-traced on its own bound (on
-    its negation for a complement). In a transformed frame the ray moves
-    |d| local units per unit of t, so steps are f / (L·|d|)."""
+    its negation for a complement): by Hart's steps, or by local bounds for
+    a subtree with a warp (as ``auto`` picks for whole trees). In a
+    transformed frame the ray moves |d| local units per unit of t, so steps
+    are f / (L·|d|)."""
 
     def __init__(self, node, o, d, flip):
         self.node, self.o, self.d, self.flip = node, o, d, flip
         speed = dr.norm(d)
-        self.scale = 1.0 / (node.lipschitz * dr.select(speed > 0, speed, 1.0))
+        self.inv_speed = 1.0 / dr.select(speed > 0, speed, 1.0)
+        self.warped = any(isinstance(n, WARPS) for _, n in node.walk())
         self.weight = primitive_count(node)
 
     def entry(self, t, active, negate, ctx):
-        scale = self.scale * _pick(negate != self.flip, -1.0, 1.0)
+        sign = _pick(negate != self.flip, -1.0, 1.0)
+        scale = sign * self.inv_speed / self.node.lipschitz
 
         def field(t):
             return self.node.eval(self.o + self.d * t) * scale
 
         start = (mi.Float(t), field(t), mi.UInt32(1), mi.Bool(active))
-        t, f, i, marching = ctx.march(field, ctx.tolerance, ctx.t_end, ctx.max_iter, start,
-                                      1.0, "ray_csg_leaf")
+        if self.warped:
+            def local_step(t, radius):
+                # A ball of radius r in t is one of r·|d| in the local frame.
+                p = self.o + self.d * t
+                return self.node.step(p, radius / self.inv_speed) * sign * self.inv_speed
+            t, f, i, marching = ctx.marches["local"](local_step, ctx.tolerance, ctx.t_end,
+                                                     ctx.max_iter, start, "ray_csg_leaf_local")
+        else:
+            t, f, i, marching = ctx.marches["hart"](field, ctx.tolerance, ctx.t_end,
+                                                    ctx.max_iter, start, 1.0, "ray_csg_leaf")
         converged = marching & (f <= ctx.tolerance(t))
         # A march that left [t, t_end] is an exact miss; one that ran out of
         # iterations only knows that the surface lies beyond t.
@@ -180,7 +193,7 @@ def decomposes(node):
         node.ray_interval(mi.Point3f(0.0), mi.Vector3f(0.0, 0.0, 1.0)) is not None
 
 
-def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided, march):
+def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided, marches):
     """Trace ``node`` along o + t·d (d unit) over [t_start, t_end].
 
     Returns (t, hit, exhausted, inside, cost): ``inside`` where the ray
@@ -189,7 +202,7 @@ def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided
     leaf evaluations weighted by their primitive count, in units of one
     evaluation of the whole tree.
     """
-    ctx = _Context(tolerance, t_end, max_iter, march)
+    ctx = _Context(tolerance, t_end, max_iter, marches)
     closed = []
     query = build(node, o, d, False, closed)
     prims = float(primitive_count(node))

@@ -171,7 +171,8 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
     if method == "csg":
         t, hit, exhausted, inside, i = raycsg.first_hit(
-            local, o, d, t_start, t_end, active, tolerance, max_iter, two_sided, _hart)
+            local, o, d, t_start, t_end, active, tolerance, max_iter, two_sided,
+            {"hart": _hart, "local": _local_bounds})
         sign = dr.select(inside, -1.0, 1.0)
         t = dr.select(hit, t, dr.minimum(t, t_end))
         f = field(t)

@@ -108,6 +108,8 @@ MIXED = {
 }
 
 
+MIXED["bend_minus_sphere"] = lambda: mi_sdf.bend(
+    mi_sdf.box(half_extents=(0.8, 0.1, 0.2)), rate=90) - mi_sdf.sphere(radius=0.2, center=(0, 0.3, 0))
 TREES = {**CATALOGUE, **MIXED}
 
 
@@ -181,6 +183,17 @@ def test_csg_needs_at_most_half_the_evaluations_of_hart_on_a_csg_part(rng):
     hart = mi_sdf.trace(node, rays(o, d), eps=1e-6, method="hart")
     np.testing.assert_array_equal(np.array(csg.hit), np.array(hart.hit))
     assert np.array(csg.iterations).mean() < 0.5 * np.array(hart.iterations).mean()
+
+
+def test_csg_marches_a_warped_leaf_by_local_bounds(rng):
+    """A bend under a difference: ray-CSG marches the bend alone, by local
+    bounds, and so needs fewer evaluations than Hart on the whole tree."""
+    node = MIXED["bend_minus_sphere"]()
+    o, d = _rays(rng, 3000, target=0.6, axis_aligned=0.0)
+    csg = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=1024, method="csg")
+    hart = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=1024, method="hart")
+    np.testing.assert_array_equal(np.array(csg.hit), np.array(hart.hit))
+    assert np.array(csg.iterations).mean() < 0.8 * np.array(hart.iterations).mean()
 
 
 def test_csg_on_a_tree_without_set_operations_is_harts_march(rng):
