@@ -60,7 +60,8 @@ def _pick(mask, a, b):
 
 # Each query answers entry(t, active, negate, ctx) -> (t', exact, evaluations):
 # t' is the first point >= t of the solid (of its complement where
-# ``negate``, a Python bool or a per-ray mask).
+# ``negate``, a Python bool or a per-ray mask); and contains(t) ->
+# (whether the point at t lies inside, evaluations).
 
 class _Closed:
     """A convex leaf with its interval [t_in, t_out), or its complement."""
@@ -74,6 +75,10 @@ class _Closed:
         in_solid = dr.select(t < t_in, t_in, dr.select(t < t_out, t, INF))
         in_complement = dr.select((t >= t_in) & (t < t_out), t_out, t)
         return _pick(negate != self.flip, in_complement, in_solid), mi.Bool(True), mi.Float(0.0)
+
+    def contains(self, t):
+        inside = (t >= self.t_in) & (t < self.t_out)
+        return (~inside if self.flip else inside), 0.0
 
 
 class _Marched:
@@ -115,6 +120,10 @@ class _Marched:
         t = dr.select(converged | marching, t, INF)
         return t, exact, mi.Float(i) * self.weight
 
+    def contains(self, t):
+        f = self.node.eval(self.o + self.d * t)
+        return (f > 0 if self.flip else f < 0), float(self.weight)
+
 
 class _Combine:
     """Union (earliest operand entry) or intersection (advance t to the
@@ -135,6 +144,11 @@ class _Combine:
         all_exact = functools.reduce(lambda a, b: a & b, [r[1] for r in results])
         agree = functools.reduce(lambda a, b: a & b, [x == latest for x in ts])
         return first, any_exact, latest, all_exact, agree, sum(r[2] for r in results)
+
+    def contains(self, t):
+        results = [p.contains(t) for p in self.parts]
+        join = (lambda a, b: a & b) if self.conjunctive else (lambda a, b: a | b)
+        return functools.reduce(join, [r[0] for r in results]), sum(r[1] for r in results)
 
     def entry(self, t, active, negate, ctx):
         conj = negate != self.conjunctive
@@ -197,8 +211,8 @@ def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided
     """Trace ``node`` along o + t·d (d unit) over [t_start, t_end].
 
     Returns (t, hit, exhausted, inside, cost): ``inside`` where the ray
-    starts in the solid, deeper than the tolerance (then, if ``two_sided``,
-    t is where it leaves); ``cost`` counts closed-form leaf intervals plus
+    starts in the solid, more than the tolerance behind its surface along
+    the ray (then, if ``two_sided``, t is where it leaves); ``cost`` counts closed-form leaf intervals plus
     leaf evaluations weighted by their primitive count, in units of one
     evaluation of the whole tree.
     """
@@ -206,15 +220,17 @@ def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided
     closed = []
     query = build(node, o, d, False, closed)
     prims = float(primitive_count(node))
-    inside, cost = mi.Bool(False), mi.Float(len(closed))
+    inside, cost = mi.Bool(False), float(len(closed))
     if two_sided:
-        # As for the other methods, the tree's value at the start decides
-        # whether the ray leaves the solid; a start within the tolerance of
-        # the surface (a bounding-box face that is a face of the solid) is
-        # outside, a hit at the start.
-        depth = node.eval(o + d * t_start) / node.lipschitz
-        inside = active & (depth < -tolerance(t_start))
-        cost += prims
+        # The ray starts inside if the point a tolerance behind its start is
+        # in the solid: then it leaves the solid. A start on the surface (a
+        # bounding-box face that is a face of the solid, a secondary ray's
+        # origin) has that point outside: a hit at the start, as for the
+        # other methods. Closed-form leaves answer by comparisons, marched
+        # ones by the sign of one evaluation.
+        behind, evaluations = query.contains(t_start - tolerance(t_start))
+        inside = active & behind
+        cost += evaluations
     t, exact, evals = query.entry(t_start, active, inside if two_sided else False, ctx)
     hit = active & exact & (t <= t_end)
     exhausted = active & ~exact
