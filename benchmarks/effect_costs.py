@@ -125,13 +125,13 @@ def main():
 
     # Direct lighting (depth 2) unrolled, against the same integrator forced
     # into its bounce loop.
-    from mi_sdf.plugins import sdf_path
+    from mi_sdf.plugins import plan
     unrolled, looped = [], []
     for _ in range(5):
         for unroll, out in ((2, unrolled), (0, looped)):
-            sdf_path.UNROLL_MAX_DEPTH = unroll
+            plan.UNROLL_MAX_DEPTH = unroll
             out.append(time_render(scene(r, spp, light="area"), spp, args.repeats)["warm"])
-    sdf_path.UNROLL_MAX_DEPTH = 2
+    plan.UNROLL_MAX_DEPTH = 2
     pairs = [a / b for a, b in zip(unrolled, looped)]
     print(f"\ndirect lighting (depth 2, area light): unrolled / bounce loop = "
           f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "

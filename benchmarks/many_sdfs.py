@@ -52,7 +52,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
-    from mi_sdf.plugins import resolve  # (after the variant: the plugins load per variant)
+    from mi_sdf.plugins import plan  # (after the variant: the plugins load per variant)
     print(f"{args.res}², {args.spp} spp, depth 4, median of {args.repeats}; ratios to analytic")
     kinds = ("analytic", "separate", "chain", "marched", "marched chain", "union")
     print("N sdf shapes: traced front to back through one dispatch (the default); chain: "
@@ -61,7 +61,7 @@ def main():
     for n_side in (1, 2, 4, 8):
         t = {}
         for k in kinds:
-            resolve.DISPATCH_MIN_SHAPES = 10 ** 9 if k.endswith("chain") else 2
+            plan.DISPATCH_MIN_SHAPES = 10 ** 9 if k.endswith("chain") else 2
             t[k] = time_render(scene(k, n_side, args.res, args.spp), args.spp,
                                args.repeats)["warm"]
         a = t["analytic"]

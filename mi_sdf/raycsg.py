@@ -212,9 +212,9 @@ def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided
 
     Returns (t, hit, exhausted, inside, cost): ``inside`` where the ray
     starts in the solid, more than the tolerance behind its surface along
-    the ray (then, if ``two_sided``, t is where it leaves); ``cost`` counts closed-form leaf intervals plus
-    leaf evaluations weighted by their primitive count, in units of one
-    evaluation of the whole tree.
+    the ray (then, if ``two_sided``, t is where it leaves); ``cost`` counts
+    closed-form leaf intervals plus leaf evaluations weighted by their
+    primitive count, in units of one evaluation of the whole tree.
     """
     ctx = _Context(tolerance, t_end, max_iter, marches)
     closed = []

@@ -75,8 +75,9 @@ def choose_method(node):
     tree of this kind, and why (``method="auto"``)."""
     from .transforms import WARPS
     if raycsg.decomposes(node):
-        return "csg", ("its set operations and closed-form primitives are decided on the ray "
-                       "(ray-CSG: 2.6-3.2x fewer evaluations than hart on CSG parts, exact hits)")
+        return "csg", ("set operations and closed-form primitives decided on the ray: "
+                       "5-6.5x fewer evaluations than hart on the benchmark's CSG scenes, "
+                       "exact hits on closed-form leaves")
     if any(isinstance(n, WARPS) for _, n in node.walk()):
         return "local", ("a twist/bend bound is loose away from its axis; local bounds step "
                          "farther (7-27 % fewer evaluations)")

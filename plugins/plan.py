@@ -6,11 +6,24 @@ traced, so that code for an absent effect is never generated.
 - Embree only when the scene has shapes other than SDF proxies.
 - Emitter sampling only when there is an emitter, a BSDF with a smooth
   (non-delta) component to evaluate it with, and a bounce to use it.
+- No bounce loop for direct lighting (max_depth <= UNROLL_MAX_DEPTH).
+- One SDF traced directly; several (>= DISPATCH_MIN_SHAPES) front to back
+  through one dispatch.
+
+(benchmarks/effect_costs.py and many_sdfs.py time the alternatives by
+changing the two constants.)
 """
 
 import mitsuba as mi
 
 from .shape import SDFShape
+
+#: Paths of at most this many vertices (max_depth) are unrolled, without a
+#: bounce loop.
+UNROLL_MAX_DEPTH = 2
+
+#: Scenes with at least this many SDF shapes trace them through one dispatch.
+DISPATCH_MIN_SHAPES = 2
 
 
 def sdf_shapes(scene):
@@ -36,6 +49,8 @@ class ScenePlan:
         #: rays travel inside it?
         self.two_sided = [_has(s.bsdf().flags(), mi.BSDFFlags.Transmission) for s in self.sdfs]
         self.embree = bool(self.meshes)
+        self.unrolled = max_depth is not None and max_depth <= UNROLL_MAX_DEPTH
+        self.dispatch = len(self.sdfs) >= DISPATCH_MIN_SHAPES
 
     def is_two_sided(self, index):
         return self.two_sided[index]
@@ -57,8 +72,16 @@ class ScenePlan:
                              f"L={s.root.lipschitz:g}; {side}")
         else:
             lines.append(f"SDF tracing: {no} (the scene has no 'sdf' shape)")
+        if len(self.sdfs) > 1:
+            lines.append(f"{len(self.sdfs)} SDF shapes: " + (
+                "traced front to back through one dispatch" if self.dispatch else
+                "traced one after another"))
         lines.append(f"Embree ray queries: {yes if self.embree else no} "
                      f"({len(self.meshes)} Mitsuba shape(s))")
+        if self.max_depth is not None:
+            lines.append(f"bounce loop: {no} (max_depth {self.max_depth}: direct lighting, "
+                         f"unrolled)" if self.unrolled else
+                         f"bounce loop: {yes} (max_depth {self.max_depth})")
         if self.emitter_sampling:
             lines.append(f"emitter sampling (next-event estimation, MIS): {yes} "
                          f"({len(self.emitters)} emitter(s))")

@@ -19,11 +19,6 @@ from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the 
 #: they start outside the eps-shell where the tracer would report a hit again.
 SPAWN_EPS_FACTOR = 4.0
 
-#: Scenes with at least this many SDF shapes trace them front to back through
-#: one dispatch (:meth:`SceneTracer._nearest_by_dispatch`); fewer are traced
-#: one after another. (benchmarks/many_sdfs.py compares the two.)
-DISPATCH_MIN_SHAPES = 2
-
 
 def _spherical_uv(d):
     """Direction -> (u, v) in [0, 1]², the uv of an SDF hit."""
@@ -75,7 +70,7 @@ class SceneTracer:
         the shapes for several (each lane runs only its own shape's normal)."""
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active)
-        if len(self.sdfs) >= DISPATCH_MIN_SHAPES:
+        if self.plan.dispatch:
             t_best, found, index, iterations, residual = self._nearest_by_dispatch(
                 ray, si.t, active)
         else:
@@ -162,7 +157,7 @@ class SceneTracer:
         """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
         active = mi.Bool(active)
         blocked = self.scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
-        if len(self.sdfs) >= DISPATCH_MIN_SHAPES:
+        if self.plan.dispatch:
             return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
                                                        any_hit=True)[1]
         for k in range(len(self.sdfs)):

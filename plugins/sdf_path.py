@@ -11,10 +11,6 @@ from mitsuba.ad.integrators.common import mis_weight
 from .plan import ScenePlan
 from .resolve import SceneTracer
 
-#: Paths of at most this many vertices (max_depth) are unrolled, without a
-#: bounce loop: direct lighting. (benchmarks/effect_costs.py compares.)
-UNROLL_MAX_DEPTH = 2
-
 
 class SDFPathIntegrator(mi.SamplingIntegrator):
     r"""
@@ -66,7 +62,7 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
         state = (mi.Ray3f(ray), mi.UInt32(0), mi.Spectrum(0.0), mi.Spectrum(1.0), mi.Float(1.0),
                  mi.Bool(active), mi.Bool(False), dr.zeros(mi.SurfaceInteraction3f),
                  mi.Float(1.0), mi.Bool(True))
-        if dr.hint(self.max_depth <= UNROLL_MAX_DEPTH, mode="scalar"):
+        if dr.hint(plan.unrolled, mode="scalar"):
             # Direct lighting (or only visible emitters): at most two
             # vertices, unrolled, with no bounce loop; the last one only adds
             # the emission its ray finds.

@@ -196,14 +196,18 @@ def _several_sdfs():
     }
 
 
-def _dispatch_and_chain(monkeypatch, integrator):
+def _plan_module():
+    """The plan module the loaded plugins use (the plugins reload per variant)."""
     import sys
-    from mi_sdf.plugins.resolve import SceneTracer
-    resolve = sys.modules[SceneTracer.__module__]
+    from mi_sdf.plugins.plan import ScenePlan
+    return sys.modules[ScenePlan.__module__]
+
+
+def _dispatch_and_chain(monkeypatch, integrator):
     scene = studio(None, extra={**_several_sdfs(), "integrator": integrator})
     dispatched = np.array(mi.render(scene, spp=8, seed=3))
     with monkeypatch.context() as m:
-        m.setattr(resolve, "DISPATCH_MIN_SHAPES", 10 ** 9)
+        m.setattr(_plan_module(), "DISPATCH_MIN_SHAPES", 10 ** 9)
         chained = np.array(mi.render(scene, spp=8, seed=3))
     return dispatched, chained
 
@@ -222,7 +226,6 @@ def test_dispatch_skips_shapes_behind_the_nearest_hit(monkeypatch):
     """Marched spheres one behind another on the view axis, listed far to
     near: the chain traces the far ones first (clipped only by the floor),
     the dispatch traces the near one first and skips boxes behind its hit."""
-    import sys
     from mi_sdf.plugins.resolve import SceneTracer
     camera = np.array([0.8, 1.6, 4.2])
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.3, center=tuple(s * camera)).to_dict(method="hart")
@@ -231,7 +234,7 @@ def test_dispatch_skips_shapes_behind_the_nearest_hit(monkeypatch):
     assert [s.id() for s in SceneTracer(scene).sdfs] == ["s0", "s1", "s2"]
     dispatched = np.array(mi.render(scene, spp=1, seed=0))[..., -1]
     with monkeypatch.context() as m:
-        m.setattr(sys.modules[SceneTracer.__module__], "DISPATCH_MIN_SHAPES", 10 ** 9)
+        m.setattr(_plan_module(), "DISPATCH_MIN_SHAPES", 10 ** 9)
         chained = np.array(mi.render(scene, spp=1, seed=0))[..., -1]
     assert np.all(dispatched <= chained + 1e-6)
     assert dispatched.sum() < 0.7 * chained.sum()

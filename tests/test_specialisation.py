@@ -102,6 +102,13 @@ def test_scene_plan_explains_what_is_simulated():
     assert "sdf 'glass'" in text and "two-sided" in text
     assert "emitter sampling: left out (no emitters)" in text
     assert "Embree ray queries: left out" in text
+    assert "bounce loop: simulated (max_depth 6)" in text
+    assert "bounce loop: left out (max_depth 2" in "\n".join(ScenePlan(scene, 2).explain())
+    assert "sdf 'glass': csg tracing (auto:" in text
+    extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
+    two = studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra)
+    assert "2 SDF shapes: traced front to back through one dispatch" in "\n".join(
+        ScenePlan(two, 6).explain())
 
 
 def test_sdf_only_scenes_skip_embree_and_render_the_same():
