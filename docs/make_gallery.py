@@ -75,7 +75,9 @@ def main():
     mi.util.write_bitmap(os.path.join(OUT, "default.png"), mi.render(mi.load_file(default),
                                                                      spp=128))
     from mi_sdf import cli
-    cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations.png"), "-q"])
+    cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations.png"), "-q",
+              "--method", "hart"])
+    cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations_csg.png"), "-q"])
     for name, nodes in families().items():
         path = os.path.join(OUT, f"{name}.png")
         render(nodes, path)

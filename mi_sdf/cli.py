@@ -1,8 +1,8 @@
 """The ``mi-sdf`` command.
 
     mi-sdf render SCENE.xml -o OUT.exr [--spp N] [--seed S] [--variant V] [--resolution WxH]
-                  [--explain]
-    mi-sdf aov    SCENE.xml -o HEAT.png [--spp N] [--variant V] [--resolution WxH]
+                  [--method M] [--explain]
+    mi-sdf aov    SCENE.xml -o HEAT.png [--spp N] [--variant V] [--resolution WxH] [--method M]
 
 ``--variant auto`` (the default) picks the cheapest variant that represents
 the scene faithfully and says why; ``--explain`` prints what the render will
@@ -19,6 +19,8 @@ import sys
 import time
 
 import numpy as np
+
+from .tracing import METHODS
 
 DEFAULT_VARIANT = "auto"
 DEFAULT_RGB = "llvm_ad_rgb"
@@ -51,7 +53,7 @@ def _positive_int(text):
     return value
 
 
-def load_scene(path, variant, resolution, quiet=False):
+def load_scene(path, variant, resolution, quiet=False, method=None):
     import mitsuba as mi
     import mi_sdf  # noqa: F401  (registers the plugins for the variant)
     if not os.path.isfile(path):
@@ -79,6 +81,10 @@ def load_scene(path, variant, resolution, quiet=False):
         if size != tuple(resolution):
             raise CLIError(f"{path} does not take its film size from $resx/$resy "
                            f"(declare <default name=\"resx\" .../>), so --resolution cannot apply")
+    if method:
+        from mi_sdf.plugins.plan import sdf_shapes
+        for shape in sdf_shapes(scene):
+            shape.set_method(method, "set on the command line")
     return scene
 
 
@@ -122,7 +128,7 @@ def cmd_render(args):
     from . import output
     if not args.output.lower().endswith(".exr"):
         raise CLIError(f"-o must name an .exr file, got {args.output!r}")
-    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet)
+    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet, args.method)
     check_integrator(scene)
     if args.explain:
         explain(scene)
@@ -149,7 +155,7 @@ def cmd_aov(args):
     from . import output
     # Iteration counts do not depend on colour: auto means RGB here.
     variant = DEFAULT_RGB if args.variant == "auto" else args.variant
-    scene = load_scene(args.scene, variant, args.resolution, args.quiet)
+    scene = load_scene(args.scene, variant, args.resolution, args.quiet, args.method)
     integrator = mi.load_dict({"type": "sdf_aov", "aovs": "iterations"})
     image = render_passes(scene, args.spp or 1, 0, integrator=integrator,
                           progress=not args.quiet)
@@ -171,6 +177,8 @@ def build_parser():
         sp.add_argument("--resolution", type=_resolution, help="film size WxH")
         sp.add_argument("--spp", type=_positive_int, help="samples per pixel")
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+        sp.add_argument("--method", choices=METHODS + ("auto",),
+                        help="tracing strategy of every sdf shape (default: each shape's own)")
 
     r = sub.add_parser("render", help="render to EXR and a tonemapped PNG")
     common(r)

@@ -108,10 +108,7 @@ class SDFShape(mi.Mesh):
             self.eps, self.max_iter, self.method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])
-            self.method_reason = "set in the scene"
-            if self.method == "auto":
-                self.method, self.method_reason = tracing.choose_method(self.root)
-                self.method_reason = "auto: " + self.method_reason
+            self.set_method(self.method, "set in the scene")
             for flag in ("relative", "refine"):
                 if not isinstance(settings[flag], bool):
                     raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
@@ -130,6 +127,17 @@ class SDFShape(mi.Mesh):
         self.add_attribute("face_sdf_proxy", 1, [1.0])
         self._jit_params = {}
         self._update_proxy()
+
+    def set_method(self, method, reason):
+        """Use tracing strategy ``method`` (``auto``: the one the tree calls
+        for); ``reason`` is what ``--explain`` reports for an explicit one."""
+        tracing.check_settings("sdf", self.eps, self.max_iter, method)
+        if method == "auto":
+            method, reason = tracing.choose_method(self.root)
+            reason = "auto: " + reason
+        self.method, self.method_reason = method, reason
+        if hasattr(self, "settings"):
+            self.settings["method"] = method
 
     # ---------------------------------------------------------------- proxy
     def _update_proxy(self):

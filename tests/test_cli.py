@@ -149,3 +149,20 @@ def test_malformed_xml_is_a_clear_error(tmp_path, capsys):
     scene.write_text("<scene version='3.0.0'><shape type='sdf'>")
     assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr")]) == 2
     assert "malformed scene file" in capsys.readouterr().err
+
+
+def test_method_overrides_every_shapes_strategy(tmp_path, capsys):
+    heat = {}
+    for method in ("hart", None):
+        out = tmp_path / f"{method}.png"
+        extra = ["--method", method] if method else []
+        assert cli.main(["aov", SCENE, "-o", str(out), "--resolution", "32x24", "-q"] + extra) == 0
+        heat[method] = capsys.readouterr().out
+    # The report line: "wrote ... (mean M, max X evaluations per ray)".
+    mean = {k: float(v.split("(mean ")[1].split(",")[0]) for k, v in heat.items()}
+    assert mean[None] < 0.5 * mean["hart"]  # auto picks ray-CSG for the CSG part
+    assert cli.main(["render", SCENE, "-o", str(tmp_path / "x.exr"), "--spp", "1",
+                     "--resolution", "8x8", "-q", "--explain", "--method", "local"]) == 0
+    assert "local tracing (set on the command line)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["render", SCENE, "-o", str(tmp_path / "y.exr"), "--method", "magic"])
