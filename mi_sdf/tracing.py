@@ -175,7 +175,9 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
             local, o, d, t_start, t_end, active, tolerance, max_iter, two_sided,
             {"hart": _hart, "local": _local_bounds})
         sign = dr.select(inside, -1.0, 1.0)
-        t = dr.select(hit, t, dr.minimum(t, t_end))
+        # Misses end at the bounds' exit (rays that never entered them: at
+        # their start), so the residual is evaluated at a finite point.
+        t = dr.select(hit, t, dr.select(active, dr.minimum(t, t_end), t_start))
         f = field(t)
     else:
         f_start = local.eval(at(t_start)) * inv_l

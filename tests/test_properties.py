@@ -65,7 +65,7 @@ def _random_rays(seed, node, n=256):
 
 
 @SETTINGS
-@given(tree=trees, seed=st.integers(0, 2 ** 16), method=st.sampled_from(["hart", "relaxed"]))
+@given(tree=trees, seed=st.integers(0, 2 ** 16), method=st.sampled_from(["hart", "relaxed", "local", "csg"]))
 def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, method):
     if not tree.is_bounded():
         return  # (a complement-only tree: refused by trace, tested elsewhere)
@@ -78,7 +78,8 @@ def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, me
     np.testing.assert_array_equal(t, np.array(r2.t))
     np.testing.assert_array_equal(hit, np.array(r2.hit))
     assert np.all(np.isfinite(t[hit])) and np.all(np.isinf(t[~hit]))
-    assert np.all(np.isfinite(np.array(r1.iterations, np.float64)))
+    for name in ("iterations", "residual", "t_last"):
+        assert np.all(np.isfinite(np.array(getattr(r1, name), np.float64))), name
     assert np.all((t[hit] >= 0) & (t[hit] <= maxt[hit] * (1 + 1e-6)))
     if hit.any():
         p = o[hit] + d[hit] * t[hit][:, None]

@@ -10,6 +10,8 @@ from helpers import evaluate, normal, unit
 from test_tracing import box_t, rays, sphere_t
 
 EPS = 1e-4
+#: Hart's march and ray-CSG (the shape's default for these closed-form primitives).
+METHODS = ["hart", "csg"]
 
 
 def _finite_result(r):
@@ -21,7 +23,8 @@ def _finite_result(r):
 
 
 # ------------------------------------------------------------ grazing rays
-def test_tangent_and_near_tangent_rays_at_a_sphere():
+@pytest.mark.parametrize("method", METHODS)
+def test_tangent_and_near_tangent_rays_at_a_sphere(method):
     """Rays whose closest approach to the surface exceeds 2 eps miss (a
     near miss crawls: it may exhaust max_iter, and is then flagged, still a
     miss); rays within eps may hit (within tolerance); rays entering at
@@ -32,7 +35,7 @@ def test_tangent_and_near_tangent_rays_at_a_sphere():
     d = np.tile([0.0, 0.0, 1.0], (n, 1))
     for offset, expect in ((2.5 * EPS, False), (10 * EPS, False), (0.0, None)):
         o = side * (1.0 + offset) + np.array([0, 0, -3.0])
-        r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=EPS)
+        r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), method=method, eps=EPS)
         _finite_result(r)
         if expect is not None:
             assert not np.any(np.array(r.hit))
@@ -42,7 +45,7 @@ def test_tangent_and_near_tangent_rays_at_a_sphere():
         # Tilt tangent rays inward by `angle`: they enter the sphere.
         o = np.tile([1.0, 0.0, -3.0], (1, 1))
         dd = np.array([[-np.sin(angle), 0.0, np.cos(angle)]])
-        r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, dd), eps=EPS, max_iter=1024)
+        r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, dd), method=method, eps=EPS, max_iter=1024)
         _finite_result(r)
         assert r.hit[0], angle
         t_true = sphere_t(o, dd, 1.0)[0]
@@ -56,14 +59,15 @@ def test_tangent_and_near_tangent_rays_at_a_sphere():
     ((-3.0, -3.0, -3.0), (1.0, 1.0, 1.0), True),        # through two corners
     ((-3.0, 0.5 + 1e-6, 0.2), (1.0, 0.0, 0.0), False),  # skimming just above the face
 ])
-def test_rays_along_box_faces_edges_and_corners(o, d, must_hit):
+@pytest.mark.parametrize("method", METHODS)
+def test_rays_along_box_faces_edges_and_corners(o, d, must_hit, method):
     """Defined behaviour: rays in a face's plane, along an edge or through
     corners enter the bounds on the surface and hit there (f <= eps). A ray
     skimming within eps outside the bounds is a miss; any hit lies within
     eps of the surface. No NaN, no exhaustion."""
     h = (1.0, 0.5, 0.5)
     o, d = np.array([o]), np.array([d]) / np.linalg.norm(d)
-    r = mi_sdf.trace(mi_sdf.box(half_extents=h), rays(o, d), eps=EPS)
+    r = mi_sdf.trace(mi_sdf.box(half_extents=h), rays(o, d), method=method, eps=EPS)
     _finite_result(r)
     assert not r.exhausted[0]
     assert r.hit[0] or not must_hit
@@ -147,7 +151,8 @@ def test_refracted_rays_find_the_exit(rng):
 
 # ----------------------------------------------------------- thin features
 @pytest.mark.parametrize("axis", [(1, 0, 0), (0, 1, 0), (1, 1, 0), (1, 2, 3)])
-def test_thin_plate_never_tunnels(rng, axis):
+@pytest.mark.parametrize("method", METHODS)
+def test_thin_plate_never_tunnels(rng, axis, method):
     """A plate 1e-3 thick (the object is 2 across), rotated to any
     orientation, is hit by every ray through it at every eps."""
     plate = mi_sdf.box(half_extents=(1.0, 0.5e-3, 1.0)).rotate(axis, 37.0)
@@ -158,7 +163,7 @@ def test_thin_plate_never_tunnels(rng, axis):
     t_true = box_t(ol, dl, np.array([1.0, 0.5e-3, 1.0]))
     through = np.isfinite(t_true)
     for eps in (1e-2, 1e-4, 1e-6):
-        r = mi_sdf.trace(plate, rays(o, d), eps=eps, max_iter=512)
+        r = mi_sdf.trace(plate, rays(o, d), method=method, eps=eps, max_iter=512)
         hit, exhausted = np.array(r.hit), np.array(r.exhausted)
         # Every ray through the plate stops at or before it: a hit, or (seen
         # nearly edge-on) a crawl that exhausts max_iter before the plate,
@@ -184,7 +189,8 @@ def test_thin_shell_is_hit_from_outside_and_inside(rng):
     assert r.hit[0] and abs(r.t[0] - 0.9995) < 2e-4
 
 
-def test_coplanar_faces_in_a_difference_leave_a_zero_thickness_sheet():
+@pytest.mark.parametrize("method", METHODS)
+def test_coplanar_faces_in_a_difference_leave_a_zero_thickness_sheet(method):
     """Defined behaviour: subtracting a box that shares a face leaves f = 0 on
     that face, so rays stop there (a sheet). Extending the subtrahend past
     the face by more than eps removes it."""
@@ -194,13 +200,19 @@ def test_coplanar_faces_in_a_difference_leave_a_zero_thickness_sheet():
                         center=(0.5 + 1e-3, 0.0, 0.0))
     o = np.array([[3.0, 0.2, 0.1]])
     d = np.array([[-1.0, 0.0, 0.0]])
-    sheet = mi_sdf.trace(a - flush, rays(o, d), eps=1e-4)
-    clean = mi_sdf.trace(a - beyond, rays(o, d), eps=1e-4)
-    assert sheet.hit[0] and abs(sheet.t[0] - 2.0) < 1e-3   # stops at x = 1
+    sheet = mi_sdf.trace(a - flush, rays(o, d), method=method, eps=1e-4)
+    clean = mi_sdf.trace(a - beyond, rays(o, d), method=method, eps=1e-4)
+    if method == "csg":
+        # Ray-CSG subtracts the intervals themselves: where the faces' ray
+        # parameters coincide (here exactly) no sheet is left.
+        assert sheet.hit[0] and abs(sheet.t[0] - 3.0) < 1e-6
+    else:
+        assert sheet.hit[0] and abs(sheet.t[0] - 2.0) < 1e-3   # stops at x = 1
     assert clean.hit[0] and abs(clean.t[0] - 3.0) < 1e-3   # reaches the cut at x = 0
 
 
-def test_coplanar_faces_in_a_union():
+@pytest.mark.parametrize("method", METHODS)
+def test_coplanar_faces_in_a_union(method):
     """Defined behaviour: min(a, b) vanishes on a face that two touching
     solids share, so it is a zero set inside the union. Rays from outside
     never reach it (the outer surface comes first); a ray travelling inside
@@ -211,29 +223,33 @@ def test_coplanar_faces_in_a_union():
             mi_sdf.box(half_extents=(0.5, 1, 1), center=(0.5, 0, 0))
     o = np.array([[0.0, 3.0, 0.0], [-0.5, 0.0, 0.0]])
     d = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
-    touching = mi_sdf.trace(pair(0.0), rays(o, d), eps=1e-5)
+    touching = mi_sdf.trace(pair(0.0), rays(o, d), method=method, eps=1e-5)
     assert abs(touching.t[0] - 2.0) < 1e-4   # the top face from outside
-    assert touching.inside[1] and abs(touching.t[1] - 0.5) < 1e-4  # stops at x = 0
-    overlapping = mi_sdf.trace(pair(1e-3), rays(o, d), eps=1e-5)
+    # Ray-CSG unites the intervals: no inner face; Hart stops on it.
+    t_inner = 1.5 if method == "csg" else 0.5
+    assert touching.inside[1] and abs(touching.t[1] - t_inner) < 1e-4
+    overlapping = mi_sdf.trace(pair(1e-3), rays(o, d), method=method, eps=1e-5)
     assert abs(overlapping.t[1] - 1.5) < 1e-4  # leaves at x = 1
 
 
 # ------------------------------------------------------ scale and position
 @pytest.mark.parametrize("size", [1e-3, 1.0, 1e3])
-def test_tiny_and_huge_objects(rng, size):
+@pytest.mark.parametrize("method", METHODS)
+def test_tiny_and_huge_objects(rng, size, method):
     """With eps proportional to the object's size, relative hit error is the
     same at every scale (the sdf shape's default does exactly this)."""
     node = mi_sdf.sphere(radius=1.0).scale(size)
     o, d = _hits_on(rng, 2000)
     o = o * size
-    r = mi_sdf.trace(node, rays(o, d), eps=5e-5 * size)
+    r = mi_sdf.trace(node, rays(o, d), method=method, eps=5e-5 * size)
     t = sphere_t(o / size, d, 1.0) * size
     hit = np.array(r.hit)
     np.testing.assert_array_equal(hit, np.isfinite(t))
     assert np.percentile(np.abs(np.array(r.t)[hit] - t[hit]) / size, 99) < 1e-4
 
 
-def test_object_far_from_the_origin():
+@pytest.mark.parametrize("method", METHODS)
+def test_object_far_from_the_origin(method):
     """An object 1e4 units away, placed by a transform, viewed from 5 units:
     the march runs in coordinates centred on the object, so the hit error is
     set by the object's scale, not by its distance from the origin."""
@@ -242,7 +258,7 @@ def test_object_far_from_the_origin():
     rng = np.random.default_rng(3)
     o_local, d = _hits_on(rng, 1000)
     o = o_local + far
-    r = mi_sdf.trace(node, rays(o, d), eps=1e-4)
+    r = mi_sdf.trace(node, rays(o, d), method=method, eps=1e-4)
     hit = np.array(r.hit)
     assert hit.mean() > 0.9
     # float32 ray origins 2e4 away carry ~1e-3 of rounding themselves; the
@@ -263,26 +279,29 @@ def test_twist_of_zero_is_the_child(rng):
 
 
 # ------------------------------------------------------------- exhaustion
-def test_ray_starting_on_the_surface_hits_at_zero():
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays([[0.0, 0.0, -1.0]], [[0.0, 0.0, -1.0]]))
+@pytest.mark.parametrize("method", METHODS)
+def test_ray_starting_on_the_surface_hits_at_zero(method):
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays([[0.0, 0.0, -1.0]], [[0.0, 0.0, -1.0]]), method=method)
     assert r.hit[0] and r.t[0] == 0.0
 
 
-def test_zero_and_unnormalised_directions():
+@pytest.mark.parametrize("method", METHODS)
+def test_zero_and_unnormalised_directions(method):
     """A zero direction is a miss; a direction of length 2 reports t in its
     own units (half the distance)."""
     o = np.array([[0.0, 0.0, -3.0], [0.0, 0.0, -3.0]])
     d = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), method=method, eps=1e-6)
     assert not r.hit[0] and np.isinf(r.t[0])
     assert r.hit[1] and abs(r.t[1] - 1.0) < 1e-5
 
 
-def test_eps_larger_than_a_feature():
+@pytest.mark.parametrize("method", METHODS)
+def test_eps_larger_than_a_feature(method):
     """eps above a plate's thickness: rays are still stopped by it (no
     tunnelling), at most eps before it."""
     plate = mi_sdf.box(half_extents=(1, 1e-3, 1))
-    r = mi_sdf.trace(plate, rays([[0.2, 2.0, 0.1]], [[0.0, -1.0, 0.0]]), eps=0.05)
+    r = mi_sdf.trace(plate, rays([[0.2, 2.0, 0.1]], [[0.0, -1.0, 0.0]]), method=method, eps=0.05)
     assert r.hit[0] and 2.0 - 1e-3 - 0.05 <= r.t[0] <= 2.0 - 1e-3
 
 
