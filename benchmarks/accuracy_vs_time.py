@@ -1,4 +1,5 @@
-"""What accuracy costs in time: tracing strategies x eps on exact, CSG, wedge,
+"""What accuracy costs in time: tracing strategies (hart, relaxed, local,
+ray-CSG, with refinement or a relative threshold) x eps on exact, CSG, wedge,
 smooth, twisted and thin-feature scenes.
 
     .venv/bin/python benchmarks/accuracy_vs_time.py [--quick] [--out benchmarks/results]

@@ -10,11 +10,14 @@ with three additions that rendering needs: the march is clipped to the ray's
 with Lipschitz constant L > 1 never overstep; and a ray whose start lies
 inside the solid (f < 0) marches on -f and so finds where it leaves.
 
-Options beyond Hart: over-relaxation (``method="relaxed"``), a relative
-threshold eps·t (``relative=True``, a cone matched to a pixel footprint of
-angle eps), and a final refinement (``refine=True``) that brackets the sign
-change just past the converged point and narrows it by bisection/secant, so
-the hit error is no longer bounded below by eps.
+Options beyond Hart: over-relaxation (``method="relaxed"``), local bounds
+(``method="local"``), ray-CSG (``method="csg"``, :mod:`mi_sdf.raycsg`: set
+operations decided on the ray, closed-form convex leaves, each other subtree
+marched on its own bound), a relative threshold eps·t (``relative=True``, a
+cone matched to a pixel footprint of angle eps), and a final refinement
+(``refine=True``) that brackets the sign change just past the converged point
+and narrows it by bisection/secant, so the hit error is no longer bounded
+below by eps.
 """
 
 import math
@@ -53,8 +56,9 @@ class TraceResult:
 
     ``t``: hit distance, ``inf`` where ``hit`` is False. ``hit``: the march
     converged (|f| <= eps) at t <= maxt. ``iterations``: number of distance
-    evaluations. ``exhausted``: the ray used all ``max_iter`` evaluations
-    without converging or leaving the bounds; it is reported as a miss, never
+    evaluations (for ``csg``, a float: the work in evaluations of the whole
+    tree, see :func:`mi_sdf.raycsg.first_hit`). ``exhausted``: the ray used
+    all ``max_iter`` evaluations without converging or leaving the bounds; it is reported as a miss, never
     as a hit at the last position. ``inside``: the ray started inside the
     solid, so ``t`` is where it leaves. ``residual``: |f| at the last point.
     ``t_last``: the last point the march reached, hit or not (for analysis).

@@ -35,8 +35,9 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
          ``iterations`` and ``residual``. (Default: all of them)
 
     Primary-ray quantities of scenes with ``sdf`` shapes. ``iterations`` is
-    the number of distance evaluations sphere tracing spent on the pixel's
-    ray, the picture of where set operations slow tracing down; ``residual``
+    the work tracing spent on the pixel's ray, in evaluations of the whole
+    tree (ray-CSG's closed-form intervals and leaf marches count by their
+    primitives), the picture of where set operations slow tracing down; ``residual``
     is |f| at the SDF hit. The colour channels hold the shading normal
     mapped to [0, 1] (its mean in spectral and mono variants; black where the
     ray escapes). Only the requested channels are computed.
