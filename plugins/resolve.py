@@ -117,7 +117,7 @@ class SceneTracer:
             hit, t0, t1 = box.ray_intersect(ray)
             entries.append(dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf))
 
-        def next_shape(t_best, t_last, k_last):
+        def next_shape(t_last, k_last):
             # The nearest box entry after the last one traced, ties broken by
             # index: each shape is visited once, in order, for any N.
             k, t_k = mi.UInt32(0), mi.Float(dr.inf)
@@ -125,7 +125,7 @@ class SceneTracer:
                 after = (entries[j] > t_last) | ((entries[j] == t_last) & (j > k_last))
                 nearer = after & (entries[j] < t_k)
                 k, t_k = dr.select(nearer, j, k), dr.select(nearer, entries[j], t_k)
-            return k, t_k, t_k < t_best
+            return k, t_k
 
         def tracer(j):
             def run(ray, live):
@@ -133,22 +133,25 @@ class SceneTracer:
                 return res.t, res.hit, mi.Float(res.iterations), res.residual
             return run
 
-        def cond(t_best, found, index, iterations, residual, t_last, k_last):
-            more = active & next_shape(t_best, t_last, k_last)[2]
+        # The loop carries the next shape and its entry, so that the scan
+        # over the boxes runs once per step.
+        def cond(t_best, found, index, iterations, residual, k, t_k):
+            more = active & (t_k < t_best)
             return more & ~found if any_hit else more
 
-        def body(t_best, found, index, iterations, residual, t_last, k_last):
-            k, t_k, live = next_shape(t_best, t_last, k_last)
-            live &= active
+        def body(t_best, found, index, iterations, residual, k, t_k):
+            live = active & (t_k < t_best)
             t, hit, it, res = dr.switch(k, [tracer(j) for j in range(n)],
                                         self._clipped(ray, t_best), live)
             hit &= live
+            k_next, t_next = next_shape(t_k, k)
             return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
                     iterations + dr.select(live, it, 0.0), dr.select(hit, res, residual),
-                    dr.select(live, t_k, t_last), dr.select(live, k, k_last))
+                    k_next, t_next)
 
+        k0, t0 = next_shape(mi.Float(-dr.inf), mi.UInt32(0))
         state = (mi.Float(t_best), mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(0.0),
-                 mi.Float(-dr.inf), mi.UInt32(0))
+                 k0, t0)
         t_best, found, index, iterations, residual, _, _ = dr.while_loop(
             state, cond, body, label="sdf_dispatch")
         return t_best, found, index, iterations, residual
