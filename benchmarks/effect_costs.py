@@ -34,7 +34,7 @@ def envmap_file(folder):
 
 
 def scene(res, spp, obj=None, bsdf=None, light="constant", max_depth=2, sensor="perspective",
-          integrator="sdf_path", envmap=None):
+          integrator="sdf_path", envmap=None, method="auto"):
     T = mi.ScalarTransform4f
     bsdf = bsdf or {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.3, 0.2]}}
     s = {"type": "scene", "integrator": {"type": integrator, "max_depth": max_depth},
@@ -45,7 +45,7 @@ def scene(res, spp, obj=None, bsdf=None, light="constant", max_depth=2, sensor="
                     "sampler": {"type": "independent", "sample_count": spp}},
          "floor": {"type": "rectangle", "to_world": T().translate([0, -0.75, 0]).rotate(
              [1, 0, 0], -90).scale(8), "bsdf": {"type": "diffuse"}},
-         "obj": {**(obj or csg_part()).to_dict(), "bsdf": bsdf} if obj is not False else
+         "obj": {**(obj or csg_part()).to_dict(method=method), "bsdf": bsdf} if obj is not False else
          {"type": "sphere", "radius": 0.9, "bsdf": bsdf}}
     if sensor == "thinlens":
         s["sensor"].update({"aperture_radius": 0.08, "focus_distance": 5.2})
@@ -117,11 +117,13 @@ def main():
             d["speck"] = {"type": "rectangle", "to_world": T().translate([0, 0, 60]).scale(0.01)}
         return mi.load_dict(d)
     skip, query = [], []
-    for _ in range(3):
+    for _ in range(5):
         skip.append(time_render(sdf_only(False), spp, args.repeats)["warm"])
         query.append(time_render(sdf_only(True), spp, args.repeats)["warm"])
-    print(f"\nSDF-only scene, depth 4: Embree left out {statistics.median(skip):.3f} s, "
-          f"queried {statistics.median(query):.3f} s (medians of 3 interleaved runs)")
+    pairs = [a / b for a, b in zip(skip, query)]
+    print(f"\nSDF-only scene, depth 4: Embree left out / queried = "
+          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
+          f"{[round(x, 3) for x in pairs]}; {statistics.median(skip):.3f} s left out)")
 
     # Direct lighting (depth 2) unrolled, against the same integrator forced
     # into its bounce loop.
@@ -134,6 +136,18 @@ def main():
     plan.UNROLL_MAX_DEPTH = 2
     pairs = [a / b for a, b in zip(unrolled, looped)]
     print(f"\ndirect lighting (depth 2, area light): unrolled / bounce loop = "
+          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
+          f"{[round(x, 3) for x in pairs]})")
+
+    # The strategy: the same scene with the CSG part marched by Hart's method
+    # instead of the default (auto: ray-CSG).
+    default, hart = [], []
+    for _ in range(5):
+        default.append(time_render(scene(r, spp, light="area"), spp, args.repeats)["warm"])
+        hart.append(time_render(scene(r, spp, light="area", method="hart"), spp,
+                                args.repeats)["warm"])
+    pairs = [a / b for a, b in zip(default, hart)]
+    print(f"\nCSG part, depth 2, area light: ray-CSG (default) / Hart's march = "
           f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
           f"{[round(x, 3) for x in pairs]})")
 
