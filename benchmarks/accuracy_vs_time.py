@@ -293,12 +293,11 @@ def wedge_iterations(path, deltas=np.logspace(-4, -0.5, 24)):
         # from it: they pass the apex at distance delta, then enter the wedge.
         o = np.stack([deltas, np.full_like(deltas, 0.99), np.zeros_like(deltas)], axis=1)
         d = np.tile([0.0, -1.0, 0.0], (len(deltas), 1))
-        for method, style in (("hart", "-"), ("csg", "--")):
+        for method in ("hart", "csg"):
             r = mi_sdf.trace(node, to_ray(o, d), eps=1e-4, max_iter=4096, method=method)
             out[a, method] = np.array(r.iterations)
-            line, = ax.semilogx(deltas, out[a, method], style,
-                                label=f"{a}°" if method == "hart" else None,
-                                color=None if method == "hart" else line.get_color())
+        hart, = ax.semilogx(deltas, out[a, "hart"], "-", label=f"{a}°")
+        ax.semilogx(deltas, out[a, "csg"], "--", color=hart.get_color())
     _finish_line_plot(fig, ax, path, "distance of the ray from the edge",
                       "evaluations (eps=1e-4; hart solid, csg dashed)", "wedge angle")
     return out
