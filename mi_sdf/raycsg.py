@@ -17,11 +17,14 @@ classic ray casting of CSG (Roth 1982):
   ray in its own frame (same t).
 
 Leaves that are convex primitives with a closed-form ray interval
-(``Node.ray_interval``: sphere, box, half-space, cylinders) are intersected
-once per ray, exactly. Any other subtree (smooth blends, warps, offsets,
-torus...) is sphere-traced (Hart) on its own bound, which its siblings no
-longer loosen. Every query returns (t, exact, evaluations): ``exact`` is
-False where a march ran out of iterations, and t is then only a lower bound.
+(``Node.ray_interval``: sphere, box, half-space, capped and infinite
+cylinders, capsule, octahedron, ellipsoid) are intersected once per ray,
+exactly. Any other subtree (smooth blends, offsets, torus, rounded box,
+warps...) is sphere-traced on its own bound, which its siblings no longer
+loosen: by Hart's steps, or by local bounds if it holds a twist or bend.
+Every query returns (t, exact, evaluations): ``exact`` is False where a march
+or an intersection loop ran out of iterations (``max_iter`` each), and t is
+then only a lower bound.
 """
 
 import functools
@@ -223,11 +226,11 @@ def first_hit(node, o, d, t_start, t_end, active, tolerance, max_iter, two_sided
     inside, cost = mi.Bool(False), float(len(closed))
     if two_sided:
         # The ray starts inside if the point a tolerance behind its start is
-        # in the solid: then it leaves the solid. A start on the surface (a
-        # bounding-box face that is a face of the solid, a secondary ray's
-        # origin) has that point outside: a hit at the start, as for the
-        # other methods. Closed-form leaves answer by comparisons, marched
-        # ones by the sign of one evaluation.
+        # in the solid: then it leaves the solid (a refracted ray, spawned
+        # 4 eps inside). A start on the surface, heading in (a bounding-box
+        # face that is a face of the solid), has that point outside: a hit at
+        # the start, as for the other methods. Closed-form leaves answer by
+        # comparisons, marched ones by the sign of one evaluation.
         behind, evaluations = query.contains(t_start - tolerance(t_start))
         inside = active & behind
         cost += evaluations
