@@ -33,6 +33,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from . import intervals
 from .operations import Complement, Difference, Intersection, Union
 from .transforms import WARPS, Transform
 
@@ -179,7 +180,8 @@ class _Combine:
 def build(node, o, d, flip, closed):
     """The query tree of ``node`` (of its complement if ``flip``) for the ray
     o + t·d; closed-form leaves are appended to ``closed``. Nested unions of
-    unions and intersections of intersections are flattened into one loop."""
+    unions and intersections of intersections are flattened into one loop,
+    and the convex closed-form operands of an intersection into one leaf."""
     if isinstance(node, Complement):
         return build(node.children[0], o, d, not flip, closed)
     if isinstance(node, Transform):
@@ -193,7 +195,15 @@ def build(node, o, d, flip, closed):
             part = build(child, o, d, flip != f, closed)
             same = isinstance(part, _Combine) and part.conjunctive == conjunctive
             parts.extend(part.parts if same else [part])
-        return _Combine(parts, conjunctive)
+        if conjunctive:
+            # Convex leaves intersect into one convex leaf: one interval,
+            # no loop (a wedge of half-spaces, a box ∩ sphere).
+            convex = [p for p in parts if isinstance(p, _Closed) and not p.flip]
+            if len(convex) > 1:
+                merged = _Closed(intervals.intersect(*((p.t_in, p.t_out) for p in convex)),
+                                 False)
+                parts = [merged] + [p for p in parts if not any(p is c for c in convex)]
+        return parts[0] if len(parts) == 1 else _Combine(parts, conjunctive)
     interval = node.ray_interval(o, d)
     if interval is None:
         return _Marched(node, o, d, flip)
