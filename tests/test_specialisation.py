@@ -55,6 +55,9 @@ def test_auto_strategy_follows_the_tree():
     assert method == "csg"
     assert "Symbolic loop: ray_csg_combine" in ir
     assert "Symbolic loop: ray_csg_leaf" not in ir and "sphere_trace" not in ir
+    # An intersection of convex closed forms is one interval: no loop.
+    method, ir = _shape_and_ir(mi_sdf.plane(normal=(1, 1, 0)) & box)
+    assert method == "csg" and "ray_csg" not in ir and "sphere_trace" not in ir
     # A torus has no closed form: it alone is marched, inside the ray-CSG loop.
     method, ir = _shape_and_ir(mi_sdf.torus() - box)
     assert method == "csg" and "Symbolic loop: ray_csg_leaf" in ir
