@@ -350,7 +350,21 @@ def heatmaps(path, res):
     plt.close(fig)
 
 
-def summary(rows):
+def _trace_opts(strategy, eps):
+    opts = dict(STRATEGIES[strategy])
+    # relative eps is an angle: matched to the absolute one at t ~ 3 (as in measure)
+    return {**opts, "eps": eps / 3.0 if opts.get("relative") else eps, "max_iter": 1024}
+
+
+def paired_time_ratio(node, ray, a, b, rounds=7, repeats=3):
+    """Median (and range) over interleaved rounds of time(a) / time(b): the
+    machine's noise hits both alike within a round."""
+    ratios = [run_trace(node, ray, repeats, **a)[2] / run_trace(node, ray, repeats, **b)[2]
+              for _ in range(rounds)]
+    return statistics.median(ratios), min(ratios), max(ratios)
+
+
+def summary(rows, res):
     """Per scene and strategy: the largest (cheapest) eps whose 99th-percentile
     hit error is below 1e-4 of the scene size, with no false hit and at most
     0.1 % false misses."""
@@ -366,18 +380,22 @@ def summary(rows):
         print(f"{scene:12s} {strategy:18s} {r['eps']:7.0e} {r['eps_over_size']:8.1e} {r['mean_iter']:8.1f} "
               f"{r['p95_iter']:7.0f} {r['ns_per_ray']:8.1f} {r['p99_err']:9.1e} "
               f"{r['false_miss']:6.3f}")
-    print("\ntargets, at the cheapest eps each strategy needs for that error "
-          "(iterations in whole-tree evaluations):")
-    for scene in ("csg_part", "deep_csg", "wedge_5", "wedge_20", "sphere", "box"):
+    print("\ntargets, at the cheapest eps each strategy needs for that error (iterations in "
+          "whole-tree evaluations; time: median ratio of 7 interleaved rounds):")
+    sc = scenes()
+    for scene in ("csg_part", "deep_csg", "wedge_5", "wedge_20", "sphere", "box", "thin_plates"):
         hart = best.get((scene, "hart"))
         if hart is None:
             continue
-        others = [(r["mean_iter"], s, r) for (sc, s), r in best.items()
-                  if sc == scene and s != "hart"]
+        others = [(r["mean_iter"], s, r) for (sc_, s), r in best.items()
+                  if sc_ == scene and s != "hart"]
         it, name, r = min(others)
-        print(f"  {scene:10s} best {name:16s}: {hart['mean_iter'] / max(it, 1e-9):5.2f}x fewer "
-              f"iterations than hart, time per ray {r['ns_per_ray'] / hart['ns_per_ray']:.2f} of "
-              f"hart's")
+        node = sc[scene][0]
+        ray = to_ray(*camera_rays(res, node))
+        ratio, lo, hi = paired_time_ratio(node, ray, _trace_opts(name, r["eps"]),
+                                          _trace_opts("hart", hart["eps"]))
+        print(f"  {scene:11s} best {name:16s}: {hart['mean_iter'] / max(it, 1e-9):5.2f}x fewer "
+              f"iterations than hart, time per ray {ratio:.2f} of hart's ({lo:.2f}-{hi:.2f})")
     thin = [r for r in rows if r["scene"] == "thin_plates"]
     print(f"\nthin plates, over all strategies and eps: max false-hit rate "
           f"{max(r['false_hit'] for r in thin):.4f}, max false-miss (tunnelling) rate "
@@ -403,7 +421,7 @@ def main():
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    summary(rows)
+    summary(rows, args.res)
     plot_pareto(rows, os.path.join(args.out, "pareto.png"))
     it = wedge_iterations(os.path.join(args.out, "wedge_iterations.png"))
     for method in ("hart", "csg"):
