@@ -3,8 +3,10 @@ where SDF hits are found. Every integrator of this package and every shadow
 ray goes through :class:`SceneTracer`.
 
 Mesh hits come from Mitsuba's own ``scene.ray_intersect`` (the SDF proxies
-have zero area and are never hit). Each SDF is then sphere-traced along the
-ray, clipped to the nearest hit found so far, and the nearer hit wins.
+have zero area and are never hit). The SDFs are then traced along the ray,
+clipped to the nearest hit found so far: one SDF directly, several front to
+back through one dispatch (the plan decides); the nearest hit wins, and its
+surface interaction is built once.
 """
 
 import functools
