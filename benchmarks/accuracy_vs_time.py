@@ -23,7 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 import mi_sdf
-from common import csg_part
+from common import csg_part, paired_ratios
 
 STRATEGIES = {
     "hart": {"method": "hart"},
@@ -359,9 +359,9 @@ def _trace_opts(strategy, eps):
 def paired_time_ratio(node, ray, a, b, rounds=7, repeats=3):
     """Median (and range) over interleaved rounds of time(a) / time(b): the
     machine's noise hits both alike within a round."""
-    ratios = [run_trace(node, ray, repeats, **a)[2] / run_trace(node, ray, repeats, **b)[2]
-              for _ in range(rounds)]
-    return statistics.median(ratios), min(ratios), max(ratios)
+    median, ratios = paired_ratios(lambda: run_trace(node, ray, repeats, **a)[2],
+                                   lambda: run_trace(node, ray, repeats, **b)[2], rounds)
+    return median, min(ratios), max(ratios)
 
 
 def summary(rows, res):

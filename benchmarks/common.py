@@ -9,6 +9,13 @@ import mitsuba as mi
 import mi_sdf
 
 
+def paired_ratios(time_a, time_b, rounds):
+    """time_a() / time_b() over ``rounds`` interleaved rounds, so that the
+    machine's noise hits both alike within a round: (median, ratios)."""
+    ratios = [time_a() / time_b() for _ in range(rounds)]
+    return statistics.median(ratios), ratios
+
+
 def csg_part():
     """The classic CSG part of scenes/default.xml: (box ∩ sphere) minus three
     cylinders."""

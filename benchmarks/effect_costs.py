@@ -8,7 +8,6 @@ path on the same scene without SDFs.
 
 import argparse
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -16,7 +15,7 @@ import tempfile
 import mitsuba as mi
 import numpy as np
 
-from common import csg_part, time_render
+from common import csg_part, paired_ratios, time_render
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -103,6 +102,14 @@ def main():
     for name, t in rows:
         print(f"{name:52s} {t:10.3f} {t / base:6.2f}")
 
+    def warm(scene):
+        return time_render(scene, spp, args.repeats)["warm"]
+
+    def report(what, result):
+        median, ratios = result
+        print(f"\n{what} = {median:.3f} (median of {len(ratios)} interleaved pairs, "
+              f"{[round(x, 3) for x in ratios]})")
+
     # A scene made only of SDFs: Embree left out, against the same scene with
     # a tiny mesh far behind the camera, which makes every ray query Embree.
     def sdf_only(speck):
@@ -116,53 +123,31 @@ def main():
         if speck:
             d["speck"] = {"type": "rectangle", "to_world": T().translate([0, 0, 60]).scale(0.01)}
         return mi.load_dict(d)
-    skip, query = [], []
-    for _ in range(5):
-        skip.append(time_render(sdf_only(False), spp, args.repeats)["warm"])
-        query.append(time_render(sdf_only(True), spp, args.repeats)["warm"])
-    pairs = [a / b for a, b in zip(skip, query)]
-    print(f"\nSDF-only scene, depth 4: Embree left out / queried = "
-          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
-          f"{[round(x, 3) for x in pairs]}; {statistics.median(skip):.3f} s left out)")
+    report("SDF-only scene, depth 4: Embree left out / queried",
+           paired_ratios(lambda: warm(sdf_only(False)), lambda: warm(sdf_only(True)), 5))
 
     # Direct lighting (depth 2) unrolled, against the same integrator forced
     # into its bounce loop.
     from mi_sdf.plugins import plan
-    unrolled, looped = [], []
-    for _ in range(5):
-        for unroll, out in ((2, unrolled), (0, looped)):
-            plan.UNROLL_MAX_DEPTH = unroll
-            out.append(time_render(scene(r, spp, light="area"), spp, args.repeats)["warm"])
+
+    def direct(unroll):
+        plan.UNROLL_MAX_DEPTH = unroll
+        return warm(scene(r, spp, light="area"))
+    report("direct lighting (depth 2, area light): unrolled / bounce loop",
+           paired_ratios(lambda: direct(2), lambda: direct(0), 5))
     plan.UNROLL_MAX_DEPTH = 2
-    pairs = [a / b for a, b in zip(unrolled, looped)]
-    print(f"\ndirect lighting (depth 2, area light): unrolled / bounce loop = "
-          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
-          f"{[round(x, 3) for x in pairs]})")
 
     # The strategy: the same scene with the CSG part marched by Hart's method
     # instead of the default (auto: ray-CSG).
-    default, hart = [], []
-    for _ in range(5):
-        default.append(time_render(scene(r, spp, light="area"), spp, args.repeats)["warm"])
-        hart.append(time_render(scene(r, spp, light="area", method="hart"), spp,
-                                args.repeats)["warm"])
-    pairs = [a / b for a, b in zip(default, hart)]
-    print(f"\nCSG part, depth 2, area light: ray-CSG (default) / Hart's march = "
-          f"{statistics.median(pairs):.3f} (median of 5 interleaved pairs, "
-          f"{[round(x, 3) for x in pairs]})")
+    report("CSG part, depth 2, area light: ray-CSG (default) / Hart's march",
+           paired_ratios(lambda: warm(scene(r, spp, light="area")),
+                         lambda: warm(scene(r, spp, light="area", method="hart")), 5))
 
-    # A scene without SDFs: sdf_path against Mitsuba's path, same spp,
-    # interleaved so that machine noise hits both alike.
-    ratios = []
-    for _ in range(3):
-        path = time_render(scene(r, spp, obj=False, light="area", max_depth=6,
-                                 integrator="path"), spp, args.repeats)["warm"]
-        ours = time_render(scene(r, spp, obj=False, light="area", max_depth=6), spp,
-                           args.repeats)["warm"]
-        ratios.append(ours / path)
-    print(f"\nno SDF in the scene (analytic sphere), depth 6: sdf_path / path = "
-          f"{statistics.median(ratios):.3f} (median of {[round(x, 3) for x in ratios]})")
-
+    # A scene without SDFs: sdf_path against Mitsuba's path, same spp.
+    no_sdf = dict(obj=False, light="area", max_depth=6)
+    report("no SDF in the scene (analytic sphere), depth 6: sdf_path / path",
+           paired_ratios(lambda: warm(scene(r, spp, **no_sdf)),
+                         lambda: warm(scene(r, spp, integrator="path", **no_sdf)), 3))
 
 if __name__ == "__main__":
     main()

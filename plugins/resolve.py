@@ -72,14 +72,10 @@ class SceneTracer:
         the shapes for several (each lane runs only its own shape's normal)."""
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active)
-        if self.plan.dispatch:
-            t_best, found, index, iterations, residual = self._nearest_by_dispatch(
-                ray, si.t, active)
-        else:
-            t_best, found, index, iterations, residual = self._nearest_by_chain(
-                ray, si.t, active)
         if not self.sdfs:
-            return Hit(si, mi.Float(0.0), iterations, residual)
+            return Hit(si, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
+        nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
+        t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
         if len(self.sdfs) == 1:
             sdf_si = self._interaction(self.sdfs[0], ray, t)

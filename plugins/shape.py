@@ -105,17 +105,17 @@ class SDFShape(mi.Mesh):
             bounds = tracing.bounded_box(self.root, "sdf")
             if settings["eps"] is None:
                 settings["eps"] = DEFAULT_RELATIVE_EPS * _diagonal(bounds)
-            self.eps, self.max_iter, self.method = tracing.check_settings(
+            self.eps, self.max_iter, method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])
-            self.set_method(self.method, "set in the scene")
             for flag in ("relative", "refine"):
                 if not isinstance(settings[flag], bool):
                     raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
                                     f"got {settings[flag]!r}")
             self.settings = {"eps": self.eps, "max_iter": self.max_iter,
-                             "method": self.method, "omega": float(settings["omega"]),
+                             "omega": float(settings["omega"]),
                              "relative": settings["relative"], "refine": settings["refine"]}
+            self.set_method(method, "set in the scene")
         except (TypeError, ValueError) as e:
             raise SceneError(f"{where}: {e}") from None
 
@@ -136,8 +136,7 @@ class SDFShape(mi.Mesh):
             method, reason = tracing.choose_method(self.root)
             reason = "auto: " + reason
         self.method, self.method_reason = method, reason
-        if hasattr(self, "settings"):
-            self.settings["method"] = method
+        self.settings["method"] = method
 
     # ---------------------------------------------------------------- proxy
     def _update_proxy(self):
