@@ -53,8 +53,8 @@ def slab(o, d, half):
 
 
 def ball(o, d, radius):
-    """|o + t·d| <= radius for component lists ``o``, ``d`` (2 for a disc in
-    a cylinder's cross-section, 3 for a sphere). Roots are taken about the
+    """|o + t·d| <= radius, for ``o``, ``d`` 3D vectors (a sphere) or lists
+    of two components (a disc in a cylinder's cross-section). Roots are taken about the
     ray's closest approach to the centre, which keeps float32 accurate for
     origins far from the primitive (the textbook b² - 4ac cancels there)."""
     a = sum(x * x for x in d)

@@ -85,7 +85,7 @@ class Sphere(Node):
 
     def ray_interval(self, o, d):
         q = o - vec(self.p["center"])
-        return intervals.ball([q.x, q.y, q.z], [d.x, d.y, d.z], self.p["radius"])
+        return intervals.ball(q, d, self.p["radius"])
 
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], (self.p["radius"],) * 3, dilation)
@@ -178,7 +178,7 @@ class Capsule(Node):
     def ray_interval(self, o, d):
         r = self.p["radius"]
         qa, qb = o - vec(self.p["a"]), o - vec(self.p["b"])
-        caps = [intervals.ball([q.x, q.y, q.z], [d.x, d.y, d.z], r) for q in (qa, qb)]
+        caps = [intervals.ball(q, d, r) for q in (qa, qb)]
         axis = [y - x for x, y in zip(self.p["a"], self.p["b"])]
         length = sum(x * x for x in axis) ** 0.5
         if length == 0:
@@ -187,7 +187,7 @@ class Capsule(Node):
         # The side: a cylinder around the axis, between the end planes.
         o_perp, d_perp = qa - u * dr.dot(qa, u), d - u * dr.dot(d, u)
         side = intervals.intersect(
-            intervals.ball([o_perp.x, o_perp.y, o_perp.z], [d_perp.x, d_perp.y, d_perp.z], r),
+            intervals.ball(o_perp, d_perp, r),
             intervals.slab(dr.dot(qa, u) - 0.5 * length, dr.dot(d, u), 0.5 * length))
         return intervals.hull(side, *caps)
 
@@ -404,7 +404,7 @@ class Ellipsoid(Node):
         # The unit ball in coordinates scaled by the radii (t is unchanged).
         r = vec(self.p["radii"])
         q, e = (o - vec(self.p["center"])) / r, d / r
-        return intervals.ball([q.x, q.y, q.z], [e.x, e.y, e.z], 1.0)
+        return intervals.ball(q, e, 1.0)
 
     def bbox(self, dilation=0.0):
         # f <= dilation  <=>  |q/r| <= 1 + dilation / min(r)

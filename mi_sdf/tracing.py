@@ -59,8 +59,9 @@ class TraceResult:
     evaluations (for ``csg``, a float: the work in evaluations of the whole
     tree, see :func:`mi_sdf.raycsg.first_hit`). ``exhausted``: the ray used
     all ``max_iter`` evaluations without converging or leaving the bounds; it
-    is reported as a miss, never as a hit at the last position. ``inside``: the ray started inside the
-    solid, so ``t`` is where it leaves. ``residual``: |f| at the last point.
+    is reported as a miss, never as a hit at the last position. ``inside``:
+    the ray started inside the solid, so ``t`` is where it leaves.
+    ``residual``: |f| at the last point.
     ``t_last``: the last point the march reached, hit or not (for analysis).
     """
 
