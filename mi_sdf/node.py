@@ -1,8 +1,12 @@
 """The SDF node: the one interface every primitive, operation and transform shares.
 
-A node is a plain Python object holding validated scalar parameters. Its
-methods build Dr.Jit expressions, so ``eval`` works on ``mi.Point3f`` in any
-JIT variant and inside ``dr.while_loop`` bodies. Every node computes its
+A node is a plain Python object holding validated parameters in the two
+faces of :mod:`mi_sdf.values`: detached host copies (``node.p``: bounds,
+Lipschitz bounds, validation) and opaque Dr.Jit values (``node.v``: what its
+kernels read, so a changed value reuses compiled kernels and gradients flow
+from parameters to ``eval``). Its methods build Dr.Jit expressions, so
+``eval`` works on ``mi.Point3f`` in any JIT variant and inside
+``dr.while_loop`` bodies. Every node computes its
 value and its analytic gradient together (``eval_grad``); ``eval`` returns
 only the value and Dr.Jit drops the unused gradient from the kernel. Analytic
 gradients keep creases, centres and axes NaN-free by construction, which
@@ -14,7 +18,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from . import validate
+from . import validate, values
 
 #: Denominator floor for normalisations: small enough not to matter for any
 #: distance the tracer resolves, large enough that 1/TINY is finite in float32.
@@ -56,27 +60,93 @@ class Node:
                             f"expected {sorted(self.PARAMS)}")
         self.children = [validate.node(func, f"child {i}", c)
                          for i, c in enumerate(children)]
-        self.p = {}
-        values = {}
+        self.p, self._kernel, self._derived, self._variant = {}, {}, {}, None
+        given = {}
         for name, (check, default) in self.PARAMS.items():
             value = params.get(name, default)
             if value is Node.REQUIRED:
                 raise TypeError(f"{func}(): missing required parameter '{name}'")
-            values[name] = value
-        self.set_params(values)
+            given[name] = value
+        self.set_params(given)
 
     # ------------------------------------------------------------------ params
-    def set_params(self, values):
-        """Validate and assign parameters (construction and scene updates)."""
+    def set_params(self, values_, kernel=None):
+        """Validate and assign parameters (construction and scene updates).
+
+        A value may be plain Python or a Dr.Jit array (with gradients
+        enabled, for instance): the validator checks its detached host copy
+        and kernels read the array itself. ``kernel`` optionally gives the
+        kernel value of a parameter whose host value was computed more
+        precisely on the host (folded transforms)."""
         func = self.TYPE
-        new = dict(self.p)
-        for name, value in values.items():
+        new, new_kernel = dict(self.p), dict(self._kernel)
+        for name, value in values_.items():
             if name not in self.PARAMS:
                 raise KeyError(f"{func}: no parameter '{name}'")
-            new[name] = self.PARAMS[name][0](func, name, value)
+            check = self.PARAMS[name][0]
+            kind = values.kind_of(check)
+            new[name] = check(func, name, kind.host(value))
+            given = (kernel or {}).get(name, value if values.is_jit(value) else None)
+            if given is not None and dr.grad_enabled(given) and not kind.differentiable:
+                raise ValueError(f"{func}(): parameter '{name}' cannot have a gradient "
+                                 f"(it is a {kind.name} parameter)")
+            new_kernel[name] = None if given is None else kind.adopt(given)
         self._check(new)
-        self.p = new
+        self.p, self._kernel = new, new_kernel
+        self._derived = {}
         self.exact, self.lipschitz = self._properties()
+        if mi.variant() is not None and not mi.variant().startswith("scalar"):
+            self.v  # kernel values now, outside any kernel
+
+    def prepare(self):
+        """Make the kernel values of the whole tree, and the constants that
+        its nodes derive from them, before a kernel is traced (inside a
+        symbolic loop or call they could only be literals)."""
+        for _, node in self.walk():
+            node.inv_lipschitz()
+            node._prepare()
+
+    def inv_lipschitz(self):
+        """1/L as a kernel value (the step scale of sphere tracing)."""
+        return self.derived("inv_lipschitz", lambda: opaque(1.0 / self.lipschitz))
+
+    def _prepare(self):
+        """Make this node's derived kernel constants (:meth:`derived`)."""
+
+    @property
+    def v(self):
+        """Kernel values of the parameters (opaque Dr.Jit arrays of their
+        natural types), created from the host values on first use."""
+        if self._variant != mi.variant():
+            # Kernel values of another variant are of no use in this one.
+            if self._variant is not None:
+                self._kernel = {k: None for k in self._kernel}
+            self._variant, self._derived = mi.variant(), {}
+        missing = [k for k, x in self._kernel.items() if x is None]
+        if not missing:
+            return self._kernel
+        symbolic = in_symbolic_code()
+        made = {k: values.kind_of(self.PARAMS[k][0]).kernel(self.p[k], opaque=not symbolic)
+                for k in missing}
+        if symbolic:
+            return {**self._kernel, **made}  # literals, not kept
+        self._kernel.update(made)
+        return self._kernel
+
+    def derived(self, key, make):
+        """A kernel value computed from the parameters (``make()``), kept
+        until they change: host-derived constants stay kernel inputs."""
+        self.v  # (resets the cache on a variant change)
+        if key not in self._derived:
+            if in_symbolic_code():
+                return make()  # literals, not kept
+            self._derived[key] = make()
+        return self._derived[key]
+
+    def requires_grad(self):
+        """Does any parameter of this subtree carry a gradient?"""
+        return any(value is not None and dr.grad_enabled(value)
+                   for _, n in self.walk() for value in n._kernel.values())
 
     def _check(self, p):
         """Cross-parameter constraints; raise ValueError naming the parameter."""
@@ -181,7 +251,7 @@ class Node:
         """This subtree in Mitsuba's dict scene format."""
         d = {"type": f"sdf_{self.TYPE}"}
         for name, value in self.p.items():
-            d[name] = _to_scene_value(value)
+            d[name] = values.kind_of(self.PARAMS[name][0]).scene(value)
         for i, c in enumerate(self.children):
             d[f"child_{i}"] = c.to_node_dict()
         return d
@@ -198,19 +268,21 @@ class Node:
         return f"{self.TYPE}({inner})"
 
 
-def _to_scene_value(value):
-    """Python parameter value -> a value ``mi.load_dict`` accepts."""
-    if isinstance(value, tuple) and len(value) == 16:  # a 4x4 transform
-        import numpy as np
-        return mi.ScalarTransform4f(np.array(value).reshape(4, 4))
-    if isinstance(value, tuple):
-        return mi.ScalarVector3f(*value)
+def in_symbolic_code():
+    """Inside a symbolic loop, call or conditional, where no variable can be
+    evaluated (so none can be made opaque)."""
+    return dr.flag(dr.JitFlag.SymbolicScope)
+
+
+def opaque(x, cls=None):
+    """A host-derived value as a kernel input, not a literal, so that a new
+    value reuses the compiled kernel. (Inside symbolic code it can only be a
+    literal: :meth:`Node.prepare` makes the values before kernels are traced.)"""
+    cls = cls or mi.Float
+    value = cls(*x) if isinstance(x, (tuple, list)) else cls(x)
+    if not in_symbolic_code():
+        dr.make_opaque(value)
     return value
-
-
-def vec(v):
-    """Scalar 3-tuple parameter -> Dr.Jit vector literal."""
-    return mi.Vector3f(v[0], v[1], v[2])
 
 
 def scalar_bbox(lo, hi):

@@ -12,7 +12,7 @@ import functools
 import drjit as dr
 
 from . import validate as v
-from .node import Node, infinite_bbox, scalar_bbox
+from .node import TINY, Node, infinite_bbox, scalar_bbox
 
 
 def _bbox_union(boxes):
@@ -137,7 +137,7 @@ class Offset(Node):
 
     def eval_grad(self, p):
         d, g = self.children[0].eval_grad(p)
-        return d - self.p["radius"], g
+        return d - self.v["radius"], g
 
     def bbox(self, dilation=0.0):
         return self.children[0].bbox(dilation + self.p["radius"])
@@ -157,7 +157,7 @@ class Shell(Node):
 
     def eval_grad(self, p):
         d, g = self.children[0].eval_grad(p)
-        return dr.abs(d) - self.p["thickness"], dr.select(d < 0, -g, g)
+        return dr.abs(d) - self.v["thickness"], dr.select(d < 0, -g, g)
 
     def bbox(self, dilation=0.0):
         # {|f| - t <= r} lies inside {f <= r + t}.
@@ -166,7 +166,8 @@ class Shell(Node):
 
 def _smooth_min(da, ga, db, gb, k):
     """Quadratic polynomial smooth minimum and its gradient."""
-    h = dr.maximum(k - dr.abs(da - db), 0.0) / k
+    # (k is floored: a positive k below float32's range is the hard operation.)
+    h = dr.maximum(k - dr.abs(da - db), 0.0) / dr.maximum(k, TINY)
     a_first = da <= db
     m = dr.select(a_first, da, db)
     # d(smin)/d(min) = 1 - h/2, d(smin)/d(other) = h/2: a convex combination.
@@ -191,7 +192,7 @@ class SmoothUnion(_Smooth):
 
     def eval_grad(self, p):
         (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
-        return _smooth_min(da, ga, db, gb, self.p["k"])
+        return _smooth_min(da, ga, db, gb, self.v["k"])
 
     def bbox(self, dilation=0.0):
         # smin >= min - k/4, so {smin <= r} lies inside {min <= r + k/4}.
@@ -204,7 +205,7 @@ class SmoothIntersection(_Smooth):
 
     def eval_grad(self, p):
         (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
-        d, g = _smooth_min(-da, -ga, -db, -gb, self.p["k"])
+        d, g = _smooth_min(-da, -ga, -db, -gb, self.v["k"])
         return -d, -g
 
     def bbox(self, dilation=0.0):
@@ -217,7 +218,7 @@ class SmoothDifference(_Smooth):
 
     def eval_grad(self, p):
         (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
-        d, g = _smooth_min(-da, -ga, db, gb, self.p["k"])
+        d, g = _smooth_min(-da, -ga, db, gb, self.v["k"])
         return -d, -g
 
     def bbox(self, dilation=0.0):

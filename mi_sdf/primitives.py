@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from . import intervals
 from . import validate as v
-from .node import INF, TINY, Node, safe_norm, scalar_bbox, vec
+from .node import INF, TINY, Node, safe_norm, scalar_bbox
 
 _ORIGIN = (0.0, 0.0, 0.0)
 
@@ -77,15 +77,15 @@ class Sphere(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        q = p - vec(self.p["center"])
+        q = p - self.v["center"]
         n, den = safe_norm(q)
         # At the centre every direction is a gradient; pick +z.
         g = dr.select(n > 0, q / den, mi.Vector3f(0, 0, 1))
-        return n - self.p["radius"], g
+        return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
-        q = o - vec(self.p["center"])
-        return intervals.ball(q, d, self.p["radius"])
+        q = o - self.v["center"]
+        return intervals.ball(q, d, self.v["radius"])
 
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], (self.p["radius"],) * 3, dilation)
@@ -100,10 +100,10 @@ class Box(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        return _box_eval_grad(p - vec(self.p["center"]), vec(self.p["half_extents"]))
+        return _box_eval_grad(p - self.v["center"], self.v["half_extents"])
 
     def ray_interval(self, o, d):
-        q, h = o - vec(self.p["center"]), self.p["half_extents"]
+        q, h = o - self.v["center"], self.v["half_extents"]
         return intervals.intersect(*(intervals.slab(q[i], d[i], h[i]) for i in range(3)))
 
     def bbox(self, dilation=0.0):
@@ -121,9 +121,9 @@ class RoundedBox(Box):
                              f"exceed the smallest half extent ({min(p['half_extents'])})")
 
     def eval_grad(self, p):
-        r = self.p["radius"]
-        d, g = _box_eval_grad(p - vec(self.p["center"]),
-                              vec(self.p["half_extents"]) - r)
+        r = self.v["radius"]
+        d, g = _box_eval_grad(p - self.v["center"],
+                              self.v["half_extents"] - r)
         return d - r, g
 
     def ray_interval(self, o, d):
@@ -140,9 +140,9 @@ class Torus(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        q = p - vec(self.p["center"])
+        q = p - self.v["center"]
         rho, ux, uz = _radial(q)
-        a = rho - self.p["major_radius"]
+        a = rho - self.v["major_radius"]
         n = dr.sqrt(a * a + q.y * q.y)
         on_core = n <= TINY
         den = dr.maximum(n, TINY)
@@ -150,7 +150,7 @@ class Torus(Node):
         # gradient; pick the outward radial one.
         ga = dr.select(on_core, 1.0, a / den)
         gy = dr.select(on_core, 0.0, q.y / den)
-        return n - self.p["minor_radius"], mi.Vector3f(ga * ux, gy, ga * uz)
+        return n - self.v["minor_radius"], mi.Vector3f(ga * ux, gy, ga * uz)
 
     def bbox(self, dilation=0.0):
         R, r = self.p["major_radius"] + self.p["minor_radius"], self.p["minor_radius"]
@@ -167,23 +167,23 @@ class Capsule(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        a, b = vec(self.p["a"]), vec(self.p["b"])
+        a, b = self.v["a"], self.v["b"]
         pa, ba = p - a, b - a
         h = dr.clip(dr.dot(pa, ba) / dr.maximum(dr.dot(ba, ba), TINY), 0.0, 1.0)
         w = pa - ba * h
         n, den = safe_norm(w)
         g = dr.select(n > 0, w / den, mi.Vector3f(0, 0, 1))
-        return n - self.p["radius"], g
+        return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
-        r = self.p["radius"]
-        qa, qb = o - vec(self.p["a"]), o - vec(self.p["b"])
+        r = self.v["radius"]
+        qa, qb = o - self.v["a"], o - self.v["b"]
         caps = [intervals.ball(q, d, r) for q in (qa, qb)]
-        axis = [y - x for x, y in zip(self.p["a"], self.p["b"])]
-        length = sum(x * x for x in axis) ** 0.5
-        if length == 0:
-            return caps[0]
-        u = mi.Vector3f(*[x / length for x in axis])
+        if self.p["a"] == self.p["b"]:
+            return caps[0]  # a ball
+        axis = self.v["b"] - self.v["a"]
+        length = dr.norm(axis)
+        u = mi.Vector3f(axis / length)
         # The side: a cylinder around the axis, between the end planes.
         o_perp, d_perp = qa - u * dr.dot(qa, u), d - u * dr.dot(d, u)
         side = intervals.intersect(
@@ -207,15 +207,15 @@ class CappedCylinder(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        q = p - vec(self.p["center"])
+        q = p - self.v["center"]
         rho, ux, uz = _radial(q)
-        d, gr, gy = _round_2d(rho - self.p["radius"], dr.abs(q.y) - self.p["half_height"])
+        d, gr, gy = _round_2d(rho - self.v["radius"], dr.abs(q.y) - self.v["half_height"])
         return d, mi.Vector3f(gr * ux, gy * _sign(q.y), gr * uz)
 
     def ray_interval(self, o, d):
-        q = o - vec(self.p["center"])
-        return intervals.intersect(intervals.ball([q.x, q.z], [d.x, d.z], self.p["radius"]),
-                                   intervals.slab(q.y, d.y, self.p["half_height"]))
+        q = o - self.v["center"]
+        return intervals.intersect(intervals.ball([q.x, q.z], [d.x, d.z], self.v["radius"]),
+                                   intervals.slab(q.y, d.y, self.v["half_height"]))
 
     def bbox(self, dilation=0.0):
         r, h = self.p["radius"], self.p["half_height"]
@@ -231,12 +231,12 @@ class InfiniteCylinder(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        rho, ux, uz = _radial(p - vec(self.p["center"]))
-        return rho - self.p["radius"], mi.Vector3f(ux, 0.0, uz)
+        rho, ux, uz = _radial(p - self.v["center"])
+        return rho - self.v["radius"], mi.Vector3f(ux, 0.0, uz)
 
     def ray_interval(self, o, d):
-        q = o - vec(self.p["center"])
-        return intervals.ball([q.x, q.z], [d.x, d.z], self.p["radius"])
+        q = o - self.v["center"]
+        return intervals.ball([q.x, q.z], [d.x, d.z], self.v["radius"])
 
     def bbox(self, dilation=0.0):
         r = self.p["radius"]
@@ -259,8 +259,8 @@ class CappedCone(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        h, r1, r2 = self.p["half_height"], self.p["bottom_radius"], self.p["top_radius"]
-        q = p - vec(self.p["center"])
+        h, r1, r2 = self.v["half_height"], self.v["bottom_radius"], self.v["top_radius"]
+        q = p - self.v["center"]
         rho, ux, uz = _radial(q)
         qy = q.y
         # Nearest point on the caps (ca) and on the slanted side (cb), in 2D.
@@ -281,7 +281,7 @@ class CappedCone(Node):
         den = dr.maximum(n, TINY)
         # On the surface itself w vanishes: use the cap's or the side's normal.
         side_nx, side_ny = k2y, -k2x
-        sn = (side_nx * side_nx + side_ny * side_ny) ** 0.5
+        sn = dr.sqrt(side_nx * side_nx + side_ny * side_ny)
         on = n <= TINY
         on_gx = dr.select(use_a, 0.0, side_nx / sn)
         on_gy = dr.select(use_a, _sign(qy), side_ny / sn)
@@ -307,13 +307,16 @@ class Plane(Node):
         length = sum(x * x for x in n) ** 0.5
         return tuple(x / length for x in n)
 
+    def _unit_kernel(self):
+        return dr.normalize(self.v["normal"])
+
     def eval_grad(self, p):
-        n = vec(self._unit())
-        return dr.dot(p, n) - self.p["offset"], n
+        n = self._unit_kernel()
+        return dr.dot(p, n) - self.v["offset"], n
 
     def ray_interval(self, o, d):
-        n = vec(self._unit())
-        return intervals.half_space(dr.dot(o, n) - self.p["offset"], dr.dot(d, n))
+        n = self._unit_kernel()
+        return intervals.half_space(dr.dot(o, n) - self.v["offset"], dr.dot(d, n))
 
     def bbox(self, dilation=0.0):
         n, o = self._unit(), self.p["offset"] + max(dilation, 0.0)
@@ -337,8 +340,8 @@ class Octahedron(Node):
         return True, 1.0
 
     def eval_grad(self, p):
-        s = self.p["size"]
-        q0 = p - vec(self.p["center"])
+        s = self.v["size"]
+        q0 = p - self.v["center"]
         sg = mi.Vector3f(_sign(q0.x), _sign(q0.y), _sign(q0.z))
         a = dr.abs(q0)
         m = a.x + a.y + a.z - s
@@ -374,7 +377,7 @@ class Octahedron(Node):
 
     def ray_interval(self, o, d):
         # |x| + |y| + |z| <= s: four slabs |n·q| <= s, n = (±1, ±1, 1).
-        q, s = o - vec(self.p["center"]), self.p["size"]
+        q, s = o - self.v["center"], self.v["size"]
         normals = [mi.Vector3f(*n) for n in ((1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1))]
         return intervals.intersect(*(intervals.slab(dr.dot(q, n), dr.dot(d, n), s)
                                      for n in normals))
@@ -393,17 +396,17 @@ class Ellipsoid(Node):
         return False, 1.0
 
     def eval_grad(self, p):
-        r = vec(self.p["radii"])
-        rmin = min(self.p["radii"])
-        u = (p - vec(self.p["center"])) / r
+        r = self.v["radii"]
+        rmin = dr.min(r)
+        u = (p - self.v["center"]) / r
         n, den = safe_norm(u)
         g = dr.select(n > 0, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
         return (n - 1.0) * rmin, g
 
     def ray_interval(self, o, d):
         # The unit ball in coordinates scaled by the radii (t is unchanged).
-        r = vec(self.p["radii"])
-        q, e = (o - vec(self.p["center"])) / r, d / r
+        r = self.v["radii"]
+        q, e = (o - self.v["center"]) / r, d / r
         return intervals.ball(q, e, 1.0)
 
     def bbox(self, dilation=0.0):

@@ -101,7 +101,7 @@ class _Marched:
 
     def entry(self, t, active, negate, ctx):
         sign = _pick(negate != self.flip, -1.0, 1.0)
-        scale = sign * self.inv_speed / self.node.lipschitz
+        scale = sign * self.inv_speed * self.node.inv_lipschitz()
 
         def field(t):
             return self.node.eval(self.o + self.d * t) * scale

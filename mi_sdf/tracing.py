@@ -26,7 +26,7 @@ import drjit as dr
 import mitsuba as mi
 
 from . import raycsg
-from .node import is_finite_box
+from .node import is_finite_box, opaque
 
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
 #: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014);
@@ -130,23 +130,14 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
     if method == "auto":
         method = choose_method(node)[0]
-    b = bounded_box(node)
-    inv_l = 1.0 / node.lipschitz
-
-    # March in coordinates centred on the node's bounds: a transform placing
-    # the object far from the origin folds the shift into its own (double
-    # precision) translation, so float32 resolves the object at its own
-    # scale rather than at the scale of its distance from the origin.
-    centre = [0.5 * (b.min[i] + b.max[i]) for i in range(3)]
-    local = _centred(node, centre)
-    box = mi.BoundingBox3f(mi.Point3f(*[b.min[i] - centre[i] for i in range(3)]),
-                           mi.Point3f(*[b.max[i] - centre[i] for i in range(3)]))
+    frame = prepare(node)
+    local, box, inv_l = frame.local, frame.box, frame.inv_l
     # Directions are normalised here (t is reported in units of the given
     # direction's length); a zero direction is a miss, never a NaN.
     length = dr.norm(ray.d)
     valid_dir = length > 0
     scale_t = dr.select(valid_dir, length, 1.0)
-    o = ray.o - mi.Vector3f(*centre)
+    o = ray.o - frame.centre
     d = ray.d / scale_t
     maxt = ray.maxt * scale_t
 
@@ -210,11 +201,33 @@ def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refi
                        exhausted=exhausted, inside=inside, residual=dr.abs(f), t_last=t)
 
 
-def _centred(node, centre):
-    """``node`` evaluated at p + centre (a no-op for centre 0)."""
-    if not any(centre):
-        return node
-    return node.translate([-c for c in centre])
+class _Frame:
+    """The constants of tracing one node, as kernel inputs: the centre of its
+    bounds, the bounds around it, 1/L and the node re-centred there.
+
+    Marching runs in coordinates centred on the node's bounds: a transform
+    placing the object far from the origin folds the shift into its own
+    (double precision) translation, so float32 resolves the object at its
+    own scale rather than at the scale of its distance from the origin."""
+
+    def __init__(self, node):
+        b = bounded_box(node)
+        centre = [0.5 * (b.min[i] + b.max[i]) for i in range(3)]
+        self.centre = opaque(centre, mi.Vector3f)
+        self.box = mi.BoundingBox3f(
+            opaque([b.min[i] - centre[i] for i in range(3)], mi.Point3f),
+            opaque([b.max[i] - centre[i] for i in range(3)], mi.Point3f))
+        self.inv_l = node.inv_lipschitz()
+        self.local = node.translate([-c for c in centre]) if any(centre) else node
+        self.local.prepare()
+
+
+def prepare(node):
+    """Make every kernel constant of tracing ``node`` (its parameters, what
+    its nodes derive from them, the frame above) now, outside any kernel, so
+    that kernels take them as inputs; returns the frame."""
+    node.prepare()
+    return node.derived("trace_frame", lambda: _Frame(node))
 
 
 def _hart(field, tolerance, t_end, max_iter, start, omega, label):

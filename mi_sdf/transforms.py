@@ -12,19 +12,23 @@ import mitsuba as mi
 import numpy as np
 
 from . import validate as v
-from .node import INF, TINY, Node, infinite_bbox, is_finite_box, scalar_bbox
+from . import values
+from .values import MATRIX, SCALAR, VECTOR
+from .node import INF, TINY, Node, infinite_bbox, is_finite_box, opaque, scalar_bbox
 
 
 # --------------------------------------------------------------------- affine
 def matrix4(func, name, value):
     """A finite, affine, invertible 4x4 matrix (``mi.ScalarTransform4f``,
     ``ScalarAffineTransform4d``, nested lists or numpy) -> tuple of 16 floats."""
-    m = getattr(value, "matrix", value)
+    m = value.matrix if values.is_transform(value) else value
     try:
         m = np.array(m, dtype=np.float64)
     except (TypeError, ValueError):
         raise TypeError(f"{func}(): parameter '{name}' must be a 4x4 transform, "
                         f"got {type(value).__name__}") from None
+    if m.shape == (16,):  # a host value, as matrix4 returns it
+        m = m.reshape(4, 4)
     if m.shape != (4, 4):
         raise ValueError(f"{func}(): parameter '{name}' must be 4x4, got shape {m.shape}")
     if not np.all(np.isfinite(m)):
@@ -37,6 +41,9 @@ def matrix4(func, name, value):
         raise ValueError(f"{func}(): parameter '{name}' is singular (not invertible): "
                          f"singular values {sv.tolist()}")
     return tuple(float(x) for x in m.ravel())
+
+
+values.register(matrix4, MATRIX)
 
 
 class Transform(Node):
@@ -69,11 +76,45 @@ class Transform(Node):
         c = self.children[0]
         return c.exact and self._similar, c.lipschitz
 
+    def _inverse(self):
+        """Kernel values of the rows of A⁻¹ and of -A⁻¹t, the world-to-local
+        map: computed in double precision on the host, carrying the
+        gradient of the kernel ``to_world`` when it has one."""
+        def make():
+            inv, b = self._inv, -self._inv @ self._t
+            rows = [opaque(tuple(float(x) for x in inv[i]), mi.Vector3f) for i in range(3)]
+            shift = opaque(tuple(float(x) for x in b), mi.Vector3f)
+            m = self.v["to_world"]
+            if dr.grad_enabled(m):
+                inv_ad = m.inverse().matrix
+                rows = [values.attach(rows[i], mi.Vector3f(inv_ad[i][0], inv_ad[i][1],
+                                                           inv_ad[i][2])) for i in range(3)]
+                shift = values.attach(shift, mi.Vector3f(inv_ad[0][3], inv_ad[1][3],
+                                                         inv_ad[2][3]))
+            return rows, shift
+        return self.derived("inverse", make)
+
+    def _scale(self):
+        """s_min as a kernel value. For a similarity it is the length of a
+        column of A and carries its gradient; for other maps (a bound, whose
+        zero set does not depend on it) the detached host value."""
+        def make():
+            s = opaque(self._s_min)
+            m = self.v["to_world"]
+            if self._similar and dr.grad_enabled(m):
+                col = mi.Vector3f(m.matrix[0][0], m.matrix[1][0], m.matrix[2][0])
+                s = values.attach(s, dr.norm(col))
+            return s
+        return self.derived("scale", make)
+
+    def _prepare(self):
+        self._inverse()
+        self._scale()
+
     def _local(self, p):
         """A⁻¹(p - t) and the rows of A⁻¹ (for the chain rule)."""
-        inv, b = self._inv, -self._inv @ self._t
-        rows = [mi.Vector3f(*(float(x) for x in inv[i])) for i in range(3)]
-        return mi.Point3f(*(dr.dot(rows[i], p) + float(b[i]) for i in range(3))), rows
+        rows, shift = self._inverse()
+        return mi.Point3f(*(dr.dot(rows[i], p) + shift[i] for i in range(3))), rows
 
     def local_ray(self, o, d):
         """The ray o + t·d in the child's frame, with the same t (the local
@@ -86,12 +127,14 @@ class Transform(Node):
         d, g = self.children[0].eval_grad(q)
         # Chain rule: grad = s_min · A⁻ᵀ g.
         gw = rows[0] * g.x + rows[1] * g.y + rows[2] * g.z
-        return d * self._s_min, gw * self._s_min
+        s = self._scale()
+        return d * s, gw * s
 
     def step(self, p, radius):
         # A world ball of radius r maps into a local ball of radius r / s_min,
         # and local distances shrink world ones by at most s_min.
-        return self.children[0].step(self._local(p)[0], radius / self._s_min) * self._s_min
+        s = self._scale()
+        return self.children[0].step(self._local(p)[0], radius / s) * s
 
     def bbox(self, dilation=0.0):
         b = self.children[0].bbox(dilation / self._s_min)
@@ -129,43 +172,70 @@ def _rotation(axis, angle_deg):
                      [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)]])
 
 
-def _then(node, m):
-    """Apply world-space matrix ``m`` after ``node``'s own placement; consecutive
-    transforms fold into one node."""
-    if isinstance(node, Transform):
-        return Transform(node.children[0], to_world=m @ node.matrix())
-    return Transform(node, to_world=m)
+def _then(node, m, m_kernel=None):
+    """Apply world-space matrix ``m`` after ``node``'s own placement;
+    consecutive transforms fold into one node, in double precision.
+    ``m_kernel`` is ``m`` as a Dr.Jit matrix when it carries a gradient; a
+    gradient of either placement is carried into the result."""
+    inner = node.v["to_world"].matrix if isinstance(node, Transform) else None
+    if inner is not None:
+        node, m_host = node.children[0], m @ node.matrix()
+    else:
+        m_host = m
+    result = Transform(node, to_world=m_host)
+    outer = mi.Matrix4f(m) if m_kernel is None else m_kernel
+    source = outer if inner is None else outer @ inner
+    if dr.grad_enabled(source):
+        kernel = mi.Transform4f(values.attach(result.v["to_world"].matrix, source))
+        result.set_params({"to_world": result.p["to_world"]}, kernel={"to_world": kernel})
+    return result
+
+
+def _kernel_matrix(value, make):
+    """The Dr.Jit matrix of a transform built from a Dr.Jit argument with
+    a gradient (``make(value)``), else None: plain arguments fold on the host."""
+    if values.is_jit(value) and dr.grad_enabled(value):
+        return make(value).matrix
+    return None
 
 
 def transform(node, to_world):
-    m = np.array(matrix4("transform", "to_world", to_world)).reshape(4, 4)
-    return _then(v.node("transform", "node", node), m)
+    m = np.array(matrix4("transform", "to_world", MATRIX.host(to_world))).reshape(4, 4)
+    return _then(v.node("transform", "node", node), m,
+                 _kernel_matrix(to_world, lambda t: mi.Transform4f(t.matrix)))
 
 
 def translate(node, offset):
-    o = v.vector3("translate", "offset", offset)
+    o = v.vector3("translate", "offset", VECTOR.host(offset))
     m = np.eye(4)
     m[:3, 3] = o
-    return _then(v.node("translate", "node", node), m)
+    return _then(v.node("translate", "node", node), m,
+                 _kernel_matrix(offset, lambda x: mi.Transform4f().translate(mi.Vector3f(x))))
 
 
 def rotate(node, axis, angle):
     """Rotate by ``angle`` degrees around ``axis`` (like mi.ScalarTransform4f.rotate)."""
     axis = v.nonzero_vector3("rotate", "axis", axis)
-    angle = v.real("rotate", "angle", angle)
+    angle_host = v.real("rotate", "angle", SCALAR.host(angle))
     m = np.eye(4)
-    m[:3, :3] = _rotation(axis, angle)
-    return _then(v.node("rotate", "node", node), m)
+    m[:3, :3] = _rotation(axis, angle_host)
+    return _then(v.node("rotate", "node", node), m,
+                 _kernel_matrix(angle, lambda a: mi.Transform4f().rotate(mi.Vector3f(axis), a)))
 
 
 def scale(node, factor):
     """Uniform (a number: exact) or non-uniform (3 numbers: a bound) scale."""
-    if isinstance(factor, (int, float)) and not isinstance(factor, bool):
-        f = (v.positive("scale", "factor", factor),) * 3
+    if values.is_jit(factor) and dr.width(factor) == 1 and not dr.size_v(factor) == 3:
+        f = (v.positive("scale", "factor", SCALAR.host(factor)),) * 3
+        make = lambda x: mi.Transform4f().scale(mi.Vector3f(x, x, x))  # noqa: E731
+    elif isinstance(factor, (int, float)) and not isinstance(factor, bool):
+        f, make = (v.positive("scale", "factor", factor),) * 3, None
     else:
-        f = v.positive_vector3("scale", "factor", factor)
+        f = v.positive_vector3("scale", "factor", VECTOR.host(factor))
+        make = lambda x: mi.Transform4f().scale(mi.Vector3f(x))  # noqa: E731
     m = np.diag([*f, 1.0])
-    return _then(v.node("scale", "node", node), m)
+    return _then(v.node("scale", "node", node), m,
+                 _kernel_matrix(factor, make) if make else None)
 
 
 # ------------------------------------------------------------ twist and bend
@@ -206,6 +276,13 @@ class _RadialWarp(Node):
     def _k(self):
         return math.radians(self.p["rate"])
 
+    def _k_kernel(self):
+        return self.v["rate"] * (math.pi / 180.0)
+
+    def _R_kernel(self):
+        return self.derived("R", lambda: opaque(self._R))
+
+    _prepare = _R_kernel
 
     def _properties(self):
         c = self.children[0]
@@ -214,7 +291,7 @@ class _RadialWarp(Node):
     def eval_grad(self, p):
         if self.p["rate"] == 0:  # the identity warp: the child, exact if it is
             return self.children[0].eval_grad(p)
-        R, k = self._R, self._k()
+        R, k = self._R_kernel(), self._k_kernel()
         a, b = self._plane(p)
         rho = dr.sqrt(a * a + b * b)
         den = dr.maximum(rho, TINY)
@@ -222,7 +299,7 @@ class _RadialWarp(Node):
         pc = self._with_plane(p, a * clamp, b * clamp)
         q, jt = self._warp(pc, k)
         d, g = self.children[0].eval_grad(q)
-        stretch = self._stretch(R)
+        stretch = self._stretch_array(R)
         gw = jt(g) / stretch
         # Through the radial clamp: (R/ρ)(I - u uᵀ) in the plane where ρ > R.
         ga, gb = self._plane(gw)
@@ -244,11 +321,11 @@ class _RadialWarp(Node):
         radius), not by the global stretch(R)."""
         if self.p["rate"] == 0:
             return self.children[0].step(p, radius)
-        R = self._R
+        R = self._R_kernel()
         a, b = self._plane(p)
         rho = dr.sqrt(a * a + b * b)
         clamp = dr.minimum(1.0, R / dr.maximum(rho, TINY))
-        q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k())
+        q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k_kernel())
         local = self._stretch_array(dr.minimum(rho + radius, R))
         inner = self.children[0].step(q, radius * local) / local
         return dr.maximum(inner, rho - R)
@@ -265,7 +342,7 @@ class Twist(_RadialWarp):
         return 0.5 * (c + math.sqrt(c * c + 4.0))
 
     def _stretch_array(self, radius):
-        c = abs(self._k()) * radius
+        c = dr.abs(self._k_kernel()) * radius
         return 0.5 * (c + dr.sqrt(c * c + 4.0))
 
     _radius_of = staticmethod(_xz_radius)
@@ -303,7 +380,8 @@ class Bend(_RadialWarp):
         # Dq = rotation · (I + k N) with |N| = ρ: norm at most 1 + kρ.
         return 1.0 + abs(self._k()) * radius
 
-    _stretch_array = _stretch
+    def _stretch_array(self, radius):
+        return 1.0 + dr.abs(self._k_kernel()) * radius
 
     _radius_of = staticmethod(_xy_radius)
 
@@ -352,7 +430,7 @@ class Elongate(Node):
         return False, self.children[0].lipschitz
 
     def eval_grad(self, p):
-        h = mi.Vector3f(*self.p["amount"])
+        h = self.v["amount"]
         q = p - dr.clip(p, -h, h)
         d, g = self.children[0].eval_grad(mi.Point3f(q))
         # dq/dp is 1 outside the slab and 0 inside it, per axis.
@@ -399,8 +477,13 @@ class Repeat(Node):
     def _properties(self):
         return False, max(self.children[0].lipschitz, 1.0)
 
+    def _clearance_kernel(self):
+        return self.derived("clearance", lambda: opaque(self._clearance))
+
+    _prepare = _clearance_kernel
+
     def eval_grad(self, p):
-        s, n = self.p["spacing"], self.p["count"]
+        s, n = self.v["spacing"], self.p["count"]
         q, d_face, g_face = [], mi.Float(INF), mi.Vector3f(0.0)
         for i in range(3):
             if n[i] == 0:
@@ -416,7 +499,7 @@ class Repeat(Node):
                 d_face = dr.select(closer, dist, d_face)
                 g_face = dr.select(closer, grad, g_face)
         d, g = self.children[0].eval_grad(mi.Point3f(*q))
-        wall = d_face + self._clearance
+        wall = d_face + self._clearance_kernel()
         use_wall = wall < d
         return dr.select(use_wall, wall, d), dr.select(use_wall, g_face, g)
 

@@ -17,7 +17,7 @@ nested node elements, taken in the order they appear; any node also accepts
 
 import mitsuba as mi
 
-from mi_sdf import operations, primitives, transforms
+from mi_sdf import operations, primitives, transforms, values
 from mi_sdf.node import Node
 from mi_sdf.transforms import Transform
 
@@ -32,18 +32,6 @@ NODE_TYPES = {
 
 class SceneError(ValueError):
     """A malformed SDF scene description; the message names node and parameter."""
-
-
-def _plain(value):
-    """Properties value -> the Python value the core validators take."""
-    if isinstance(value, (bool, int, float, str)):
-        return value
-    if hasattr(value, "matrix"):  # a transform: the validator reads .matrix
-        return value
-    try:
-        return tuple(float(x) for x in value)
-    except TypeError:
-        return value
 
 
 def build_node(type_name, props, where):
@@ -63,7 +51,8 @@ def build_node(type_name, props, where):
         elif key == "to_world" and cls is not Transform:
             to_world = value
         else:
-            params[key] = _plain(value)
+            check = cls.PARAMS.get(key, (None,))[0]
+            params[key] = value if check is None else values.kind_of(check).from_properties(value)
     lo, hi = cls.ARITY
     if len(children) < lo or (hi is not None and len(children) > hi):
         want = f"{lo}" if lo == hi else f"at least {lo}" if hi is None else f"{lo}..{hi}"

@@ -55,7 +55,7 @@ sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf import tracing
+from mi_sdf import tracing, values
 from .nodes import NodePlugin, SceneError
 
 
@@ -125,7 +125,6 @@ class SDFShape(mi.Mesh):
         # mesh, which would replace the proxies by a single C++ Mesh. Meshes
         # with attributes are never merged: mark the proxy with one.
         self.add_attribute("face_sdf_proxy", 1, [1.0])
-        self._jit_params = {}
         self._update_proxy()
 
     def set_method(self, method, reason):
@@ -155,60 +154,60 @@ class SDFShape(mi.Mesh):
         if not self._own_traversal:
             return super().traverse(callback)
         callback.put("bsdf", self.bsdf(), mi.ParamFlags.Differentiable)
-        self._jit_params = {}
+        # Every node parameter, as the kernel value its node reads: a value
+        # written here is what the next render uses, gradients included.
         for path, node in self.root.walk("root"):
-            for name, value in node.p.items():
-                key = f"{path}.{name}"
-                self._jit_params[key] = (node, name, _to_jit(value))
-                callback.put(key, self._jit_params[key][2], mi.ParamFlags.NonDifferentiable)
+            for name, value in node.v.items():
+                differentiable = values.kind_of(node.PARAMS[name][0]).differentiable
+                callback.put(f"{path}.{name}", value, mi.ParamFlags.Differentiable
+                             if differentiable else mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys=()):
         if not self._own_traversal:
             return super().parameters_changed(keys)
-        # Mitsuba passes only the last component of each key ('radius'), which
-        # is ambiguous in a tree, so compare every exposed value instead.
-        changes = {}
-        for node, name, array in self._jit_params.values():
-            value = _from_jit(array)
-            if not _same(value, node.p[name]):
-                changes.setdefault(id(node), (node, {}))[1][name] = value
+        # Mitsuba passes only the last component of each key ('radius'),
+        # which is ambiguous in a tree, and has already written the new
+        # values into the nodes' kernel values. Re-validate every node,
+        # children before parents (parents derive bounds from children);
+        # on an error restore every node as it was, so nothing is applied.
+        tree = list(self.root.walk("root"))
+        saved = [(node, dict(node.p)) for _, node in tree]
         try:
-            for node, values in changes.values():
-                node.set_params(values)
-            # Re-derive bounds and Lipschitz constants of every ancestor.
-            for _, node in reversed(list(self.root.walk())):
-                node.set_params({})
-            tracing.bounded_box(self.root, "sdf")
-        except (TypeError, ValueError) as e:
-            raise SceneError(f"sdf shape '{self.id()}': {e}") from None
+            for path, node in reversed(tree):
+                try:
+                    node.set_params(dict(node.v))
+                except (TypeError, ValueError) as e:
+                    raise SceneError(f"sdf shape '{self.id()}': {self._changed_keys(f'{self.id()}.{path}', node)}"
+                                     f"{e}") from None
+            tracing.bounded_box(self.root, f"sdf shape '{self.id()}'")
+        except ValueError:
+            for node, host in reversed(saved):
+                for name, value in node.v.items():
+                    kind = values.kind_of(node.PARAMS[name][0])
+                    mi.set_property(value, kind.kernel(host[name]))
+                node.set_params(dict(node.v))
+            raise
         self._update_proxy()
+
+    @staticmethod
+    def _changed_keys(prefix, node):
+        """'key = value: ' for the parameters of ``node`` whose written value
+        differs from the one it holds (what the error is about)."""
+        changed = []
+        for name, value in node.v.items():
+            kind = values.kind_of(node.PARAMS[name][0])
+            host = kind.host(value)
+            if not np.array_equal(np.ravel(np.asarray(host, dtype=float)),
+                                  np.ravel(np.asarray(node.p[name], dtype=float))):
+                changed.append(f"parameter '{prefix}.{name}' = {host}")
+        return ", ".join(changed) + ": " if changed else ""
+
+    def requires_grad(self):
+        """Does a node parameter of this shape carry a gradient?"""
+        return self.root.requires_grad()
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
-
-
-def _to_jit(value):
-    """A node parameter (number, 3-vector or 4x4 matrix) as the JIT value
-    ``mi.traverse`` exposes and scene updates write into."""
-    if isinstance(value, tuple) and len(value) == 16:
-        return mi.Transform4f(np.array(value).reshape(4, 4))
-    if isinstance(value, tuple):
-        return mi.Vector3f(*value)
-    return mi.Float(value)
-
-
-def _same(a, b):
-    return np.array_equal(np.ravel(np.asarray(a, dtype=float)), np.ravel(np.asarray(b, dtype=float)))
-
-
-def _from_jit(array):
-    """Back from the JIT value a scene update wrote (width 1) to the Python
-    value the node validators take."""
-    if isinstance(array, mi.Transform4f):
-        return np.array(array.matrix)[..., 0]
-    if isinstance(array, mi.Vector3f):
-        return tuple(float(array[i][0]) for i in range(3))
-    return float(array[0])
 
 
 def register():
