@@ -220,6 +220,15 @@ class _Frame:
         self.inv_l = node.inv_lipschitz()
         self.local = node.translate([-c for c in centre]) if any(centre) else node
         self.local.prepare()
+        self.centre_host = centre
+
+    def band_box(self, node, band):
+        """The bounds of {f <= band} in the centred frame (kernel inputs)."""
+        def make():
+            b, c = node.bbox(band), self.centre_host
+            return mi.BoundingBox3f(opaque([b.min[i] - c[i] for i in range(3)], mi.Point3f),
+                                    opaque([b.max[i] - c[i] for i in range(3)], mi.Point3f))
+        return node.derived(("band_box", band), make)
 
 
 def prepare(node):
@@ -228,6 +237,67 @@ def prepare(node):
     that kernels take them as inputs; returns the frame."""
     node.prepare()
     return node.derived("trace_frame", lambda: _Frame(node))
+
+
+#: Golden-section steps that narrow a ray's closest approach to a surface.
+APPROACH_REFINE_STEPS = 12
+
+
+def closest_approach(node, ray, band, active=True, max_iter=256):
+    """Where ``ray`` (unit direction, [0, maxt]) passes a surface of ``node``
+    without reaching it, closer than ``band``: the first local minimum of
+    f / L along the ray below ``band``, before any point where f <= 0.
+
+    Returns (found, t): ``t`` is the minimum's distance along the ray. These
+    are the rays next to a silhouette, outside it (differentiable
+    rendering's boundary band). The march steps by f / L but never by less
+    than band / 4 (the band only needs that resolution; a step that reaches
+    the solid ends the search), then golden-section search narrows the
+    minimum between the iterates around it."""
+    frame = prepare(node)
+    local, inv_l = frame.local, frame.inv_l
+    o = ray.o - frame.centre
+    d = ray.d
+    in_box, t0, t1 = frame.band_box(node, band).ray_intersect(mi.Ray3f(o, d))
+    t_start = dr.maximum(t0, 0.0)
+    t_stop = dr.minimum(t1, ray.maxt)
+    active = mi.Bool(active) & in_box & (t_start < t_stop)
+    t_start = dr.select(active, t_start, 0.0)
+    floor = band * 0.25
+
+    def field(t):
+        return local.eval(o + d * t) * inv_l
+
+    def cond(t_lo, t, f, f_lo, t_hi, found, i, marching):
+        return marching & ~found & (i < max_iter)
+
+    def body(t_lo, t, f, f_lo, t_hi, found, i, marching):
+        t_next = t + dr.maximum(f, floor)
+        f_next = field(t_next)
+        # A local minimum of the iterates at t, below the band, outside.
+        found = (f_lo >= f) & (f_next > f) & (f < band) & (f > 0)
+        marching = (f_next > 0) & (t_next <= t_stop)
+        keep = found | ~marching
+        return (dr.select(keep, t_lo, t), dr.select(keep, t, t_next),
+                dr.select(keep, f, f_next), dr.select(keep, f_lo, f),
+                t_next, found, i + 1, marching)
+
+    # (f_lo starts at -inf: the start itself is never a minimum, so rays
+    # leaving a surface they start on are not near a silhouette.)
+    state = (t_start, t_start, field(t_start), mi.Float(-dr.inf), t_start, mi.Bool(False),
+             mi.UInt32(0), mi.Bool(active))
+    t_lo, t, f, f_lo, t_hi, found, i, marching = dr.while_loop(
+        state, cond, body, labels=("t_lo", "t", "f", "f_lo", "t_hi", "found", "i", "marching"),
+        label="closest_approach")
+    found &= active
+    # Golden-section search for the minimum in [t_lo, t_hi] (unimodal there).
+    ratio = (5 ** 0.5 - 1) / 2
+    a, b = mi.Float(t_lo), mi.Float(t_hi)
+    for _ in range(APPROACH_REFINE_STEPS):
+        x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+        left = dr.select(found, field(x1) < field(x2), False)
+        a, b = dr.select(left, a, x1), dr.select(left, x2, b)
+    return found, dr.select(found, 0.5 * (a + b), 0.0)
 
 
 def _hart(field, tolerance, t_end, max_iter, start, omega, label):

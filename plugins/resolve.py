@@ -14,7 +14,8 @@ import functools
 import drjit as dr
 import mitsuba as mi
 
-from mi_sdf.tracing import trace
+from mi_sdf.node import normalize_or
+from mi_sdf.tracing import closest_approach, trace
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
@@ -22,21 +23,19 @@ from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the 
 SPAWN_EPS_FACTOR = 4.0
 
 
-def _spherical_uv(d):
-    """Direction -> (u, v) in [0, 1]², the uv of an SDF hit."""
-    u = dr.atan2(d.x, -d.z) * dr.inv_two_pi + 0.5
-    v = dr.safe_acos(d.y) * dr.inv_pi
-    return mi.Point2f(u, v)
-
-
 class Hit:
-    """A surface interaction plus what secondary rays need to leave it:
-    ``spawn_offset`` > 0 marks an SDF hit (distance to move off the surface),
-    ``iterations`` counts sphere-tracing evaluations along the ray."""
+    """The nearest hit of a ray: its surface interaction plus what secondary
+    rays and differentiation need. ``spawn_offset`` > 0 marks an SDF hit
+    (distance to move off the surface); ``iterations`` counts sphere-tracing
+    evaluations along the ray; ``sdf_t``, ``sdf_index`` and ``sdf_found``
+    let :meth:`SceneTracer.reattach` rebuild an SDF hit's interaction with
+    gradients."""
 
-    def __init__(self, si, spawn_offset, iterations, residual):
+    def __init__(self, si, spawn_offset, iterations, residual, sdf_t=None, sdf_index=None,
+                 sdf_found=None):
         self.si, self.spawn_offset = si, spawn_offset
         self.iterations, self.residual = iterations, residual
+        self.sdf_t, self.sdf_index, self.sdf_found = sdf_t, sdf_index, sdf_found
 
 
 class SceneTracer:
@@ -44,6 +43,8 @@ class SceneTracer:
         self.scene = scene
         self.plan = plan or ScenePlan(scene)
         self.sdfs = self.plan.sdfs
+        for shape in self.sdfs:
+            shape.prepare()
         self._eps = mi.Float([s.eps for s in self.sdfs])
 
     def _trace(self, k, ray, active):
@@ -77,15 +78,31 @@ class SceneTracer:
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
-        if len(self.sdfs) == 1:
-            sdf_si = self._interaction(self.sdfs[0], ray, t)
-        else:
-            sdf_si = dr.switch(index, [functools.partial(self._interaction, s) for s in self.sdfs],
-                               ray, t, found)
-        sdf_si.t = dr.select(found, t_best, dr.inf)
+        sdf_si = self._sdf_interaction(ray, t, index, found)
         offset = SPAWN_EPS_FACTOR * dr.gather(mi.Float, self._eps, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
-                   residual)
+                   residual, t, index, found)
+
+    def _sdf_interaction(self, ray, t, index, found):
+        """The surface interaction of the SDF hit at ``t`` (of shape
+        ``index``): directly for one SDF, through one ``dr.switch`` over the
+        shapes for several (each lane runs only its own shape's normal)."""
+        if len(self.sdfs) == 1:
+            sdf_si = self.sdfs[0].interaction(ray, t)
+        else:
+            sdf_si = dr.switch(index, [s.interaction for s in self.sdfs], ray, t, found)
+        sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
+        return sdf_si
+
+    def reattach(self, hit, ray):
+        """``hit`` with its SDF lanes' interaction rebuilt from the same
+        detached hit distance, under gradient tracking: position, normal
+        and frame then carry the derivatives of the node parameters (see
+        :meth:`SDFShape.interaction`). Mesh lanes are kept as they are."""
+        if not self.sdfs:
+            return hit.si
+        return dr.select(hit.sdf_found, self._sdf_interaction(ray, hit.sdf_t, hit.sdf_index,
+                                                               hit.sdf_found), hit.si)
 
     def _clipped(self, ray, t):
         return mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, t), ray.time, ray.wavelengths)
@@ -110,9 +127,7 @@ class SceneTracer:
         n = len(self.sdfs)
         entries = []
         for shape in self.sdfs:
-            b = shape.root.bbox()
-            box = mi.BoundingBox3f(mi.Point3f(*b.min), mi.Point3f(*b.max))
-            hit, t0, t1 = box.ray_intersect(ray)
+            hit, t0, t1 = shape.kernel_bounds().ray_intersect(ray)
             entries.append(dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf))
 
         def next_shape(t_last, k_last):
@@ -190,24 +205,35 @@ class SceneTracer:
                            dist * (1.0 - mi.math.ShadowEpsilon), ray.time, ray.wavelengths)
         return dr.select(is_sdf, ray_sdf, ray)
 
-    # ------------------------------------------------- surface interaction
-    @staticmethod
-    def _interaction(shape, ray, t, active=True):
-        """Complete SurfaceInteraction3f of a hit of ``shape`` at ``t``, so
-        that every Mitsuba BSDF, texture and emitter query works unchanged."""
-        p = ray(t)
-        n = shape.root.normal(p, fallback=-ray.d)
-        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(t))
-        si.t = t
-        si.p = p
-        si.n = n
-        si.sh_frame = mi.Frame3f(n)
-        si.dp_du, si.dp_dv = si.sh_frame.s, si.sh_frame.t
-        b = shape.root.bbox()
-        center = mi.Point3f(*[(b.min[i] + b.max[i]) * 0.5 for i in range(3)])
-        si.uv = _spherical_uv(dr.normalize(p - center + n * 1e-6))
-        si.time = ray.time
-        si.wavelengths = ray.wavelengths
-        si.shape = mi.ShapePtr(shape)
-        si.wi = si.to_local(-ray.d)
-        return si
+    # ------------------------------------------------ silhouette band
+    def silhouette(self, ray, band, active=True):
+        """The nearest point where ``ray`` passes an SDF closer than its
+        band without reaching it (:func:`mi_sdf.tracing.closest_approach`),
+        before ``ray.maxt``: the rays of differentiable rendering's boundary
+        term. ``band`` is a fraction of each shape's bounding-box diagonal.
+
+        Returns (found, index of the shape, t, the shape's band width)."""
+        found, index = mi.Bool(False), mi.UInt32(0)
+        t_best, width = mi.Float(ray.maxt), mi.Float(1.0)
+        for k, shape in enumerate(self.sdfs):
+            w = band * shape.diagonal
+            near = mi.Ray3f(ray.o, ray.d, t_best, ray.time, ray.wavelengths)
+            hit, t = closest_approach(shape.root, near, w, active)
+            hit &= t < t_best
+            found, index = found | hit, dr.select(hit, k, index)
+            t_best, width = dr.select(hit, t, t_best), dr.select(hit, w, width)
+        return found, index, dr.select(found, t_best, 0.0), width
+
+    def silhouette_field(self, ray, t, index, found):
+        """f / L of the SDF ``index`` at ray(t), and its unit normal there:
+        the distance g by which a ray misses it at its closest approach,
+        differentiable in the node parameters (at a minimum along the ray
+        the derivative of g is that of f alone: the envelope theorem)."""
+        def field(shape, ray, t):
+            p = ray(t)
+            f, g = shape.root.eval_grad(p)
+            return f * shape.root.inv_lipschitz(), normalize_or(dr.detach(g), -ray.d)
+        if len(self.sdfs) == 1:
+            return field(self.sdfs[0], ray, t)
+        return dr.switch(index, [functools.partial(field, s) for s in self.sdfs],
+                         ray, t, found)

@@ -52,10 +52,12 @@ sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
 ``mi-sdf`` command refuses such scenes.
 """
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from mi_sdf import tracing, values
+from mi_sdf.node import TINY, normalize_or, opaque
 from .nodes import NodePlugin, SceneError
 
 
@@ -64,6 +66,10 @@ from .nodes import NodePlugin, SceneError
 #: cheapest setting whose 99th-percentile hit error stays below 1e-4 of the
 #: size on every scene (grazing hits, error eps/cos, set the 99th percentile).
 DEFAULT_RELATIVE_EPS = 4e-6
+
+#: Re-attached hits: |∇f·d| is floored at this fraction of |∇f| (a grazing
+#: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
+COS_FLOOR = 1e-2
 
 
 def _diagonal(b):
@@ -103,8 +109,11 @@ class SDFShape(mi.Mesh):
         try:
             self.root = roots[0] if to_world is None else roots[0].transform(to_world)
             bounds = tracing.bounded_box(self.root, "sdf")
+            #: Size of the part (the bounding-box diagonal, at load time): the
+            #: unit of the default eps and of the silhouette band of sdf_prb.
+            self.diagonal = _diagonal(bounds)
             if settings["eps"] is None:
-                settings["eps"] = DEFAULT_RELATIVE_EPS * _diagonal(bounds)
+                settings["eps"] = DEFAULT_RELATIVE_EPS * self.diagonal
             self.eps, self.max_iter, method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])
@@ -206,8 +215,68 @@ class SDFShape(mi.Mesh):
         """Does a node parameter of this shape carry a gradient?"""
         return self.root.requires_grad()
 
+    # ------------------------------------------------- surface interaction
+    def kernel_bounds(self):
+        """The tree's bounding box as kernel inputs (``mi.BoundingBox3f``)."""
+        def make():
+            b = self.root.bbox()
+            return mi.BoundingBox3f(opaque(list(b.min), mi.Point3f),
+                                    opaque(list(b.max), mi.Point3f))
+        return self.root.derived("shape_bounds", make)
+
+    def prepare(self):
+        """Kernel constants of tracing and shading this shape, made before
+        any kernel is traced (see :meth:`mi_sdf.node.Node.prepare`)."""
+        tracing.prepare(self.root)
+        self.kernel_bounds()
+
+    def interaction(self, ray, t, active=True):
+        """Complete ``SurfaceInteraction3f`` of a hit at ``t`` along ``ray``,
+        so that every Mitsuba BSDF, texture and emitter query works unchanged.
+
+        When the node parameters carry gradients (under ``dr.resume_grad``),
+        the hit is re-attached to them by the implicit function theorem:
+        the march is detached, and t = t* - f_θ(x*)/(∇f·d) moves with the
+        surface along the ray (only the derivative of f_θ(x*) enters; its
+        value is the march's residual). The denominator is kept at least
+        COS_FLOOR·|∇f| away from zero: at grazing hits the derivative of t
+        grows as 1/cos, which the floor bounds (the silhouette itself is the
+        boundary term's job). The normal is then the gradient at the moving
+        point, so it carries curvature terms too."""
+        p = ray(t)
+        f, g = self.root.eval_grad(p)
+        if dr.grad_enabled(f):
+            g0 = dr.detach(g)
+            cos = dr.dot(g0, ray.d)
+            floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
+            den = dr.select(cos < 0, dr.minimum(cos, -floor), dr.maximum(cos, floor))
+            t = t - (f - dr.detach(f)) / den
+            p = ray(t)
+            g = self.root.grad(p)
+        n = normalize_or(g, -ray.d)
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(t))
+        si.t = t
+        si.p = p
+        si.n = n
+        si.sh_frame = mi.Frame3f(n)
+        si.dp_du, si.dp_dv = si.sh_frame.s, si.sh_frame.t
+        box = self.kernel_bounds()
+        si.uv = _spherical_uv(dr.normalize(dr.detach(p) - box.center() + dr.detach(n) * 1e-6))
+        si.time = ray.time
+        si.wavelengths = ray.wavelengths
+        si.shape = mi.ShapePtr(self)
+        si.wi = si.to_local(-ray.d)
+        return si
+
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _spherical_uv(d):
+    """Direction -> (u, v) in [0, 1]², the uv of an SDF hit."""
+    u = dr.atan2(d.x, -d.z) * dr.inv_two_pi + 0.5
+    v = dr.safe_acos(d.y) * dr.inv_pi
+    return mi.Point2f(u, v)
 
 
 def register():
