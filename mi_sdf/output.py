@@ -2,7 +2,8 @@
 
 Every file is written to a temporary name in the destination folder and
 renamed into place only when complete, so a failed or interrupted render
-never leaves a partial file under the requested name.
+never leaves a partial file under the requested name; :func:`write_render`
+renames the EXR and its PNG together, or neither.
 """
 
 import contextlib
@@ -13,10 +14,7 @@ import mitsuba as mi
 import numpy as np
 
 
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` on success,
-    delete it on any failure."""
+def _temporary_beside(path):
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     suffix = os.path.splitext(path)[1]
@@ -25,27 +23,62 @@ def atomic_path(path):
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; match a plain open()
+    return tmp
+
+
+@contextlib.contextmanager
+def atomic_paths(*paths):
+    """Yield one temporary path beside each of ``paths``; rename them all into
+    place on success. On any failure or interrupt (also during the renames)
+    the temporary files and those already renamed are deleted."""
+    temps, placed = [], []
     try:
-        yield tmp
-        os.replace(tmp, path)
+        for path in paths:
+            temps.append(_temporary_beside(path))
+        yield temps[0] if len(temps) == 1 else temps
+        for tmp, path in zip(temps, paths):
+            os.replace(tmp, path)
+            placed.append(path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
+        for leftover in temps + placed:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(leftover)
         raise
+
+
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success,
+    delete it on any failure."""
+    return atomic_paths(path)
+
+
+def _exr(image, path):
+    mi.Bitmap(image).write(path)
+
+
+def _png(image, path):
+    rgb = np.array(image)[..., :3]
+    bmp = mi.Bitmap(np.ascontiguousarray(rgb), mi.Bitmap.PixelFormat.RGB)
+    bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True).write(path)
 
 
 def write_exr(image, path):
     """Write a rendered tensor (H, W, C) as an OpenEXR file."""
     with atomic_path(path) as tmp:
-        mi.Bitmap(image).write(tmp)
+        _exr(image, tmp)
 
 
 def write_png(image, path):
     """Write the first three channels tonemapped to 8-bit sRGB."""
-    rgb = np.array(image)[..., :3]
     with atomic_path(path) as tmp:
-        bmp = mi.Bitmap(np.ascontiguousarray(rgb), mi.Bitmap.PixelFormat.RGB)
-        bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True).write(tmp)
+        _png(image, tmp)
+
+
+def write_render(image, exr, png):
+    """Write the EXR and its tonemapped PNG: both files appear, or neither."""
+    with atomic_paths(exr, png) as (tmp_exr, tmp_png):
+        _exr(image, tmp_exr)
+        _png(image, tmp_png)
 
 
 def write_heatmap(values, path, title="sphere-tracing evaluations per pixel"):
