@@ -1,22 +1,35 @@
 """The ``mi-sdf`` command.
 
-    mi-sdf render SCENE.xml -o OUT.exr [--spp N] [--seed S] [--variant V] [--resolution WxH]
-                  [--method M] [--explain]
-    mi-sdf aov    SCENE.xml -o HEAT.png [--spp N] [--variant V] [--resolution WxH] [--method M]
+    mi-sdf render SCENE.xml [SCENE.xml ...] [-o OUT] [-D key=value] [--spp N] [--seed S]
+                  [--resolution WxH] [--variant V] [--method M] [--explain] [-q] [--debug]
+    mi-sdf aov    SCENE.xml [SCENE.xml ...] [-o OUT] [same options, no --explain]
+    mi-sdf --version
 
-``--variant auto`` (the default) picks the cheapest variant that represents
-the scene faithfully and says why; ``--explain`` prints what the render will
-simulate and what it leaves out.
+``render`` writes SCENE.exr and a tonemapped SCENE.png beside each scene
+(Mitsuba's convention) unless ``-o`` names the file, or a folder.
+``--resolution``, ``--spp`` and ``--seed`` apply to any scene: the film and
+sampler of every sensor are set through Mitsuba's scene parser after the
+file is read (no ``$resx`` needed), and the seed goes to each render pass. ``--variant auto`` (the default) picks the cheapest variant that
+represents the scene faithfully and says why; ``--explain`` is a dry run: it
+loads the scene, prints what the render would simulate and what it leaves
+out, and writes nothing.
 
-Scenes may declare ``<default name="resx" .../>`` and ``resy`` for their
-film size; ``--resolution`` overrides them.
+Errors are one line naming the file, the node and the parameter (``--debug``
+adds the traceback); Ctrl-C stops with exit status 130 and leaves no file.
+Exit status: 0 success, 1 an error while rendering or writing, 2 an error in
+the command line or a scene, 130 interrupted.
 """
 
 import argparse
+import contextlib
+import difflib
 import math
 import os
+import re
+import signal
 import sys
 import time
+import traceback
 
 import numpy as np
 
@@ -28,9 +41,56 @@ DEFAULT_RGB = "llvm_ad_rgb"
 #: advances once per pass.
 PASS_SPP = 16
 
+DESCRIPTION = (
+    "Render Mitsuba 3 scenes that hold sdf shapes (CSG signed distance functions),\n"
+    "or write their sphere-tracing iteration heatmaps.")
+EPILOG = """examples:
+  mi-sdf render scenes/default.xml                  writes scenes/default.exr and .png
+  mi-sdf render scenes/default.xml -o out/ --spp 256 --resolution 640x480
+  mi-sdf render scenes/*.xml -o out/                several scenes: -o is a folder
+  mi-sdf render scene.xml -D radius=0.5             sets $radius in the scene
+  mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
+  mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
+
+exit status: 0 success, 1 error while rendering or writing, 2 error in the
+command line or a scene, 130 interrupted (Ctrl-C; no file is left behind)."""
+
 
 class CLIError(Exception):
-    pass
+    """An error in the command line or a scene: reported in one line, status 2."""
+
+
+class _Interrupt:
+    """SIGINT handler: remembers that Ctrl-C was pressed, then raises
+    KeyboardInterrupt once (later presses only count, so that clean-up runs).
+
+    Dr.Jit can turn the KeyboardInterrupt into another exception (a
+    RuntimeError when it arrives inside a ``drjit.custom`` operation), so the
+    flag, not the exception type, says whether the user interrupted."""
+
+    def __init__(self):
+        self.hit = False
+
+    def __call__(self, signum, frame):
+        first = not self.hit
+        self.hit = True
+        if first:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def installed(self):
+        try:
+            previous = signal.signal(signal.SIGINT, self)
+        except ValueError:  # not the main thread: leave signals alone
+            previous = None
+        try:
+            yield self
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+
+
+# --- argument types ------------------------------------------------------------------
 
 
 def _resolution(text):
@@ -53,34 +113,287 @@ def _positive_int(text):
     return value
 
 
-def load_scene(path, variant, resolution, quiet=False, method=None):
+def _define(text):
+    key, sep, value = text.partition("=")
+    key = key.strip().lstrip("$")
+    if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
+        raise argparse.ArgumentTypeError(f"-D expects key=value (a scene's $key), got {text!r}")
+    return key, value
+
+
+# --- outputs -------------------------------------------------------------------------
+
+
+def _is_folder(path):
+    return path.endswith(("/", os.sep)) or os.path.isdir(path)
+
+
+def output_paths(command, scenes, output):
+    """The file(s) each scene writes: {scene: (main, companion or None)}."""
+    if output is not None and len(scenes) > 1 and not _is_folder(output):
+        if os.path.splitext(output)[1]:
+            raise CLIError(f"with several scenes, -o must name a folder, not a file "
+                           f"({output!r}); each scene is written there under its own name")
+    paths, seen = {}, {}
+    for scene in scenes:
+        stem = os.path.splitext(os.path.basename(scene))[0]
+        name = f"{stem}.exr" if command == "render" else f"{stem}_iterations.png"
+        if output is None:
+            main = os.path.join(os.path.dirname(scene), name)
+        elif len(scenes) > 1 or _is_folder(output):
+            main = os.path.join(output, name)
+        else:
+            main = output
+        if command == "render":
+            if not main.lower().endswith(".exr"):
+                raise CLIError(f"-o must name an .exr file (the PNG is written beside it), "
+                               f"got {output!r}")
+            files = (main, os.path.splitext(main)[0] + ".png")
+        else:
+            files = (main, None)
+        key = os.path.abspath(main)
+        if key in seen:
+            raise CLIError(f"{seen[key]} and {scene} would both write {main}; "
+                           f"render them with separate -o")
+        seen[key] = scene
+        paths[scene] = files
+    return paths
+
+
+# --- loading -------------------------------------------------------------------------
+
+_TRACEBACK = "Traceback (most recent call last):"
+_CPP_TAG = re.compile(r"\[(?:[\w.+-]+:\d+|PluginManager)\]\s*")
+_LOCATION = re.compile(r"(?:At|[Ee]rror while loading|While loading|while loading) "
+                       r"(.+?) \(line (\d+), col (\d+)\):?\s*")
+_PLUGIN = re.compile(r'failed to instantiate (\w+) plugin of type "([^"]+)":\s*')
+_NOT_FOUND = re.compile(r'Plugin "([^"]+)" not found')
+_UNUSED = re.compile(r"\$(\w+)=")
+_PY_ERROR = re.compile(r"^(?:[\w.]+\.)?(?:SceneError|ValueError|TypeError|"
+                       r"LLVMNotFoundError|RuntimeError): ")
+
+
+def _known_plugins():
+    """Mitsuba's plugin names (its plugin folder) and the ones mi_sdf registers."""
+    import mitsuba
+    from mi_sdf.plugins.nodes import NODE_TYPES
+    names = set(NODE_TYPES) | {"sdf", "sdf_path", "sdf_aov"}
+    folder = os.path.join(os.path.dirname(mitsuba.__file__), "plugins")
+    with contextlib.suppress(OSError):
+        names |= {os.path.splitext(f)[0] for f in os.listdir(folder) if f.endswith(".so")}
+    return names
+
+
+def _is_node_type(name):
+    from mi_sdf.plugins.nodes import NODE_TYPES
+    return name in NODE_TYPES
+
+
+def _unknown_plugin(kind, name):
+    from mi_sdf.plugins.nodes import NODE_TYPES
+    node_types = sorted(NODE_TYPES)
+    close = None
+    if kind == "texture":  # where SDF nodes are written
+        if "sdf_" + name in NODE_TYPES:
+            close = ["sdf_" + name]
+        else:
+            close = difflib.get_close_matches(name, node_types, n=1, cutoff=0.6)
+        if close or name.startswith("sdf"):
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            return (f"unknown node type '{name}'{hint}; valid SDF node types: "
+                    f"{', '.join(node_types)}")
+    close = difflib.get_close_matches(name, sorted(_known_plugins()), n=1, cutoff=0.6)
+    hint = f" (did you mean {close[0]}?)" if close else ""
+    return f"unknown {kind + ' ' if kind else ''}plugin '{name}'{hint}"
+
+
+def _one_line(text):
+    """Join a multi-line Mitsuba message ("...:\\n  - float "x": 1") into one line."""
+    parts = [line.strip().lstrip("- ").strip() for line in text.splitlines()]
+    return " ".join(p for p in parts if p)
+
+
+class _Tree:
+    """Who contains whom in a parsed scene, to name the node an error is in."""
+
+    def __init__(self, state):
+        import mitsuba as mi
+        self.state, self.parent, self.at = state, {}, {}
+        ref = mi.Properties.Type.ResolvedReference
+        nodes = state.nodes
+        for i in range(len(nodes)):
+            props = nodes[i].props
+            for key in props.keys():
+                if props.type(key) == ref:
+                    self.parent.setdefault(props[key].index(), i)
+            with contextlib.suppress(Exception):
+                self.at.setdefault(mi.parser.file_location(state, nodes[i]), i)
+
+    def _label(self, index):
+        node = self.state.nodes[index]
+        kind = str(node.type).split(".")[-1].lower()
+        return f"{kind} '{node.props.id()}'"
+
+    def describe(self, file, line, col):
+        """(the node itself, e.g. "shape 'ball'", if it has an id, else None;
+        the nearest named node that holds it, or None)."""
+        import mitsuba as mi
+        for location, index in self.at.items():
+            m = re.match(r"(.+?) \(line (\d+), col (\d+)\)", location)
+            if m and m.group(2, 3) == (line, col) and os.path.abspath(
+                    m.group(1)) == os.path.abspath(file):
+                break
+        else:
+            return None, None
+        own = self._label(index) if self.state.nodes[index].props.id() else None
+        outer = index
+        while outer in self.parent:
+            outer = self.parent[outer]
+            node = self.state.nodes[outer]
+            if node.props.id() and node.type != mi.ObjectType.Scene:
+                return own, self._label(outer)
+        return own, None
+
+
+def explain_error(error, path, tree=None):
+    """Mitsuba's message for a failed load as one line naming file, node and
+    parameter: its internal source locations and Python tracebacks removed."""
+    text = str(error)
+    if _TRACEBACK in text:  # a plugin's Python exception: its message is the last line
+        head, tail = text.rsplit(_TRACEBACK, 1)
+        lines = [line for line in tail.splitlines() if line.strip() and not line[0].isspace()]
+        message = _PY_ERROR.sub("", lines[-1].strip()) if lines else ""
+    else:
+        head, message = text, None
+    head = _CPP_TAG.sub("", head)
+    locations = list(_LOCATION.finditer(head))
+    where, rest = path, head
+    own = outer = None
+    if locations:
+        loc = locations[-1]
+        where = f"{loc.group(1)} (line {loc.group(2)}, col {loc.group(3)})"
+        rest = head[loc.end():]
+        if tree is not None:
+            own, outer = tree.describe(*loc.group(1, 2, 3))
+    plugin = _PLUGIN.search(rest)
+    if message is None:
+        body = rest[plugin.end():] if plugin else rest
+        missing = _NOT_FOUND.search(body)
+        unused = _UNUSED.findall(body) if "unused parameters" in body else []
+        if missing:
+            message = _unknown_plugin(plugin.group(1) if plugin else "", missing.group(1))
+        elif unused:
+            message = (f"-D {', '.join(unused)}: not a parameter of this scene (it uses no "
+                       f"{', '.join('$' + u for u in unused)})")
+        else:
+            message = _one_line(body)
+            if plugin:
+                kind, name = plugin.groups()
+                message = f"{kind} '{name}': {message}"
+                if kind == "texture" and _is_node_type("sdf_" + name):
+                    message += f" (did you mean sdf_{name}?)"
+    context = ""
+    if own and own.split(" ", 1)[1] not in message:
+        context = f"{own}: "
+    elif not own and outer and outer.split(" ", 1)[1] not in message:
+        context = f"in {outer}: "
+    return f"{where}: {context}{message}"
+
+
+def _set_variant(variant):
+    import mitsuba as mi
+    from . import llvm
+    jit = [v for v in mi.variants() if not v.startswith("scalar_")]
+    if variant not in jit:
+        why = ("mi_sdf's plugins build Dr.Jit kernels, so it needs a JIT variant"
+               if variant in mi.variants() else "unknown variant")
+        raise CLIError(f"--variant {variant}: {why}; available: {', '.join(jit)}")
+    try:
+        llvm.check(variant)
+        mi.set_variant(variant)
+    except (llvm.LLVMNotFoundError, ImportError) as e:
+        raise CLIError(f"variant {variant}: {e}") from None
+
+
+def _children(state, node):
+    """{ObjectType: node index} of a parsed node's direct children."""
+    import mitsuba as mi
+    ref = mi.Properties.Type.ResolvedReference
+    props = node.props
+    return {state.nodes[props[k].index()].type: props[k].index()
+            for k in props.keys() if props.type(k) == ref}
+
+
+def _child(state, sensor_index, kind, plugin, key):
+    """The sensor's child of ``kind``, added (a default ``plugin``) if it has none.
+
+    Appending to ``state.nodes`` moves the nodes in memory: every node is
+    looked up again by index after it, never held across it."""
+    import mitsuba as mi
+    index = _children(state, state.nodes[sensor_index]).get(kind)
+    if index is None:
+        node = mi.parser.SceneNode()
+        node.type = kind
+        node.props = mi.Properties(plugin)
+        state.nodes.append(node)
+        index = len(state.nodes) - 1
+        state.nodes[sensor_index].props[key] = mi.Properties.ResolvedReference(index)
+    return state.nodes[index]
+
+
+def override_sensors(state, resolution=None, spp=None):
+    """Set the film size and sample count of every sensor of a parsed scene."""
+    import mitsuba as mi
+    sensors = [i for i in range(len(state.nodes)) if state.nodes[i].type == mi.ObjectType.Sensor]
+    for i in sensors:
+        if resolution:
+            props = _child(state, i, mi.ObjectType.Film, "hdrfilm", "film").props
+            props["width"], props["height"] = resolution
+            for key in ("crop_width", "crop_height", "crop_offset_x", "crop_offset_y"):
+                if key in props:
+                    del props[key]
+        if spp:
+            _child(state, i, mi.ObjectType.Sampler, "independent",
+                   "sampler").props["sample_count"] = spp
+
+
+def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=None,
+               params=()):
+    """Set the variant and load ``path`` with scene parameters ``params``
+    (key, value) and the film and sampler overrides; return the scene."""
     import mitsuba as mi
     import mi_sdf  # noqa: F401  (registers the plugins for the variant)
     if not os.path.isfile(path):
-        raise CLIError(f"scene file not found: {path}")
+        raise CLIError(f"{path}: scene file not found")
     if variant == "auto":
         from .variant import choose_variant
         try:
             variant, reason = choose_variant(path)
         except ValueError as e:
-            raise CLIError(str(e)) from None
+            raise CLIError(str(e)) from None  # names the file
         if not quiet:
             print(f"variant: {variant} ({reason})")
-    if variant not in mi.variants():
-        raise CLIError(f"unknown variant {variant!r}; available: {', '.join(mi.variants())}")
-    mi.set_variant(variant)
-    params = {}
-    if resolution:
-        params = {"resx": resolution[0], "resy": resolution[1]}
+    _set_variant(variant)
+    config = mi.parser.ParserConfig(variant)
+    tree = None
     try:
-        scene = mi.load_file(path, **params)
-    except Exception as e:  # Mitsuba raises RuntimeError with the parser's message
-        raise CLIError(f"could not load {path}: {e}") from None
-    if resolution:
+        state = mi.parser.parse_file(config, path, **dict(params))
+        mi.parser.transform_all(config, state)
+        override_sensors(state, resolution, spp)
+        tree = _Tree(state)
+        scene = mi.parser.instantiate(config, state)
+    except RuntimeError as e:  # Mitsuba's parser: its message, with the plugin's inside
+        message = explain_error(e, path, tree)
+        from_d = [f"-D {k}={v}" for k, v in params if v and f'"{v}"' in message]
+        raise CLIError(message + (f" (from {', '.join(from_d)})" if from_d else "")) from e
+    if not isinstance(scene, mi.Scene):
+        raise CLIError(f"{path}: the file describes a {type(scene).__name__}, not a <scene>")
+    if resolution and scene.sensors():
         size = tuple(scene.sensors()[0].film().size())
         if size != tuple(resolution):
-            raise CLIError(f"{path} does not take its film size from $resx/$resy "
-                           f"(declare <default name=\"resx\" .../>), so --resolution cannot apply")
+            raise CLIError(f"{path}: the film is {size[0]}x{size[1]} after --resolution "
+                           f"{resolution[0]}x{resolution[1]}; its film type ignores width "
+                           f"and height")
     if method:
         from mi_sdf.plugins.plan import sdf_shapes
         for shape in sdf_shapes(scene):
@@ -99,24 +412,88 @@ def check_integrator(scene, integrator=None):
             f"cannot see them; use <integrator type=\"sdf_path\"> (or sdf_aov)")
 
 
+# --- rendering -----------------------------------------------------------------------
+
+
+def _duration(seconds):
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes, seconds = divmod(int(round(seconds)), 60)
+    return f"{minutes} min {seconds:02d} s"
+
+
+class Progress:
+    """One line that updates in place on a terminal; one line per pass otherwise."""
+
+    def __init__(self, enabled=True, stream=None):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = enabled and _isatty(self.stream)
+        self.width = 0
+
+    def update(self, k, n, done, spp, elapsed):
+        if not self.enabled:
+            return
+        text = f"rendering: pass {k}/{n}, {done}/{spp} spp, {_duration(elapsed)}"
+        if done < spp:
+            text += f", ETA {_duration(elapsed / done * (spp - done))}"
+        if self.tty:
+            self.stream.write("\r" + text.ljust(self.width))
+            self.width = len(text)
+            if done >= spp:
+                self.stream.write("\n")
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def abort(self):
+        """End an unfinished in-place line before another message is printed."""
+        if self.tty and self.width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.width = 0
+
+
+def _isatty(stream):
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def _errors_only():
+    """Mitsuba logs only errors inside: its own Ctrl-C handler, active while
+    ``mi.render`` runs, would print a "winding down" warning on stdout."""
+    import mitsuba as mi
+    logger = mi.logger() if hasattr(mi, "logger") else mi.Thread.thread().logger()
+    level = logger.log_level()
+    logger.set_log_level(mi.LogLevel.Error)
+    try:
+        yield
+    finally:
+        logger.set_log_level(level)
+
+
 def render_passes(scene, spp, seed, integrator=None, progress=True):
     """Render ``spp`` samples in passes of at most PASS_SPP, averaging them."""
     import mitsuba as mi
+    bar = progress if isinstance(progress, Progress) else Progress(bool(progress))
     n = math.ceil(spp / PASS_SPP)
     total, start = None, time.time()
     done = 0
-    for k in range(n):
-        spp_k = min(PASS_SPP, spp - done)
-        img = np.array(mi.render(scene, integrator=integrator, spp=spp_k,
-                                 seed=seed * 65536 + k))
-        total = img * spp_k if total is None else total + img * spp_k
-        done += spp_k
-        if progress:
-            sys.stderr.write(f"\rrendering: pass {k + 1}/{n}, {done}/{spp} spp, "
-                             f"{time.time() - start:.1f} s")
-            sys.stderr.flush()
-    if progress:
-        sys.stderr.write("\n")
+    try:
+        for k in range(n):
+            spp_k = min(PASS_SPP, spp - done)
+            with _errors_only():
+                img = np.array(mi.render(scene, integrator=integrator, spp=spp_k,
+                                         seed=seed * 65536 + k))
+            total = img * spp_k if total is None else total + img * spp_k
+            done += spp_k
+            bar.update(k + 1, n, done, spp, time.time() - start)
+    except BaseException:
+        bar.abort()
+        raise
     return total / spp
 
 
@@ -124,21 +501,30 @@ def _spp(scene, args):
     return args.spp or scene.sensors()[0].sampler().sample_count()
 
 
-def cmd_render(args):
+def _check_sensor(scene, path):
+    if not scene.sensors():
+        raise CLIError(f"{path}: the scene has no <sensor> to render from")
+
+
+def _load(args, scene_path, variant):
+    return load_scene(scene_path, variant, args.resolution, args.quiet, args.method,
+                      spp=args.spp, params=args.define)
+
+
+def render_one(args, scene_path, files):
     from . import output
-    if not args.output.lower().endswith(".exr"):
-        raise CLIError(f"-o must name an .exr file, got {args.output!r}")
-    scene = load_scene(args.scene, args.variant, args.resolution, args.quiet, args.method)
+    scene = _load(args, scene_path, args.variant)
     check_integrator(scene)
     if args.explain:
         explain(scene)
+        return
+    _check_sensor(scene, scene_path)
     image = render_passes(scene, _spp(scene, args), args.seed, progress=not args.quiet)
     if not np.all(np.isfinite(image)):
-        raise CLIError("the render produced non-finite pixels; nothing was written")
-    png = os.path.splitext(args.output)[0] + ".png"
-    output.write_exr(image, args.output)
-    output.write_png(image, png)
-    print(f"wrote {args.output} and {png}")
+        raise RuntimeError("the render produced non-finite pixels; nothing was written")
+    exr, png = files
+    output.write_render(image, exr, png)
+    print(f"wrote {exr} and {png}")
 
 
 def explain(scene):
@@ -150,56 +536,146 @@ def explain(scene):
         print(f"  {line}")
 
 
-def cmd_aov(args):
+def aov_one(args, scene_path, files):
     import mitsuba as mi
     from . import output
     # Iteration counts do not depend on colour: auto means RGB here.
     variant = DEFAULT_RGB if args.variant == "auto" else args.variant
-    scene = load_scene(args.scene, variant, args.resolution, args.quiet, args.method)
+    scene = _load(args, scene_path, variant)
+    _check_sensor(scene, scene_path)
     integrator = mi.load_dict({"type": "sdf_aov", "aovs": "iterations"})
-    image = render_passes(scene, args.spp or 1, 0, integrator=integrator,
+    image = render_passes(scene, args.spp or 1, args.seed, integrator=integrator,
                           progress=not args.quiet)
-    output.write_heatmap(image[..., -1], args.output)
-    print(f"wrote {args.output} (mean {image[..., -1].mean():.2f}, "
+    path = files[0]
+    output.write_heatmap(image[..., -1], path)
+    print(f"wrote {path} (mean {image[..., -1].mean():.2f}, "
           f"max {image[..., -1].max():.0f} evaluations per ray)")
 
 
-def build_parser():
-    p = argparse.ArgumentParser(prog="mi-sdf", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
+# --- command line --------------------------------------------------------------------
 
-    def common(sp):
-        sp.add_argument("scene", help="Mitsuba XML scene file")
-        sp.add_argument("-o", "--output", required=True)
-        sp.add_argument("--variant", default=DEFAULT_VARIANT,
+
+def _version():
+    from importlib import metadata
+    versions = []
+    for package in ("mi_sdf", "mitsuba", "drjit"):
+        try:
+            versions.append(metadata.version(package))
+        except metadata.PackageNotFoundError:
+            versions.append("?")
+    return f"mi-sdf {versions[0]} (mitsuba {versions[1]}, drjit {versions[2]})"
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="mi-sdf", description=DESCRIPTION, epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=_version(),
+                   help="print the versions of mi-sdf, Mitsuba and Dr.Jit, and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                         help="render or aov; mi-sdf COMMAND -h lists its options")
+
+    def common(sp, output_help, spp_default):
+        sp.add_argument("scenes", nargs="+", metavar="SCENE",
+                        help="Mitsuba XML scene file(s)")
+        sp.add_argument("-o", "--output", metavar="OUT", help=output_help)
+        sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
+                        metavar="KEY=VALUE",
+                        help="set the scene parameter $KEY (repeatable), as Mitsuba's own "
+                             "command does")
+        sp.add_argument("--resolution", type=_resolution, metavar="WxH",
+                        help="film size of every sensor (default: the scene's)")
+        sp.add_argument("--spp", type=_positive_int, metavar="N",
+                        help=f"samples per pixel (default: {spp_default})")
+        sp.add_argument("--seed", type=int, default=0, metavar="S",
+                        help="seed of the sample sequence (default 0)")
+        sp.add_argument("--variant", default=DEFAULT_VARIANT, metavar="V",
                         help="Mitsuba variant, or 'auto' (default): the cheapest that "
                              "represents the scene")
-        sp.add_argument("--resolution", type=_resolution, help="film size WxH")
-        sp.add_argument("--spp", type=_positive_int, help="samples per pixel")
-        sp.add_argument("-q", "--quiet", action="store_true", help="no progress line")
         sp.add_argument("--method", choices=METHODS + ("auto",),
                         help="tracing strategy of every sdf shape (default: each shape's own)")
+        sp.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress line and no variant line")
+        sp.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error")
 
-    r = sub.add_parser("render", help="render to EXR and a tonemapped PNG")
-    common(r)
-    r.add_argument("--seed", type=int, default=0)
+    r = sub.add_parser("render", help="render to EXR and a tonemapped PNG",
+                       description="Render each scene to an EXR and a tonemapped sRGB PNG.")
+    common(r, "the .exr to write (the PNG goes beside it), or a folder; "
+              "default: SCENE.exr beside the scene; with several scenes, a folder",
+           "the scene's sampler")
     r.add_argument("--explain", action="store_true",
-                   help="print what will be simulated, what is left out and why")
-    r.set_defaults(func=cmd_render)
-    a = sub.add_parser("aov", help="write the sphere-tracing iteration heatmap")
-    common(a)
-    a.set_defaults(func=cmd_aov)
+                   help="dry run: load the scene, print what the render would simulate and "
+                        "what it leaves out, write nothing")
+    r.set_defaults(func=render_one)
+    a = sub.add_parser("aov", help="write the sphere-tracing iteration heatmap",
+                       description="Write each scene's sphere-tracing iteration heatmap "
+                                   "(evaluations per ray, with a colour bar).")
+    common(a, "the image to write (.png, .pdf, .svg, ...), or a folder; default: "
+              "SCENE_iterations.png beside the scene; with several scenes, a folder", "1")
+    a.set_defaults(func=aov_one, explain=False)
     return p
+
+
+def _flatten(error):
+    """Any exception as one line: a nested Python traceback's last message."""
+    text = str(error).strip()
+    if _TRACEBACK in text:
+        lines = [line for line in text.rsplit(_TRACEBACK, 1)[1].splitlines()
+                 if line.strip() and not line[0].isspace()]
+        text = lines[-1] if lines else ""
+    text = _one_line(_CPP_TAG.sub("", text))
+    return text or type(error).__name__
+
+
+def _report(message):
+    sys.stdout.flush()
+    sys.stderr.write(f"mi-sdf: error: {message}\n")
+    sys.stderr.flush()
+
+
+def _run(args, interrupt):
+    status = 0
+    files = output_paths(args.command, args.scenes, args.output)
+    for scene in args.scenes:
+        try:
+            args.func(args, scene, files[scene])
+        except CLIError as e:
+            if interrupt.hit:
+                raise KeyboardInterrupt from None
+            if args.debug:
+                traceback.print_exc()
+            message = str(e)
+            _report(message if scene in message else f"{scene}: {message}")
+            status = max(status, 2)
+        except Exception as e:
+            if interrupt.hit:
+                raise KeyboardInterrupt from None
+            if args.debug:
+                traceback.print_exc()
+            _report(f"{scene}: {_flatten(e)}"
+                    + ("" if args.debug else " (--debug shows the traceback)"))
+            status = max(status, 1)
+    return status
 
 
 def main(argv=None):
     args = build_parser().parse_args(argv)
-    try:
-        args.func(args)
-    except CLIError as e:
-        sys.stderr.write(f"mi-sdf: error: {e}\n")
-        return 2
-    return 0
+    interrupt = _Interrupt()
+    with interrupt.installed():
+        try:
+            return _run(args, interrupt)
+        except CLIError as e:
+            _report(e)
+            return 2
+        except BaseException as e:
+            if not (interrupt.hit or isinstance(e, KeyboardInterrupt)):
+                raise
+            if args.debug:
+                traceback.print_exc()
+            sys.stdout.flush()
+            sys.stderr.write("mi-sdf: interrupted\n")
+            sys.stderr.flush()
+            return 130
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
-"""The mi-sdf command: outputs, atomic writes, clear errors."""
+"""The mi-sdf command, called in this process: outputs, atomic writes, overrides,
+clear one-line errors. tests/test_cli_process.py runs it as a user does."""
 
 import os
+import signal
 
 import mitsuba as mi
 import numpy as np
@@ -12,9 +14,40 @@ from mi_sdf import cli
 
 SCENE = os.path.join(SCENES, "default.xml")
 
+#: A scene with a fixed 8x8 film and no $resx/$resy: --resolution must still apply.
+FIXED = '''<scene version="3.0.0">
+  <integrator type="sdf_path"/>
+  <sensor type="perspective">
+    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+  </sensor>
+  <shape type="sdf" id="ball">{node}</shape>
+  <emitter type="constant"/>
+</scene>'''
+SPHERE = '<texture type="sdf_sphere"/>'
+
 
 def _files(folder):
     return sorted(os.listdir(folder))
+
+
+def _exr(path):
+    with OpenEXR.File(str(path)) as f:  # readable by the OpenEXR library itself
+        return f.channels()["RGB"].pixels
+
+
+def _scene(folder, name="s.xml", node=SPHERE, body=FIXED):
+    path = folder / name
+    path.write_text(body.format(node=node))
+    return path
+
+
+def _error_line(capsys):
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("mi-sdf: error: ") and "Traceback" not in err
+    return lines[0]
 
 
 def test_render_writes_exr_and_png(tmp_path, capsys):
@@ -22,8 +55,7 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
     rc = cli.main(["render", SCENE, "-o", str(out), "--spp", "2", "--resolution", "24x16"])
     assert rc == 0
     assert _files(tmp_path) == ["img.exr", "img.png"]
-    with OpenEXR.File(str(out)) as f:  # readable by the OpenEXR library itself
-        rgb = f.channels()["RGB"].pixels
+    rgb = _exr(out)
     assert rgb.shape[:2] == (16, 24) and np.all(np.isfinite(rgb)) and rgb.mean() > 0.01
     png = np.array(mi.Bitmap(str(tmp_path / "img.png")))
     assert png.shape == (16, 24, 3) and png.dtype == np.uint8
@@ -34,43 +66,224 @@ def test_more_spp_than_one_pass_averages_passes(tmp_path):
     out = tmp_path / "img.exr"
     assert cli.main(["render", SCENE, "-o", str(out), "--spp", "40", "--resolution", "8x8",
                      "-q"]) == 0
-    with OpenEXR.File(str(out)) as f:
-        assert np.all(np.isfinite(f.channels()["RGB"].pixels))
+    assert np.all(np.isfinite(_exr(out)))
 
 
-def test_failed_render_leaves_no_file(tmp_path, monkeypatch):
+def test_resolution_and_spp_override_a_scene_without_parameters(tmp_path):
+    # No $resx, a crop window and a stratified sampler: the film and sampler
+    # are set through Mitsuba's parser, not through scene parameters.
+    body = FIXED.replace('<integer name="height" value="8"/>',
+                         '<integer name="height" value="8"/><integer name="crop_width" '
+                         'value="4"/><integer name="crop_height" value="4"/>')
+    scene = _scene(tmp_path, body=body)
+    scene_obj = cli.load_scene(str(scene), "llvm_ad_rgb", (20, 12), quiet=True, spp=5)
+    film = scene_obj.sensors()[0].film()
+    assert tuple(film.size()) == (20, 12) and tuple(film.crop_size()) == (20, 12)
+    assert scene_obj.sensors()[0].sampler().sample_count() == 5
+    assert cli.main(["render", str(scene), "--resolution", "20x12", "--spp", "1", "-q"]) == 0
+    assert _exr(tmp_path / "s.exr").shape[:2] == (12, 20)
+
+
+def test_resolution_adds_a_film_to_a_sensor_without_one(tmp_path):
+    body = FIXED.replace('<film type="hdrfilm"><integer name="width" value="8"/>'
+                         '<integer name="height" value="8"/></film>', "")
+    scene = _scene(tmp_path, body=body)
+    scene_obj = cli.load_scene(str(scene), "llvm_ad_rgb", (6, 4), quiet=True, spp=3)
+    assert tuple(scene_obj.sensors()[0].film().size()) == (6, 4)
+    assert scene_obj.sensors()[0].sampler().sample_count() == 3
+
+
+def test_define_passes_scene_parameters(tmp_path, capsys):
+    scene = _scene(tmp_path, node='<texture type="sdf_sphere"><float name="radius" '
+                                  'value="$r"/></texture>')
+    assert cli.main(["render", str(scene), "-D", "r=0.5", "-Dr2=1", "--spp", "1", "-q"]) == 2
+    assert "-D r2: not a parameter of this scene" in _error_line(capsys)
+    assert cli.main(["render", str(scene), "--spp", "1", "-q"]) == 2  # $r has no default
+    assert "s.xml" in _error_line(capsys)
+    assert cli.main(["render", str(scene), "-D", "r=0.5", "--spp", "1", "-q"]) == 0
+    assert _files(tmp_path) == ["s.exr", "s.png", "s.xml"]
+    assert cli.main(["render", str(scene), "-D", "r=abc", "--spp", "1", "-q"]) == 2
+    assert "(from -D r=abc)" in _error_line(capsys)
+    with pytest.raises(SystemExit):
+        cli.main(["render", str(scene), "-D", "novalue"])
+
+
+def test_default_output_is_beside_the_scene(tmp_path, capsys):
+    scene = _scene(tmp_path, "part.xml")
+    assert cli.main(["render", str(scene), "--spp", "1", "-q"]) == 0
+    assert cli.main(["aov", str(scene), "-q"]) == 0
+    assert _files(tmp_path) == ["part.exr", "part.png", "part.xml", "part_iterations.png"]
+    assert f"wrote {tmp_path / 'part.exr'} and {tmp_path / 'part.png'}" in capsys.readouterr().out
+
+
+def test_output_folder_is_created(tmp_path):
+    scene = _scene(tmp_path)
+    out = tmp_path / "a" / "b" / "img.exr"
+    assert cli.main(["render", str(scene), "-o", str(out), "--spp", "1", "-q"]) == 0
+    assert _files(out.parent) == ["img.exr", "img.png"]
+    assert cli.main(["render", str(scene), "-o", str(tmp_path / "c") + "/", "--spp", "1",
+                     "-q"]) == 0
+    assert _files(tmp_path / "c") == ["s.exr", "s.png"]
+
+
+def test_several_scenes_in_one_call(tmp_path, capsys):
+    a, b = _scene(tmp_path, "a.xml"), _scene(tmp_path, "b.xml")
+    out = tmp_path / "out"
+    assert cli.main(["render", str(a), str(b), "-o", str(out), "--spp", "1", "-q"]) == 0
+    assert _files(out) == ["a.exr", "a.png", "b.exr", "b.png"]
+    capsys.readouterr()
+    assert cli.main(["render", str(a), str(b), "-o", str(tmp_path / "x.exr")]) == 2
+    assert "with several scenes, -o must name a folder" in _error_line(capsys)
+    (tmp_path / "sub").mkdir()
+    c = _scene(tmp_path / "sub", "a.xml")
+    assert cli.main(["render", str(a), str(c), "-o", str(out)]) == 2
+    assert "would both write" in _error_line(capsys)
+    assert _files(out) == ["a.exr", "a.png", "b.exr", "b.png"]  # nothing rendered again
+
+
+def test_one_bad_scene_does_not_stop_the_others(tmp_path, capsys):
+    bad = _scene(tmp_path, "bad.xml", node='<texture type="sdf_spher"/>')
+    good = _scene(tmp_path, "good.xml")
+    assert cli.main(["render", str(bad), str(good), "--spp", "1", "-q"]) == 2
+    assert "did you mean sdf_sphere?" in _error_line(capsys)
+    assert _files(tmp_path) == ["bad.xml", "good.exr", "good.png", "good.xml"]
+
+
+def test_explain_is_a_dry_run(tmp_path, capsys):
+    scene = _scene(tmp_path)
+    assert cli.main(["render", str(scene), "--explain"]) == 0
+    out = capsys.readouterr().out
+    assert "variant: llvm_ad_rgb" in out and "sdf 'ball':" in out
+    assert "emitter sampling (next-event estimation, MIS): simulated" in out
+    assert "Embree ray queries: left out" in out
+    assert _files(tmp_path) == ["s.xml"]
+
+
+def test_failed_render_leaves_no_file(tmp_path, monkeypatch, capsys):
     def explode(*args, **kwargs):
-        raise RuntimeError("interrupted")
+        raise RuntimeError("kernel\nfailed")
     monkeypatch.setattr(mi, "render", explode)
-    with pytest.raises(RuntimeError):
-        cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "--spp", "1", "-q"])
+    assert cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "--spp", "1",
+                     "-q"]) == 1
+    assert _error_line(capsys).endswith(": kernel failed (--debug shows the traceback)")
     assert _files(tmp_path) == []
 
 
-def test_failure_while_writing_leaves_no_partial_file(tmp_path, monkeypatch):
+@pytest.mark.parametrize("failure", [OSError("disk full"), KeyboardInterrupt()])
+def test_failure_while_writing_leaves_no_partial_file(tmp_path, monkeypatch, capsys, failure):
+    # The EXR is complete when the PNG fails: neither may be left behind.
     from mi_sdf import output
-    real = output.write_png
+    real = output._png
 
     def broken_png(image, path):
         real(image, path)
-        raise OSError("disk full")
-    monkeypatch.setattr(output, "write_png", broken_png)
-    with pytest.raises(OSError):
-        cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "--spp", "1",
-                  "--resolution", "8x8", "-q"])
-    assert not any(name.startswith(".partial") for name in _files(tmp_path))
+        raise failure
+    monkeypatch.setattr(output, "_png", broken_png)
+    rc = cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "--spp", "1",
+                   "--resolution", "8x8", "-q"])
+    assert rc == (130 if isinstance(failure, KeyboardInterrupt) else 1)
+    assert _files(tmp_path) == []
+
+
+def test_interrupt_wrapped_by_drjit_is_still_an_interrupt(tmp_path, monkeypatch, capsys):
+    # Dr.Jit turns a KeyboardInterrupt raised inside drjit.custom into a
+    # RuntimeError; the CLI knows from its SIGINT handler that the user pressed Ctrl-C.
+    def interrupted(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        except KeyboardInterrupt:
+            raise RuntimeError("drjit.custom(): error while evaluating the operation")
+        raise AssertionError("SIGINT did not arrive")
+    monkeypatch.setattr(mi, "render", interrupted)
+    assert cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "-q"]) == 130
+    assert capsys.readouterr().err == "mi-sdf: interrupted\n"
+    assert _files(tmp_path) == []
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_interrupted_renames_leave_neither_file(tmp_path, monkeypatch):
+    # Ctrl-C between the two renames: the EXR already in place is removed too.
+    from mi_sdf import output
+    real, calls = os.replace, []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(src, dst)
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        output.write_render(np.ones((4, 4, 3), np.float32), str(tmp_path / "a.exr"),
+                            str(tmp_path / "a.png"))
+    assert len(calls) == 2 and _files(tmp_path) == []
+
+
+def test_mitsuba_logs_only_errors_while_rendering(tmp_path, monkeypatch):
+    # Mitsuba's own Ctrl-C handler would log "winding down" on stdout.
+    real, levels = mi.render, []
+
+    def render(*args, **kwargs):
+        levels.append(mi.logger().log_level())
+        return real(*args, **kwargs)
+    monkeypatch.setattr(mi, "render", render)
+    before = mi.logger().log_level()
+    assert cli.main(["render", SCENE, "-o", str(tmp_path / "x.exr"), "--spp", "1",
+                     "--resolution", "4x4", "-q"]) == 0
+    assert levels == [mi.LogLevel.Error] and mi.logger().log_level() == before
 
 
 @pytest.mark.parametrize("args,message", [
-    (["render", "missing.xml", "-o", "x.exr"], "scene file not found"),
+    (["render", "missing.xml", "-o", "x.exr"], "missing.xml: scene file not found"),
     (["render", SCENE, "-o", "x.png"], "must name an .exr"),
     (["render", SCENE, "-o", "x.exr", "--variant", "nope"], "unknown variant"),
+    (["render", SCENE, "--variant", "scalar_rgb"], "needs a JIT variant"),
 ])
-def test_clear_errors(tmp_path, capsys, args, message):
-    os.chdir(tmp_path)
+def test_clear_errors(tmp_path, monkeypatch, capsys, args, message):
+    monkeypatch.chdir(tmp_path)
     assert cli.main(args) == 2
-    assert message in capsys.readouterr().err
+    assert message in _error_line(capsys)
     assert _files(tmp_path) == []
+
+
+@pytest.mark.parametrize("node,extra,expected", [
+    # An unknown node type, also with --resolution (which once masked it).
+    ('<texture type="sdf_spher"/>', ["--resolution", "16x16"],
+     ["s.xml (line 7", "in shape 'ball'", "unknown node type 'sdf_spher'",
+      "did you mean sdf_sphere?", "valid SDF node types: sdf_bend, sdf_box"]),
+    ('<texture type="sphere"/>', [], ["did you mean sdf_sphere?"]),
+    # A bad value: the plugin's message names node and parameter.
+    ('<texture type="sdf_union"><texture type="sdf_sphere" id="s1"><float name="radius" '
+     'value="-1"/></texture><texture type="sdf_box"/></texture>', [],
+     ["s.xml (line 7", "sdf_sphere 's1'", "parameter 'radius' must be > 0"]),
+    ('<texture type="sdf_sphere"><float name="radius" value="-1"/></texture>', [],
+     ["in shape 'ball'", "sdf_sphere (unnamed)", "'radius'"]),
+    ('<texture type="sdf_sphere"/><float name="epz" value="1"/>', [],
+     ["sdf shape 'ball': unknown parameter 'epz'"]),
+    ('<texture type="sdf_sphere"/><bsdf type="difuse"/>', [],
+     ["unknown bsdf plugin 'difuse' (did you mean diffuse?)", "in shape 'ball'"]),
+    ('<texture type="sdf_sphere"/><bsdf type="diffuse" id="paint"><float name="albedo" '
+     'value="1"/></bsdf>', [], ["bsdf 'paint'", 'unreferenced property', '"albedo"']),
+])
+def test_scene_errors_are_one_line_naming_file_node_and_parameter(
+        tmp_path, capsys, node, extra, expected):
+    scene = _scene(tmp_path, node=node)
+    assert cli.main(["render", str(scene), "-q"] + extra) == 2
+    line = _error_line(capsys)
+    for text in expected:
+        assert text in line, line
+    for internal in ("parser.cpp", "plugins/", "File \"", "[PluginManager]"):
+        assert internal not in line, line
+    assert _files(tmp_path) == ["s.xml"]
+
+
+def test_debug_shows_the_traceback(tmp_path, capsys):
+    scene = _scene(tmp_path, node='<texture type="sdf_spher"/>')
+    assert cli.main(["render", str(scene), "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err
+    assert err.strip().splitlines()[-1].startswith("mi-sdf: error: ")
 
 
 def test_sdf_scene_with_mitsubas_path_integrator_is_refused(tmp_path, capsys):
@@ -78,20 +291,9 @@ def test_sdf_scene_with_mitsubas_path_integrator_is_refused(tmp_path, capsys):
     scene.write_text('<scene version="3.0.0"><integrator type="path"/>'
                      '<shape type="sdf"><texture type="sdf_sphere"/></shape></scene>')
     assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr")]) == 2
-    err = capsys.readouterr().err
-    assert "sdf_path" in err and "cannot see them" in err
+    err = _error_line(capsys)
+    assert "wrong.xml" in err and "sdf_path" in err and "cannot see them" in err
     assert _files(tmp_path) == ["wrong.xml"]
-
-
-def test_resolution_needs_a_scene_that_declares_it(tmp_path, capsys):
-    scene = tmp_path / "fixed.xml"
-    scene.write_text('<scene version="3.0.0"><integrator type="sdf_path"/>'
-                     '<sensor type="perspective"><film type="hdrfilm"><integer name="width" '
-                     'value="8"/><integer name="height" value="8"/></film></sensor>'
-                     '<shape type="sdf"><texture type="sdf_sphere"/></shape></scene>')
-    assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr"),
-                     "--resolution", "16x16"]) == 2
-    assert "resx" in capsys.readouterr().err
 
 
 def test_aov_writes_an_iteration_heatmap(tmp_path):
@@ -127,28 +329,13 @@ def test_variant_auto_picks_the_cheapest_faithful_variant(tmp_path, body, varian
     assert chosen == variant and reason
 
 
-def test_auto_variant_renders_spectral_scenes_and_explains(tmp_path):
-    # A separate process: the spectral variant is set there, not in this one.
-    import subprocess
-    import sys
-    scene = tmp_path / "s.xml"
-    scene.write_text(SPECTRAL_SCENE)
-    run = subprocess.run([sys.executable, "-m", "mi_sdf.cli", "render", str(scene), "-o",
-                          str(tmp_path / "s.exr"), "--spp", "2", "--explain"],
-                         capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    assert "variant: llvm_ad_spectral (wavelength-sampled spectral data" in run.stdout
-    assert "emitter sampling (next-event estimation, MIS): simulated" in run.stdout
-    assert "Embree ray queries: left out" in run.stdout
-    with OpenEXR.File(str(tmp_path / "s.exr")) as f:
-        assert np.all(np.isfinite(f.channels()["RGB"].pixels))
-
-
 def test_malformed_xml_is_a_clear_error(tmp_path, capsys):
     scene = tmp_path / "bad.xml"
     scene.write_text("<scene version='3.0.0'><shape type='sdf'>")
     assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr")]) == 2
-    assert "malformed scene file" in capsys.readouterr().err
+    assert "malformed scene file" in _error_line(capsys)
+    assert cli.main(["render", str(scene), "--variant", "llvm_ad_rgb"]) == 2
+    assert "bad.xml" in _error_line(capsys)
 
 
 def test_method_overrides_every_shapes_strategy(tmp_path, capsys):
@@ -161,8 +348,23 @@ def test_method_overrides_every_shapes_strategy(tmp_path, capsys):
     # The report line: "wrote ... (mean M, max X evaluations per ray)".
     mean = {k: float(v.split("(mean ")[1].split(",")[0]) for k, v in heat.items()}
     assert mean[None] < 0.5 * mean["hart"]  # auto picks ray-CSG for the CSG part
-    assert cli.main(["render", SCENE, "-o", str(tmp_path / "x.exr"), "--spp", "1",
-                     "--resolution", "8x8", "-q", "--explain", "--method", "local"]) == 0
+    assert cli.main(["render", SCENE, "--explain", "--method", "local"]) == 0
     assert "local tracing (set on the command line)" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         cli.main(["render", SCENE, "-o", str(tmp_path / "y.exr"), "--method", "magic"])
+
+
+def test_help_describes_every_option_without_markup(capsys):
+    parser = cli.build_parser()
+    subparsers = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
+    for sub in [parser] + list(subparsers[0].choices.values()):
+        for action in sub._actions:
+            assert action.help, (sub.prog, action.option_strings or action.dest)
+        text = sub.format_help()
+        assert "`" not in text, sub.prog
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    import mi_sdf
+    assert out.startswith(f"mi-sdf {mi_sdf.__version__} (mitsuba 3.9.1, drjit 1.5.0)")
