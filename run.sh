@@ -1,18 +1,25 @@
 #!/usr/bin/env bash
 # One command per job on a fresh machine; each sets up what it needs first.
-#   ./run.sh render [mi-sdf render options]   render scenes/default.xml -> out/default.exr + .png
-#   ./run.sh test   [pytest options]          run the test suite
+#   ./run.sh render [SCENE ...] [options]   mi-sdf render; without a scene it renders
+#                                           scenes/default.xml -> out/default.exr + .png
+#   ./run.sh test   [pytest options]        run the test suite (the CI command: .ci/run)
 # Set-up: a virtual environment in .venv with the package and its pinned
 # dependencies (PyPI), and libLLVM 19 for Dr.Jit (apt-get, when run as root).
+# Afterwards the command line is .venv/bin/mi-sdf (or: source .venv/bin/activate).
 set -euo pipefail
 cd "$(dirname "$0")"
 
-die() { echo "run.sh: $*" >&2; exit 1; }
+say() { echo "run.sh: $*" >&2; }
+die() { say "$*"; exit 1; }
+SET_UP=0
 
 pick_python() {
+    # Probe quietly: a pyenv shim for a version that is not installed prints
+    # "command not found" when run.
     for py in python3.13 python3.12 python3.11 python3.10 python3; do
         if command -v "$py" >/dev/null 2>&1 &&
-           "$py" -c 'import sys; sys.exit(not (3, 10) <= sys.version_info[:2] <= (3, 13))'; then
+           "$py" -c 'import sys; sys.exit(not (3, 10) <= sys.version_info[:2] <= (3, 13))' \
+               >/dev/null 2>&1; then
             echo "$py"; return
         fi
     done
@@ -24,23 +31,38 @@ ensure_llvm() {
     [ -n "${DRJIT_LIBLLVM_PATH:-}" ] && return
     if ldconfig -p 2>/dev/null | grep -Eq 'libLLVM(-|\.so\.)(1[7-9]|[2-9][0-9])'; then return; fi
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-        echo "run.sh: installing libllvm19 for Dr.Jit's LLVM backend (apt-get)" >&2
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null \
-            || die "apt-get install libllvm19 failed"
+        say "installing libllvm19 for Dr.Jit's LLVM backend (apt-get)"
+        { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; } \
+            >/dev/null || die "apt-get install libllvm19 failed"
+        SET_UP=1
     else
         die "Dr.Jit needs libLLVM 17 or newer: run 'apt-get install libllvm19' as root, or set DRJIT_LIBLLVM_PATH"
     fi
 }
 
 ensure_venv() {
-    local stamp=.venv/.installed
+    local stamp=.venv/.installed py
     if [ ! -x .venv/bin/python ]; then
-        "$(pick_python)" -m venv .venv || die "could not create .venv (is python3-venv installed?)"
+        py="$(pick_python)"
+        say "creating .venv ($py, $("$py" -c 'import platform; print(platform.python_version())' 2>/dev/null))"
+        "$py" -m venv .venv || die "could not create .venv (is python3-venv installed?)"
+        SET_UP=1
     fi
     if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-        .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-        .venv/bin/python -m pip install -q -e '.[test,plots]' || die "pip install failed"
+        # pip's own output goes to a log, shown only when a step fails.
+        local log=.venv/pip.log
+        : > "$log"
+        say "upgrading pip"
+        .venv/bin/python -m pip install -q --upgrade pip >>"$log" 2>&1 ||
+            { tail -n 20 "$log" >&2; die "pip upgrade failed (log: $log)"; }
+        say "installing mi_sdf and its dependencies into .venv (pip: mitsuba, drjit, numpy, OpenEXR, pytest, hypothesis, matplotlib)"
+        .venv/bin/python -m pip install -q -e '.[test,plots]' >>"$log" 2>&1 ||
+            { tail -n 20 "$log" >&2; die "pip install failed (log: $log)"; }
         touch "$stamp"
+        SET_UP=1
+    fi
+    if [ "$SET_UP" = 1 ]; then
+        say "set up; call the command line as .venv/bin/mi-sdf (or 'source .venv/bin/activate', then mi-sdf)"
     fi
 }
 
@@ -48,10 +70,18 @@ job="${1:-}"; shift || true
 case "$job" in
     render)
         ensure_llvm; ensure_venv
-        exec .venv/bin/mi-sdf render scenes/default.xml -o out/default.exr "$@" ;;
+        if [ $# -eq 0 ] || [ "${1#-}" != "$1" ]; then
+            # No scene given: the default scene, into out/ unless -o says otherwise.
+            out=(-o out/default.exr)
+            for arg in "$@"; do
+                case "$arg" in -o|-o*|--output|--output=*) out=() ;; esac
+            done
+            exec .venv/bin/mi-sdf render scenes/default.xml ${out[@]+"${out[@]}"} "$@"
+        fi
+        exec .venv/bin/mi-sdf render "$@" ;;
     test)
         ensure_llvm; ensure_venv
         exec .venv/bin/python -m pytest -q "$@" ;;
     *)
-        die "usage: ./run.sh render|test [options]" ;;
+        die "usage: ./run.sh render [SCENE ...] [mi-sdf render options] | ./run.sh test [pytest options]" ;;
 esac
