@@ -9,8 +9,9 @@
 (Mitsuba's convention) unless ``-o`` names the file, or a folder.
 ``--resolution``, ``--spp`` and ``--seed`` apply to any scene: the film and
 sampler of every sensor are set through Mitsuba's scene parser after the
-file is read (no ``$resx`` needed), and the seed goes to each render pass. ``--variant auto`` (the default) picks the cheapest variant that
-represents the scene faithfully and says why; ``--explain`` is a dry run: it
+file is read (no ``$resx`` needed), and the seed goes to each render pass.
+``--variant auto`` (the default) picks the cheapest variant that represents
+the scene faithfully and says why; ``--explain`` is a dry run: it
 loads the scene, prints what the render would simulate and what it leaves
 out, and writes nothing.
 

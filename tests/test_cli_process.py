@@ -213,4 +213,5 @@ def test_run_sh_probes_interpreters_quietly(tmp_path, found):
         assert run.returncode == 0 and run.stdout.strip() == "python3.11" and not run.stderr
     else:
         assert run.returncode == 1
-        assert run.stderr == "run.sh: needs CPython 3.10-3.13 (Mitsuba 3.9.1 has wheels for those only)\n"
+        assert run.stderr == ("run.sh: needs CPython 3.10-3.13 (Mitsuba 3.9.1 has wheels "
+                              "for those only)\n")
