@@ -22,13 +22,21 @@ from . import validate, values
 
 #: Denominator floor for normalisations: small enough not to matter for any
 #: distance the tracer resolves, large enough that 1/TINY is finite in float32.
-TINY = 1e-30
+TINY = 1e-18
+
+
+def root(x):
+    """sqrt(x) of a squared length, floored at TINY: its derivative stays
+    finite at 0 (1 / (2 TINY)), so that automatic differentiation of a field
+    at a singular point (a sphere's centre, a cylinder's axis) gives finite
+    gradients, never inf · 0."""
+    return dr.sqrt(dr.maximum(x, TINY * TINY))
 
 
 def safe_norm(v):
-    """|v| and a denominator that is never zero."""
-    n = dr.norm(v)
-    return n, dr.maximum(n, TINY)
+    """|v| (at least TINY) and a denominator that is never zero."""
+    n = root(dr.squared_norm(v))
+    return n, n
 
 
 def normalize_or(v, fallback):
@@ -134,19 +142,26 @@ class Node:
         return self._kernel
 
     def derived(self, key, make):
-        """A kernel value computed from the parameters (``make()``), kept
-        until they change: host-derived constants stay kernel inputs."""
+        """A kernel value computed from the host parameters (``make()``),
+        kept until they change: host-derived constants stay kernel inputs.
+        It carries no gradient (it may be made inside a primal pass, whose
+        graph is not kept); code that needs one attaches it where the
+        value is used (:func:`mi_sdf.values.attach`)."""
         self.v  # (resets the cache on a variant change)
         if key not in self._derived:
+            with dr.suspend_grad():
+                value = make()
             if in_symbolic_code():
-                return make()  # literals, not kept
-            self._derived[key] = make()
+                return value  # literals, not kept
+            self._derived[key] = value
         return self._derived[key]
 
     def requires_grad(self):
-        """Does any parameter of this subtree carry a gradient?"""
-        return any(value is not None and dr.grad_enabled(value)
-                   for _, n in self.walk() for value in n._kernel.values())
+        """Does any parameter of this subtree carry a gradient? (Whether or
+        not gradient tracking is suspended where it is asked.)"""
+        with dr.resume_grad():
+            return any(value is not None and dr.grad_enabled(value)
+                       for _, n in self.walk() for value in n._kernel.values())
 
     def _check(self, p):
         """Cross-parameter constraints; raise ValueError naming the parameter."""
@@ -180,6 +195,14 @@ class Node:
         leaves of ray-CSG tracing); None where there is none, and the tracer
         then sphere-traces the node. ``d`` need not be unit length."""
         return None
+
+    def crease(self, p):
+        """The nearest crease that a set operation below this node makes at
+        the surface point ``p``: (margin, normal of the face across it); an
+        infinite margin where there is none (see
+        :meth:`mi_sdf.operations._Combine.crease`). Creases inside warps,
+        blends and offsets are not reported."""
+        return mi.Float(dr.inf), mi.Vector3f(0.0)
 
     def grad(self, p):
         """Gradient of :meth:`eval`; zero only where the field is singular."""

@@ -10,6 +10,7 @@ whose gradient is a convex combination of the children's.
 import functools
 
 import drjit as dr
+import mitsuba as mi
 
 from . import validate as v
 from .node import TINY, Node, infinite_bbox, scalar_bbox
@@ -49,9 +50,45 @@ class _Combine(Node):
             return dr.select(first, da, db), dr.select(first, ga, gb)
         return step
 
+    #: Union folds by min, intersection and difference by max.
+    TAKES_MIN = False
+    #: Children whose terms enter negated (the subtrahends of a difference).
+    NEGATED_FROM = None
+
+    def _signs(self):
+        start = len(self.children) if self.NEGATED_FROM is None else self.NEGATED_FROM
+        return [1.0 if i < start else -1.0 for i in range(len(self.children))]
+
+    def crease(self, p):
+        """The nearest edge of this set operation at a surface point ``p``:
+        where the operand that gives the surface (the active one) meets the
+        surface of another. Returns (margin, gradient): the margin is the gap
+        between the active operand and the nearest competing one (0 on the
+        crease, growing linearly away from it on the surface), and the
+        gradient is the competing term's, the normal of the face across the
+        crease. Creases inside the active operand count too."""
+        signs = self._signs()
+        terms = [(s * d, s * g) for s, (d, g) in zip(signs, (c.eval_grad(p)
+                                                              for c in self.children))]
+        best_d, active = terms[0][0], mi.UInt32(0)
+        for i, (d, _) in enumerate(terms[1:], 1):
+            better = d < best_d if self.TAKES_MIN else d > best_d
+            best_d, active = dr.select(better, d, best_d), dr.select(better, i, active)
+        margin, other = mi.Float(dr.inf), mi.Vector3f(0.0)
+        for i, ((d, g), child, s) in enumerate(zip(terms, self.children, signs)):
+            gap = dr.select(active == i, dr.inf, dr.abs(d - best_d))
+            m_in, g_in = child.crease(p)
+            # The active operand's own creases, and this node's.
+            gap = dr.select(active == i, m_in, gap)
+            grad = dr.select(active == i, s * g_in, g)
+            closer = gap < margin
+            margin, other = dr.select(closer, gap, margin), dr.select(closer, grad, other)
+        return margin, other
+
 
 class Union(_Combine):
     TYPE = "union"
+    TAKES_MIN = True
 
     def step(self, p, radius):
         # The distance to a union is the smallest distance to a member.
@@ -98,6 +135,10 @@ class Complement(Node):
     def step(self, p, radius):
         return -self.children[0].step(p, radius)
 
+    def crease(self, p):
+        margin, g = self.children[0].crease(p)
+        return margin, -g
+
     def bbox(self, dilation=0.0):
         return infinite_bbox()
 
@@ -105,6 +146,7 @@ class Complement(Node):
 class Difference(_Combine):
     """``a`` minus the union of the other children: max(a, -b)."""
     TYPE = "difference"
+    NEGATED_FROM = 1
 
     def eval_grad(self, p):
         results = [c.eval_grad(p) for c in self.children]

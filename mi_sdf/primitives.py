@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from . import intervals
 from . import validate as v
-from .node import INF, TINY, Node, safe_norm, scalar_bbox
+from .node import INF, TINY, Node, root, safe_norm, scalar_bbox
 
 _ORIGIN = (0.0, 0.0, 0.0)
 
@@ -40,7 +40,7 @@ def _box_eval_grad(q, h):
     ax_y = ~ax_x & (d.y >= d.z)
     g_in = mi.Vector3f(dr.select(ax_x, 1.0, 0.0), dr.select(ax_y, 1.0, 0.0),
                        dr.select(ax_x | ax_y, 0.0, 1.0))
-    is_out = n_out > 0
+    is_out = n_out > TINY
     g = dr.select(is_out, outside / den, g_in) * s
     return n_out + inner, g
 
@@ -48,10 +48,10 @@ def _box_eval_grad(q, h):
 def _round_2d(dx, dy):
     """SDF and 2D gradient of a 'box' in (radial, axial) coordinates."""
     ox, oy = dr.maximum(dx, 0.0), dr.maximum(dy, 0.0)
-    n_out = dr.sqrt(ox * ox + oy * oy)
-    den = dr.maximum(n_out, TINY)
+    n_out = root(ox * ox + oy * oy)
+    den = n_out
     inner = dr.minimum(dr.maximum(dx, dy), 0.0)
-    is_out = n_out > 0
+    is_out = n_out > TINY
     along_x = dx >= dy
     gx = dr.select(is_out, ox / den, dr.select(along_x, 1.0, 0.0))
     gy = dr.select(is_out, oy / den, dr.select(along_x, 0.0, 1.0))
@@ -61,9 +61,9 @@ def _round_2d(dx, dy):
 def _radial(q):
     """Distance from the y axis and the unit radial direction in xz
     (an arbitrary fixed direction on the axis itself)."""
-    rho = dr.sqrt(q.x * q.x + q.z * q.z)
+    rho = root(q.x * q.x + q.z * q.z)
     on_axis = rho <= TINY
-    den = dr.maximum(rho, TINY)
+    den = rho
     ux = dr.select(on_axis, 1.0, q.x / den)
     uz = dr.select(on_axis, 0.0, q.z / den)
     return rho, ux, uz
@@ -80,7 +80,7 @@ class Sphere(Node):
         q = p - self.v["center"]
         n, den = safe_norm(q)
         # At the centre every direction is a gradient; pick +z.
-        g = dr.select(n > 0, q / den, mi.Vector3f(0, 0, 1))
+        g = dr.select(n > TINY, q / den, mi.Vector3f(0, 0, 1))
         return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
@@ -143,9 +143,9 @@ class Torus(Node):
         q = p - self.v["center"]
         rho, ux, uz = _radial(q)
         a = rho - self.v["major_radius"]
-        n = dr.sqrt(a * a + q.y * q.y)
+        n = root(a * a + q.y * q.y)
         on_core = n <= TINY
-        den = dr.maximum(n, TINY)
+        den = n
         # On the tube's core circle every direction in its normal plane is a
         # gradient; pick the outward radial one.
         ga = dr.select(on_core, 1.0, a / den)
@@ -172,7 +172,7 @@ class Capsule(Node):
         h = dr.clip(dr.dot(pa, ba) / dr.maximum(dr.dot(ba, ba), TINY), 0.0, 1.0)
         w = pa - ba * h
         n, den = safe_norm(w)
-        g = dr.select(n > 0, w / den, mi.Vector3f(0, 0, 1))
+        g = dr.select(n > TINY, w / den, mi.Vector3f(0, 0, 1))
         return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
@@ -277,8 +277,8 @@ class CappedCone(Node):
         use_a = na2 < nb2
         wx = dr.select(use_a, ca_x, cb_x)
         wy = dr.select(use_a, ca_y * _sign(qy), cb_y)
-        n = dr.sqrt(dr.minimum(na2, nb2))
-        den = dr.maximum(n, TINY)
+        n = root(dr.minimum(na2, nb2))
+        den = n
         # On the surface itself w vanishes: use the cap's or the side's normal.
         side_nx, side_ny = k2y, -k2x
         sn = dr.sqrt(side_nx * side_nx + side_ny * side_ny)
@@ -358,8 +358,8 @@ class Octahedron(Node):
         k_raw = 0.5 * (qz - qy + s)
         k = dr.clip(k_raw, 0.0, s)
         wx, wy, wz = qx, qy - s + k, qz - k
-        n = dr.sqrt(wx * wx + wy * wy + wz * wz)
-        den = dr.maximum(n, TINY)
+        n = root(wx * wx + wy * wy + wz * wz)
+        den = n
         interior_k = (k_raw > 0) & (k_raw < s)
         gyz = 0.5 * (wy + wz)
         g1 = dr.select(interior_k, gyz, wy) / den
@@ -400,7 +400,7 @@ class Ellipsoid(Node):
         rmin = dr.min(r)
         u = (p - self.v["center"]) / r
         n, den = safe_norm(u)
-        g = dr.select(n > 0, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
+        g = dr.select(n > TINY, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
         return (n - 1.0) * rmin, g
 
     def ray_interval(self, o, d):

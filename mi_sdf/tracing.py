@@ -241,63 +241,77 @@ def prepare(node):
 
 #: Golden-section steps that narrow a ray's closest approach to a surface.
 APPROACH_REFINE_STEPS = 12
+#: Smallest step of the closest-approach march, in band widths: small enough
+#: to see f rise between a crease and a surface hit just behind it.
+APPROACH_MIN_STEP = 1.0 / 32.0
+#: Local minima of the iterates up to this many band widths are narrowed down.
+APPROACH_CANDIDATE = 3.0
 
 
 def closest_approach(node, ray, band, active=True, max_iter=256):
     """Where ``ray`` (unit direction, [0, maxt]) passes a surface of ``node``
-    without reaching it, closer than ``band``: the first local minimum of
+    closer than ``band`` without reaching it: the first local minimum of
     f / L along the ray below ``band``, before any point where f <= 0.
 
     Returns (found, t): ``t`` is the minimum's distance along the ray. These
     are the rays next to a silhouette, outside it (differentiable
-    rendering's boundary band). The march steps by f / L but never by less
-    than band / 4 (the band only needs that resolution; a step that reaches
-    the solid ends the search), then golden-section search narrows the
-    minimum between the iterates around it."""
+    rendering's boundary band). The march steps by f / L, never by less than
+    APPROACH_MIN_STEP band widths (a step that reaches the solid ends the
+    search). A local minimum of the iterates below APPROACH_CANDIDATE bands
+    is narrowed down by golden-section search between the iterates around
+    it: next to a crease, where f is V-shaped along the ray, the nearest
+    iterate can lie twice as high as the minimum. A minimum that is not in
+    the band does not end the search (a ray may pass a first rim at two
+    band widths and a second one inside the band)."""
     frame = prepare(node)
     local, inv_l = frame.local, frame.inv_l
     o = ray.o - frame.centre
     d = ray.d
-    in_box, t0, t1 = frame.band_box(node, band).ray_intersect(mi.Ray3f(o, d))
+    # (Bounds of {f <= 4 band}: a ray that enters them from outside starts
+    # above every candidate, so a minimum is never its first iterate.)
+    in_box, t0, t1 = frame.band_box(node, 4.0 * band).ray_intersect(mi.Ray3f(o, d))
     t_start = dr.maximum(t0, 0.0)
     t_stop = dr.minimum(t1, ray.maxt)
     active = mi.Bool(active) & in_box & (t_start < t_stop)
     t_start = dr.select(active, t_start, 0.0)
-    floor = band * 0.25
+    floor = band * APPROACH_MIN_STEP
+    ratio = (5 ** 0.5 - 1) / 2
 
     def field(t):
         return local.eval(o + d * t) * inv_l
 
-    def cond(t_lo, t, f, f_lo, t_hi, found, i, marching):
+    def narrow(a, b):
+        """Golden-section search for the minimum in [a, b] (unimodal)."""
+        for _ in range(APPROACH_REFINE_STEPS):
+            x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+            left = field(x1) < field(x2)
+            a, b = dr.select(left, a, x1), dr.select(left, x2, b)
+        t = 0.5 * (a + b)
+        return t, field(t)
+
+    def cond(t_lo, t, f, f_lo, found, t_min, i, marching):
         return marching & ~found & (i < max_iter)
 
-    def body(t_lo, t, f, f_lo, t_hi, found, i, marching):
+    def body(t_lo, t, f, f_lo, found, t_min, i, marching):
         t_next = t + dr.maximum(f, floor)
         f_next = field(t_next)
-        # A local minimum of the iterates at t, below the band, outside.
-        found = (f_lo >= f) & (f_next > f) & (f < band) & (f > 0)
+        candidate = (f_lo >= f) & (f_next > f) & (f < APPROACH_CANDIDATE * band) & (f > 0)
+        t_min, g = dr.if_stmt((t_lo, t_next), candidate, narrow,
+                              lambda a, b: (mi.Float(t), mi.Float(f)), label="narrow")
+        found = candidate & (g < band) & (g > 0)
         marching = (f_next > 0) & (t_next <= t_stop)
-        keep = found | ~marching
-        return (dr.select(keep, t_lo, t), dr.select(keep, t, t_next),
-                dr.select(keep, f, f_next), dr.select(keep, f_lo, f),
-                t_next, found, i + 1, marching)
+        return t, t_next, f_next, f, found, t_min, i + 1, marching
 
     # (f_lo starts at -inf: the start itself is never a minimum, so rays
     # leaving a surface they start on are not near a silhouette.)
-    state = (t_start, t_start, field(t_start), mi.Float(-dr.inf), t_start, mi.Bool(False),
+    state = (t_start, t_start, field(t_start), mi.Float(-dr.inf), mi.Bool(False), t_start,
              mi.UInt32(0), mi.Bool(active))
-    t_lo, t, f, f_lo, t_hi, found, i, marching = dr.while_loop(
-        state, cond, body, labels=("t_lo", "t", "f", "f_lo", "t_hi", "found", "i", "marching"),
+    _, _, _, _, found, t_min, _, _ = dr.while_loop(
+        state, cond, body,
+        labels=("t_lo", "t", "f", "f_lo", "found", "t_min", "i", "marching"),
         label="closest_approach")
     found &= active
-    # Golden-section search for the minimum in [t_lo, t_hi] (unimodal there).
-    ratio = (5 ** 0.5 - 1) / 2
-    a, b = mi.Float(t_lo), mi.Float(t_hi)
-    for _ in range(APPROACH_REFINE_STEPS):
-        x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
-        left = dr.select(found, field(x1) < field(x2), False)
-        a, b = dr.select(left, a, x1), dr.select(left, x2, b)
-    return found, dr.select(found, 0.5 * (a + b), 0.0)
+    return found, dr.select(found, t_min, 0.0)
 
 
 def _hart(field, tolerance, t_end, max_iter, start, omega, label):

@@ -14,7 +14,7 @@ import numpy as np
 from . import validate as v
 from . import values
 from .values import MATRIX, SCALAR, VECTOR
-from .node import INF, TINY, Node, infinite_bbox, is_finite_box, opaque, scalar_bbox
+from .node import INF, TINY, Node, infinite_bbox, is_finite_box, opaque, root, scalar_bbox
 
 
 # --------------------------------------------------------------------- affine
@@ -79,33 +79,30 @@ class Transform(Node):
     def _inverse(self):
         """Kernel values of the rows of A⁻¹ and of -A⁻¹t, the world-to-local
         map: computed in double precision on the host, carrying the
-        gradient of the kernel ``to_world`` when it has one."""
+        gradient of the kernel ``to_world`` where it has one."""
         def make():
             inv, b = self._inv, -self._inv @ self._t
             rows = [opaque(tuple(float(x) for x in inv[i]), mi.Vector3f) for i in range(3)]
-            shift = opaque(tuple(float(x) for x in b), mi.Vector3f)
-            m = self.v["to_world"]
-            if dr.grad_enabled(m):
-                inv_ad = m.inverse().matrix
-                rows = [values.attach(rows[i], mi.Vector3f(inv_ad[i][0], inv_ad[i][1],
-                                                           inv_ad[i][2])) for i in range(3)]
-                shift = values.attach(shift, mi.Vector3f(inv_ad[0][3], inv_ad[1][3],
-                                                         inv_ad[2][3]))
-            return rows, shift
-        return self.derived("inverse", make)
+            return rows, opaque(tuple(float(x) for x in b), mi.Vector3f)
+        rows, shift = self.derived("inverse", make)
+        m = self.v["to_world"]
+        if dr.grad_enabled(m):
+            inv_ad = m.inverse().matrix
+            rows = [values.attach(rows[i], mi.Vector3f(inv_ad[i][0], inv_ad[i][1], inv_ad[i][2]))
+                    for i in range(3)]
+            shift = values.attach(shift, mi.Vector3f(inv_ad[0][3], inv_ad[1][3], inv_ad[2][3]))
+        return rows, shift
 
     def _scale(self):
         """s_min as a kernel value. For a similarity it is the length of a
         column of A and carries its gradient; for other maps (a bound, whose
         zero set does not depend on it) the detached host value."""
-        def make():
-            s = opaque(self._s_min)
-            m = self.v["to_world"]
-            if self._similar and dr.grad_enabled(m):
-                col = mi.Vector3f(m.matrix[0][0], m.matrix[1][0], m.matrix[2][0])
-                s = values.attach(s, dr.norm(col))
-            return s
-        return self.derived("scale", make)
+        s = self.derived("scale", lambda: opaque(self._s_min))
+        m = self.v["to_world"]
+        if self._similar and dr.grad_enabled(m):
+            col = mi.Vector3f(m.matrix[0][0], m.matrix[1][0], m.matrix[2][0])
+            s = values.attach(s, dr.norm(col))
+        return s
 
     def _prepare(self):
         self._inverse()
@@ -129,6 +126,12 @@ class Transform(Node):
         gw = rows[0] * g.x + rows[1] * g.y + rows[2] * g.z
         s = self._scale()
         return d * s, gw * s
+
+    def crease(self, p):
+        q, rows = self._local(p)
+        margin, g = self.children[0].crease(q)
+        s = self._scale()
+        return margin * s, (rows[0] * g.x + rows[1] * g.y + rows[2] * g.z) * s
 
     def step(self, p, radius):
         # A world ball of radius r maps into a local ball of radius r / s_min,
@@ -293,8 +296,8 @@ class _RadialWarp(Node):
             return self.children[0].eval_grad(p)
         R, k = self._R_kernel(), self._k_kernel()
         a, b = self._plane(p)
-        rho = dr.sqrt(a * a + b * b)
-        den = dr.maximum(rho, TINY)
+        rho = root(a * a + b * b)
+        den = rho
         clamp = dr.minimum(1.0, R / den)
         pc = self._with_plane(p, a * clamp, b * clamp)
         q, jt = self._warp(pc, k)
@@ -323,8 +326,8 @@ class _RadialWarp(Node):
             return self.children[0].step(p, radius)
         R = self._R_kernel()
         a, b = self._plane(p)
-        rho = dr.sqrt(a * a + b * b)
-        clamp = dr.minimum(1.0, R / dr.maximum(rho, TINY))
+        rho = root(a * a + b * b)
+        clamp = dr.minimum(1.0, R / rho)
         q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k_kernel())
         local = self._stretch_array(dr.minimum(rho + radius, R))
         inner = self.children[0].step(q, radius * local) / local

@@ -37,6 +37,26 @@ class Hit:
         self.iterations, self.residual = iterations, residual
         self.sdf_t, self.sdf_index, self.sdf_found = sdf_t, sdf_index, sdf_found
 
+    @staticmethod
+    def select(mask, a, b):
+        """``a`` where ``mask`` holds, else ``b`` (hits in one scene)."""
+        return Hit(*(dr.select(mask, x, y) for x, y in (
+            (a.si, b.si), (a.spawn_offset, b.spawn_offset), (a.iterations, b.iterations),
+            (a.residual, b.residual), (a.sdf_t, b.sdf_t), (a.sdf_index, b.sdf_index),
+            (a.sdf_found, b.sdf_found))))
+
+    def across_crease(self, normal, ray):
+        """This SDF hit seen as a point of the face across a nearby crease
+        (whose ``normal`` is given): what a ray just across the crease meets."""
+        si = dr.detach(self.si)
+        n = normalize_or(normal, si.n)
+        si.n = n
+        si.sh_frame = mi.Frame3f(n)
+        si.dp_du, si.dp_dv = si.sh_frame.s, si.sh_frame.t
+        si.wi = si.to_local(-ray.d)
+        return Hit(si, self.spawn_offset, self.iterations, self.residual, self.sdf_t,
+                   self.sdf_index, self.sdf_found)
+
 
 class SceneTracer:
     def __init__(self, scene, plan=None):
@@ -46,6 +66,7 @@ class SceneTracer:
         for shape in self.sdfs:
             shape.prepare()
         self._eps = mi.Float([s.eps for s in self.sdfs])
+        self._diagonal = mi.Float([s.diagonal for s in self.sdfs])
 
     def _trace(self, k, ray, active):
         shape = self.sdfs[k]
@@ -79,9 +100,13 @@ class SceneTracer:
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
         sdf_si = self._sdf_interaction(ray, t, index, found)
-        offset = SPAWN_EPS_FACTOR * dr.gather(mi.Float, self._eps, index, found)
+        offset = SPAWN_EPS_FACTOR * self.eps_of(index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
+
+    def eps_of(self, index, active=True):
+        """The tracing eps of SDF shape ``index``."""
+        return dr.gather(mi.Float, self._eps, index, active)
 
     def _sdf_interaction(self, ray, t, index, found):
         """The surface interaction of the SDF hit at ``t`` (of shape
@@ -224,16 +249,50 @@ class SceneTracer:
             t_best, width = dr.select(hit, t, t_best), dr.select(hit, w, width)
         return found, index, dr.select(found, t_best, 0.0), width
 
-    def silhouette_field(self, ray, t, index, found):
-        """f / L of the SDF ``index`` at ray(t), and its unit normal there:
-        the distance g by which a ray misses it at its closest approach,
-        differentiable in the node parameters (at a minimum along the ray
-        the derivative of g is that of f alone: the envelope theorem)."""
-        def field(shape, ray, t):
-            p = ray(t)
-            f, g = shape.root.eval_grad(p)
-            return f * shape.root.inv_lipschitz(), normalize_or(dr.detach(g), -ray.d)
+    def crease(self, si, index, found):
+        """(margin, normal across) of the nearest set-operation crease at
+        the SDF hit ``si`` of shape ``index`` (:meth:`Node.crease`), in the
+        units of its tracing: differentiable through ``si.p``."""
+        def crease(shape, p):
+            margin, g = shape.root.crease(p)
+            return margin * shape.root.inv_lipschitz(), g
         if len(self.sdfs) == 1:
-            return field(self.sdfs[0], ray, t)
+            return crease(self.sdfs[0], si.p)
+        return dr.switch(index, [functools.partial(crease, s) for s in self.sdfs], si.p, found)
+
+    def band_width(self, band, index, active=True):
+        """``band`` (a fraction of each shape's size) in world units."""
+        return band * dr.gather(mi.Float, self._diagonal, index, active)
+
+    def silhouette_field(self, ray, t, index, found, width):
+        """The distance g by which ``ray`` misses SDF ``index`` at its
+        closest approach ray(t), differentiable in the node parameters, and
+        the unit normal there.
+
+        At a smooth minimum of f along the ray, dg/dθ = ∂f/∂θ at the minimum
+        (the envelope theorem). The minima next to CSG creases are kinks
+        (two branches of a max meet), where the minimum moves along the ray
+        as θ changes: dg/dθ = (s₊·∂f₋/∂θ - s₋·∂f₊/∂θ) / (s₊ - s₋), with s± the
+        slopes of f along the ray just before and after it. Evaluating f
+        at t ± width/8 and weighting by those slopes gives both cases: at a
+        smooth minimum the weights are about 1/2 and the two sides agree.
+        (The value is f at the minimum: the two side values lie above it.)"""
+        def field(shape, ray, t, width):
+            inv_l = shape.root.inv_lipschitz()
+            h = width * 0.125
+            f_lo, g_lo = shape.root.eval_grad(ray(t - h))
+            f_hi, g_hi = shape.root.eval_grad(ray(t + h))
+            s_lo = dr.minimum(dr.dot(dr.detach(g_lo), ray.d), 0.0)
+            s_hi = dr.maximum(dr.dot(dr.detach(g_hi), ray.d), 0.0)
+            w_lo = s_hi / dr.maximum(s_hi - s_lo, 1e-12)
+            w_lo = dr.select(s_hi - s_lo > 1e-12, w_lo, 0.5)
+            # Its value is f at the minimum itself; the weights only shape
+            # its derivative.
+            g_diff = (f_lo * w_lo + f_hi * (1.0 - w_lo)) * inv_l
+            g = dr.detach(shape.root.eval(ray(t)) * inv_l) + (g_diff - dr.detach(g_diff))
+            n = normalize_or(dr.detach(g_lo) * w_lo + dr.detach(g_hi) * (1.0 - w_lo), -ray.d)
+            return g, n
+        if len(self.sdfs) == 1:
+            return field(self.sdfs[0], ray, t, width)
         return dr.switch(index, [functools.partial(field, s) for s in self.sdfs],
-                         ray, t, found)
+                         ray, t, width, found)

@@ -4,31 +4,19 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-from mitsuba.ad.integrators.common import RBIntegrator, mis_weight, solid_angle_to_area_jacobian
+from mitsuba.ad.integrators.common import RBIntegrator
 
+from mi_sdf.node import normalize_or
+from .paths import Paths
 from .plan import ScenePlan
 from .resolve import SceneTracer
 
-
-class PathState:
-    """What one path carries from vertex to vertex (the loop state)."""
-    DRJIT_STRUCT = {
-        "ray": mi.Ray3f, "depth": mi.UInt32, "L": mi.Spectrum, "δL": mi.Spectrum,
-        "β": mi.Spectrum, "η": mi.Float, "active": mi.Bool, "valid": mi.Bool,
-        "prev_si": mi.SurfaceInteraction3f, "prev_bsdf_pdf": mi.Float,
-        "prev_bsdf_delta": mi.Bool, "t_first": mi.Float,
-    }
-
-    def __init__(self, ray=None, L=None, δL=None, active=None):
-        if ray is None:
-            return  # (Dr.Jit builds empty instances)
-        self.ray, self.depth = mi.Ray3f(ray), mi.UInt32(0)
-        self.L, self.δL = mi.Spectrum(L), mi.Spectrum(δL)
-        self.β, self.η = mi.Spectrum(1.0), mi.Float(1.0)
-        self.active, self.valid = mi.Bool(active), mi.Bool(False)
-        self.prev_si = dr.zeros(mi.SurfaceInteraction3f)
-        self.prev_bsdf_pdf, self.prev_bsdf_delta = mi.Float(1.0), mi.Bool(True)
-        self.t_first = mi.Float(dr.inf)
+#: The inside ray of a silhouette enters the solid this many tracing eps.
+INSIDE_EPS_FACTOR = 8.0
+#: ... along the part of the normal perpendicular to the ray, at least this long.
+MIN_PERP = 0.1
+#: ... by at most 2^(this - 1) times its first try.
+INSIDE_DOUBLINGS = 8
 
 
 class SDFPRBIntegrator(RBIntegrator):
@@ -85,6 +73,8 @@ class SDFPRBIntegrator(RBIntegrator):
         if not isinstance(self.band, (int, float)) or not 0 < self.band < 1:
             raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
                              f"got {self.band!r}")
+        self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters,
+                           self.band)
 
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
@@ -92,188 +82,90 @@ class SDFPRBIntegrator(RBIntegrator):
         plan = ScenePlan(scene, self.max_depth)
         tracer = SceneTracer(scene, plan)
         ray = mi.Ray3f(dr.detach(ray))
-        state = self._path(mode, scene, tracer, plan, sampler, ray,
+        state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                            mi.Spectrum(0.0 if primal else state_in),
                            mi.Spectrum(δL if δL is not None else 0.0), active)
         if dr.hint(not primal and bool(plan.sdfs), mode="scalar"):
-            # Silhouettes seen by the camera: radiance just inside them
-            # (a second path) against this ray's own.
+            # Silhouettes and creases seen by the camera.
             self._camera_boundary(mode, scene, tracer, plan, sampler, ray, state, state_in,
                                   active)
         return (state.L if primal else state.δL), state.valid, [], state.L
 
-    # ------------------------------------------------------------------ paths
-    @dr.syntax
-    def _path(self, mode, scene, tracer, plan, sampler, ray, L, δL, active):
-        state = PathState(ray, L, δL, active)
-        if dr.hint(plan.unrolled, mode="scalar"):
-            # Direct lighting: at most two vertices, unrolled (no loop).
-            for k in range(self.max_depth):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state,
-                                     last=k == self.max_depth - 1)
-        else:
-            while dr.hint(state.active, max_iterations=self.max_depth,
-                          label=f"sdf_prb ({mode.name})"):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False)
-        return state
-
-    def _vertex(self, mode, scene, tracer, plan, sampler, s, last):
-        """One path vertex, as in Mitsuba's ``prb``: emission, emitter
-        sampling with a shadow ray that sees SDFs, BSDF sampling, Russian
-        roulette; in a derivative pass, the adjoint of this vertex's
-        contribution, and the shadow ray's boundary term."""
-        primal = mode == dr.ADMode.Primal
-        hit = tracer.ray_intersect(s.ray, s.active)
-        s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
-        si = hit.si
-        with dr.resume_grad(when=not primal):
-            if not primal:
-                si = tracer.reattach(hit, s.ray)
-            emitter = si.emitter(scene)
-            # Masks keep the emitter's virtual calls off lanes that hit none.
-            active_em_hit = s.active & (emitter != None) & \
-                ~(self.hide_emitters & (s.depth == 0))  # noqa: E711
-            ds = mi.DirectionSample3f(scene, si, s.prev_si)
-            em_pdf = scene.pdf_emitter_direction(s.prev_si, ds,
-                                                 active_em_hit & ~s.prev_bsdf_delta)
-            mis = dr.select(s.prev_bsdf_delta, 1.0, mis_weight(s.prev_bsdf_pdf, em_pdf))
-            Le = dr.select(active_em_hit, s.β * mis * emitter.eval(
-                si, active_em_hit & (s.prev_bsdf_pdf > 0)), 0.0)
-
-        if last:
-            s.valid |= s.active & si.is_valid()
-            s.L = (s.L + Le) if primal else (s.L - Le)
-            self._backpropagate(mode, s, Le)
-            s.active = mi.Bool(False)
-            return s
-
-        active_next = s.active & si.is_valid() & (s.depth + 1 < self.max_depth)
-        bsdf = si.bsdf(s.ray)
-        ctx = mi.BSDFContext()
-
-        Lr_dir = mi.Spectrum(0.0)
-        boundary = mi.Spectrum(0.0)
-        if plan.emitter_sampling:
-            active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            ds, em_weight = scene.sample_emitter_direction(dr.detach(si), sampler.next_2d(),
-                                                           False, active_em)
-            active_em &= ds.pdf != 0.0
-            shadow = tracer.spawn_ray_to(hit, ds.p)
-            active_em &= ~tracer.ray_test(shadow, active_em)
-            with dr.resume_grad(when=not primal):
-                if not primal:
-                    ds, em_weight = self._attach_emitter_sample(scene, si, ds, em_weight,
-                                                                active_em)
-                wo = si.to_local(ds.d)
-                bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
-                mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
-                Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
-                if not primal and plan.sdfs:
-                    # The light this unoccluded shadow ray delivers (without
-                    # the MIS weight: the light samples alone estimate the
-                    # whole shadow boundary) is what an SDF silhouette
-                    # next to it would take away.
-                    delivered = dr.detach(s.β * bsdf_val * em_weight)
-                    boundary = self._band_term(tracer, shadow, -delivered,
-                                               *self._band(tracer, shadow, active_em))
-
-        bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
-                                               sampler.next_2d(), active_next)
-        wo_world = dr.detach(si).to_world(bsdf_sample.wo)
-
-        s.L = (s.L + Le + Lr_dir) if primal else (s.L - Le - Lr_dir)
-        if not primal:
-            with dr.resume_grad():
-                # Radiance arriving from further along the path, through
-                # this vertex's BSDF (the sampled world direction is held
-                # fixed while the surface and its frame move).
-                bsdf_val_next = bsdf.eval(ctx, si, si.to_local(wo_world), active_next)
-                Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
-                self._backpropagate(mode, s, Le + Lr_dir + Lr_ind + boundary)
-
-        s.ray = tracer.spawn_ray(hit, wo_world)
-        s.η *= bsdf_sample.eta
-        s.β *= bsdf_weight
-        s.valid |= s.active & si.is_valid() & \
-            ~mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
-        s.prev_si = dr.detach(si, True)
-        s.prev_bsdf_pdf = bsdf_sample.pdf
-        s.prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
-
-        s.depth = s.depth + dr.select(si.is_valid(), 1, 0)
-        β_max = dr.max(mi.unpolarized_spectrum(s.β))
-        rr_active = s.depth >= self.rr_depth
-        rr_prob = dr.minimum(β_max * dr.square(s.η), 0.95)
-        rr_continue = sampler.next_1d() < rr_prob
-        s.β = dr.select(rr_active, s.β * dr.rcp(dr.maximum(rr_prob, 1e-30)), s.β)
-        s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
-        return s
-
-    # ------------------------------------------------------- derivatives
+    # ------------------------------------------------------------- boundary
     @staticmethod
-    def _backpropagate(mode, s, Lo):
-        """Send this vertex's attached contribution ``Lo`` along the adjoint
-        radiance (reverse mode) or collect its tangent (forward mode)."""
-        if mode == dr.ADMode.Primal:
-            return
-        # (A vertex's contribution may not depend on the parameters at all.)
-        flags = dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
-        with dr.resume_grad():
-            if mode == dr.ADMode.Backward:
-                dr.backward_from(s.δL * Lo, flags=flags)
-            else:
-                s.δL += dr.forward_to(Lo, flags=flags)
+    def _inside_ray(tracer, ray, t, g, n, width, index, active):
+        """A ray from the camera just across the silhouette that ``ray``
+        passes at ray(t), by g: one that meets the silhouette's own surface,
+        near ray(t), rather than what lies behind it.
 
-    @staticmethod
-    def _attach_emitter_sample(scene, si, ds, em_weight, active):
-        """The emitter sample seen from the moving shading point (as in
-        Mitsuba's ``prb``): the direction towards the sampled point, and the
-        emitted radiance over the detached pdf, carry derivatives."""
-        is_infinite = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
-        ds.d = dr.replace_grad(ds.d, dr.select(is_infinite, ds.d, dr.normalize(ds.p - si.p)))
-        em_val = scene.eval_emitter_direction(si, ds, active)
-        inv_pdf = dr.select(ds.pdf != 0, dr.rcp(ds.pdf), 0.0)
-        em_weight = dr.replace_grad(em_weight, em_val * dr.detach(inv_pdf))
-        # Solid angle -> area: the sampled point stays, the shading point moves.
-        is_surface = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Surface)
-        J = solid_angle_to_area_jacobian(si.p, dr.detach(ds.p), dr.detach(ds.n),
-                                         active & is_surface)
-        return ds, em_weight * dr.relative_grad(J)
+        Its aim point moves from ray(t) perpendicular to the ray, down the
+        field's gradient, by (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1, ...
+        until the ray hits something nearer than what ``ray`` sees behind the
+        silhouette (``ray.maxt``, its first hit). At a smooth
+        silhouette k = 0 does (it meets the surface sqrt(2·inset·radius)
+        from the tangent point, where the normal is tilted by a fraction of
+        a degree; aiming a band width inside tilted it 10° and made edges
+        13 % too bright); next to a CSG crease, where g underestimates the
+        distance to the crease, a few doublings reach the visible face."""
+        n_perp = n - ray.d * dr.dot(n, ray.d)
+        length = dr.maximum(dr.norm(n_perp), MIN_PERP)
+        step = n_perp * ((g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)) /
+                         (length * length))
+        x = ray(t)
 
-    def _band(self, tracer, ray, active):
-        """Where ``ray`` passes next to an SDF silhouette (detached):
-        (found, shape index, t, band width)."""
-        with dr.suspend_grad():
-            return tracer.silhouette(ray, self.band, active)
+        def aimed(k):
+            to = x - step * dr.power(2.0, mi.Float(k)) - ray.o
+            return mi.Ray3f(ray.o, dr.normalize(to), dr.largest(mi.Float), ray.time,
+                            ray.wavelengths)
 
-    @staticmethod
-    def _band_term(tracer, ray, delta, found, index, t, width):
-        """The boundary term of ``ray``'s visibility: ``delta`` (radiance
-        just inside the silhouette minus the ray's own) times -∂g/∂θ /
-        band, where the ray misses the SDF by g within the band."""
-        g, _ = tracer.silhouette_field(ray, t, index, found)
-        g0 = dr.detach(g)
-        in_band = found & (g0 > 0) & (g0 < width)
-        return dr.select(in_band, delta * (g0 - g) / width, 0.0)
+        def cond(k, done):
+            return active & ~done & (k < INSIDE_DOUBLINGS)
+
+        def body(k, done):
+            hit = tracer.ray_intersect(aimed(k), active & ~done)
+            done = hit.si.is_valid() & (hit.si.t < ray.maxt - width)
+            return dr.select(done, k, k + 1), done
+
+        k, _ = dr.while_loop((mi.UInt32(0), mi.Bool(False)), cond, body,
+                             label="sdf_prb_inside_ray")
+        return aimed(dr.minimum(k, INSIDE_DOUBLINGS - 1))
 
     def _camera_boundary(self, mode, scene, tracer, plan, sampler, ray, state, state_in,
                          active):
-        """Camera rays next to a silhouette: trace a path just inside it (a
-        ray towards the closest surface point, moved inwards by the band),
-        and send (L_inside - L) · (-∂g/∂θ) / band along the adjoint."""
-        first = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, state.t_first), ray.time,
-                         ray.wavelengths)
-        band = self._band(tracer, first, active)
-        found, index, t, width = band
-        g, n = tracer.silhouette_field(first, t, index, found)
-        inside_point = first(t) - n * (g + width)
-        inside_ray = mi.Ray3f(ray.o, dr.normalize(inside_point - ray.o), ray.maxt, ray.time,
-                              ray.wavelengths)
-        inside = self._path(dr.ADMode.Primal, scene, tracer, plan, sampler, inside_ray,
-                            mi.Spectrum(0.0), mi.Spectrum(0.0), found)
+        """The boundary terms of what the camera sees directly: SDF
+        silhouettes (rays passing a surface within the band; a path traced
+        just inside, :meth:`_inside_ray`) and set-operation creases on the
+        visible surface (hits within the band of a crease between two
+        front-facing faces; a path from the same point as part of the face
+        across). Each sends (L_across - L) · (-∂h/∂θ) / band along the
+        adjoint, h being the ray's miss distance or the crease margin."""
+        near = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, state.t_first), ray.time,
+                        ray.wavelengths)
+        silhouette = self.paths.band(tracer, near, active)
+        found, index, t, width = silhouette
+        g, n = tracer.silhouette_field(near, t, index, found, width)
+        inside_ray = self._inside_ray(tracer, near, t, g, n, width, index, found)
+
+        hit = tracer.ray_intersect(ray, active)
+        crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)
+        h, across = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found)
+        # Both faces of a crease are seen (else it is a silhouette), and the
+        # band lies on one side of it only: the face seen more squarely,
+        # whose hits move least as the surface moves (the other side's move
+        # as 1/cos along the ray).
+        facing_across = -dr.dot(normalize_or(across, ray.d), ray.d)
+        on_crease = hit.sdf_found & ~found & (h > 0) & (h < crease_width) & \
+            (facing_across > 0) & (-dr.dot(hit.si.n, ray.d) >= facing_across)
+        inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
+                            dr.select(found, inside_ray, ray), mi.Spectrum(0.0),
+                            mi.Spectrum(0.0), found | on_crease,
+                            first=hit.across_crease(across, ray), first_mask=on_crease)
+        delta = inside.L - state_in
         with dr.resume_grad():
-            term = self._band_term(tracer, first, inside.L - state_in, *band)
-        self._backpropagate(mode, state, term)
+            term = self.paths.band_term(tracer, near, delta, *silhouette)
+            h, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index, hit.sdf_found)
+            term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
+        self.paths.backpropagate(mode, state, term)
 
     def to_string(self):
         return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "

@@ -183,6 +183,7 @@ class SDFShape(mi.Mesh):
         saved = [(node, dict(node.p)) for _, node in tree]
         try:
             for path, node in reversed(tree):
+                self._refuse_gradients(path, node)
                 try:
                     node.set_params(dict(node.v))
                 except (TypeError, ValueError) as e:
@@ -197,6 +198,17 @@ class SDFShape(mi.Mesh):
                 node.set_params(dict(node.v))
             raise
         self._update_proxy()
+
+    def _refuse_gradients(self, path, node):
+        """A gradient enabled on a parameter that cannot have one (integer
+        counts) is an error naming its key, not a silent zero."""
+        with dr.resume_grad():
+            for name, value in node.v.items():
+                kind = values.kind_of(node.PARAMS[name][0])
+                if not kind.differentiable and dr.grad_enabled(value):
+                    raise SceneError(f"sdf shape '{self.id()}': parameter "
+                                     f"'{self.id()}.{path}.{name}' cannot have a gradient "
+                                     f"(it holds {kind.name}, integers)")
 
     @staticmethod
     def _changed_keys(prefix, node):
