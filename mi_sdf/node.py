@@ -198,11 +198,11 @@ class Node:
 
     def crease(self, p):
         """The nearest crease that a set operation below this node makes at
-        the surface point ``p``: (margin, normal of the face across it); an
-        infinite margin where there is none (see
+        the surface point ``p``: (margin, gradient of the competing operand,
+        gradient of the margin); an infinite margin where there is none (see
         :meth:`mi_sdf.operations._Combine.crease`). Creases inside warps,
         blends and offsets are not reported."""
-        return mi.Float(dr.inf), mi.Vector3f(0.0)
+        return mi.Float(dr.inf), mi.Vector3f(0.0), mi.Vector3f(0.0)
 
     def grad(self, p):
         """Gradient of :meth:`eval`; zero only where the field is singular."""

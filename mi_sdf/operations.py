@@ -66,7 +66,8 @@ class _Combine(Node):
         between the active operand and the nearest competing one (0 on the
         crease, growing linearly away from it on the surface), and the
         gradient is the competing term's, the normal of the face across the
-        crease. Creases inside the active operand count too."""
+        crease. Creases inside the active operand count too. Also returns
+        the margin's gradient (pointing away from the crease)."""
         signs = self._signs()
         terms = [(s * d, s * g) for s, (d, g) in zip(signs, (c.eval_grad(p)
                                                               for c in self.children))]
@@ -74,16 +75,24 @@ class _Combine(Node):
         for i, (d, _) in enumerate(terms[1:], 1):
             better = d < best_d if self.TAKES_MIN else d > best_d
             best_d, active = dr.select(better, d, best_d), dr.select(better, i, active)
-        margin, other = mi.Float(dr.inf), mi.Vector3f(0.0)
+        g_active = terms[0][1]
+        for i, (_, g) in enumerate(terms[1:], 1):
+            g_active = dr.select(active == i, g, g_active)
+        margin, other, ascent = mi.Float(dr.inf), mi.Vector3f(0.0), mi.Vector3f(0.0)
         for i, ((d, g), child, s) in enumerate(zip(terms, self.children, signs)):
             gap = dr.select(active == i, dr.inf, dr.abs(d - best_d))
-            m_in, g_in = child.crease(p)
+            # (The gap grows as the active term falls below a competitor of
+            # a min, or rises above one of a max.)
+            up = (g - g_active) if self.TAKES_MIN else (g_active - g)
+            m_in, g_in, up_in = child.crease(p)
             # The active operand's own creases, and this node's.
             gap = dr.select(active == i, m_in, gap)
             grad = dr.select(active == i, s * g_in, g)
+            up = dr.select(active == i, up_in, up)
             closer = gap < margin
-            margin, other = dr.select(closer, gap, margin), dr.select(closer, grad, other)
-        return margin, other
+            margin = dr.select(closer, gap, margin)
+            other, ascent = dr.select(closer, grad, other), dr.select(closer, up, ascent)
+        return margin, other, ascent
 
 
 class Union(_Combine):
@@ -136,8 +145,8 @@ class Complement(Node):
         return -self.children[0].step(p, radius)
 
     def crease(self, p):
-        margin, g = self.children[0].crease(p)
-        return margin, -g
+        margin, g, ascent = self.children[0].crease(p)
+        return margin, -g, ascent
 
     def bbox(self, dilation=0.0):
         return infinite_bbox()

@@ -18,12 +18,20 @@ cone matched to a pixel footprint of angle eps), and a final refinement
 (``refine=True``) that brackets the sign change just past the converged point
 and narrows it by bisection/secant, so the hit error is no longer bounded
 below by eps.
+
+The defaults (:data:`DEFAULTS`) are the ``sdf`` shape's: ``method="auto"``,
+``max_iter=1024`` and eps = :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the
+tree's bounding box. :func:`trace` runs as steps whose state is passed
+explicitly: settings, method choice, the ray centred on the bounds,
+normalised and clipped to them (``_RayState``), the tolerance, the march
+(which returns the sign it marched on), the refinement and the result.
 """
 
 import math
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import raycsg
 from .node import is_finite_box, opaque
@@ -50,29 +58,51 @@ REFINE_STEPS = 8
 #: 8 float32 ulps, relative: the finest resolvable distance at a coordinate.
 FLOAT_REL_EPS = 8 * 2.0 ** -24
 
+#: Default eps as a fraction of the bounding-box diagonal. The accuracy-
+#: versus-time benchmark finds Hart at eps ~ 4e-6 of the scene size the
+#: cheapest setting whose 99th-percentile hit error stays below 1e-4 of the
+#: size on every scene (grazing hits, error eps/cos, set the 99th percentile).
+DEFAULT_RELATIVE_EPS = 4e-6
+
+#: The tracer settings and their defaults: the one source for :func:`trace`
+#: and the ``sdf`` shape (its scene parameters of the same names). ``eps``
+#: None is :func:`default_eps` of the traced tree.
+DEFAULTS = {"eps": None, "max_iter": 1024, "method": "auto", "omega": DEFAULT_OMEGA,
+            "relative": False, "refine": False}
+
 
 class TraceResult:
-    """Per-ray result of :func:`trace`.
+    """Per-ray result of :func:`trace` (every field a Dr.Jit array, one
+    entry per ray, except ``method`` and ``eps``).
 
-    ``t``: hit distance, ``inf`` where ``hit`` is False. ``hit``: the march
-    converged (|f| <= eps) at t <= maxt. ``iterations``: number of distance
-    evaluations (for ``csg``, a float: the work in evaluations of the whole
-    tree, see :func:`mi_sdf.raycsg.first_hit`). ``exhausted``: the ray used
-    all ``max_iter`` evaluations without converging or leaving the bounds; it
-    is reported as a miss, never as a hit at the last position. ``inside``:
-    the ray started inside the solid, so ``t`` is where it leaves.
-    ``residual``: |f| at the last point.
-    ``t_last``: the last point the march reached, hit or not (for analysis).
+    Attributes:
+        t: hit distance along the ray, in units of its direction's length;
+            ``inf`` where ``hit`` is False.
+        hit: the march converged (|f| <= eps) at t <= maxt.
+        iterations: distance evaluations spent (for ``csg``, a float: the
+            work in evaluations of the whole tree, see
+            :func:`mi_sdf.raycsg.first_hit`).
+        exhausted: the ray used all ``max_iter`` evaluations without
+            converging or leaving the bounds; it is reported as a miss, never
+            as a hit at the last position.
+        inside: the ray started inside the solid, so ``t`` is where it leaves.
+        residual: |f| / L at the last point.
+        t_last: the last point the march reached, hit or not (for analysis).
+        method: the strategy that traced (``auto`` resolved, e.g. ``csg``).
+        eps: the convergence threshold used (the default resolved).
+
+    Example: ``r = mi_sdf.trace(node, ray); r.t, r.hit, r.iterations``.
     """
 
-    def __init__(self, t, hit, iterations, exhausted, inside, residual, t_last):
+    def __init__(self, t, hit, iterations, exhausted, inside, residual, t_last, method=None,
+                 eps=None):
         self.t, self.hit, self.iterations = t, hit, iterations
         self.exhausted, self.inside, self.residual = exhausted, inside, residual
-        self.t_last = t_last
+        self.t_last, self.method, self.eps = t_last, method, eps
 
     def __repr__(self):
         return (f"TraceResult(t={self.t}, hit={self.hit}, iterations={self.iterations}, "
-                f"exhausted={self.exhausted})")
+                f"exhausted={self.exhausted}, method={self.method!r})")
 
 
 def choose_method(node):
@@ -115,90 +145,215 @@ def bounded_box(node, func="trace"):
     return b
 
 
-def trace(node, ray, eps=1e-4, max_iter=256, method="hart", relative=False, refine=False,
-          omega=DEFAULT_OMEGA, two_sided=True, active=True):
-    """Sphere-trace ``node`` along ``ray`` (``mi.Ray3f``; a non-unit direction
-    is normalised and t reported in its units, a zero one is a miss).
+def bbox_diagonal(b):
+    """Length of the diagonal of a (finite) bounding box: the size of a part,
+    the unit of the default eps."""
+    return float(np.linalg.norm(np.array(b.max) - np.array(b.min)))
 
-    Returns a :class:`TraceResult`. ``eps`` is the convergence threshold on
-    f / L: absolute, or relative to t when ``relative`` is set. ``method``:
-    one of :data:`METHODS`, or ``auto`` (:func:`choose_method`); ``refine``
-    narrows hits below eps.
-    ``two_sided=False`` leaves out tracing from inside the solid (for shapes
-    no ray can enter): a ray starting inside then reports a hit at its start.
+
+def default_eps(node, func="trace"):
+    """The default convergence threshold for tracing ``node`` (of :func:`trace`
+    and of the ``sdf`` shape): :data:`DEFAULT_RELATIVE_EPS` x the diagonal of
+    its bounding box, so that hits are rendering-grade at any scale."""
+    return DEFAULT_RELATIVE_EPS * bbox_diagonal(bounded_box(node, func))
+
+
+def trace(node, ray, eps=DEFAULTS["eps"], max_iter=DEFAULTS["max_iter"],
+          method=DEFAULTS["method"], relative=DEFAULTS["relative"], refine=DEFAULTS["refine"],
+          omega=DEFAULTS["omega"], two_sided=True, active=True):
+    """Sphere-trace ``node`` along ``ray`` and return a :class:`TraceResult`.
+
+    The defaults are those of the ``sdf`` shape (:data:`DEFAULTS`), so a
+    script sees the hits a render sees.
+
+    Parameters:
+        node: the SDF tree (a :class:`~mi_sdf.node.Node`); it must be bounded.
+        ray: ``mi.Ray3f``, one ray per lane. A non-unit direction is
+            normalised and ``t`` is reported in units of its length; a zero
+            direction is a miss. Hits lie in [0, ``ray.maxt``].
+        eps: convergence threshold on f / L, in world units (default None:
+            :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the node's
+            bounding box, :func:`default_eps`, rendering-grade at any scale).
+            Never below what float32 resolves at the ray's coordinates.
+        max_iter: distance evaluations per ray before the ray is reported
+            ``exhausted`` (default 1024).
+        method: ``hart``, ``relaxed``, ``local``, ``csg`` (:data:`METHODS`)
+            or ``auto`` (default): the strategy :func:`choose_method` picks
+            for this tree, as the shape does.
+        relative: threshold eps·t instead of eps, a cone of half-angle eps
+            (default False).
+        refine: bracket the sign change after convergence and narrow it by
+            regula falsi, below eps (default False).
+        omega: over-relaxation factor of ``relaxed``, in [1, 2) (default 1.6).
+        two_sided: also trace rays that start inside the solid, to where they
+            leave it (default True). False is for shapes no ray can enter: a
+            ray starting inside then reports a hit at its start.
+        active: mask of the lanes to trace (default True).
+
+    Example: ``mi_sdf.trace(mi_sdf.sphere(), mi.Ray3f(mi.Point3f(0, 0, -3),
+    mi.Vector3f(0, 0, 1))).t`` is [2].
     """
+    settings = _settings(node, eps, max_iter, method, relative, refine, omega, two_sided)
+    frame = prepare(node)
+    method = _method(node, frame, settings.method)
+    state = _RayState(frame, ray, active)
+    tolerance = _tolerance(settings, state.scale)
+    march = _march_csg if method == "csg" else _march_spheres
+    marched = march(frame, state, settings, method, tolerance)
+    if settings.refine:
+        marched = _refined(marched, frame, state, tolerance)
+    return _result(marched, state, method, settings.eps)
+
+
+# The steps of trace(), each with its inputs and outputs explicit.
+
+class _Settings:
+    """Validated tracer settings, defaults resolved (eps a number)."""
+
+    def __init__(self, eps, max_iter, method, relative, refine, omega, two_sided):
+        self.eps, self.max_iter, self.method = eps, max_iter, method
+        self.relative, self.refine, self.omega = relative, refine, omega
+        self.two_sided = two_sided
+
+
+def _settings(node, eps, max_iter, method, relative, refine, omega, two_sided):
+    """Settings: the default eps from the node's size, then validation
+    (errors name ``trace()`` and the parameter)."""
+    if eps is None:
+        eps = default_eps(node)
     eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
+    return _Settings(eps, max_iter, method, relative, refine, omega, two_sided)
+
+
+def _method(node, frame, method):
+    """Method choice: ``auto`` as :func:`choose_method` decides; ``csg`` on
+    a tree with nothing to decide on the ray is Hart's march."""
     if method == "auto":
         method = choose_method(node)[0]
-    frame = prepare(node)
-    local, box, inv_l = frame.local, frame.box, frame.inv_l
-    # Directions are normalised here (t is reported in units of the given
-    # direction's length); a zero direction is a miss, never a NaN.
-    length = dr.norm(ray.d)
-    valid_dir = length > 0
-    scale_t = dr.select(valid_dir, length, 1.0)
-    o = ray.o - frame.centre
-    d = ray.d / scale_t
-    maxt = ray.maxt * scale_t
+    if method == "csg" and not raycsg.decomposes(frame.local):
+        method = "hart"
+    return method
 
-    def at(t):
-        return o + d * t
 
-    local_ray = mi.Ray3f(o, d)
-    in_box, t0, t1 = box.ray_intersect(local_ray)
-    t_start = dr.maximum(t0, 0.0)
-    t_end = dr.minimum(t1, maxt)
-    active = mi.Bool(active) & valid_dir & in_box & (t_start <= t_end)
-    t_start = dr.select(active, t_start, 0.0)
+class _RayState:
+    """The ray in the node's centred frame, clipped to its bounds.
 
-    # Float32 cannot resolve distances finer than a few ulps of the
-    # coordinates, so the threshold never drops below that (far-away objects
-    # would otherwise exhaust max_iter instead of converging).
-    scale = dr.max(dr.abs(o))
+    Centring: ``o`` is the origin relative to the centre of the node's
+    bounds (:class:`_Frame`). Direction normalisation: ``d`` is the unit
+    direction, ``scale_t`` the given direction's length (1 for a zero
+    direction, which is inactive), so t in the unit direction is
+    ``scale_t`` times t in the given one. [``t_start``, ``t_end``]: the part
+    of [0, maxt] inside the bounds; ``active``: the lanes with a
+    non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
+    coordinate of ``o``, the scale of float32 resolution along the ray."""
+
+    def __init__(self, frame, ray, active):
+        length = dr.norm(ray.d)
+        valid_dir = length > 0
+        self.scale_t = dr.select(valid_dir, length, 1.0)
+        self.o = ray.o - frame.centre
+        self.d = ray.d / self.scale_t
+        maxt = ray.maxt * self.scale_t
+        in_box, t0, t1 = frame.box.ray_intersect(mi.Ray3f(self.o, self.d))
+        t_start = dr.maximum(t0, 0.0)
+        self.t_end = dr.minimum(t1, maxt)
+        self.active = mi.Bool(active) & valid_dir & in_box & (t_start <= self.t_end)
+        self.t_start = dr.select(self.active, t_start, 0.0)
+        self.scale = dr.max(dr.abs(self.o))
+
+    def at(self, t):
+        return self.o + self.d * t
+
+
+def _tolerance(settings, scale):
+    """Tolerance: the convergence threshold at distance t, eps or eps·t,
+    never below what float32 resolves at the coordinates (far-away
+    objects would otherwise exhaust max_iter instead of converging)."""
+    eps, relative = settings.eps, settings.relative
 
     def tolerance(t):
         return dr.maximum(eps * t if relative else eps, FLOAT_REL_EPS * (scale + t))
+    return tolerance
+
+
+def _field(frame, state, sign):
+    """f / L along the ray, times ``sign`` (-1 on lanes that march out of a
+    solid they start in, +1 elsewhere)."""
+    local, inv_l = frame.local, frame.inv_l
 
     def field(t):
-        # (``sign`` is bound below: -1 marches out of a solid the ray starts in.)
-        return sign * local.eval(at(t)) * inv_l
+        return sign * local.eval(state.at(t)) * inv_l
+    return field
 
-    if method == "csg" and not raycsg.decomposes(local):
-        method = "hart"  # nothing to decide on the ray: ray-CSG is Hart's march
-    label = f"sphere_trace_{method}" + ("_two_sided" if two_sided else "")
-    if method == "csg":
-        t, hit, exhausted, inside, i = raycsg.first_hit(
-            local, o, d, t_start, t_end, active, tolerance, max_iter, two_sided,
-            {"hart": _hart, "local": _local_bounds})
+
+class _Marched:
+    """What a march leaves: the last point ``t`` and f there (signed by
+    ``sign``), evaluations ``i``, and per lane whether it hit, used up
+    max_iter, or started inside."""
+
+    def __init__(self, t, f, i, hit, exhausted, inside, sign):
+        self.t, self.f, self.i = t, f, i
+        self.hit, self.exhausted, self.inside, self.sign = hit, exhausted, inside, sign
+
+
+def _label(method, settings):
+    return f"sphere_trace_{method}" + ("_two_sided" if settings.two_sided else "")
+
+
+def _march_csg(frame, state, settings, method, tolerance):
+    """March: ray-CSG (:func:`mi_sdf.raycsg.first_hit`)."""
+    t, hit, exhausted, inside, i = raycsg.first_hit(
+        frame.local, state.o, state.d, state.t_start, state.t_end, state.active, tolerance,
+        settings.max_iter, settings.two_sided, {"hart": _hart, "local": _local_bounds})
+    sign = dr.select(inside, -1.0, 1.0)
+    # Misses end at the bounds' exit (rays that never entered them: at
+    # their start), so the residual is evaluated at a finite point.
+    t = dr.select(hit, t, dr.select(state.active, dr.minimum(t, state.t_end), state.t_start))
+    f = _field(frame, state, sign)(t)
+    return _Marched(t, f, i, hit, exhausted, inside, sign)
+
+
+def _march_spheres(frame, state, settings, method, tolerance):
+    """March: sphere tracing by ``hart``, ``relaxed`` or ``local`` steps,
+    on -f for rays that start inside the solid (``two_sided``)."""
+    f_start = frame.local.eval(state.at(state.t_start)) * frame.inv_l
+    if settings.two_sided:
+        inside = state.active & (f_start < 0)
         sign = dr.select(inside, -1.0, 1.0)
-        # Misses end at the bounds' exit (rays that never entered them: at
-        # their start), so the residual is evaluated at a finite point.
-        t = dr.select(hit, t, dr.select(active, dr.minimum(t, t_end), t_start))
-        f = field(t)
     else:
-        f_start = local.eval(at(t_start)) * inv_l
-        if two_sided:
-            inside = active & (f_start < 0)
-            sign = dr.select(inside, -1.0, 1.0)
-        else:
-            inside, sign = mi.Bool(False), 1.0
-        start = (t_start, sign * f_start, mi.UInt32(dr.select(active, 1, 0)), mi.Bool(active))
-        if method == "local":
-            def local_step(t, radius):
-                return sign * local.step(at(t), radius)
-            t, f, i, marching = _local_bounds(local_step, tolerance, t_end, max_iter, start,
-                                              label)
-        else:
-            march = _hart if method == "hart" or omega == 1.0 else _relaxed
-            t, f, i, marching = march(field, tolerance, t_end, max_iter, start, omega, label)
-        hit = marching & (f <= tolerance(t))
-        exhausted = marching & ~hit
+        inside, sign = mi.Bool(False), 1.0
+    start = (state.t_start, sign * f_start, mi.UInt32(dr.select(state.active, 1, 0)),
+             mi.Bool(state.active))
+    label = _label(method, settings)
+    if method == "local":
+        def local_step(t, radius):
+            return sign * frame.local.step(state.at(t), radius)
+        t, f, i, marching = _local_bounds(local_step, tolerance, state.t_end, settings.max_iter,
+                                          start, label)
+    else:
+        march = _hart if method == "hart" or settings.omega == 1.0 else _relaxed
+        t, f, i, marching = march(_field(frame, state, sign), tolerance, state.t_end,
+                                  settings.max_iter, start, settings.omega, label)
+    hit = marching & (f <= tolerance(t))
+    exhausted = marching & ~hit
+    return _Marched(t, f, i, hit, exhausted, inside, sign)
 
-    if refine:
-        t, f, i = _refine(field, tolerance, t, f, i, hit, t_end, FLOAT_REL_EPS * (scale + t))
-    t = t / scale_t
-    return TraceResult(t=dr.select(hit, t, math.inf), hit=hit, iterations=i,
-                       exhausted=exhausted, inside=inside, residual=dr.abs(f), t_last=t)
+
+def _refined(marched, frame, state, tolerance):
+    """Refinement: :func:`_refine` on the marched hits, same sign."""
+    t, f, i = _refine(_field(frame, state, marched.sign), tolerance, marched.t, marched.f,
+                      marched.i, marched.hit, state.t_end,
+                      FLOAT_REL_EPS * (state.scale + marched.t))
+    return _Marched(t, f, i, marched.hit, marched.exhausted, marched.inside, marched.sign)
+
+
+def _result(marched, state, method, eps):
+    """Result: t back in units of the given direction, inf on a miss."""
+    t = marched.t / state.scale_t
+    return TraceResult(t=dr.select(marched.hit, t, math.inf), hit=marched.hit,
+                       iterations=marched.i, exhausted=marched.exhausted,
+                       inside=marched.inside, residual=dr.abs(marched.f), t_last=t,
+                       method=method, eps=eps)
 
 
 class _Frame:
@@ -248,6 +403,14 @@ APPROACH_MIN_STEP = 1.0 / 32.0
 APPROACH_CANDIDATE = 3.0
 
 
+def prepare_approach(node, band):
+    """The bounds that :func:`closest_approach` clips rays to (kernel
+    inputs, made now: see :func:`prepare`): those of {f <= 4 band}, so that
+    a ray entering them from outside starts above every candidate minimum
+    and a minimum is never its first iterate."""
+    return prepare(node).band_box(node, 4.0 * band)
+
+
 def closest_approach(node, ray, band, active=True, max_iter=256):
     """Where ``ray`` (unit direction, [0, maxt]) passes a surface of ``node``
     closer than ``band`` without reaching it: the first local minimum of
@@ -267,9 +430,7 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     local, inv_l = frame.local, frame.inv_l
     o = ray.o - frame.centre
     d = ray.d
-    # (Bounds of {f <= 4 band}: a ray that enters them from outside starts
-    # above every candidate, so a minimum is never its first iterate.)
-    in_box, t0, t1 = frame.band_box(node, 4.0 * band).ray_intersect(mi.Ray3f(o, d))
+    in_box, t0, t1 = prepare_approach(node, band).ray_intersect(mi.Ray3f(o, d))
     t_start = dr.maximum(t0, 0.0)
     t_stop = dr.minimum(t1, ray.maxt)
     active = mi.Bool(active) & in_box & (t_start < t_stop)

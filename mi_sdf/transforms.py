@@ -129,9 +129,12 @@ class Transform(Node):
 
     def crease(self, p):
         q, rows = self._local(p)
-        margin, g = self.children[0].crease(q)
+        margin, g, ascent = self.children[0].crease(q)
         s = self._scale()
-        return margin * s, (rows[0] * g.x + rows[1] * g.y + rows[2] * g.z) * s
+
+        def world(v):  # a gradient, by the chain rule
+            return (rows[0] * v.x + rows[1] * v.y + rows[2] * v.z) * s
+        return margin * s, world(g), world(ascent)
 
     def step(self, p, radius):
         # A world ball of radius r maps into a local ball of radius r / s_min,

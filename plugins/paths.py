@@ -15,8 +15,6 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
 
-from .resolve import Hit
-
 
 class PathState:
     """What one path carries from vertex to vertex (the loop state)."""
@@ -50,35 +48,29 @@ class Paths:
         self.hide_emitters, self.band_fraction = hide_emitters, band
 
     @dr.syntax
-    def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, first=None,
-              first_mask=False):
-        """Trace one path per lane from ``ray`` (from the hit ``first`` where
-        ``first_mask`` holds); returns its final :class:`PathState`."""
+    def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active):
+        """Trace one path per lane from ``ray``; returns its final
+        :class:`PathState`."""
         state = PathState(ray, L, δL, active)
         if dr.hint(plan.unrolled, mode="scalar"):
             # Direct lighting: at most two vertices, unrolled (no loop).
             for k in range(self.max_depth):
                 state = self._vertex(mode, scene, tracer, plan, sampler, state,
-                                     last=k == self.max_depth - 1, first=first,
-                                     first_mask=first_mask)
+                                     last=k == self.max_depth - 1)
         else:
             while dr.hint(state.active, max_iterations=self.max_depth,
                           label=self.name if mode == dr.ADMode.Primal else
                           f"{self.name} ({mode.name})"):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False,
-                                     first=first, first_mask=first_mask)
+                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False)
         return state
 
-    def _vertex(self, mode, scene, tracer, plan, sampler, s, last, first=None,
-                first_mask=False):
+    def _vertex(self, mode, scene, tracer, plan, sampler, s, last):
         """One path vertex, as in Mitsuba's ``prb``: emission, emitter
         sampling with a shadow ray that sees SDFs, BSDF sampling, Russian
         roulette; in a derivative pass, the adjoint of this vertex's
         contribution, and the shadow ray's boundary term."""
         primal = mode == dr.ADMode.Primal
         hit = tracer.ray_intersect(s.ray, s.active)
-        if first is not None:
-            hit = Hit.select((s.depth == 0) & first_mask, first, hit)
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
         si = hit.si
         with dr.resume_grad(when=not primal):

@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_sdf.node import normalize_or
-from mi_sdf.tracing import closest_approach, trace
+from mi_sdf.tracing import closest_approach, prepare_approach, trace
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
@@ -36,26 +36,6 @@ class Hit:
         self.si, self.spawn_offset = si, spawn_offset
         self.iterations, self.residual = iterations, residual
         self.sdf_t, self.sdf_index, self.sdf_found = sdf_t, sdf_index, sdf_found
-
-    @staticmethod
-    def select(mask, a, b):
-        """``a`` where ``mask`` holds, else ``b`` (hits in one scene)."""
-        return Hit(*(dr.select(mask, x, y) for x, y in (
-            (a.si, b.si), (a.spawn_offset, b.spawn_offset), (a.iterations, b.iterations),
-            (a.residual, b.residual), (a.sdf_t, b.sdf_t), (a.sdf_index, b.sdf_index),
-            (a.sdf_found, b.sdf_found))))
-
-    def across_crease(self, normal, ray):
-        """This SDF hit seen as a point of the face across a nearby crease
-        (whose ``normal`` is given): what a ray just across the crease meets."""
-        si = dr.detach(self.si)
-        n = normalize_or(normal, si.n)
-        si.n = n
-        si.sh_frame = mi.Frame3f(n)
-        si.dp_du, si.dp_dv = si.sh_frame.s, si.sh_frame.t
-        si.wi = si.to_local(-ray.d)
-        return Hit(si, self.spawn_offset, self.iterations, self.residual, self.sdf_t,
-                   self.sdf_index, self.sdf_found)
 
 
 class SceneTracer:
@@ -231,6 +211,12 @@ class SceneTracer:
         return dr.select(is_sdf, ray_sdf, ray)
 
     # ------------------------------------------------ silhouette band
+    def prepare_silhouettes(self, band):
+        """Make the kernel inputs of :meth:`silhouette` for ``band`` before
+        kernels are traced (inside a path loop they could only be literals)."""
+        for shape in self.sdfs:
+            prepare_approach(shape.root, band * shape.diagonal)
+
     def silhouette(self, ray, band, active=True):
         """The nearest point where ``ray`` passes an SDF closer than its
         band without reaching it (:func:`mi_sdf.tracing.closest_approach`),
@@ -250,15 +236,22 @@ class SceneTracer:
         return found, index, dr.select(found, t_best, 0.0), width
 
     def crease(self, si, index, found):
-        """(margin, normal across) of the nearest set-operation crease at
-        the SDF hit ``si`` of shape ``index`` (:meth:`Node.crease`), in the
-        units of its tracing: differentiable through ``si.p``."""
-        def crease(shape, p):
-            margin, g = shape.root.crease(p)
-            return margin * shape.root.inv_lipschitz(), g
+        """The nearest set-operation crease at the SDF hit ``si`` of shape
+        ``index`` (:meth:`Node.crease`): (margin in the units of the shape's
+        tracing, differentiable through ``si.p``; the competing operand's
+        gradient; the point ``si`` stepped over the crease along the
+        surface's tangent plane, about as far beyond it as ``si`` is
+        before it: where a camera ray just across the crease aims)."""
+        def crease(shape, si):
+            margin, other, ascent = shape.root.crease(si.p)
+            n, up = dr.detach(si.n), dr.detach(ascent)
+            along = up - n * dr.dot(n, up)
+            rate = dr.maximum(dr.norm(along), 1e-3)
+            beyond = dr.detach(si.p) - along * (2.0 * dr.detach(margin) / (rate * rate))
+            return margin * shape.root.inv_lipschitz(), dr.detach(other), beyond
         if len(self.sdfs) == 1:
-            return crease(self.sdfs[0], si.p)
-        return dr.switch(index, [functools.partial(crease, s) for s in self.sdfs], si.p, found)
+            return crease(self.sdfs[0], si)
+        return dr.switch(index, [functools.partial(crease, s) for s in self.sdfs], si, found)
 
     def band_width(self, band, index, active=True):
         """``band`` (a fraction of each shape's size) in world units."""

@@ -81,6 +81,8 @@ class SDFPRBIntegrator(RBIntegrator):
         primal = mode == dr.ADMode.Primal
         plan = ScenePlan(scene, self.max_depth)
         tracer = SceneTracer(scene, plan)
+        if not primal:
+            tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                            mi.Spectrum(0.0 if primal else state_in),
@@ -136,8 +138,8 @@ class SDFPRBIntegrator(RBIntegrator):
         silhouettes (rays passing a surface within the band; a path traced
         just inside, :meth:`_inside_ray`) and set-operation creases on the
         visible surface (hits within the band of a crease between two
-        front-facing faces; a path from the same point as part of the face
-        across). Each sends (L_across - L) · (-∂h/∂θ) / band along the
+        front-facing faces; a path from a camera ray just across it). Each
+        sends (L_across - L) · (-∂h/∂θ) / band along the
         adjoint, h being the ray's miss distance or the crease margin."""
         near = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, state.t_first), ray.time,
                         ray.wavelengths)
@@ -148,22 +150,23 @@ class SDFPRBIntegrator(RBIntegrator):
 
         hit = tracer.ray_intersect(ray, active)
         crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)
-        h, across = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found)
-        # Both faces of a crease are seen (else it is a silhouette), and the
-        # band lies on one side of it only: the face seen more squarely,
-        # whose hits move least as the surface moves (the other side's move
-        # as 1/cos along the ray).
-        facing_across = -dr.dot(normalize_or(across, ray.d), ray.d)
+        h, other, beyond = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found)
+        # A crease between two faces the camera sees (else it is a
+        # silhouette, above). Its band lies on one side only: the face seen
+        # more squarely, whose hits move least as the surface moves (hits on
+        # the other move as 1/cos along the ray).
+        facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
         on_crease = hit.sdf_found & ~found & (h > 0) & (h < crease_width) & \
-            (facing_across > 0) & (-dr.dot(hit.si.n, ray.d) >= facing_across)
+            (facing_other > 0) & (-dr.dot(hit.si.n, ray.d) >= facing_other)
+        across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
+                              ray.wavelengths)
         inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
-                            dr.select(found, inside_ray, ray), mi.Spectrum(0.0),
-                            mi.Spectrum(0.0), found | on_crease,
-                            first=hit.across_crease(across, ray), first_mask=on_crease)
+                                  dr.select(found, inside_ray, across_ray), mi.Spectrum(0.0),
+                                  mi.Spectrum(0.0), found | on_crease)
         delta = inside.L - state_in
         with dr.resume_grad():
             term = self.paths.band_term(tracer, near, delta, *silhouette)
-            h, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index, hit.sdf_found)
+            h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index, hit.sdf_found)
             term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
         self.paths.backpropagate(mode, state, term)
 

@@ -1,0 +1,234 @@
+"""Differentiable rendering with ``sdf_prb``: gradients of rendered images
+against finite differences of renders (same seeds), silhouettes, forward
+against reverse mode, zero gradients where nothing depends on a parameter,
+NaN-freedom, and bad input."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+
+T = mi.ScalarTransform4f
+SIZE = 24
+
+
+def scene(node, integrator="sdf_prb", max_depth=2, sun=True, sky=0.1, reflectance=0.6,
+          extra=None):
+    d = {
+        "type": "scene",
+        "integrator": {"type": integrator, "max_depth": max_depth},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
+                                           up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent"}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": sky}},
+        "obj": {**node.to_dict(), "bsdf": {"type": "diffuse",
+                                           "reflectance": {"type": "rgb",
+                                                           "value": reflectance}}},
+    }
+    if sun:
+        d["sun"] = {"type": "directional", "direction": [-1, -2, -1],
+                    "irradiance": {"type": "rgb", "value": 3.0}}
+    d.update(extra or {})
+    return mi.load_dict(d)
+
+
+def weights():
+    """A fixed weighting of the image (a ramp), so that moving a part
+    sideways changes the loss."""
+    y, x = (np.mgrid[0:SIZE, 0:SIZE] + 0.5) / SIZE
+    w = (x - 0.5) + 0.3 * (y - 0.5) + 0.5
+    return mi.TensorXf(np.repeat(w[..., None], 3, axis=2).astype(np.float32))
+
+
+def loss(img):
+    return dr.mean(img * weights(), axis=None)
+
+
+def finite_difference(sc, key, make, x0, h, spp=1024, seeds=2):
+    params = mi.traverse(sc)
+    values = []
+    for x in (x0 - h, x0 + h):
+        params[key] = make(x)
+        params.update()
+        values.append(np.mean([loss(mi.render(sc, spp=spp, seed=s)).array[0]
+                               for s in range(seeds)]))
+    params[key] = make(x0)
+    params.update()
+    return (values[1] - values[0]) / (2 * h)
+
+
+def reverse_mode(sc, key, make, x0, spp=256, seeds=range(4)):
+    """dLoss/dx by dr.backward through mi.render, averaged over seeds."""
+    params = mi.traverse(sc)
+    grads = []
+    for s in seeds:
+        x = mi.Float(x0)
+        dr.enable_grad(x)
+        params[key] = make(x)
+        params.update()
+        dr.backward(loss(mi.render(sc, params, spp=spp, seed=s, seed_grad=s + 100)))
+        grads.append(dr.grad(x)[0])
+    params[key] = make(x0)
+    params.update()
+    return float(np.mean(grads))
+
+
+def same(x):
+    return x
+
+
+CASES = {
+    # name: (part, key, parameter -> scene value, value, FD step, sun)
+    "sphere radius": (mi_sdf.sphere(0.7), "obj.root.radius", same, 0.7, 0.01, True),
+    "sphere centre": (mi_sdf.sphere(0.7), "obj.root.center",
+                      lambda x: mi.Point3f(x, 0.0, 0.0), 0.0, 0.01, True),
+    "radius subtracted in a difference": (
+        mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.8), "obj.root.1.radius", same, 0.8,
+        0.01, False),
+    "smooth-union k": (
+        mi_sdf.smooth_union(mi_sdf.sphere(0.5, center=(-0.3, 0, 0)),
+                            mi_sdf.sphere(0.5, center=(0.3, 0, 0)), k=0.3),
+        "obj.root.k", same, 0.3, 0.02, True),
+    "plane offset of a chamfer (a crease between two visible faces)": (
+        mi_sdf.box((0.6, 0.6, 0.6)) & mi_sdf.plane(normal=(1, 0.3, 1), offset=0.6),
+        "obj.root.1.offset", same, 0.6, 0.01, True),
+    "transform translation": (
+        mi_sdf.box((0.5, 0.5, 0.5)).translate((0.1, 0, 0)), "obj.root.to_world",
+        lambda x: mi.Transform4f().translate(mi.Vector3f(x, 0.0, 0.0)), 0.1, 0.01, True),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_gradients_match_finite_differences(case):
+    part, key, make, x0, h, sun = CASES[case]
+    sc = scene(part, sun=sun)
+    fd = finite_difference(sc, key, make, x0, h)
+    ad = reverse_mode(sc, key, make, x0)
+    assert abs(fd) > 1e-3  # the case has a gradient to get right
+    assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
+
+
+def test_silhouette_only_gradient_comes_from_the_boundary_term():
+    """A black sphere on a constant sky, max_depth 1: the image changes only
+    through the silhouette. Mitsuba's prb (no visibility terms) gets 0 on
+    its analytic sphere; sdf_prb gets the finite difference."""
+    sc = scene(mi_sdf.sphere(0.7), max_depth=1, sun=False, sky=1.0, reflectance=0.0)
+    fd = finite_difference(sc, "obj.root.radius", same, 0.7, 0.01)
+    ad = reverse_mode(sc, "obj.root.radius", same, 0.7)
+    assert fd < -0.1
+    assert ad == pytest.approx(fd, rel=0.08)
+
+    analytic = mi.load_dict({
+        "type": "scene", "integrator": {"type": "prb", "max_depth": 1},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
+                                           up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE}},
+        "sky": {"type": "constant"},
+        "obj": {"type": "sphere", "radius": 0.7, "bsdf": {"type": "diffuse",
+                                                          "reflectance": {"type": "rgb",
+                                                                          "value": 0.0}}}})
+    params = mi.traverse(analytic)
+    key = "obj.to_world"
+    dr.enable_grad(params[key])
+    params.update()
+    dr.backward(loss(mi.render(analytic, params, spp=16)))
+    assert dr.all(dr.grad(params[key]).matrix == 0, axis=None)
+
+
+def test_forward_and_reverse_mode_agree():
+    part, key, make, x0, _, sun = CASES["radius subtracted in a difference"]
+    sc = scene(part, sun=sun)
+    params = mi.traverse(sc)
+    x = mi.Float(x0)
+    dr.enable_grad(x)
+    params[key] = make(x)
+    params.update()
+    dr.backward(loss(mi.render(sc, params, spp=64, seed=3, seed_grad=4)))
+    reverse = dr.grad(x)[0]
+
+    x = mi.Float(x0)
+    dr.enable_grad(x)
+    params[key] = make(x)
+    params.update()
+    img = mi.render(sc, params, spp=64, seed=3, seed_grad=4)
+    dr.forward(x)
+    forward = dr.sum(dr.grad(img) * weights(), axis=None).array[0] / dr.prod(img.shape)
+    assert abs(reverse) > 1e-3
+    assert forward == pytest.approx(reverse, rel=1e-3)
+
+
+def test_a_parameter_nothing_sees_has_zero_gradient():
+    """The sphere sits behind a wall that fills the view and shadows
+    nothing that is seen: its radius changes nothing in the image."""
+    wall = {"type": "rectangle", "to_world": T().translate([0.2, 0.4, 2.0]).scale(3.0),
+            "bsdf": {"type": "diffuse"}}
+    sc = scene(mi_sdf.sphere(0.7), extra={"wall": wall})
+    grad = reverse_mode(sc, "obj.root.radius", same, 0.7, spp=64, seeds=(1,))
+    assert grad == 0.0
+
+
+def test_bsdf_and_emitter_gradients_on_an_sdf():
+    """Gradients reach the SDF's BSDF and the emitters (interior terms)."""
+    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65))
+    for key in ("obj.bsdf.reflectance.value", "sky.radiance.value"):
+        ad = reverse_mode(sc, key, lambda x: mi.Color3f(x), 0.5 if "bsdf" in key else 0.1)
+        fd = finite_difference(sc, key, lambda x: mi.Color3f(x), 0.5 if "bsdf" in key else 0.1,
+                               0.05)
+        assert abs(fd) > 1e-3
+        assert ad == pytest.approx(fd, rel=0.05), key
+
+
+@pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
+def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin):
+    """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
+    image of a box minus a sphere seen edge-on, every pixel finite."""
+    part = mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.8)
+    sc = scene(part, extra={"sensor": {
+        "type": "perspective", "fov": 35,
+        "to_world": T().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0]),
+        "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE}}})
+    params = mi.traverse(sc)
+    for key in ("obj.root.1.radius", "obj.root.0.half_extents"):
+        value = params[key]
+        dr.enable_grad(value)
+        params.update()
+        img = mi.render(sc, params, spp=8, seed=1)
+        dr.forward(value)
+        grad = np.array(dr.grad(img))
+        assert np.all(np.isfinite(grad)), key
+        assert np.abs(grad).max() > 0, key
+        dr.disable_grad(value)
+        params.update()
+
+
+def test_sdf_path_refuses_parameters_with_gradients():
+    sc = scene(mi_sdf.sphere(0.7), integrator="sdf_path")
+    params = mi.traverse(sc)
+    dr.enable_grad(params["obj.root.radius"])
+    params.update()
+    with pytest.raises(Exception) as error:
+        mi.render(sc, params, spp=1)
+    chain, e = [], error.value
+    while e is not None:
+        chain.append(str(e))
+        e = e.__cause__
+    assert any("sdf_prb" in m and "'obj'" in m for m in chain), chain
+
+
+def test_a_gradient_on_an_integer_parameter_is_refused_by_key():
+    sc = scene(mi_sdf.repeat(mi_sdf.sphere(0.2), spacing=(0.6, 0.6, 0.6)))
+    params = mi.traverse(sc)
+    dr.enable_grad(params["obj.root.count"])
+    with pytest.raises(ValueError, match="'obj.root.count' cannot have a gradient"):
+        params.update()
+
+
+def test_band_must_be_a_fraction():
+    with pytest.raises(Exception, match="sdf_prb: parameter .band. must be a number in"):
+        mi.load_dict({"type": "sdf_prb", "band": 0.0})
