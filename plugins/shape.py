@@ -61,27 +61,16 @@ from mi_sdf.node import TINY, normalize_or, opaque
 from .nodes import NodePlugin, SceneError
 
 
-#: Default eps as a fraction of the bounding-box diagonal. The accuracy-
-#: versus-time benchmark finds Hart at eps ~ 4e-6 of the scene size the
-#: cheapest setting whose 99th-percentile hit error stays below 1e-4 of the
-#: size on every scene (grazing hits, error eps/cos, set the 99th percentile).
-DEFAULT_RELATIVE_EPS = 4e-6
-
 #: Re-attached hits: |∇f·d| is floored at this fraction of |∇f| (a grazing
 #: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
 COS_FLOOR = 1e-2
-
-
-def _diagonal(b):
-    return float(np.linalg.norm(np.array(b.max) - np.array(b.min)))
 
 
 class SDFShape(mi.Mesh):
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
-        settings = {"eps": None, "max_iter": 1024, "method": "auto",
-                    "omega": tracing.DEFAULT_OMEGA, "relative": False, "refine": False}
+        settings = dict(tracing.DEFAULTS)  # the defaults trace() has
         to_world = None
         for key in props.keys():
             value = props[key]
@@ -111,9 +100,9 @@ class SDFShape(mi.Mesh):
             bounds = tracing.bounded_box(self.root, "sdf")
             #: Size of the part (the bounding-box diagonal, at load time): the
             #: unit of the default eps and of the silhouette band of sdf_prb.
-            self.diagonal = _diagonal(bounds)
+            self.diagonal = tracing.bbox_diagonal(bounds)
             if settings["eps"] is None:
-                settings["eps"] = DEFAULT_RELATIVE_EPS * self.diagonal
+                settings["eps"] = tracing.default_eps(self.root, "sdf")
             self.eps, self.max_iter, method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
                 settings["omega"])

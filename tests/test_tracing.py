@@ -1,4 +1,5 @@
-"""Hart sphere tracing against analytic intersections."""
+"""Hart sphere tracing against analytic intersections (``method="hart"``: the
+default, ``auto``, would trace these trees by ray-CSG)."""
 
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def _camera_rays(rng, n, target_radius):
 
 def test_hits_analytic_sphere_to_1e5_relative(rng):
     o, d = _camera_rays(rng, 4000, 0.6)
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6, max_iter=512)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6, max_iter=512, method="hart")
     t = sphere_t(o, d, 1.0)
     hit = np.array(r.hit)
     np.testing.assert_array_equal(hit, np.isfinite(t))
@@ -60,7 +61,8 @@ def test_hits_analytic_sphere_to_1e5_relative(rng):
 def test_hits_analytic_box_to_1e5_relative(rng):
     h = np.array([0.8, 0.5, 0.6])
     o, d = _camera_rays(rng, 4000, 0.4)
-    r = mi_sdf.trace(mi_sdf.box(half_extents=tuple(h)), rays(o, d), eps=1e-6, max_iter=512)
+    r = mi_sdf.trace(mi_sdf.box(half_extents=tuple(h)), rays(o, d), eps=1e-6, max_iter=512,
+                     method="hart")
     t = box_t(o, d, h)
     hit = np.array(r.hit)
     np.testing.assert_array_equal(hit, np.isfinite(t))
@@ -73,7 +75,7 @@ def test_missing_rays_report_no_hit(rng):
     # Directions pointing away from the origin never meet the unit sphere.
     d = unit(rng, n)
     d = np.where(((d * o).sum(1) < 0)[:, None], -d, d)
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d))
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), method="hart")
     assert not np.any(np.array(r.hit))
     assert np.all(np.isinf(np.array(r.t)))
 
@@ -81,7 +83,7 @@ def test_missing_rays_report_no_hit(rng):
 def test_rays_from_inside_find_the_exit(rng):
     o = unit(rng, 1000) * rng.uniform(0, 0.9, size=(1000, 1))
     d = unit(rng, 1000)
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d), eps=1e-6, method="hart")
     assert np.all(np.array(r.hit)) and np.all(np.array(r.inside))
     np.testing.assert_allclose(np.array(r.t), sphere_t(o, d, 1.0), rtol=1e-5, atol=1e-6)
 
@@ -90,7 +92,7 @@ def test_hit_is_never_reported_beyond_maxt(rng):
     o, d = _camera_rays(rng, 1000, 0.5)
     t = sphere_t(o, d, 1.0)
     maxt = np.where(rng.uniform(size=1000) < 0.5, t * 0.999, t * 1.001)
-    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d, maxt), eps=1e-6)
+    r = mi_sdf.trace(mi_sdf.sphere(radius=1.0), rays(o, d, maxt), eps=1e-6, method="hart")
     hit, rt = np.array(r.hit), np.array(r.t)
     assert np.all(rt[hit] <= maxt[hit])
     np.testing.assert_array_equal(hit, np.isfinite(t) & (maxt > t))
@@ -101,7 +103,7 @@ def test_exhausted_rays_are_flagged_not_hits():
     o = np.array([[-3.0, 0.5 + 2e-4, 0.0]])
     d = np.array([[1.0, 0.0, 0.0]])
     r = mi_sdf.trace(mi_sdf.sphere(radius=0.6) | mi_sdf.box(half_extents=(2, 0.5, 2)),
-                     rays(o, d), eps=1e-4, max_iter=8)
+                     rays(o, d), eps=1e-4, max_iter=8, method="hart")
     assert not r.hit[0] and r.exhausted[0] and np.isinf(r.t[0])
     assert r.iterations[0] == 8
 
@@ -111,7 +113,7 @@ def test_lipschitz_above_one_never_tunnels(rng):
     # transform's rescaling; an offset of a scaled field keeps it too.
     node = mi_sdf.sphere(radius=0.5).scale((3.0, 0.2, 1.0))
     o, d = _camera_rays(rng, 2000, 0.2)
-    r = mi_sdf.trace(node, rays(o, d), eps=1e-5)
+    r = mi_sdf.trace(node, rays(o, d), eps=1e-5, max_iter=256, method="hart")
     # Ground truth: the ellipsoid x²/1.5² + y²/0.1² + z²/0.5² = 1.
     s = np.array([1.5, 0.1, 0.5])
     oo, dd = o / s, d / s
