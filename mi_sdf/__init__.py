@@ -1,7 +1,55 @@
 """mi_sdf: sphere-traced CSG signed distance functions for Mitsuba 3.
 
-Importing this package points Dr.Jit at a working libLLVM (before any
-variant is set) and registers the ``sdf`` shape, its node plugins and the
+Build a tree of nodes in Python (or in a scene file: ``sdf_<name>``
+elements), render it as a ``type: sdf`` shape (``node.to_dict()``) with the
+``sdf_path`` integrator, or trace rays through it with :func:`trace`. The
+defaults of every factory are its node's ``PARAMS``, the ones the scene
+format uses. ``help(mi_sdf.<name>)`` gives the parameters, defaults,
+exactness, Lipschitz bound and an example of each.
+
+Primitives (exact SDFs, Lipschitz bound 1, unless noted)::
+
+    sphere(radius, center)                       ball
+    box(half_extents, center)                    axis-aligned box
+    rounded_box(half_extents, radius, center)    box with rounded edges
+    torus(major_radius, minor_radius, center)    ring in the xz-plane, around y
+    capsule(a, b, radius)                        segment a-b dilated by radius
+    capped_cylinder(radius, half_height, center) cylinder along y
+    infinite_cylinder(radius, center)            along y; unbounded
+    capped_cone(half_height, bottom_radius, top_radius, center)  frustum along y
+    plane(normal, offset)                        half-space n.p <= offset; unbounded
+    octahedron(size, center)                     regular octahedron
+    ellipsoid(radii, center)                     a bound, not exact
+
+Set operations (bounds; Lipschitz bound the largest of the operands')::
+
+    union(*nodes)              a | b   exact outside for exact operands
+    intersection(*nodes)       a & b
+    difference(a, *subtract)   a - b
+    complement(a)              -a      exact where a is; unbounded
+
+Blends and offsets (bounds; the operands' Lipschitz bound)::
+
+    smooth_union(a, b, k)  smooth_intersection(a, b, k)  smooth_difference(a, b, k)
+    offset(a, radius)          a.offset(radius)    dilate (r > 0) or erode (r < 0)
+    shell(a, thickness)        a.shell(thickness)  hollow layer |f| - thickness
+
+Transforms and warps (the child's Lipschitz bound; repeat: at least 1)::
+
+    translate(node, offset)    rotate(node, axis, angle)    also node.translate(...), ...
+    scale(node, factor)        transform(node, to_world)
+                               exact for similarities of exact nodes, else bounds
+    twist(node, rate)          bend(node, rate)             bounds
+    elongate(node, amount)     repeat(node, spacing, count) bounds
+
+Tracing and the node interface::
+
+    trace(node, ray, ...) -> TraceResult   defaults: those of the sdf shape
+    Node: eval, grad, normal, bbox, exact, lipschitz, to_dict, ...
+
+Importing this package points Dr.Jit at a libLLVM it can use, where one is
+installed (a missing one is reported when an ``llvm_*`` variant is
+selected), and registers the ``sdf`` shape, its node plugins and the
 SDF-aware integrators with Mitsuba for every JIT variant that is set.
 """
 

@@ -47,10 +47,28 @@ def normalize_or(v, fallback):
 
 
 class Node:
-    """Base class of the SDF tree.
+    """Base class of the SDF tree: every primitive, operation and transform.
 
-    Subclasses declare ``PARAMS``: parameter name -> (validator, default or
-    ``REQUIRED``), and implement ``eval_grad``, ``bbox`` and ``_properties``.
+    Nodes are made by the factories of :mod:`mi_sdf` (``mi_sdf.sphere()``,
+    ``a | b``, ``node.translate(...)``; ``help(mi_sdf)`` lists them); only
+    :meth:`set_params` changes one. Attributes:
+
+    - ``exact``: whether :meth:`eval` is the exact signed distance (else a
+      lower bound of it whose zero set is the surface);
+    - ``lipschitz``: the Lipschitz bound L of the field (tracing steps by
+      f / L, so bounds with L > 1 never overstep);
+    - ``p``: the validated parameters as plain host values; ``v``: the
+      same as Dr.Jit kernel values; ``children``: the child nodes;
+    - ``TYPE``: the name in the scene format (``sdf_TYPE``); ``PARAMS``:
+      parameter name -> (validator, default or ``REQUIRED``), the one table
+      of defaults that the Python factories and the scene format share.
+
+    ``Node(children=(), **params)``, the constructor of the subclasses, takes
+    the child nodes and the parameters by name (missing ones take their
+    ``PARAMS`` default). Subclasses declare ``PARAMS`` and implement
+    ``eval_grad``, ``bbox`` and ``_properties``.
+
+    Example: ``node = mi_sdf.box() - mi_sdf.sphere(radius=1.2); node.exact, node.lipschitz``
     """
 
     #: Name of the node in the scene format (``<texture type="sdf_NAME">``).
@@ -81,11 +99,16 @@ class Node:
     def set_params(self, values_, kernel=None):
         """Validate and assign parameters (construction and scene updates).
 
-        A value may be plain Python or a Dr.Jit array (with gradients
+        ``values_``: parameter name -> new value; names not given keep their
+        value. A value may be plain Python or a Dr.Jit array (with gradients
         enabled, for instance): the validator checks its detached host copy
-        and kernels read the array itself. ``kernel`` optionally gives the
-        kernel value of a parameter whose host value was computed more
-        precisely on the host (folded transforms)."""
+        and kernels read the array itself. ``kernel`` (default None)
+        optionally gives the kernel value of a parameter whose host value
+        was computed more precisely on the host (folded transforms). Raises
+        ValueError or TypeError naming the parameter; ``exact`` and
+        ``lipschitz`` are recomputed.
+
+        Example: ``s = mi_sdf.sphere(); s.set_params({"radius": 2.0})``"""
         func = self.TYPE
         new, new_kernel = dict(self.p), dict(self._kernel)
         for name, value in values_.items():
@@ -109,13 +132,19 @@ class Node:
     def prepare(self):
         """Make the kernel values of the whole tree, and the constants that
         its nodes derive from them, before a kernel is traced (inside a
-        symbolic loop or call they could only be literals)."""
+        symbolic loop or call they could only be literals). No parameters;
+        :func:`mi_sdf.trace` calls it.
+
+        Example: ``mi_sdf.sphere().prepare()``"""
         for _, node in self.walk():
             node.inv_lipschitz()
             node._prepare()
 
     def inv_lipschitz(self):
-        """1/L as a kernel value (the step scale of sphere tracing)."""
+        """1/L as a kernel value (the step scale of sphere tracing); no
+        parameters.
+
+        Example: ``mi_sdf.sphere().inv_lipschitz()``"""
         return self.derived("inv_lipschitz", lambda: opaque(1.0 / self.lipschitz))
 
     def _prepare(self):
@@ -124,7 +153,9 @@ class Node:
     @property
     def v(self):
         """Kernel values of the parameters (opaque Dr.Jit arrays of their
-        natural types), created from the host values on first use."""
+        natural types), created from the host values on first use.
+
+        Example: ``mi_sdf.sphere().v["radius"]``"""
         if self._variant != mi.variant():
             # Kernel values of another variant are of no use in this one.
             if self._variant is not None:
@@ -143,7 +174,8 @@ class Node:
 
     def derived(self, key, make):
         """A kernel value computed from the host parameters (``make()``),
-        kept until they change: host-derived constants stay kernel inputs.
+        kept under ``key`` until they change: host-derived constants stay
+        kernel inputs.
         It carries no gradient (it may be made inside a primal pass, whose
         graph is not kept); code that needs one attaches it where the
         value is used (:func:`mi_sdf.values.attach`)."""
@@ -158,7 +190,9 @@ class Node:
 
     def requires_grad(self):
         """Does any parameter of this subtree carry a gradient? (Whether or
-        not gradient tracking is suspended where it is asked.)"""
+        not gradient tracking is suspended where it is asked.) No parameters.
+
+        Example: ``mi_sdf.sphere().requires_grad()`` is False"""
         with dr.resume_grad():
             return any(value is not None and dr.grad_enabled(value)
                        for _, n in self.walk() for value in n._kernel.values())
@@ -172,11 +206,18 @@ class Node:
 
     # ------------------------------------------------------------- evaluation
     def eval_grad(self, p):
-        """Signed distance (or bound) at ``p`` and its gradient."""
+        """Signed distance (or bound) at ``p`` (``mi.Point3f``) and its
+        analytic gradient, as (``mi.Float``, ``mi.Vector3f``).
+
+        Example: ``d, g = mi_sdf.sphere().eval_grad(mi.Point3f(0, 0, 2))``"""
         raise NotImplementedError
 
     def eval(self, p):
-        """Signed distance (negative inside) or a lower bound of it."""
+        """Signed distance at ``p`` (``mi.Point3f`` or anything it takes),
+        negative inside, as ``mi.Float``; a lower bound of it where the node
+        is not ``exact``.
+
+        Example: ``mi_sdf.sphere().eval(mi.Point3f(0, 0, 2))`` is [1]"""
         return self.eval_grad(mi.Point3f(p))[0]
 
     def step(self, p, radius):
@@ -186,14 +227,19 @@ class Node:
         global Lipschitz bound, valid at any radius; set operations combine
         their children's steps and warps use the Lipschitz bound of the ball
         of ``radius`` around p, which is smaller than the global one near
-        their axis."""
+        their axis.
+
+        Example: ``mi_sdf.twist(mi_sdf.box(), 90).step(mi.Point3f(0, 0, 2), 0.5)``"""
         return self.eval(p) / self.lipschitz
 
     def ray_interval(self, o, d):
         """(t_in, t_out) with o + t·d inside the solid exactly for t_in <= t <
         t_out, in closed form, for convex primitives that have one (the
         leaves of ray-CSG tracing); None where there is none, and the tracer
-        then sphere-traces the node. ``d`` need not be unit length."""
+        then sphere-traces the node. ``o``, ``d``: the ray's origin and
+        direction (``d`` need not be unit length).
+
+        Example: ``mi_sdf.sphere().ray_interval(mi.Point3f(0, 0, -3), mi.Vector3f(0, 0, 1))``"""
         return None
 
     def crease(self, p):
@@ -201,77 +247,140 @@ class Node:
         the surface point ``p``: (margin, gradient of the competing operand,
         gradient of the margin); an infinite margin where there is none (see
         :meth:`mi_sdf.operations._Combine.crease`). Creases inside warps,
-        blends and offsets are not reported."""
+        blends and offsets are not reported.
+
+        Example: ``(mi_sdf.box() - mi_sdf.sphere(radius=1.2)).crease(mi.Point3f(1, 0.6, 0.6))``"""
         return mi.Float(dr.inf), mi.Vector3f(0.0), mi.Vector3f(0.0)
 
     def grad(self, p):
-        """Gradient of :meth:`eval`; zero only where the field is singular."""
+        """Gradient of :meth:`eval` at ``p`` (analytic, NaN-free); zero only
+        where the field is singular.
+
+        Example: ``mi_sdf.sphere().grad(mi.Point3f(0, 0, 2))``"""
         return self.eval_grad(mi.Point3f(p))[1]
 
     def normal(self, p, fallback=(0.0, 0.0, 1.0)):
-        """Unit outward normal; ``fallback`` where the gradient vanishes."""
+        """Unit outward normal at ``p``: the normalised gradient, or
+        ``fallback`` (default (0, 0, 1)) where the gradient vanishes.
+
+        Example: ``mi_sdf.box().normal(mi.Point3f(2, 0, 0))``"""
         return normalize_or(self.grad(p), mi.Vector3f(fallback))
 
     def bbox(self, dilation=0.0):
         """Conservative ``mi.ScalarBoundingBox3f`` of the solid {f <= dilation}
         (infinite where unbounded). Dilation lets offsets and smooth blends
-        bound their children without assuming the children are exact."""
+        bound their children without assuming the children are exact.
+        ``dilation`` defaults to 0 (the solid itself).
+
+        Example: ``mi_sdf.sphere().bbox()``"""
         raise NotImplementedError
 
     def is_bounded(self):
+        """Is the bounding box finite (can the tree be traced)? No parameters.
+
+        Example: ``mi_sdf.plane().is_bounded()`` is False"""
         return is_finite_box(self.bbox())
 
     # ---------------------------------------------------------- tree building
     def __or__(self, other):
+        """``a | other``: :func:`mi_sdf.union` (a bound, exact outside for
+        exact operands; Lipschitz bound the larger of the two).
+
+        Example: ``mi_sdf.sphere() | mi_sdf.box().translate((1, 0, 0))``"""
         from .operations import union
         return union(self, other)
 
     def __and__(self, other):
+        """``a & other``: :func:`mi_sdf.intersection` (a bound; Lipschitz
+        bound the larger of the two).
+
+        Example: ``mi_sdf.sphere() & mi_sdf.box(half_extents=(0.8,) * 3)``"""
         from .operations import intersection
         return intersection(self, other)
 
     def __sub__(self, other):
+        """``a - other``: :func:`mi_sdf.difference` (a bound; Lipschitz bound
+        the larger of the two).
+
+        Example: ``mi_sdf.box() - mi_sdf.sphere(radius=1.2)``"""
         from .operations import difference
         return difference(self, other)
 
     def __neg__(self):
+        """``-a``: :func:`mi_sdf.complement`, everything outside (exact where
+        ``a`` is, same Lipschitz bound; unbounded). No parameters.
+
+        Example: ``mi_sdf.box() & -mi_sdf.sphere(radius=1.2)``"""
         from .operations import complement
         return complement(self)
 
     def translate(self, offset):
+        """This node moved by ``offset`` (3 numbers): :func:`mi_sdf.translate`,
+        exact where the node is, same Lipschitz bound.
+
+        Example: ``mi_sdf.sphere().translate((1, 0, 0))``"""
         from .transforms import translate
         return translate(self, offset)
 
     def rotate(self, axis, angle):
+        """This node rotated by ``angle`` degrees around ``axis`` (3 numbers)
+        through the origin: :func:`mi_sdf.rotate`, exact where the node is,
+        same Lipschitz bound.
+
+        Example: ``mi_sdf.box().rotate(axis=(0, 1, 0), angle=30)``"""
         from .transforms import rotate
         return rotate(self, axis, angle)
 
     def scale(self, factor):
+        """This node scaled about the origin by ``factor`` (a number: exact
+        where the node is; 3 numbers: a bound): :func:`mi_sdf.scale`, same
+        Lipschitz bound.
+
+        Example: ``mi_sdf.sphere().scale(2.0)``"""
         from .transforms import scale
         return scale(self, factor)
 
     def transform(self, to_world):
+        """This node placed by the affine 4x4 ``to_world``:
+        :func:`mi_sdf.transform` (exact for similarities of an exact node,
+        a bound otherwise; same Lipschitz bound).
+
+        Example: ``mi_sdf.box().transform(mi.ScalarTransform4f().translate([0, 1, 0]))``"""
         from .transforms import transform
         return transform(self, to_world)
 
     def offset(self, radius):
+        """f - ``radius``: :func:`mi_sdf.offset` (dilate for radius > 0, erode
+        for radius < 0; a bound, same Lipschitz bound).
+
+        Example: ``mi_sdf.box().offset(0.1)``"""
         from .operations import offset
         return offset(self, radius)
 
     def shell(self, thickness):
+        """|f| - ``thickness``: :func:`mi_sdf.shell`, a hollow layer (a bound,
+        same Lipschitz bound).
+
+        Example: ``mi_sdf.sphere().shell(0.05)``"""
         from .operations import shell
         return shell(self, thickness)
 
     # ----------------------------------------------------------- description
     def walk(self, prefix=""):
         """Yield (path, node) for this node and all descendants; paths are
-        the dotted names used in ``mi.traverse`` (``root``, ``root.0``...)."""
+        the dotted names used in ``mi.traverse`` (``root``, ``root.0``...),
+        under ``prefix`` (default "": this node's own path is "").
+
+        Example: ``[path for path, _ in (mi_sdf.sphere() | mi_sdf.box()).walk("root")]``"""
         yield prefix, self
         for i, c in enumerate(self.children):
             yield from c.walk(f"{prefix}.{i}" if prefix else str(i))
 
     def to_node_dict(self):
-        """This subtree in Mitsuba's dict scene format."""
+        """This subtree in Mitsuba's dict scene format (``{"type": "sdf_…",
+        parameters, "child_0": …}``); no parameters.
+
+        Example: ``mi_sdf.sphere(radius=0.5).to_node_dict()``"""
         d = {"type": f"sdf_{self.TYPE}"}
         for name, value in self.p.items():
             d[name] = values.kind_of(self.PARAMS[name][0]).scene(value)
@@ -281,7 +390,10 @@ class Node:
 
     def to_dict(self, **shape_params):
         """Dict for a ``type: sdf`` shape holding this tree; extra keyword
-        arguments (``eps``, ``max_iter``, ``method``, ``bsdf``...) are added."""
+        arguments ``shape_params`` (``eps``, ``max_iter``, ``method``,
+        ``bsdf``...) are added.
+
+        Example: ``mi.load_dict(mi_sdf.sphere().to_dict(bsdf={"type": "diffuse"}))``"""
         return {"type": "sdf", "root": self.to_node_dict(), **shape_params}
 
     def __repr__(self):

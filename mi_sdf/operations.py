@@ -14,6 +14,7 @@ import mitsuba as mi
 
 from . import validate as v
 from .node import TINY, Node, infinite_bbox, scalar_bbox
+from .primitives import defaults_from
 
 
 def _bbox_union(boxes):
@@ -96,6 +97,7 @@ class _Combine(Node):
 
 
 class Union(_Combine):
+    """min of the children: the node of :func:`union`."""
     TYPE = "union"
     TAKES_MIN = True
 
@@ -112,6 +114,7 @@ class Union(_Combine):
 
 
 class Intersection(_Combine):
+    """max of the children: the node of :func:`intersection`."""
     TYPE = "intersection"
 
     def step(self, p, radius):
@@ -127,6 +130,7 @@ class Intersection(_Combine):
 
 
 class Complement(Node):
+    """-f: the node of :func:`complement`."""
     TYPE = "complement"
     ARITY = (1, 1)
 
@@ -239,6 +243,7 @@ class _Smooth(Node):
 
 
 class SmoothUnion(_Smooth):
+    """Quadratic smooth minimum: the node of :func:`smooth_union`."""
     TYPE = "smooth_union"
 
     def eval_grad(self, p):
@@ -252,6 +257,7 @@ class SmoothUnion(_Smooth):
 
 
 class SmoothIntersection(_Smooth):
+    """Smooth maximum: the node of :func:`smooth_intersection`."""
     TYPE = "smooth_intersection"
 
     def eval_grad(self, p):
@@ -265,6 +271,7 @@ class SmoothIntersection(_Smooth):
 
 
 class SmoothDifference(_Smooth):
+    """Smooth max(a, -b): the node of :func:`smooth_difference`."""
     TYPE = "smooth_difference"
 
     def eval_grad(self, p):
@@ -277,26 +284,94 @@ class SmoothDifference(_Smooth):
 
 
 def union(*nodes):
+    """Union of two or more nodes: min of their fields (``sdf_union``; also
+    ``a | b``).
+
+    Parameters:
+        nodes: the SDF nodes, at least 2.
+
+    A bound (exact outside the solid when every operand is exact), Lipschitz
+    bound the largest of the operands'. Ray-CSG decides it on the ray.
+
+    Example: ``mi_sdf.union(mi_sdf.sphere(), mi_sdf.box().translate((1, 0, 0)))``
+    """
     return Union(*nodes)
 
 
 def intersection(*nodes):
+    """Intersection of two or more nodes: max of their fields
+    (``sdf_intersection``; also ``a & b``).
+
+    Parameters:
+        nodes: the SDF nodes, at least 2.
+
+    A bound, Lipschitz bound the largest of the operands'. Ray-CSG decides
+    it on the ray.
+
+    Example: ``mi_sdf.intersection(mi_sdf.sphere(), mi_sdf.box(half_extents=(0.8,) * 3))``
+    """
     return Intersection(*nodes)
 
 
 def difference(a, *subtract):
+    """``a`` minus the union of the ``subtract`` nodes: max(a, -b)
+    (``sdf_difference``; also ``a - b``).
+
+    Parameters:
+        a: the SDF node to cut from.
+        subtract: the SDF nodes cut away, at least 1.
+
+    A bound, Lipschitz bound the largest of the operands'. Ray-CSG decides
+    it on the ray.
+
+    Example: ``mi_sdf.difference(mi_sdf.box(), mi_sdf.sphere(radius=1.2))``
+    """
     return Difference(a, *subtract)
 
 
 def complement(a):
+    """Everything outside ``a``: -f (``sdf_complement``; also ``-a``).
+    Unbounded: intersect it with a bounded shape to trace it.
+
+    Parameters:
+        a: the SDF node.
+
+    Exact where ``a`` is, with ``a``'s Lipschitz bound.
+
+    Example: ``mi_sdf.box() & mi_sdf.complement(mi_sdf.sphere(radius=1.2))``
+    """
     return Complement(a)
 
 
+@defaults_from(Offset)
 def offset(a, radius):
+    """f - radius: dilates ``a`` (radius > 0) or erodes it (radius < 0)
+    (``sdf_offset``; also ``a.offset(radius)``).
+
+    Parameters:
+        a: the SDF node.
+        radius: any real number (default {radius}: ``a`` unchanged).
+
+    A bound (``exact`` is False), with ``a``'s Lipschitz bound.
+
+    Example: ``mi_sdf.offset(mi_sdf.box(), 0.1)``
+    """
     return Offset(a, radius=radius)
 
 
+@defaults_from(Shell)
 def shell(a, thickness):
+    """|f| - thickness: a hollow layer of width 2·thickness around ``a``'s
+    surface (``sdf_shell``; also ``a.shell(thickness)``).
+
+    Parameters:
+        a: the SDF node.
+        thickness: > 0, half the layer's width (default {thickness}).
+
+    A bound (``exact`` is False), with ``a``'s Lipschitz bound.
+
+    Example: ``mi_sdf.shell(mi_sdf.sphere(), 0.05)``
+    """
     return Shell(a, thickness=thickness)
 
 
@@ -306,13 +381,51 @@ def _smooth(cls, plain, a, b, k):
     return plain(a, b) if k == 0 else cls(a, b, k=k)
 
 
-def smooth_union(a, b, k=0.1):
+@defaults_from(SmoothUnion)
+def smooth_union(a, b, k):
+    """Union of ``a`` and ``b`` blended over a width of about ``k``
+    (Quilez's quadratic smooth minimum; ``sdf_smooth_union``).
+
+    Parameters:
+        a, b: the SDF nodes.
+        k: >= 0, the blend width (default {k}); 0 is :func:`union`.
+
+    A bound, Lipschitz bound the larger of the operands' (the gradient is a
+    convex combination of theirs).
+
+    Example: ``mi_sdf.smooth_union(mi_sdf.sphere(), mi_sdf.box().translate((1, 0, 0)), k=0.2)``
+    """
     return _smooth(SmoothUnion, union, a, b, k)
 
 
-def smooth_intersection(a, b, k=0.1):
+@defaults_from(SmoothIntersection)
+def smooth_intersection(a, b, k):
+    """Intersection of ``a`` and ``b`` blended over a width of about ``k``
+    (``sdf_smooth_intersection``).
+
+    Parameters:
+        a, b: the SDF nodes.
+        k: >= 0, the blend width (default {k}); 0 is :func:`intersection`.
+
+    A bound, Lipschitz bound the larger of the operands'.
+
+    Example: ``mi_sdf.smooth_intersection(mi_sdf.sphere(), mi_sdf.box(half_extents=(0.8,) * 3), k=0.1)``
+    """
     return _smooth(SmoothIntersection, intersection, a, b, k)
 
 
-def smooth_difference(a, b, k=0.1):
+@defaults_from(SmoothDifference)
+def smooth_difference(a, b, k):
+    """``a`` minus ``b``, the cut blended over a width of about ``k``
+    (``sdf_smooth_difference``).
+
+    Parameters:
+        a: the SDF node to cut from.
+        b: the SDF node cut away.
+        k: >= 0, the blend width (default {k}); 0 is :func:`difference`.
+
+    A bound, Lipschitz bound the larger of the operands'.
+
+    Example: ``mi_sdf.smooth_difference(mi_sdf.box(), mi_sdf.sphere(radius=1.2), k=0.1)``
+    """
     return _smooth(SmoothDifference, difference, a, b, k)

@@ -6,6 +6,8 @@ surface, Lipschitz constant 1). Every primitive takes a ``center``; rotate or
 transform it with the node methods.
 """
 
+import inspect
+
 import drjit as dr
 import mitsuba as mi
 
@@ -70,6 +72,7 @@ def _radial(q):
 
 
 class Sphere(Node):
+    """Ball around ``center``: the node of :func:`sphere`."""
     TYPE = "sphere"
     PARAMS = {"radius": (v.positive, 1.0), "center": (v.vector3, _ORIGIN)}
 
@@ -92,6 +95,7 @@ class Sphere(Node):
 
 
 class Box(Node):
+    """Axis-aligned box: the node of :func:`box`."""
     TYPE = "box"
     PARAMS = {"half_extents": (v.positive_vector3, (1.0, 1.0, 1.0)),
               "center": (v.vector3, _ORIGIN)}
@@ -111,6 +115,7 @@ class Box(Node):
 
 
 class RoundedBox(Box):
+    """Box with rounded edges: the node of :func:`rounded_box`."""
     TYPE = "rounded_box"
     PARAMS = {"half_extents": (v.positive_vector3, (1.0, 1.0, 1.0)),
               "radius": (v.non_negative, 0.1), "center": (v.vector3, _ORIGIN)}
@@ -415,46 +420,216 @@ class Ellipsoid(Node):
         return _around(self.p["center"], [x * grow for x in self.p["radii"]], 0.0)
 
 
-def sphere(radius=1.0, center=_ORIGIN):
+def defaults_from(cls):
+    """Decorator: a factory's defaults are those of ``cls.PARAMS``, the table
+    the scene format reads too, so a default changed there changes Python
+    and XML alike. Every parameter of ``cls`` must be a parameter of the
+    factory; those before the first one of ``cls`` (child nodes) have no
+    default. Placeholders ``{name}`` in the docstring become the defaults."""
+    def wrap(factory):
+        spec = inspect.signature(factory).parameters
+        missing = set(cls.PARAMS) - set(spec)
+        if missing:
+            raise TypeError(f"{factory.__name__}(): no parameter(s) {sorted(missing)} "
+                            f"of {cls.__name__}.PARAMS")
+        defaults = []
+        for name, param in spec.items():
+            if param.kind is not param.POSITIONAL_OR_KEYWORD:
+                raise TypeError(f"{factory.__name__}(): parameter {name!r} must be positional")
+            if name in cls.PARAMS and cls.PARAMS[name][1] is not Node.REQUIRED:
+                defaults.append(cls.PARAMS[name][1])
+            elif defaults:
+                raise TypeError(f"{factory.__name__}(): parameter {name!r} has no default "
+                                f"but follows one that has")
+        factory.__defaults__ = tuple(defaults) or None
+        if factory.__doc__:
+            factory.__doc__ = factory.__doc__.format(
+                **{name: default for name, (_, default) in cls.PARAMS.items()})
+        factory.node_class = cls
+        return factory
+    return wrap
+
+
+@defaults_from(Sphere)
+def sphere(radius, center):
+    """Ball of ``radius`` around ``center`` (scene format: ``sdf_sphere``).
+
+    Parameters:
+        radius: > 0 (default {radius}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.sphere(radius=0.5, center=(0, 1, 0))``
+    """
     return Sphere(radius=radius, center=center)
 
 
-def box(half_extents=(1.0, 1.0, 1.0), center=_ORIGIN):
+@defaults_from(Box)
+def box(half_extents, center):
+    """Axis-aligned box of ``half_extents`` around ``center`` (``sdf_box``).
+
+    Parameters:
+        half_extents: 3 numbers > 0, half the side lengths (default
+            {half_extents}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.box(half_extents=(1.0, 0.5, 0.25))``
+    """
     return Box(half_extents=half_extents, center=center)
 
 
-def rounded_box(half_extents=(1.0, 1.0, 1.0), radius=0.1, center=_ORIGIN):
+@defaults_from(RoundedBox)
+def rounded_box(half_extents, radius, center):
+    """Box with edges and corners rounded by ``radius`` (``sdf_rounded_box``);
+    the outer size stays ``half_extents``.
+
+    Parameters:
+        half_extents: 3 numbers > 0 (default {half_extents}).
+        radius: >= 0 and at most the smallest half extent (default {radius}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1.
+
+    Example: ``mi_sdf.rounded_box(half_extents=(1, 0.5, 0.5), radius=0.2)``
+    """
     return RoundedBox(half_extents=half_extents, radius=radius, center=center)
 
 
-def torus(major_radius=1.0, minor_radius=0.25, center=_ORIGIN):
+@defaults_from(Torus)
+def torus(major_radius, minor_radius, center):
+    """Ring in the xz-plane around the y axis (``sdf_torus``).
+
+    Parameters:
+        major_radius: > 0, from the centre to the tube's core (default
+            {major_radius}).
+        minor_radius: > 0, the tube's radius (default {minor_radius}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1.
+
+    Example: ``mi_sdf.torus(major_radius=1.0, minor_radius=0.2)``
+    """
     return Torus(major_radius=major_radius, minor_radius=minor_radius, center=center)
 
 
-def capsule(a=(0.0, -0.5, 0.0), b=(0.0, 0.5, 0.0), radius=0.25):
+@defaults_from(Capsule)
+def capsule(a, b, radius):
+    """The segment from ``a`` to ``b`` dilated by ``radius`` (``sdf_capsule``).
+
+    Parameters:
+        a: 3 numbers, one end (default {a}).
+        b: 3 numbers, the other end; may equal ``a`` (a ball) (default {b}).
+        radius: > 0 (default {radius}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.capsule(a=(-1, 0, 0), b=(1, 0, 0), radius=0.3)``
+    """
     return Capsule(a=a, b=b, radius=radius)
 
 
-def capped_cylinder(radius=0.5, half_height=0.5, center=_ORIGIN):
+@defaults_from(CappedCylinder)
+def capped_cylinder(radius, half_height, center):
+    """Cylinder along the y axis, from y = -half_height to +half_height
+    (``sdf_capped_cylinder``).
+
+    Parameters:
+        radius: > 0 (default {radius}).
+        half_height: > 0 (default {half_height}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.capped_cylinder(radius=0.3, half_height=1.0)``
+    """
     return CappedCylinder(radius=radius, half_height=half_height, center=center)
 
 
-def infinite_cylinder(radius=0.5, center=_ORIGIN):
+@defaults_from(InfiniteCylinder)
+def infinite_cylinder(radius, center):
+    """Cylinder of infinite length along the y axis through ``center``
+    (``sdf_infinite_cylinder``). Unbounded: intersect it with a bounded
+    shape, or subtract it from one, to trace it.
+
+    Parameters:
+        radius: > 0 (default {radius}).
+        center: 3 numbers, a point on the axis (default {center}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.box() - mi_sdf.infinite_cylinder(radius=0.4)``
+    """
     return InfiniteCylinder(radius=radius, center=center)
 
 
-def capped_cone(half_height=0.5, bottom_radius=0.5, top_radius=0.0, center=_ORIGIN):
+@defaults_from(CappedCone)
+def capped_cone(half_height, bottom_radius, top_radius, center):
+    """Frustum along the y axis: ``bottom_radius`` at y = -half_height and
+    ``top_radius`` at y = +half_height (``sdf_capped_cone``).
+
+    Parameters:
+        half_height: > 0 (default {half_height}).
+        bottom_radius: >= 0 (default {bottom_radius}).
+        top_radius: >= 0; not both radii 0 (default {top_radius}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1.
+
+    Example: ``mi_sdf.capped_cone(half_height=1.0, bottom_radius=0.5, top_radius=0.1)``
+    """
     return CappedCone(half_height=half_height, bottom_radius=bottom_radius,
                       top_radius=top_radius, center=center)
 
 
-def plane(normal=(0.0, 1.0, 0.0), offset=0.0):
+@defaults_from(Plane)
+def plane(normal, offset):
+    """The half-space {{p : dot(p, normal / |normal|) <= offset}} (``sdf_plane``).
+    Unbounded: intersect it with a bounded shape to trace it.
+
+    Parameters:
+        normal: 3 numbers, not all 0; the outward normal, normalised here
+            (default {normal}).
+        offset: signed distance of the plane from the origin along the unit
+            normal (default {offset}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.sphere() & mi_sdf.plane(normal=(0, 1, 0), offset=0.5)``
+    """
     return Plane(normal=normal, offset=offset)
 
 
-def octahedron(size=1.0, center=_ORIGIN):
+@defaults_from(Octahedron)
+def octahedron(size, center):
+    """Regular octahedron with its vertices at distance ``size`` from
+    ``center`` on each axis (``sdf_octahedron``).
+
+    Parameters:
+        size: > 0 (default {size}).
+        center: 3 numbers (default {center}).
+
+    Exact SDF, Lipschitz bound 1; a closed-form leaf of ray-CSG.
+
+    Example: ``mi_sdf.octahedron(size=0.8)``
+    """
     return Octahedron(size=size, center=center)
 
 
-def ellipsoid(radii=(1.0, 0.5, 0.5), center=_ORIGIN):
+@defaults_from(Ellipsoid)
+def ellipsoid(radii, center):
+    """Axis-aligned ellipsoid with semi-axes ``radii`` (``sdf_ellipsoid``).
+
+    Parameters:
+        radii: 3 numbers > 0 (default {radii}).
+        center: 3 numbers (default {center}).
+
+    Not an exact SDF: (|q / radii| - 1) · min(radii) is a distance bound,
+    Lipschitz bound 1, zero exactly on the surface; a closed-form leaf of
+    ray-CSG.
+
+    Example: ``mi_sdf.ellipsoid(radii=(1.0, 0.5, 0.25))``
+    """
     return Ellipsoid(radii=radii, center=center)

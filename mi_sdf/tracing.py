@@ -91,7 +91,8 @@ class TraceResult:
         method: the strategy that traced (``auto`` resolved, e.g. ``csg``).
         eps: the convergence threshold used (the default resolved).
 
-    Example: ``r = mi_sdf.trace(node, ray); r.t, r.hit, r.iterations``.
+    Example: ``r = mi_sdf.trace(mi_sdf.sphere(), mi.Ray3f(mi.Point3f(0, 0, -3),
+    mi.Vector3f(0, 0, 1))); r.t, r.hit, r.iterations, r.method``
     """
 
     def __init__(self, t, hit, iterations, exhausted, inside, residual, t_last, method=None,

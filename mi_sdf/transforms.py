@@ -15,6 +15,7 @@ from . import validate as v
 from . import values
 from .values import MATRIX, SCALAR, VECTOR
 from .node import INF, TINY, Node, infinite_bbox, is_finite_box, opaque, root, scalar_bbox
+from .primitives import defaults_from
 
 
 # --------------------------------------------------------------------- affine
@@ -54,7 +55,7 @@ class Transform(Node):
     """
     TYPE = "transform"
     ARITY = (1, 1)
-    PARAMS = {"to_world": (matrix4, tuple(np.eye(4).ravel()))}
+    PARAMS = {"to_world": (matrix4, tuple(float(x) for x in np.eye(4).ravel()))}
 
     def __init__(self, child, **params):
         super().__init__(children=(child,), **params)
@@ -205,13 +206,41 @@ def _kernel_matrix(value, make):
     return None
 
 
+@defaults_from(Transform)
 def transform(node, to_world):
+    """``node`` placed by the affine map ``to_world`` (``sdf_transform``, or
+    ``to_world`` on any node; also ``node.transform(to_world)``). Consecutive
+    transforms fold into one node, in double precision.
+
+    Parameters:
+        node: the SDF node.
+        to_world: an invertible affine 4x4 matrix: ``mi.ScalarTransform4f``,
+            nested lists or numpy (default: the identity).
+
+    f(p) = s_min · node(A⁻¹(p - t)), s_min the smallest singular value of
+    A: exact where ``node`` is and the map is a similarity (rotation,
+    translation, uniform scale), a bound otherwise; ``node``'s Lipschitz
+    bound either way.
+
+    Example: ``mi_sdf.transform(mi_sdf.box(), mi.ScalarTransform4f().rotate([0, 1, 0], 45))``
+    """
     m = np.array(matrix4("transform", "to_world", MATRIX.host(to_world))).reshape(4, 4)
     return _then(v.node("transform", "node", node), m,
                  _kernel_matrix(to_world, lambda t: mi.Transform4f(t.matrix)))
 
 
 def translate(node, offset):
+    """``node`` moved by ``offset`` (also ``node.translate(offset)``).
+
+    Parameters:
+        node: the SDF node.
+        offset: 3 numbers (required).
+
+    Exact where ``node`` is, with ``node``'s Lipschitz bound (a
+    :func:`transform`).
+
+    Example: ``mi_sdf.translate(mi_sdf.sphere(), (1, 0, 0))``
+    """
     o = v.vector3("translate", "offset", VECTOR.host(offset))
     m = np.eye(4)
     m[:3, 3] = o
@@ -220,7 +249,20 @@ def translate(node, offset):
 
 
 def rotate(node, axis, angle):
-    """Rotate by ``angle`` degrees around ``axis`` (like mi.ScalarTransform4f.rotate)."""
+    """``node`` rotated by ``angle`` degrees around ``axis`` through the
+    origin, like ``mi.ScalarTransform4f().rotate`` (also
+    ``node.rotate(axis, angle)``).
+
+    Parameters:
+        node: the SDF node.
+        axis: 3 numbers, not all 0 (required).
+        angle: degrees (required).
+
+    Exact where ``node`` is, with ``node``'s Lipschitz bound (a
+    :func:`transform`).
+
+    Example: ``mi_sdf.rotate(mi_sdf.box(), axis=(0, 1, 0), angle=30)``
+    """
     axis = v.nonzero_vector3("rotate", "axis", axis)
     angle_host = v.real("rotate", "angle", SCALAR.host(angle))
     m = np.eye(4)
@@ -230,7 +272,19 @@ def rotate(node, axis, angle):
 
 
 def scale(node, factor):
-    """Uniform (a number: exact) or non-uniform (3 numbers: a bound) scale."""
+    """``node`` scaled about the origin (also ``node.scale(factor)``).
+
+    Parameters:
+        node: the SDF node.
+        factor: a number > 0 (uniform) or 3 numbers > 0 (per axis)
+            (required).
+
+    Uniform: exact where ``node`` is; non-uniform: a bound (the distance
+    scaled by the smallest factor). ``node``'s Lipschitz bound either way
+    (a :func:`transform`).
+
+    Example: ``mi_sdf.scale(mi_sdf.sphere(), (2.0, 1.0, 1.0))``
+    """
     if values.is_jit(factor) and dr.width(factor) == 1 and not dr.size_v(factor) == 3:
         f = (v.positive("scale", "factor", SCALAR.host(factor)),) * 3
         make = lambda x: mi.Transform4f().scale(mi.Vector3f(x, x, x))  # noqa: E731
@@ -517,17 +571,72 @@ class Repeat(Node):
                            [b.max[i] + s[i] * n[i] for i in range(3)])
 
 
+@defaults_from(Twist)
 def twist(node, rate):
+    """``node`` twisted around the y axis by ``rate`` degrees per unit of y
+    (``sdf_twist``). ``node`` must be bounded around the y axis.
+
+    Parameters:
+        node: the SDF node.
+        rate: degrees per unit length (default {rate}: ``node`` unchanged).
+
+    A bound (exact only at rate 0), with ``node``'s Lipschitz bound: the
+    field is divided by the warp's stretch at the node's radius.
+    ``method="auto"`` traces it by local bounds.
+
+    Example: ``mi_sdf.twist(mi_sdf.box(half_extents=(0.4, 1.0, 0.2)), rate=90)``
+    """
     return Twist(node, rate=rate)
 
 
+@defaults_from(Bend)
 def bend(node, rate):
+    """``node`` bent in the xy-plane: (x, y) rotated by ``rate`` degrees per
+    unit of x (``sdf_bend``). ``node`` must be bounded around the z axis.
+
+    Parameters:
+        node: the SDF node.
+        rate: degrees per unit length (default {rate}: ``node`` unchanged).
+
+    A bound (exact only at rate 0), with ``node``'s Lipschitz bound.
+    ``method="auto"`` traces it by local bounds.
+
+    Example: ``mi_sdf.bend(mi_sdf.box(half_extents=(1.0, 0.1, 0.2)), rate=45)``
+    """
     return Bend(node, rate=rate)
 
 
+@defaults_from(Elongate)
 def elongate(node, amount):
+    """``node`` stretched by inserting a slab of half-width ``amount[i]`` at
+    each centre plane (Quilez's elongation: q = p - clamp(p, -h, h);
+    ``sdf_elongate``).
+
+    Parameters:
+        node: the SDF node.
+        amount: 3 numbers >= 0 (default {amount}: ``node`` unchanged).
+
+    A bound (``exact`` is False), with ``node``'s Lipschitz bound.
+
+    Example: ``mi_sdf.elongate(mi_sdf.sphere(radius=0.3), (0.5, 0.0, 0.0))``
+    """
     return Elongate(node, amount=amount)
 
 
-def repeat(node, spacing, count=(1, 1, 1)):
+@defaults_from(Repeat)
+def repeat(node, spacing, count):
+    """2·count[i] + 1 copies of ``node`` per axis, ``spacing[i]`` apart and
+    centred on the origin (``sdf_repeat``). ``node`` must fit in its cell
+    (its bounds within ±spacing/2 on every repeated axis).
+
+    Parameters:
+        node: the SDF node.
+        spacing: 3 numbers > 0, the cell size (default {spacing}).
+        count: 3 integers >= 0, copies on each side; 0 leaves an axis
+            unrepeated (default {count}).
+
+    A bound, Lipschitz bound max(1, ``node``'s).
+
+    Example: ``mi_sdf.repeat(mi_sdf.sphere(radius=0.2), spacing=(0.5, 0.5, 0.5), count=(2, 0, 2))``
+    """
     return Repeat(node, spacing=spacing, count=count)
