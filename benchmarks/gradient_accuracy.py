@@ -59,8 +59,9 @@ def main():
     parser.add_argument("--seeds", type=int, default=8, help="reverse-mode renders to average")
     args = parser.parse_args()
     print(f"{'case':66} {'FD':>9} {'AD':>9} {'AD/FD':>6}")
-    for name, (part, key, make, x0, h, sun) in td.CASES.items():
-        fd, ad = measure(part, key, make, x0, h, args.seeds, sun=sun)
+    for name, (part, key, make, x0, h, sun, *camera) in td.CASES.items():
+        fd, ad = measure(part, key, make, x0, h, args.seeds, sun=sun,
+                         **({"origin": camera[0]} if camera else {}))
         print(f"{name:66} {fd:9.4f} {ad:9.4f} {ad / fd:6.3f}")
     for name, (part, key, make, x0, h, extra) in HARD.items():
         for band in (0.005, 0.001):

@@ -13,6 +13,7 @@ gradients keep creases, centres and axes NaN-free by construction, which
 automatic differentiation of ``sqrt(0)`` would not.
 """
 
+import itertools
 import math
 
 import drjit as dr
@@ -87,6 +88,7 @@ class Node:
         self.children = [validate.node(func, f"child {i}", c)
                          for i, c in enumerate(children)]
         self.p, self._kernel, self._derived, self._variant = {}, {}, {}, None
+        self._stamp = 0
         given = {}
         for name, (check, default) in self.PARAMS.items():
             value = params.get(name, default)
@@ -118,13 +120,13 @@ class Node:
             kind = values.kind_of(check)
             new[name] = check(func, name, kind.host(value))
             given = (kernel or {}).get(name, value if values.is_jit(value) else None)
-            if given is not None and dr.grad_enabled(given) and not kind.differentiable:
+            if given is not None and _has_gradient(given) and not kind.differentiable:
                 raise ValueError(f"{func}(): parameter '{name}' cannot have a gradient "
                                  f"(it is a {kind.name} parameter)")
             new_kernel[name] = None if given is None else kind.adopt(given)
         self._check(new)
         self.p, self._kernel = new, new_kernel
-        self._derived = {}
+        self._derived, self._stamp = {}, next(_STAMPS)
         self.exact, self.lipschitz = self._properties()
         if mi.variant() is not None and not mi.variant().startswith("scalar"):
             self.v  # kernel values now, outside any kernel
@@ -180,6 +182,11 @@ class Node:
         graph is not kept); code that needs one attaches it where the
         value is used (:func:`mi_sdf.values.attach`)."""
         self.v  # (resets the cache on a variant change)
+        # A change below this node (a child's set_params) makes its
+        # constants stale too: they are kept for one state of the subtree.
+        stamp = max(n._stamp for _, n in self.walk())
+        if self._derived.get(None) != stamp:
+            self._derived = {None: stamp}
         if key not in self._derived:
             with dr.suspend_grad():
                 value = make()
@@ -193,9 +200,8 @@ class Node:
         not gradient tracking is suspended where it is asked.) No parameters.
 
         Example: ``mi_sdf.sphere().requires_grad()`` is False"""
-        with dr.resume_grad():
-            return any(value is not None and dr.grad_enabled(value)
-                       for _, n in self.walk() for value in n._kernel.values())
+        return any(value is not None and _has_gradient(value)
+                   for _, n in self.walk() for value in n._kernel.values())
 
     def _check(self, p):
         """Cross-parameter constraints; raise ValueError naming the parameter."""
@@ -401,6 +407,16 @@ class Node:
         kids = ", ".join(repr(c) for c in self.children)
         inner = ", ".join(x for x in (kids, args) if x)
         return f"{self.TYPE}({inner})"
+
+
+_STAMPS = itertools.count()
+
+
+def _has_gradient(value):
+    """Is gradient tracking enabled on ``value``, whether or not it is
+    suspended where this is asked?"""
+    with dr.resume_grad():
+        return dr.grad_enabled(value)
 
 
 def in_symbolic_code():

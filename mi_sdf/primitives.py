@@ -30,6 +30,11 @@ def _sign(x):
     return dr.select(x < 0, -1.0, 1.0)
 
 
+def _pick3(v, i):
+    """Component ``i`` (a per-lane index) of a 3-vector."""
+    return dr.select(i == 0, v.x, dr.select(i == 1, v.y, v.z))
+
+
 def _box_eval_grad(q, h):
     """Exact box SDF and gradient for a point ``q`` relative to the centre."""
     s = mi.Vector3f(_sign(q.x), _sign(q.y), _sign(q.z))
@@ -106,6 +111,29 @@ class Box(Node):
     def eval_grad(self, p):
         return _box_eval_grad(p - self.v["center"], self.v["half_extents"])
 
+    def crease(self, p):
+        """The box's own edges: at a point of face i the margin to face j is
+        d_i - d_j (d = |q| - h), the distance to their common edge."""
+        q = p - self.v["center"]
+        d = dr.abs(q) - self.v["half_extents"]
+        s = [_sign(q[k]) for k in range(3)]
+        axes = [mi.Vector3f(*(1.0 if j == k else 0.0 for j in range(3))) for k in range(3)]
+        first = mi.UInt32(0)
+        for k in (1, 2):
+            first = dr.select(d[k] > _pick3(d, first), k, first)
+        best = _pick3(d, first)
+        margin, other, ascent = mi.Float(dr.inf), mi.Vector3f(0.0), mi.Vector3f(0.0)
+        n_first = mi.Vector3f(0.0)
+        for k in range(3):
+            n_first = dr.select(first == k, axes[k] * s[k], n_first)
+        for k in range(3):
+            gap = dr.select(first == k, dr.inf, best - d[k])
+            closer = gap < margin
+            margin = dr.select(closer, gap, margin)
+            other = dr.select(closer, axes[k] * s[k], other)
+            ascent = dr.select(closer, n_first - axes[k] * s[k], ascent)
+        return margin, other, ascent
+
     def ray_interval(self, o, d):
         q, h = o - self.v["center"], self.v["half_extents"]
         return intervals.intersect(*(intervals.slab(q[i], d[i], h[i]) for i in range(3)))
@@ -117,6 +145,7 @@ class Box(Node):
 class RoundedBox(Box):
     """Box with rounded edges: the node of :func:`rounded_box`."""
     TYPE = "rounded_box"
+    crease = Node.crease  # rounded: no edges
     PARAMS = {"half_extents": (v.positive_vector3, (1.0, 1.0, 1.0)),
               "radius": (v.non_negative, 0.1), "center": (v.vector3, _ORIGIN)}
 

@@ -348,8 +348,13 @@ class _RadialWarp(Node):
         c = self.children[0]
         return c.exact and self.p["rate"] == 0, c.lipschitz
 
+    def _identity(self):
+        """Rate 0, with no gradient to carry: the warp is the child itself."""
+        with dr.resume_grad():
+            return self.p["rate"] == 0 and not dr.grad_enabled(self.v["rate"])
+
     def eval_grad(self, p):
-        if self.p["rate"] == 0:  # the identity warp: the child, exact if it is
+        if self._identity():  # the identity warp: the child, exact if it is
             return self.children[0].eval_grad(p)
         R, k = self._R_kernel(), self._k_kernel()
         a, b = self._plane(p)
@@ -379,7 +384,7 @@ class _RadialWarp(Node):
         """Within a ball of ``radius`` the radius around the axis is at most
         rho + radius, where the warp stretches lengths by stretch(rho +
         radius), not by the global stretch(R)."""
-        if self.p["rate"] == 0:
+        if self._identity():
             return self.children[0].step(p, radius)
         R = self._R_kernel()
         a, b = self._plane(p)

@@ -61,6 +61,9 @@ class Kind:
         back, detached; everything else is passed through to be checked)."""
         if not is_jit(value):
             return value
+        if dr.width(value) != 1:
+            raise ValueError(f"a parameter holds one value, not {dr.width(value)} "
+                             f"(a Dr.Jit array of width {dr.width(value)})")
         array = _numbers(value)
         if self.name == "matrix":
             return array.reshape(4, 4)

@@ -235,7 +235,7 @@ class SceneTracer:
             t_best, width = dr.select(hit, t, t_best), dr.select(hit, w, width)
         return found, index, dr.select(found, t_best, 0.0), width
 
-    def crease(self, si, index, found):
+    def crease(self, si, index, found, band):
         """The nearest set-operation crease at the SDF hit ``si`` of shape
         ``index`` (:meth:`Node.crease`): (margin in the units of the shape's
         tracing, differentiable through ``si.p``; the competing operand's
@@ -247,7 +247,9 @@ class SceneTracer:
             n, up = dr.detach(si.n), dr.detach(ascent)
             along = up - n * dr.dot(n, up)
             rate = dr.maximum(dr.norm(along), 1e-3)
-            beyond = dr.detach(si.p) - along * (2.0 * dr.detach(margin) / (rate * rate))
+            # (No crease: an infinite margin; a step of at most 2 bands.)
+            gap = dr.minimum(dr.detach(margin), 2.0 * band * shape.diagonal)
+            beyond = dr.detach(si.p) - along * (2.0 * gap / (rate * rate))
             return margin * shape.root.inv_lipschitz(), dr.detach(other), beyond
         if len(self.sdfs) == 1:
             return crease(self.sdfs[0], si)

@@ -150,7 +150,7 @@ class SDFPRBIntegrator(RBIntegrator):
 
         hit = tracer.ray_intersect(ray, active)
         crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)
-        h, other, beyond = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found)
+        h, other, beyond = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found, self.band)
         # A crease between two faces the camera sees (else it is a
         # silhouette, above). Its band lies on one side only: the face seen
         # more squarely, whose hits move least as the surface moves (hits on
@@ -166,7 +166,8 @@ class SDFPRBIntegrator(RBIntegrator):
         delta = inside.L - state_in
         with dr.resume_grad():
             term = self.paths.band_term(tracer, near, delta, *silhouette)
-            h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index, hit.sdf_found)
+            h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index,
+                                     hit.sdf_found, self.band)
             term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
         self.paths.backpropagate(mode, state, term)
 

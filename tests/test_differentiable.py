@@ -15,12 +15,12 @@ SIZE = 24
 
 
 def scene(node, integrator="sdf_prb", max_depth=2, sun=True, sky=0.1, reflectance=0.6,
-          extra=None):
+          extra=None, origin=(0.5, 1.0, 4)):
     d = {
         "type": "scene",
         "integrator": {"type": integrator, "max_depth": max_depth},
         "sensor": {"type": "perspective", "fov": 35,
-                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
+                   "to_world": T().look_at(origin=list(origin), target=[0, 0, 0],
                                            up=[0, 1, 0]),
                    "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
                             "rfilter": {"type": "box"}},
@@ -83,7 +83,7 @@ def same(x):
 
 
 CASES = {
-    # name: (part, key, parameter -> scene value, value, FD step, sun)
+    # name: (part, key, parameter -> scene value, value, FD step, sun[, camera])
     "sphere radius": (mi_sdf.sphere(0.7), "obj.root.radius", same, 0.7, 0.01, True),
     "sphere centre": (mi_sdf.sphere(0.7), "obj.root.center",
                       lambda x: mi.Point3f(x, 0.0, 0.0), 0.0, 0.01, True),
@@ -97,6 +97,11 @@ CASES = {
     "plane offset of a chamfer (a crease between two visible faces)": (
         mi_sdf.box((0.6, 0.6, 0.6)) & mi_sdf.plane(normal=(1, 0.3, 1), offset=0.6),
         "obj.root.1.offset", same, 0.6, 0.01, True),
+    # (Seen from where three faces show squarely: a face seen nearly
+    # edge-on, thinner on screen than the band, is biased.)
+    "box centre (edges between visible faces)": (
+        mi_sdf.box((0.5, 0.5, 0.5)), "obj.root.center",
+        lambda x: mi.Point3f(x, 0.0, 0.0), 0.0, 0.01, True, (2.2, 1.8, 3.0)),
     "transform translation": (
         mi_sdf.box((0.5, 0.5, 0.5)).translate((0.1, 0, 0)), "obj.root.to_world",
         lambda x: mi.Transform4f().translate(mi.Vector3f(x, 0.0, 0.0)), 0.1, 0.01, True),
@@ -105,8 +110,8 @@ CASES = {
 
 @pytest.mark.parametrize("case", CASES)
 def test_gradients_match_finite_differences(case):
-    part, key, make, x0, h, sun = CASES[case]
-    sc = scene(part, sun=sun)
+    part, key, make, x0, h, sun, *camera = CASES[case]
+    sc = scene(part, sun=sun, **({"origin": camera[0]} if camera else {}))
     fd = finite_difference(sc, key, make, x0, h)
     ad = reverse_mode(sc, key, make, x0)
     assert abs(fd) > 1e-3  # the case has a gradient to get right
@@ -142,7 +147,7 @@ def test_silhouette_only_gradient_comes_from_the_boundary_term():
 
 
 def test_forward_and_reverse_mode_agree():
-    part, key, make, x0, _, sun = CASES["radius subtracted in a difference"]
+    part, key, make, x0, _, sun = CASES["radius subtracted in a difference"][:6]
     sc = scene(part, sun=sun)
     params = mi.traverse(sc)
     x = mi.Float(x0)

@@ -145,3 +145,33 @@ def test_values_round_trip_through_the_scene_format():
     assert np.allclose(shape.root.p["to_world"], node.p["to_world"], atol=1e-7)
     for name, value in node.children[0].p.items():
         assert np.allclose(shape.root.children[0].p[name], value, atol=1e-7), name
+
+
+def test_a_childs_change_reaches_its_ancestors_constants():
+    """trace() keeps the root's bounds and frame as kernel constants: a
+    child's set_params must make them stale."""
+    child = mi_sdf.sphere(1.0)
+    tree = child | mi_sdf.box((0.2, 0.2, 0.2))
+    ray = mi.Ray3f(mi.Point3f(0, 0, -5), mi.Vector3f(0, 0, 1))
+    assert mi_sdf.trace(tree, ray).t[0] == pytest.approx(4.0, abs=1e-4)
+    child.set_params({"radius": 3.0})
+    assert mi_sdf.trace(tree, ray).t[0] == pytest.approx(2.0, abs=1e-4)
+
+
+def test_a_warp_of_rate_zero_still_carries_its_rate_gradient():
+    rate = mi.Float(0.0)
+    dr.enable_grad(rate)
+    p = mi.Point3f(0.2, 0.4, 0.25)
+    dr.backward(mi_sdf.twist(mi_sdf.box((0.3, 0.5, 0.2)), rate=rate).eval(p))
+
+    def f(k):
+        return mi_sdf.twist(mi_sdf.box((0.3, 0.5, 0.2)), rate=k).eval(p)[0]
+    assert dr.grad(rate)[0] == pytest.approx((f(1e-2) - f(-1e-2)) / 2e-2, rel=1e-3)
+
+
+def test_integer_parameters_refuse_gradients_even_where_tracking_is_suspended():
+    count = mi.Vector3f(1, 1, 1)
+    dr.enable_grad(count)
+    with dr.suspend_grad():
+        with pytest.raises(ValueError, match="'count' cannot have a gradient"):
+            mi_sdf.repeat(mi_sdf.sphere(0.2), spacing=(0.6, 0.6, 0.6), count=count)
