@@ -12,6 +12,7 @@ import OpenEXR
 import pytest
 
 from conftest import REPO, SCENES
+from test_cli import FIXED
 
 SCENE = os.path.join(SCENES, "default.xml")
 MI_SDF = os.path.join(os.path.dirname(sys.executable), "mi-sdf")
@@ -34,17 +35,9 @@ def _tree(folder):
                   for d, _, files in os.walk(folder) for f in files)
 
 
-PARAMETRISED = '''<scene version="3.0.0">
-  <integrator type="sdf_path"/>
-  <sensor type="perspective">
-    <transform name="to_world"><lookat origin="0, 0, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
-  </sensor>
-  <shape type="sdf" id="ball">
-    <texture type="sdf_sphere"><float name="radius" value="$radius"/></texture>
-  </shape>
-  <emitter type="constant"/>
-</scene>'''
+#: The 8x8 scene of test_cli.py with a radius given by -D.
+PARAMETRISED = FIXED.format(
+    node='\n    <texture type="sdf_sphere"><float name="radius" value="$radius"/></texture>\n  ')
 
 
 def test_render_any_scene_with_overrides_and_piped_progress(tmp_path):
