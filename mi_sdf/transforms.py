@@ -364,7 +364,7 @@ class _RadialWarp(Node):
         pc = self._with_plane(p, a * clamp, b * clamp)
         q, jt = self._warp(pc, k)
         d, g = self.children[0].eval_grad(q)
-        stretch = self._stretch_array(R)
+        stretch = self._stretch(k, R)
         gw = jt(g) / stretch
         # Through the radial clamp: (R/ρ)(I - u uᵀ) in the plane where ρ > R.
         ga, gb = self._plane(gw)
@@ -391,7 +391,7 @@ class _RadialWarp(Node):
         rho = root(a * a + b * b)
         clamp = dr.minimum(1.0, R / rho)
         q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k_kernel())
-        local = self._stretch_array(dr.minimum(rho + radius, R))
+        local = self._stretch(self._k_kernel(), dr.minimum(rho + radius, R))
         inner = self.children[0].step(q, radius * local) / local
         return dr.maximum(inner, rho - R)
 
@@ -400,14 +400,12 @@ class Twist(_RadialWarp):
     """Twist around the y axis by ``rate`` degrees per unit length of y."""
     TYPE = "twist"
 
-    def _stretch(self, radius):
+    @staticmethod
+    def _stretch(k, radius):
         # Dq = rotation · (I + shear of size c = kρ along y): its largest
-        # singular value is (c + sqrt(c² + 4)) / 2.
-        c = abs(self._k()) * radius
-        return 0.5 * (c + math.sqrt(c * c + 4.0))
-
-    def _stretch_array(self, radius):
-        c = dr.abs(self._k_kernel()) * radius
+        # singular value is (c + sqrt(c² + 4)) / 2. (Host floats or kernel
+        # values alike.)
+        c = dr.abs(k) * radius
         return 0.5 * (c + dr.sqrt(c * c + 4.0))
 
     _radius_of = staticmethod(_xz_radius)
@@ -432,7 +430,7 @@ class Twist(_RadialWarp):
         return q, jt
 
     def bbox(self, dilation=0.0):
-        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._R))
+        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._k(), self._R))
         r = self._R + max(dilation, 0.0)  # the clamped term reaches r past R
         return scalar_bbox((-r, b.min[1], -r), (r, b.max[1], r))
 
@@ -441,12 +439,10 @@ class Bend(_RadialWarp):
     """Bend in the xy-plane: rotate (x, y) by ``rate`` degrees per unit of x."""
     TYPE = "bend"
 
-    def _stretch(self, radius):
+    @staticmethod
+    def _stretch(k, radius):
         # Dq = rotation · (I + k N) with |N| = ρ: norm at most 1 + kρ.
-        return 1.0 + abs(self._k()) * radius
-
-    def _stretch_array(self, radius):
-        return 1.0 + dr.abs(self._k_kernel()) * radius
+        return 1.0 + dr.abs(k) * radius
 
     _radius_of = staticmethod(_xy_radius)
 
@@ -470,7 +466,7 @@ class Bend(_RadialWarp):
         return q, jt
 
     def bbox(self, dilation=0.0):
-        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._R))
+        b = self.children[0].bbox(max(dilation, 0.0) * self._stretch(self._k(), self._R))
         r = self._R + max(dilation, 0.0)
         return scalar_bbox((-r, -r, b.min[2]), (r, r, b.max[2]))
 
