@@ -52,8 +52,11 @@ class Paths:
         """Trace one path per lane from ``ray``; returns its final
         :class:`PathState`."""
         state = PathState(ray, L, δL, active)
-        if dr.hint(plan.unrolled, mode="scalar"):
-            # Direct lighting: at most two vertices, unrolled (no loop).
+        if dr.hint(plan.unrolled and mode == dr.ADMode.Primal, mode="scalar"):
+            # Direct lighting: at most two vertices, unrolled (no loop). Not
+            # in derivative passes: outside a symbolic loop, each gradient
+            # reaching a parameter is summed over the lanes at once, and
+            # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
                 state = self._vertex(mode, scene, tracer, plan, sampler, state,
                                      last=k == self.max_depth - 1)
@@ -163,9 +166,11 @@ class Paths:
         if mode == dr.ADMode.Primal:
             return
         # A vertex's contribution may not depend on the parameters at all
-        # (AllowNoGrad). Unrolled vertices and the camera's boundary term
-        # each propagate on their own: forward mode must keep the input
-        # tangents for the next one (no ClearInput).
+        # (AllowNoGrad). Vertices and the camera's boundary term each
+        # propagate on their own: forward mode must keep the input tangents
+        # for the next one (no ClearInput). Callers run this inside a
+        # symbolic loop or conditional, where gradients reach the
+        # parameters by atomic adds inside the kernel.
         with dr.resume_grad():
             if mode == dr.ADMode.Backward:
                 dr.backward_from(s.δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)

@@ -7,7 +7,7 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
-from .paths import Paths
+from .paths import Paths, PathState
 from .plan import ScenePlan
 from .resolve import SceneTracer
 
@@ -164,12 +164,19 @@ class SDFPRBIntegrator(RBIntegrator):
                                   dr.select(found, inside_ray, across_ray), mi.Spectrum(0.0),
                                   mi.Spectrum(0.0), found | on_crease)
         delta = inside.L - state_in
-        with dr.resume_grad():
-            term = self.paths.band_term(tracer, near, delta, *silhouette)
-            h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index,
-                                     hit.sdf_found, self.band)
-            term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
-        self.paths.backpropagate(mode, state, term)
+
+        def attach(δL):
+            with dr.resume_grad():
+                term = self.paths.band_term(tracer, near, delta, *silhouette)
+                h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index,
+                                         hit.sdf_found, self.band)
+                term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
+            s = PathState(); s.δL = δL
+            self.paths.backpropagate(mode, s, term)
+            return s.δL
+
+        state.δL = dr.if_stmt((state.δL,), found | on_crease, attach, lambda δL: δL,
+                              mode="symbolic", label="sdf_prb_camera_boundary")
 
     def to_string(self):
         return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "

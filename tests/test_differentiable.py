@@ -108,12 +108,18 @@ CASES = {
 }
 
 
+#: Seeds of the AD estimate where 4 are too few: the box centre's edge terms
+#: are noisy (12 seeds of 256 spp: AD 0.0286 ± 0.0012 against FD 0.0300; the
+#: mean of 4 seeds scatters by 8 %, next to a bias of 5 %).
+SEEDS = {"box centre (edges between visible faces)": 12}
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_gradients_match_finite_differences(case):
     part, key, make, x0, h, sun, *camera = CASES[case]
     sc = scene(part, sun=sun, **({"origin": camera[0]} if camera else {}))
     fd = finite_difference(sc, key, make, x0, h)
-    ad = reverse_mode(sc, key, make, x0)
+    ad = reverse_mode(sc, key, make, x0, seeds=range(SEEDS.get(case, 4)))
     assert abs(fd) > 1e-3  # the case has a gradient to get right
     assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
 
