@@ -27,7 +27,9 @@ L2 loss against a target, ``dr.backward``, the gradients read back), after
 two warm-up runs of each, as medians over interleaved rounds (every round
 times every configuration once, primal then gradient pass): the machine is
 shared and noisy, so the per-round ratio gradient / primal is what to read.
-Wall times, so Python tracing of the integrator counts too.
+Wall times, so Python tracing of the integrator counts too; beside them the
+ratio of CPU times of the process (less disturbed by other jobs on a shared
+machine, blind to idle waits).
 
 (c) Peak memory, each configuration in a fresh process (one primal render,
 or one primal render and one gradient pass): the process's peak resident
@@ -188,9 +190,11 @@ class Setup:
 
 
 def timed(fn):
-    start = time.perf_counter()
+    """(wall seconds, CPU seconds of this process): on a shared machine the
+    CPU time of Dr.Jit's worker threads is what other jobs disturb least."""
+    wall, cpu = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - start
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 # ----------------------------------------------------------------- (a, b)
@@ -201,18 +205,21 @@ def measure_times(names, size, rounds):
             s.primal()
             s.enable()
             s.grad()
-    samples = {s.name: {"primal": [], "grad": [], "ratio": []} for s in setups}
+    samples = {s.name: {k: [] for k in ("primal", "grad", "ratio", "cpu_ratio")}
+               for s in setups}
     for r in range(rounds):
         for s in setups:
-            tp = timed(s.primal)
+            (tp, cp) = timed(s.primal)
             s.enable()
-            tg = timed(s.grad)
+            (tg, cg) = timed(s.grad)
             d = samples[s.name]
             d["primal"].append(tp)
             d["grad"].append(tg)
             d["ratio"].append(tg / tp)
+            d["cpu_ratio"].append(cg / cp)
         print(f"  round {r + 1}/{rounds}: " + ", ".join(
-            f"{n} {samples[n]['ratio'][-1]:.2f}" for n in samples), flush=True)
+            f"{n} {samples[n]['ratio'][-1]:.2f} (CPU {samples[n]['cpu_ratio'][-1]:.2f})"
+            for n in samples), flush=True)
     return samples
 
 
@@ -324,21 +331,23 @@ def main():
 
     rows = []
     print("\n| configuration | gradient w.r.t. | primal (s) | gradient pass (s) | "
-          "ratio (median, range) | peak RSS primal / gradient (MiB) | "
+          "ratio (median, range) | CPU-time ratio | peak RSS primal / gradient (MiB) | "
           "Dr.Jit peak primal / gradient (MiB) |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for n, d in samples.items():
         mp, mg = memory[(n, "primal")], memory[(n, "grad")]
         ratio = statistics.median(d["ratio"])
         print(f"| {n} | {CONFIGS[n][3]} | {statistics.median(d['primal']):.3f} | "
               f"{statistics.median(d['grad']):.3f} | **{ratio:.2f}** "
               f"({min(d['ratio']):.2f}–{max(d['ratio']):.2f}) | "
+              f"{statistics.median(d['cpu_ratio']):.2f} | "
               f"{mp['rss_mib']:.0f} / {mg['rss_mib']:.0f} | "
               f"{mp['jit_peak_mib']:.1f} / {mg['jit_peak_mib']:.1f} |")
         for metric, value in (("primal_s", statistics.median(d["primal"])),
                               ("grad_s", statistics.median(d["grad"])),
                               ("ratio_median", ratio), ("ratio_min", min(d["ratio"])),
                               ("ratio_max", max(d["ratio"])),
+                              ("cpu_ratio_median", statistics.median(d["cpu_ratio"])),
                               ("rss_primal_mib", mp["rss_mib"]),
                               ("rss_grad_mib", mg["rss_mib"]),
                               ("jit_peak_primal_mib", mp["jit_peak_mib"]),
