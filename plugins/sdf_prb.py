@@ -95,24 +95,27 @@ class SDFPRBIntegrator(RBIntegrator):
 
     # ------------------------------------------------------------- boundary
     @staticmethod
-    def _inside_ray(tracer, ray, t, g, n, width, index, active):
+    def _inside_ray(tracer, ray, t, g, n, index, active):
         """A ray from the camera just across the silhouette that ``ray``
         passes at ray(t), by g: one that meets the silhouette's own surface,
         near ray(t), rather than what lies behind it.
 
         Its aim point moves from ray(t) perpendicular to the ray, down the
-        field's gradient, by (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1, ...
-        until the ray hits something nearer than what ``ray`` sees behind the
-        silhouette (``ray.maxt``, its first hit). At a smooth
-        silhouette k = 0 does (it meets the surface sqrt(2·inset·radius)
-        from the tangent point, where the normal is tilted by a fraction of
-        a degree; aiming a band width inside tilted it 10° and made edges
-        13 % too bright); next to a CSG crease, where g underestimates the
-        distance to the crease, a few doublings reach the visible face."""
+        field's gradient, by δ = (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1,
+        ... until the ray towards it hits a surface before ray(t) or at most
+        2δ beyond: the silhouette's own surface. At a smooth silhouette
+        k = 0 does (it meets the surface sqrt(2·inset·radius) before the
+        tangent point, where the normal is tilted by a fraction of a degree;
+        aiming a band width inside tilted it 10° and made edges 13 % too
+        bright); a face seen head-on across a hole's rim is met about g
+        beyond. Next to a CSG crease, where g underestimates the distance to
+        the crease, a few doublings reach the visible face. (Accepting any
+        hit nearer than ``ray``'s own took the wall just behind a dent's
+        rim, seen nearly edge-on, for the face across the rim: AD/FD 0.2.)"""
         n_perp = n - ray.d * dr.dot(n, ray.d)
         length = dr.maximum(dr.norm(n_perp), MIN_PERP)
-        step = n_perp * ((g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)) /
-                         (length * length))
+        inset = g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)
+        step = n_perp * (inset / (length * length))
         x = ray(t)
 
         def aimed(k):
@@ -125,7 +128,8 @@ class SDFPRBIntegrator(RBIntegrator):
 
         def body(k, done):
             hit = tracer.ray_intersect(aimed(k), active & ~done)
-            done = hit.si.is_valid() & (hit.si.t < ray.maxt - width)
+            window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
+            done = hit.si.is_valid() & (hit.si.t < t + window)
             return dr.select(done, k, k + 1), done
 
         k, _ = dr.while_loop((mi.UInt32(0), mi.Bool(False)), cond, body,
@@ -146,7 +150,7 @@ class SDFPRBIntegrator(RBIntegrator):
         silhouette = self.paths.band(tracer, near, active)
         found, index, t, width = silhouette
         g, n = tracer.silhouette_field(near, t, index, found, width)
-        inside_ray = self._inside_ray(tracer, near, t, g, n, width, index, found)
+        inside_ray = self._inside_ray(tracer, near, t, g, n, index, found)
 
         hit = tracer.ray_intersect(ray, active)
         crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)

@@ -102,6 +102,12 @@ CASES = {
     "box centre (edges between visible faces)": (
         mi_sdf.box((0.5, 0.5, 0.5)), "obj.root.center",
         lambda x: mi.Point3f(x, 0.0, 0.0), 0.0, 0.01, True, (2.2, 1.8, 3.0)),
+    # (The dent's rim hides the wall below it: just across the rim the
+    # camera sees the face, just inside it the wall a few band widths
+    # further along the ray, nearly edge-on.)
+    "radius of a spherical dent (its rim hides the wall behind)": (
+        mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.4, center=(0, 0, 0.6)),
+        "obj.root.1.radius", same, 0.4, 0.01, True),
     "transform translation": (
         mi_sdf.box((0.5, 0.5, 0.5)).translate((0.1, 0, 0)), "obj.root.to_world",
         lambda x: mi.Transform4f().translate(mi.Vector3f(x, 0.0, 0.0)), 0.1, 0.01, True),
