@@ -15,6 +15,13 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
 
+#: The inside ray of a silhouette enters the solid this many tracing eps.
+INSIDE_EPS_FACTOR = 8.0
+#: ... along the part of the normal perpendicular to the ray, at least this long.
+MIN_PERP = 0.1
+#: ... by at most 2^(this - 1) times its first try.
+INSIDE_DOUBLINGS = 8
+
 
 class PathState:
     """What one path carries from vertex to vertex (the loop state)."""
@@ -23,18 +30,46 @@ class PathState:
         "β": mi.Spectrum, "η": mi.Float, "active": mi.Bool, "valid": mi.Bool,
         "prev_si": mi.SurfaceInteraction3f, "prev_bsdf_pdf": mi.Float,
         "prev_bsdf_delta": mi.Bool, "t_first": mi.Float,
+        # The ray that found the previous vertex, and its SDF hit (if any),
+        # so that a derivative pass can move the vertex it leaves.
+        "prev_ray": mi.Ray3f, "prev_sdf_t": mi.Float, "prev_sdf_index": mi.UInt32,
+        "prev_sdf_found": mi.Bool,
     }
 
-    def __init__(self, ray=None, L=None, δL=None, active=None):
+    def __init__(self, ray=None, L=None, δL=None, active=None, depth=0):
         if ray is None:
             return  # (Dr.Jit builds empty instances)
-        self.ray, self.depth = mi.Ray3f(ray), mi.UInt32(0)
+        self.ray, self.depth = mi.Ray3f(ray), mi.UInt32(depth)
         self.L, self.δL = mi.Spectrum(L), mi.Spectrum(δL)
         self.β, self.η = mi.Spectrum(1.0), mi.Float(1.0)
         self.active, self.valid = mi.Bool(active), mi.Bool(False)
         self.prev_si = dr.zeros(mi.SurfaceInteraction3f)
         self.prev_bsdf_pdf, self.prev_bsdf_delta = mi.Float(1.0), mi.Bool(True)
         self.t_first = mi.Float(dr.inf)
+        self.prev_ray = mi.Ray3f(ray)
+        self.prev_sdf_t, self.prev_sdf_index = mi.Float(0.0), mi.UInt32(0)
+        self.prev_sdf_found = mi.Bool(False)
+
+
+class RandomStream:
+    """Random numbers for the paths a derivative pass traces beside the
+    replayed one (from just inside a bounce ray's silhouette): a stream of
+    their own, so that the replay draws exactly the numbers its primal pass
+    drew. Seeded from a copy of the pass's sampler (which that copy's draw
+    leaves untouched), so that it changes with the seed."""
+    DRJIT_STRUCT = {"rng": mi.PCG32}
+
+    def __init__(self, sampler=None, size=None):
+        if sampler is None:
+            return  # (Dr.Jit builds empty instances)
+        seed = dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d())
+        self.rng = mi.PCG32(size, initstate=mi.UInt64(seed))
+
+    def next_1d(self, active=True):
+        return self.rng.next_float32(active)
+
+    def next_2d(self, active=True):
+        return mi.Point2f(self.rng.next_float32(active), self.rng.next_float32(active))
 
 
 class Paths:
@@ -48,10 +83,19 @@ class Paths:
         self.hide_emitters, self.band_fraction = hide_emitters, band
 
     @dr.syntax
-    def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active):
-        """Trace one path per lane from ``ray``; returns its final
-        :class:`PathState`."""
-        state = PathState(ray, L, δL, active)
+    def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
+              stream=None, after=None):
+        """Trace one path per lane from ``ray`` (its first vertex at
+        ``depth``); returns its final :class:`PathState`. In a derivative
+        pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
+        terms of SDF silhouettes seen along bounce rays. ``after``: the
+        state of a path whose vertex ``ray`` leaves, whose BSDF sample
+        weighs emission at the first hit (MIS) as it does for ``after``'s
+        own next vertex."""
+        state = PathState(ray, L, δL, active, depth)
+        if after is not None:
+            state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
+            state.prev_bsdf_delta = after.prev_bsdf_delta
         if dr.hint(plan.unrolled and mode == dr.ADMode.Primal, mode="scalar"):
             # Direct lighting: at most two vertices, unrolled (no loop). Not
             # in derivative passes: outside a symbolic loop, each gradient
@@ -59,15 +103,16 @@ class Paths:
             # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
                 state = self._vertex(mode, scene, tracer, plan, sampler, state,
-                                     last=k == self.max_depth - 1)
+                                     last=k == self.max_depth - 1, stream=stream)
         else:
             while dr.hint(state.active, max_iterations=self.max_depth,
                           label=self.name if mode == dr.ADMode.Primal else
                           f"{self.name} ({mode.name})"):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False)
+                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False,
+                                     stream=stream)
         return state
 
-    def _vertex(self, mode, scene, tracer, plan, sampler, s, last):
+    def _vertex(self, mode, scene, tracer, plan, sampler, s, last, stream=None):
         """One path vertex, as in Mitsuba's ``prb``: emission, emitter
         sampling with a shadow ray that sees SDFs, BSDF sampling, Russian
         roulette; in a derivative pass, the adjoint of this vertex's
@@ -76,6 +121,9 @@ class Paths:
         hit = tracer.ray_intersect(s.ray, s.active)
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
         si = hit.si
+        incoming = mi.Spectrum(0.0)
+        if not primal and plan.sdfs and stream is not None:
+            incoming = self._incoming_boundary(scene, tracer, plan, stream, s, hit)
         with dr.resume_grad(when=not primal):
             if not primal:
                 si = tracer.reattach(hit, s.ray)
@@ -93,7 +141,7 @@ class Paths:
         if last:
             s.valid |= s.active & si.is_valid()
             s.L = (s.L + Le) if primal else (s.L - Le)
-            self.backpropagate(mode, s, Le)
+            self.backpropagate(mode, s, Le + incoming)
             s.active = mi.Bool(False)
             return s
 
@@ -119,11 +167,13 @@ class Paths:
                 mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
                 Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
                 if not primal and plan.sdfs:
-                    # The light this unoccluded shadow ray delivers (without
-                    # the MIS weight: the light samples alone estimate the
-                    # whole shadow boundary) is what an SDF silhouette
-                    # next to it would take away.
-                    delivered = dr.detach(s.β * bsdf_val * em_weight)
+                    # The light this unoccluded shadow ray delivers is what
+                    # an SDF silhouette next to it would take away: with
+                    # its MIS weight where BSDF-sampled rays carry boundary
+                    # terms too (``stream``), else without (the light
+                    # samples alone estimate the whole shadow boundary).
+                    weight = mis_em if stream is not None else 1.0
+                    delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
                     boundary = self.band_term(tracer, _moving(shadow, si, ds), -delivered,
                                                *self.band(tracer, shadow, active_em))
 
@@ -139,8 +189,11 @@ class Paths:
                 # fixed while the surface and its frame move).
                 bsdf_val_next = bsdf.eval(ctx, si, si.to_local(wo_world), active_next)
                 Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
-                self.backpropagate(mode, s, Le + Lr_dir + Lr_ind + boundary)
+                self.backpropagate(mode, s, Le + Lr_dir + Lr_ind + boundary + incoming)
 
+        if not primal and hit.sdf_found is not None:
+            s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), hit.sdf_t
+            s.prev_sdf_index, s.prev_sdf_found = hit.sdf_index, hit.sdf_found
         s.ray = tracer.spawn_ray(hit, wo_world)
         s.η *= bsdf_sample.eta
         s.β *= bsdf_weight
@@ -158,6 +211,30 @@ class Paths:
         s.β = dr.select(rr_active, s.β * dr.rcp(dr.maximum(rr_prob, 1e-30)), s.β)
         s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
         return s
+
+    def _incoming_boundary(self, scene, tracer, plan, stream, s, hit):
+        """The boundary term of SDF silhouettes that the ray arriving at
+        this vertex passes (bounce rays: depth >= 1; the camera's are
+        :class:`SDFPRBIntegrator`'s): as for the camera, a path traced just
+        inside the silhouette (with ``stream``'s random numbers), against
+        what the rest of this path brings, ``s.L`` in the replay. The ray
+        leaves the previous vertex as it moves (its direction held, as path
+        replay holds sampled directions): a dent that grows like itself
+        keeps the sky its points see."""
+        near = mi.Ray3f(s.ray.o, s.ray.d, dr.minimum(s.ray.maxt, hit.si.t), s.ray.time,
+                        s.ray.wavelengths)
+        found, index, t, width = self.band(tracer, near, s.active & (s.depth > 0))
+        g, n = tracer.silhouette_field(near, t, index, found, width)
+        inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
+        inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
+                            mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth, after=s)
+        delta = s.β * inside.L - s.L
+        with dr.resume_grad():
+            p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
+                                    found & s.prev_sdf_found)
+            moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
+                              near.wavelengths)
+            return self.band_term(tracer, moving, delta, found, index, t, width)
 
     @staticmethod
     def backpropagate(mode, s, Lo):
@@ -221,3 +298,45 @@ def _moving(shadow, si, ds):
         mi.has_flag(flags, mi.EmitterFlags.DeltaDirection)
     d = dr.select(is_infinite, shadow.d, dr.normalize(dr.detach(ds.p) - o))
     return mi.Ray3f(o, d, shadow.maxt, shadow.time, shadow.wavelengths)
+
+
+def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
+    """A ray from the camera just across the silhouette that ``ray``
+    passes at ray(t), by g: one that meets the silhouette's own surface,
+    near ray(t), rather than what lies behind it.
+
+    Its aim point moves from ray(t) perpendicular to the ray, down the
+    field's gradient, by δ = (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1,
+    ... until the ray towards it hits a surface before ray(t) or at most
+    2δ beyond: the silhouette's own surface. At a smooth silhouette
+    k = 0 does (it meets the surface sqrt(2·inset·radius) before the
+    tangent point, where the normal is tilted by a fraction of a degree;
+    aiming a band width inside tilted it 10° and made edges 13 % too
+    bright); a face seen head-on across a hole's rim is met about g
+    beyond. Next to a CSG crease, where g underestimates the distance to
+    the crease, a few doublings reach the visible face. (Accepting any
+    hit nearer than ``ray``'s own took the wall just behind a dent's
+    rim, seen nearly edge-on, for the face across the rim: AD/FD 0.2.)"""
+    n_perp = n - ray.d * dr.dot(n, ray.d)
+    length = dr.maximum(dr.norm(n_perp), MIN_PERP)
+    inset = g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)
+    step = n_perp * (inset / (length * length))
+    x = ray(t)
+
+    def aimed(k):
+        to = x - step * dr.power(2.0, mi.Float(k)) - ray.o
+        return mi.Ray3f(ray.o, dr.normalize(to), dr.largest(mi.Float), ray.time,
+                        ray.wavelengths)
+
+    def cond(k, done):
+        return active & ~done & (k < INSIDE_DOUBLINGS)
+
+    def body(k, done):
+        hit = tracer.ray_intersect(aimed(k), active & ~done)
+        window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
+        done = hit.si.is_valid() & (hit.si.t < t + window)
+        return dr.select(done, k, k + 1), done
+
+    k, _ = dr.while_loop((mi.UInt32(0), mi.Bool(False)), cond, body,
+                         label="sdf_prb_inside_ray")
+    return aimed(dr.minimum(k, INSIDE_DOUBLINGS - 1))

@@ -109,6 +109,14 @@ class SceneTracer:
         return dr.select(hit.sdf_found, self._sdf_interaction(ray, hit.sdf_t, hit.sdf_index,
                                                                hit.sdf_found), hit.si)
 
+    def moving_point(self, ray, t, index, found):
+        """The SDF hit ray(t) of shape ``index`` as it moves with the node
+        parameters (:meth:`SDFShape.interaction`); fixed where not ``found``."""
+        if not self.sdfs:
+            return ray(t)
+        p = self._sdf_interaction(ray, t, index, found).p
+        return dr.select(found, p, dr.detach(ray(t)))
+
     def _clipped(self, ray, t):
         return mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, t), ray.time, ray.wavelengths)
 

@@ -7,17 +7,9 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
-from .paths import Paths, PathState
+from .paths import Paths, PathState, RandomStream, silhouette_inside_ray
 from .plan import ScenePlan
 from .resolve import SceneTracer
-
-#: The inside ray of a silhouette enters the solid this many tracing eps.
-INSIDE_EPS_FACTOR = 8.0
-#: ... along the part of the normal perpendicular to the ray, at least this long.
-MIN_PERP = 0.1
-#: ... by at most 2^(this - 1) times its first try.
-INSIDE_DOUBLINGS = 8
-
 
 class SDFPRBIntegrator(RBIntegrator):
     r"""
@@ -41,6 +33,13 @@ class SDFPRBIntegrator(RBIntegrator):
        - |float|
        - Width of the silhouette band, as a fraction of each SDF's
          bounding-box diagonal. (Default: 0.005)
+     * - indirect_boundary
+       - |bool|
+       - Boundary terms also for SDF silhouettes seen along bounce rays
+         (interreflection, the sky seen past a rim); without them only the
+         camera's silhouettes and shadow rays get one, which is faster
+         (CSG part: 4.2× the primal instead of 5.4×) but biased wherever
+         indirect light matters. (Default: |true|)
 
     Path replay backpropagation (Mitsuba's ``prb``) in which every ray query
     sees ``sdf`` shapes, with gradients of node parameters (radii, centres,
@@ -62,9 +61,11 @@ class SDFPRBIntegrator(RBIntegrator):
     derivative of f at the closest point (envelope theorem) and ΔL is the
     radiance just inside the silhouette minus the ray's own: for a camera
     ray, a second path traced just inside; for a shadow ray, minus the
-    light it delivers. The estimate is biased by O(band) and its variance
-    grows as 1/band. Silhouettes seen only through reflections or
-    refractions get no boundary term.
+    light it delivers (weighted by its MIS weight: bounce rays carry the
+    rest); for a bounce ray, a second path from just inside, traced with
+    random numbers of its own, against the rest of the replayed path, the
+    ray leaving its moving vertex. The estimate is biased by O(band) and
+    its variance grows as 1/band.
     """
 
     def __init__(self, props):
@@ -73,6 +74,10 @@ class SDFPRBIntegrator(RBIntegrator):
         if not isinstance(self.band, (int, float)) or not 0 < self.band < 1:
             raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
                              f"got {self.band!r}")
+        self.indirect_boundary = props.get("indirect_boundary", True)
+        if not isinstance(self.indirect_boundary, bool):
+            raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
+                             f"got {self.indirect_boundary!r}")
         self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters,
                            self.band)
 
@@ -84,9 +89,12 @@ class SDFPRBIntegrator(RBIntegrator):
         if not primal:
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
+        stream = RandomStream(sampler, dr.width(ray.o)) \
+            if not primal and plan.sdfs and self.indirect_boundary else None
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
-                           mi.Spectrum(0.0 if primal else state_in),
-                           mi.Spectrum(δL if δL is not None else 0.0), active)
+                                 mi.Spectrum(0.0 if primal else state_in),
+                                 mi.Spectrum(δL if δL is not None else 0.0), active,
+                                 stream=stream)
         if dr.hint(not primal and bool(plan.sdfs), mode="scalar"):
             # Silhouettes and creases seen by the camera.
             self._camera_boundary(mode, scene, tracer, plan, sampler, ray, state, state_in,
@@ -94,48 +102,6 @@ class SDFPRBIntegrator(RBIntegrator):
         return (state.L if primal else state.δL), state.valid, [], state.L
 
     # ------------------------------------------------------------- boundary
-    @staticmethod
-    def _inside_ray(tracer, ray, t, g, n, index, active):
-        """A ray from the camera just across the silhouette that ``ray``
-        passes at ray(t), by g: one that meets the silhouette's own surface,
-        near ray(t), rather than what lies behind it.
-
-        Its aim point moves from ray(t) perpendicular to the ray, down the
-        field's gradient, by δ = (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1,
-        ... until the ray towards it hits a surface before ray(t) or at most
-        2δ beyond: the silhouette's own surface. At a smooth silhouette
-        k = 0 does (it meets the surface sqrt(2·inset·radius) before the
-        tangent point, where the normal is tilted by a fraction of a degree;
-        aiming a band width inside tilted it 10° and made edges 13 % too
-        bright); a face seen head-on across a hole's rim is met about g
-        beyond. Next to a CSG crease, where g underestimates the distance to
-        the crease, a few doublings reach the visible face. (Accepting any
-        hit nearer than ``ray``'s own took the wall just behind a dent's
-        rim, seen nearly edge-on, for the face across the rim: AD/FD 0.2.)"""
-        n_perp = n - ray.d * dr.dot(n, ray.d)
-        length = dr.maximum(dr.norm(n_perp), MIN_PERP)
-        inset = g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)
-        step = n_perp * (inset / (length * length))
-        x = ray(t)
-
-        def aimed(k):
-            to = x - step * dr.power(2.0, mi.Float(k)) - ray.o
-            return mi.Ray3f(ray.o, dr.normalize(to), dr.largest(mi.Float), ray.time,
-                            ray.wavelengths)
-
-        def cond(k, done):
-            return active & ~done & (k < INSIDE_DOUBLINGS)
-
-        def body(k, done):
-            hit = tracer.ray_intersect(aimed(k), active & ~done)
-            window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
-            done = hit.si.is_valid() & (hit.si.t < t + window)
-            return dr.select(done, k, k + 1), done
-
-        k, _ = dr.while_loop((mi.UInt32(0), mi.Bool(False)), cond, body,
-                             label="sdf_prb_inside_ray")
-        return aimed(dr.minimum(k, INSIDE_DOUBLINGS - 1))
-
     def _camera_boundary(self, mode, scene, tracer, plan, sampler, ray, state, state_in,
                          active):
         """The boundary terms of what the camera sees directly: SDF
@@ -150,7 +116,7 @@ class SDFPRBIntegrator(RBIntegrator):
         silhouette = self.paths.band(tracer, near, active)
         found, index, t, width = silhouette
         g, n = tracer.silhouette_field(near, t, index, found, width)
-        inside_ray = self._inside_ray(tracer, near, t, g, n, index, found)
+        inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
 
         hit = tracer.ray_intersect(ray, active)
         crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)
@@ -184,7 +150,7 @@ class SDFPRBIntegrator(RBIntegrator):
 
     def to_string(self):
         return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
-                f"band={self.band}]")
+                f"band={self.band}, indirect_boundary={self.indirect_boundary}]")
 
 
 def register():

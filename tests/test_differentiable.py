@@ -246,6 +246,34 @@ def test_a_gradient_on_an_integer_parameter_is_refused_by_key():
         params.update()
 
 
+FLOOR = {"type": "rectangle",
+         "to_world": T().translate([0, -0.75, 0]).rotate([1, 0, 0], -90).scale(3),
+         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.8}}}
+
+
+@pytest.mark.parametrize("indirect_boundary", [True, False])
+def test_gradient_through_interreflection(indirect_boundary):
+    """A white sphere just above a white floor, max_depth 4: most of the
+    radius's gradient comes from light between the two (the floor seeing
+    the sphere's silhouette along bounce rays). Without the bounce rays'
+    boundary terms (indirect_boundary=false) AD/FD was 0.41."""
+    sc = scene(mi_sdf.sphere(0.7), max_depth=4, reflectance=0.8, extra={"floor": FLOOR})
+    sc.integrator().indirect_boundary = indirect_boundary
+    fd = finite_difference(sc, "obj.root.radius", same, 0.7, 0.01)
+    ad = reverse_mode(sc, "obj.root.radius", same, 0.7)
+    assert fd > 0.05  # the interreflection dominates the gradient
+    if indirect_boundary:
+        assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
+    else:
+        assert ad < 0.6 * fd, (ad, fd)  # what the bounce rays' terms bring
+
+
+def test_indirect_boundary_must_be_a_boolean():
+    with pytest.raises(Exception, match="sdf_prb: parameter .indirect_boundary. must be true "
+                                        "or false"):
+        mi.load_dict({"type": "sdf_prb", "indirect_boundary": 1})
+
+
 def test_band_must_be_a_fraction():
     with pytest.raises(Exception, match="sdf_prb: parameter .band. must be a number in"):
         mi.load_dict({"type": "sdf_prb", "band": 0.0})
