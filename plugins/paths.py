@@ -34,6 +34,8 @@ class PathState:
         # so that a derivative pass can move the vertex it leaves.
         "prev_ray": mi.Ray3f, "prev_sdf_t": mi.Float, "prev_sdf_index": mi.UInt32,
         "prev_sdf_found": mi.Bool,
+        # The first hit's SDF record (the camera's boundary terms use it).
+        "first_sdf_t": mi.Float, "first_sdf_index": mi.UInt32, "first_sdf_found": mi.Bool,
     }
 
     def __init__(self, ray=None, L=None, δL=None, active=None, depth=0):
@@ -49,6 +51,8 @@ class PathState:
         self.prev_ray = mi.Ray3f(ray)
         self.prev_sdf_t, self.prev_sdf_index = mi.Float(0.0), mi.UInt32(0)
         self.prev_sdf_found = mi.Bool(False)
+        self.first_sdf_t, self.first_sdf_index = mi.Float(0.0), mi.UInt32(0)
+        self.first_sdf_found = mi.Bool(False)
 
 
 class RandomStream:
@@ -120,6 +124,11 @@ class Paths:
         primal = mode == dr.ADMode.Primal
         hit = tracer.ray_intersect(s.ray, s.active)
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
+        if not primal and hit.sdf_found is not None:
+            first = s.active & (s.depth == 0)
+            s.first_sdf_t = dr.select(first, hit.sdf_t, s.first_sdf_t)
+            s.first_sdf_index = dr.select(first, hit.sdf_index, s.first_sdf_index)
+            s.first_sdf_found = dr.select(first, hit.sdf_found, s.first_sdf_found)
         si = hit.si
         incoming = mi.Spectrum(0.0)
         if not primal and plan.sdfs and stream is not None:

@@ -79,7 +79,7 @@ class SceneTracer:
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
-        sdf_si = self._sdf_interaction(ray, t, index, found)
+        sdf_si = self.sdf_interaction(ray, t, index, found)
         offset = SPAWN_EPS_FACTOR * self.eps_of(index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
@@ -88,7 +88,7 @@ class SceneTracer:
         """The tracing eps of SDF shape ``index``."""
         return dr.gather(mi.Float, self._eps, index, active)
 
-    def _sdf_interaction(self, ray, t, index, found):
+    def sdf_interaction(self, ray, t, index, found):
         """The surface interaction of the SDF hit at ``t`` (of shape
         ``index``): directly for one SDF, through one ``dr.switch`` over the
         shapes for several (each lane runs only its own shape's normal)."""
@@ -106,7 +106,7 @@ class SceneTracer:
         :meth:`SDFShape.interaction`). Mesh lanes are kept as they are."""
         if not self.sdfs:
             return hit.si
-        return dr.select(hit.sdf_found, self._sdf_interaction(ray, hit.sdf_t, hit.sdf_index,
+        return dr.select(hit.sdf_found, self.sdf_interaction(ray, hit.sdf_t, hit.sdf_index,
                                                                hit.sdf_found), hit.si)
 
     def moving_point(self, ray, t, index, found):
@@ -114,7 +114,7 @@ class SceneTracer:
         parameters (:meth:`SDFShape.interaction`); fixed where not ``found``."""
         if not self.sdfs:
             return ray(t)
-        p = self._sdf_interaction(ray, t, index, found).p
+        p = self.sdf_interaction(ray, t, index, found).p
         return dr.select(found, p, dr.detach(ray(t)))
 
     def _clipped(self, ray, t):

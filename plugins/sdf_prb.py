@@ -118,16 +118,20 @@ class SDFPRBIntegrator(RBIntegrator):
         g, n = tracer.silhouette_field(near, t, index, found, width)
         inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
 
-        hit = tracer.ray_intersect(ray, active)
-        crease_width = tracer.band_width(self.band, hit.sdf_index, hit.sdf_found)
-        h, other, beyond = tracer.crease(hit.si, hit.sdf_index, hit.sdf_found, self.band)
+        # The camera ray's first SDF hit, rebuilt from the replay's record
+        # of it (not traced again).
+        first = state.first_sdf_found & active
+        index0, t0 = state.first_sdf_index, state.first_sdf_t
+        si0 = tracer.sdf_interaction(ray, t0, index0, first)
+        crease_width = tracer.band_width(self.band, index0, first)
+        h, other, beyond = tracer.crease(si0, index0, first, self.band)
         # A crease between two faces the camera sees (else it is a
         # silhouette, above). Its band lies on one side only: the face seen
         # more squarely, whose hits move least as the surface moves (hits on
         # the other move as 1/cos along the ray).
         facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
-        on_crease = hit.sdf_found & ~found & (h > 0) & (h < crease_width) & \
-            (facing_other > 0) & (-dr.dot(hit.si.n, ray.d) >= facing_other)
+        on_crease = first & ~found & (h > 0) & (h < crease_width) & \
+            (facing_other > 0) & (-dr.dot(si0.n, ray.d) >= facing_other)
         across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
                               ray.wavelengths)
         inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
@@ -138,8 +142,8 @@ class SDFPRBIntegrator(RBIntegrator):
         def attach(δL):
             with dr.resume_grad():
                 term = self.paths.band_term(tracer, near, delta, *silhouette)
-                h, _, _ = tracer.crease(tracer.reattach(hit, ray), hit.sdf_index,
-                                         hit.sdf_found, self.band)
+                h, _, _ = tracer.crease(tracer.sdf_interaction(ray, t0, index0, first),
+                                        index0, first, self.band)
                 term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
             s = PathState(); s.δL = δL
             self.paths.backpropagate(mode, s, term)
