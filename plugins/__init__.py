@@ -14,8 +14,8 @@ def _register_for_current_variant():
         return  # the plugins build Dr.Jit kernels: JIT variants only
     # Imported here: these modules bind variant-specific Mitsuba classes.
     import importlib
-    for name in ("nodes", "shape", "plan", "resolve", "paths", "sdf_path", "sdf_aov",
-                 "sdf_prb"):
+    for name in ("nodes", "shape", "instances", "plan", "resolve", "paths", "sdf_path",
+                 "sdf_aov", "sdf_prb"):
         module = importlib.import_module(f"{__name__}.{name}")
         importlib.reload(module)
     from . import nodes, sdf_aov, sdf_path, sdf_prb, shape

@@ -7,8 +7,8 @@ traced, so that code for an absent effect is never generated.
 - Emitter sampling only when there is an emitter, a BSDF with a smooth
   (non-delta) component to evaluate it with, and a bounce to use it.
 - No bounce loop for direct lighting (max_depth <= UNROLL_MAX_DEPTH).
-- One SDF traced directly; several (>= DISPATCH_MIN_SHAPES) front to back
-  through one dispatch.
+- One SDF traced directly; several (>= DISPATCH_MIN_SHAPES, instanced copies
+  included) front to back through one dispatch.
 
 (benchmarks/effect_costs.py and many_sdfs.py time the alternatives by
 changing the two constants.)
@@ -16,6 +16,7 @@ changing the two constants.)
 
 import mitsuba as mi
 
+from .instances import sdf_placements
 from .shape import SDFShape
 
 #: Paths of at most this many vertices (max_depth) are unrolled, without a
@@ -27,7 +28,13 @@ DISPATCH_MIN_SHAPES = 2
 
 
 def sdf_shapes(scene):
-    return [s for s in scene.shapes() if isinstance(s, SDFShape)]
+    """The distinct ``sdf`` shapes of ``scene``: top-level ones and those in
+    shapegroups that instances place."""
+    return _distinct(sdf_placements(scene))
+
+
+def _distinct(placements):
+    return list({id(p.shape): p.shape for p in placements}.values())
 
 
 def _has(flags, flag):
@@ -37,10 +44,15 @@ def _has(flags, flag):
 class ScenePlan:
     def __init__(self, scene, max_depth=None):
         shapes = scene.shapes()
-        self.sdfs = sdf_shapes(scene)
+        #: Every placed SDF (:class:`~.instances.Placement`): the top-level
+        #: shapes first, then the copies that ``instance`` shapes place.
+        self.placements = sdf_placements(scene)
+        #: The distinct SDF shapes they place (each traced by one kernel).
+        self.sdfs = _distinct(self.placements)
+        self.instanced = any(p.instance is not None for p in self.placements)
         self.meshes = [s for s in shapes if not isinstance(s, SDFShape)]
         self.emitters = list(scene.emitters())
-        bsdfs = [s.bsdf() for s in shapes if s.bsdf() is not None]
+        bsdfs = [s.bsdf() for s in shapes + self.sdfs if s.bsdf() is not None]
         self.smooth_bsdf = any(_has(b.flags(), mi.BSDFFlags.Smooth) for b in bsdfs)
         self.max_depth = max_depth
         bounce = max_depth is None or max_depth > 1
@@ -50,7 +62,7 @@ class ScenePlan:
         self.two_sided = [_has(s.bsdf().flags(), mi.BSDFFlags.Transmission) for s in self.sdfs]
         self.embree = bool(self.meshes)
         self.unrolled = max_depth is not None and max_depth <= UNROLL_MAX_DEPTH
-        self.dispatch = len(self.sdfs) >= DISPATCH_MIN_SHAPES
+        self.dispatch = len(self.placements) >= DISPATCH_MIN_SHAPES
 
     def is_two_sided(self, index):
         return self.two_sided[index]
@@ -72,10 +84,14 @@ class ScenePlan:
                              f"L={s.root.lipschitz:g}; {side}")
         else:
             lines.append(f"SDF tracing: {no} (the scene has no 'sdf' shape)")
-        if len(self.sdfs) > 1:
-            lines.append(f"{len(self.sdfs)} SDF shapes: " + (
+        if len(self.placements) > 1:
+            lines.append(f"{len(self.placements)} SDF shapes: " + (
                 "traced front to back through one dispatch" if self.dispatch else
                 "traced one after another"))
+        copies = len(self.placements) - sum(p.instance is None for p in self.placements)
+        if copies:
+            lines.append(f"{copies} of the SDF shapes are instanced copies (instance shapes "
+                         f"placing shapegroups), each traced in its instance's frame")
         lines.append(f"Embree ray queries: {yes if self.embree else no} "
                      f"({len(self.meshes)} Mitsuba shape(s))")
         if self.max_depth is not None:

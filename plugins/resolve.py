@@ -13,9 +13,11 @@ import functools
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from mi_sdf.node import normalize_or
 from mi_sdf.tracing import closest_approach, prepare_approach, trace
+from .instances import placed_bounds
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
@@ -43,15 +45,61 @@ class SceneTracer:
         self.scene = scene
         self.plan = plan or ScenePlan(scene)
         self.sdfs = self.plan.sdfs
+        self.placements = self.plan.placements
         for shape in self.sdfs:
             shape.prepare()
-        self._eps = mi.Float([s.eps for s in self.sdfs])
-        self._diagonal = mi.Float([s.diagonal for s in self.sdfs])
+        if self.placements:
+            self._placement_arrays()
+
+    def _placement_arrays(self):
+        shape_index = {id(s): k for k, s in enumerate(self.sdfs)}
+        # Per placement (the records the dispatch iterates over): its shape,
+        # its frame, its world bounds, and its eps and size in world units.
+        # A copy scaled by s is traced in its own frame, where its distances
+        # are exact: its hits are eps·s accurate in the world.
+        self._shape_of = mi.UInt32([shape_index[id(p.shape)] for p in self.placements])
+        to_world = [p.matrix() for p in self.placements]
+        self._to_world = _matrices(to_world)
+        self._to_local = _matrices([np.linalg.inv(m) for m in to_world])
+        scale = [np.linalg.norm(m[:3, :3], 2) for m in to_world]
+        self._eps = mi.Float([p.shape.eps * c for p, c in zip(self.placements, scale)])
+        self._diagonal = mi.Float([p.shape.diagonal * c for p, c in zip(self.placements, scale)])
+        boxes = [placed_bounds(p.shape.root.bbox(), m) for p, m in zip(self.placements, to_world)]
+        self._box_min = mi.Point3f(*np.array([b[0] for b in boxes], dtype=np.float32).T)
+        self._box_max = mi.Point3f(*np.array([b[1] for b in boxes], dtype=np.float32).T)
+        self._instances = mi.ShapePtr([p.instance for p in self.placements])
 
     def _trace(self, k, ray, active):
+        """Trace SDF shape ``k`` (of ``sdfs``) along ``ray``, in its frame."""
         shape = self.sdfs[k]
         return trace(shape.root, ray, active=active, two_sided=self.plan.is_two_sided(k),
                      **shape.settings)
+
+    def _local_ray(self, ray, index, active=True):
+        """``ray`` in the frame of placement ``index`` (its direction keeps
+        the scale, so that distances along it stay world distances)."""
+        if not self.plan.instanced:
+            return ray
+        m = dr.gather(mi.Matrix4f, self._to_local, index, active)
+        return mi.Ray3f(_affine(m, ray.o, 1.0), _affine(m, ray.d, 0.0), ray.maxt, ray.time,
+                        ray.wavelengths)
+
+    def _trace_placement(self, ray, index, active):
+        """Trace placement ``index`` along ``ray``: one ``dr.switch`` over the
+        distinct shapes (not over the placements: 1000 copies of a part
+        are one kernel branch)."""
+        local = self._local_ray(ray, index, active)
+        if len(self.sdfs) == 1:
+            res = self._trace(0, local, active)
+            return res.t, res.hit, mi.Float(res.iterations), res.residual
+
+        def tracer(j):
+            def run(ray, live):
+                res = self._trace(j, ray, live)
+                return res.t, res.hit, mi.Float(res.iterations), res.residual
+            return run
+        shape = dr.gather(mi.UInt32, self._shape_of, index, active)
+        return dr.switch(shape, [tracer(j) for j in range(len(self.sdfs))], local, active)
 
     def _mesh_intersect(self, ray, active):
         if self.plan.embree:
@@ -85,19 +133,40 @@ class SceneTracer:
                    residual, t, index, found)
 
     def eps_of(self, index, active=True):
-        """The tracing eps of SDF shape ``index``."""
+        """The tracing eps of placed SDF ``index``, in world units."""
         return dr.gather(mi.Float, self._eps, index, active)
 
     def _sdf_interaction(self, ray, t, index, found):
-        """The surface interaction of the SDF hit at ``t`` (of shape
+        """The surface interaction of the SDF hit at ``t`` (of placement
         ``index``): directly for one SDF, through one ``dr.switch`` over the
-        shapes for several (each lane runs only its own shape's normal)."""
+        shapes for several (each lane runs only its own shape's normal);
+        an instanced copy's is made in its frame and placed in the world."""
+        local = self._local_ray(ray, index, found)
         if len(self.sdfs) == 1:
-            sdf_si = self.sdfs[0].interaction(ray, t)
+            sdf_si = self.sdfs[0].interaction(local, t)
         else:
-            sdf_si = dr.switch(index, [s.interaction for s in self.sdfs], ray, t, found)
+            shape = dr.gather(mi.UInt32, self._shape_of, index, found)
+            sdf_si = dr.switch(shape, [s.interaction for s in self.sdfs], local, t, found)
+        if self.plan.instanced:
+            sdf_si = self._placed(sdf_si, ray, index, found)
         sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
         return sdf_si
+
+    def _placed(self, si, ray, index, active):
+        """The interaction ``si`` made in the frame of placement ``index``,
+        placed in the world as Mitsuba's ``instance`` places its shapes'
+        (normals by the inverse transpose, tangents by the matrix, the
+        shading frame rebuilt from them)."""
+        m = dr.gather(mi.Matrix4f, self._to_world, index, active)
+        m_inv = dr.gather(mi.Matrix4f, self._to_local, index, active)
+        si.p = ray(si.t)
+        si.n = dr.normalize(_affine(m_inv, si.n, 0.0, transpose=True))
+        si.sh_frame.n = dr.normalize(_affine(m_inv, si.sh_frame.n, 0.0, transpose=True))
+        si.dp_du, si.dp_dv = _affine(m, si.dp_du, 0.0), _affine(m, si.dp_dv, 0.0)
+        si.initialize_sh_frame()
+        si.wi = si.to_local(-ray.d)
+        si.instance = dr.gather(mi.ShapePtr, self._instances, index, active)
+        return si
 
     def reattach(self, hit, ray):
         """``hit`` with its SDF lanes' interaction rebuilt from the same
@@ -123,59 +192,61 @@ class SceneTracer:
     def _nearest_by_chain(self, ray, t_best, active):
         found, index = mi.Bool(False), mi.UInt32(0)
         iterations, residual = mi.Float(0.0), mi.Float(0.0)
-        for k in range(len(self.sdfs)):
-            res = self._trace(k, self._clipped(ray, t_best), active)
-            iterations += mi.Float(res.iterations)
-            t_best = dr.select(res.hit, res.t, t_best)
-            index = dr.select(res.hit, k, index)
-            residual = dr.select(res.hit, res.residual, residual)
-            found |= res.hit
+        for k in range(len(self.placements)):
+            t, hit, it, res = self._trace_placement(self._clipped(ray, t_best), mi.UInt32(k),
+                                                    active)
+            iterations += it
+            t_best = dr.select(hit, t, t_best)
+            index = dr.select(hit, k, index)
+            residual = dr.select(hit, res, residual)
+            found |= hit
         return t_best, found, index, iterations, residual
 
+    def _next_placement(self, ray, t_last, k_last, active):
+        """The placement whose bounds ``ray`` enters nearest after entry
+        ``t_last`` of placement ``k_last`` (ties broken by index: each is
+        visited once, in order, for any number of them), and its entry;
+        (0, inf) when none is left. A loop over the placements' bounds
+        (held as arrays), so that the kernel does not grow with their
+        number."""
+        def cond(j, k, t_k):
+            return active & (j < len(self.placements))
+
+        def body(j, k, t_k):
+            box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._box_min, j, active),
+                                   dr.gather(mi.Point3f, self._box_max, j, active))
+            hit, t0, t1 = box.ray_intersect(ray)
+            entry = dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf)
+            after = (entry > t_last) | ((entry == t_last) & (j > k_last))
+            nearer = after & (entry < t_k)
+            return j + 1, dr.select(nearer, j, k), dr.select(nearer, entry, t_k)
+
+        _, k, t_k = dr.while_loop((mi.UInt32(0), mi.UInt32(0), mi.Float(dr.inf)), cond, body,
+                                  label="sdf_next_placement")
+        return k, t_k
+
     def _nearest_by_dispatch(self, ray, t_best, active, any_hit=False):
-        """Front to back over the shapes whose bounds the ray enters before
-        its nearest hit so far, one ``dr.switch`` per step: each lane traces
-        only the shape it reaches next, and stops at the first box behind
-        its hit (at its first hit when ``any_hit``: shadow rays)."""
-        n = len(self.sdfs)
-        entries = []
-        for shape in self.sdfs:
-            hit, t0, t1 = shape.kernel_bounds().ray_intersect(ray)
-            entries.append(dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf))
-
-        def next_shape(t_last, k_last):
-            # The nearest box entry after the last one traced, ties broken by
-            # index: each shape is visited once, in order, for any N.
-            k, t_k = mi.UInt32(0), mi.Float(dr.inf)
-            for j in range(n):
-                after = (entries[j] > t_last) | ((entries[j] == t_last) & (j > k_last))
-                nearer = after & (entries[j] < t_k)
-                k, t_k = dr.select(nearer, j, k), dr.select(nearer, entries[j], t_k)
-            return k, t_k
-
-        def tracer(j):
-            def run(ray, live):
-                res = self._trace(j, ray, live)
-                return res.t, res.hit, mi.Float(res.iterations), res.residual
-            return run
-
-        # The loop carries the next shape and its entry, so that the scan
-        # over the boxes runs once per step.
+        """Front to back over the placements whose bounds the ray enters
+        before its nearest hit so far, one ``dr.switch`` over the shapes per
+        step: each lane traces only the placement it reaches next, and
+        stops at the first box behind its hit (at its first hit when
+        ``any_hit``: shadow rays)."""
+        # The loop carries the next placement and its entry, so that the
+        # scan over the boxes runs once per step.
         def cond(t_best, found, index, iterations, residual, k, t_k):
             more = active & (t_k < t_best)
             return more & ~found if any_hit else more
 
         def body(t_best, found, index, iterations, residual, k, t_k):
             live = active & (t_k < t_best)
-            t, hit, it, res = dr.switch(k, [tracer(j) for j in range(n)],
-                                        self._clipped(ray, t_best), live)
+            t, hit, it, res = self._trace_placement(self._clipped(ray, t_best), k, live)
             hit &= live
-            k_next, t_next = next_shape(t_k, k)
+            k_next, t_next = self._next_placement(ray, t_k, k, live)
             return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
                     iterations + dr.select(live, it, 0.0), dr.select(hit, res, residual),
                     k_next, t_next)
 
-        k0, t0 = next_shape(mi.Float(-dr.inf), mi.UInt32(0))
+        k0, t0 = self._next_placement(ray, mi.Float(-dr.inf), mi.UInt32(0), active)
         state = (mi.Float(t_best), mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(0.0),
                  k0, t0)
         t_best, found, index, iterations, residual, _, _ = dr.while_loop(
@@ -189,8 +260,8 @@ class SceneTracer:
         if self.plan.dispatch:
             return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
                                                        any_hit=True)[1]
-        for k in range(len(self.sdfs)):
-            blocked |= self._trace(k, ray, active & ~blocked).hit
+        for k in range(len(self.placements)):
+            blocked |= self._trace_placement(ray, mi.UInt32(k), active & ~blocked)[1]
         return blocked
 
     # ---------------------------------------------------- secondary rays
@@ -222,6 +293,11 @@ class SceneTracer:
     def prepare_silhouettes(self, band):
         """Make the kernel inputs of :meth:`silhouette` for ``band`` before
         kernels are traced (inside a path loop they could only be literals)."""
+        if self.plan.instanced:
+            # The boundary terms below trace each shape in the world frame.
+            raise ValueError("sdf_prb: gradients of scenes with instanced sdf shapes "
+                             "(instance shapes placing shapegroups) are not supported; "
+                             "place the copies as separate sdf shapes")
         for shape in self.sdfs:
             prepare_approach(shape.root, band * shape.diagonal)
 
@@ -299,3 +375,19 @@ class SceneTracer:
             return field(self.sdfs[0], ray, t, width)
         return dr.switch(index, [functools.partial(field, s) for s in self.sdfs],
                          ray, t, width, found)
+
+
+def _matrices(ms):
+    """4x4 numpy matrices -> one ``mi.Matrix4f`` array, an entry each."""
+    a = np.array(ms, dtype=np.float32).reshape(-1, 4, 4)
+    return mi.Matrix4f([[mi.Float(a[:, i, j]) for j in range(4)] for i in range(4)])
+
+
+def _affine(m, v, w, transpose=False):
+    """``m`` (or its transpose) applied to ``v`` with homogeneous coordinate
+    ``w`` (1: a point; 0: a vector), without the projective division."""
+    def at(i, j):
+        return m[j][i] if transpose else m[i][j]
+    return type(v)(*(at(i, 0) * v.x + at(i, 1) * v.y + at(i, 2) * v.z + at(i, 3) * w
+                     for i in range(3)))
+

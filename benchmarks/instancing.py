@@ -1,0 +1,101 @@
+"""What N copies of one CSG part cost: N `sdf` shapes against one shapegroup
+placed by N `instance` shapes (a grid of copies, each turned differently).
+Each case runs in its own process, so that its peak memory is its own:
+load time, first render (Python tracing, code generation, compilation, run),
+a warm render, and the process's peak resident memory above the same
+process with an empty scene.
+
+    .venv/bin/python benchmarks/instancing.py [--n 10 100 1000] [--res 64] [--spp 4]
+"""
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+
+def scene_dict(kind, n, res, spp):
+    import mitsuba as mi
+    from common import csg_part
+    T = mi.ScalarTransform4f
+    d = {"type": "scene", "integrator": {"type": "sdf_path", "max_depth": 3},
+         "sensor": {"type": "perspective", "fov": 40,
+                    "to_world": T().look_at(origin=[0, 12, 16], target=[0, 0, 0], up=[0, 1, 0]),
+                    "film": {"type": "hdrfilm", "width": res, "height": res},
+                    "sampler": {"type": "independent", "sample_count": spp}},
+         "sky": {"type": "constant"}}
+    side = max(int(round(n ** 0.5)), 1)
+    places = [T().translate([(k % side - side / 2) * 12.0 / side, 0.0,
+                             (k // side - side / 2) * 12.0 / side]).rotate([0, 1, 0], 7.0 * k)
+              .scale(4.0 / side) for k in range(n)]
+    part = csg_part().to_dict() if kind != "empty" else None
+    if kind == "shapes":
+        for k, to_world in enumerate(places):
+            d[f"part{k}"] = {**part, "to_world": to_world}
+    elif kind == "instances":
+        d["group"] = {"type": "shapegroup", "part": part}
+        for k, to_world in enumerate(places):
+            d[f"copy{k}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                             "to_world": to_world}
+    return d
+
+
+def measure(kind, n, res, spp):
+    """One case, in this process: a dict of seconds and peak memory (MiB)."""
+    import drjit as dr
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    import mi_sdf  # noqa: F401  (registers the plugins)
+    start = time.perf_counter()
+    scene = mi.load_dict(scene_dict(kind, n, res, spp))
+    load = time.perf_counter() - start
+    times = []
+    for seed in range(2):
+        start = time.perf_counter()
+        dr.eval(mi.render(scene, spp=spp, seed=seed))
+        dr.sync_thread()
+        times.append(time.perf_counter() - start)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"load_s": load, "first_s": times[0], "warm_s": times[1], "peak_mib": peak}
+
+
+def run_case(kind, n, res, spp, timeout):
+    cmd = [sys.executable, __file__, "--case", kind, str(n), "--res", str(res), "--spp", str(spp)]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=True)
+    except subprocess.TimeoutExpired:
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, nargs="+", default=[10, 100, 1000])
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--timeout", type=float, default=600.0,
+                    help="seconds per case before it is reported as not finished")
+    ap.add_argument("--case", nargs=2, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        print(json.dumps(measure(args.case[0], int(args.case[1]), args.res, args.spp)))
+        return
+    base = run_case("empty", 0, args.res, args.spp, args.timeout)
+    print(f"{args.res}², {args.spp} spp, depth 3; memory: peak RSS above an empty scene's "
+          f"({base['peak_mib']:.0f} MiB)")
+    print(f"{'N':>5s} {'kind':>10s} {'load (s)':>9s} {'1st render (s)':>15s} "
+          f"{'warm (s)':>9s} {'memory (MiB)':>13s}")
+    for n in args.n:
+        for kind in ("instances", "shapes"):
+            r = run_case(kind, n, args.res, args.spp, args.timeout)
+            if r is None:
+                print(f"{n:5d} {kind:>10s}  not finished within {args.timeout:.0f} s")
+                continue
+            print(f"{n:5d} {kind:>10s} {r['load_s']:9.2f} {r['first_s']:15.2f} "
+                  f"{r['warm_s']:9.2f} {r['peak_mib'] - base['peak_mib']:13.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

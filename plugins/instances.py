@@ -1,0 +1,114 @@
+"""``sdf`` shapes placed by Mitsuba's ``instance`` shapes.
+
+Mitsuba 3.9.1 exposes from Python, of a loaded scene: the shapegroups and
+their child shapes (through ``scene.traverse``), and of every ``instance``
+its ``to_world`` (``mi.traverse``), its bounds and its (effective) primitive count, but
+not which shapegroup it refers to. That link is recovered here: an instance's
+bounds are its shapegroup's bounds placed by its ``to_world``, and its
+effective primitive count is its shapegroup's primitive count. A scene where two shapegroups
+holding SDFs cannot be told apart that way is refused, naming them.
+
+The result is a list of :class:`Placement` records, (shape, transform): the
+records the tracer iterates over (``plugins/resolve.py``).
+"""
+
+import mitsuba as mi
+import numpy as np
+
+from .nodes import SceneError
+from .shape import SDFShape
+
+#: Instance bounds match a placed shapegroup's bounds to this fraction of
+#: their size (they are the same float32 corners, transformed twice).
+BOUNDS_MATCH = 1e-5
+
+
+class Placement:
+    """One placed SDF: ``shape`` (an :class:`SDFShape`), and for an
+    instanced copy the ``instance`` shape and its ``to_world``
+    (``mi.ScalarTransform4f``); both None for a top-level shape."""
+
+    def __init__(self, shape, instance=None, to_world=None):
+        self.shape, self.instance, self.to_world = shape, instance, to_world
+
+    def matrix(self):
+        """``to_world`` as a 4x4 numpy array (the identity at top level)."""
+        return np.eye(4) if self.to_world is None else _matrix(self.to_world)
+
+
+def _matrix(transform):
+    return np.array(transform.matrix, dtype=float).reshape(4, 4)
+
+
+class _Children(mi.TraversalCallback):
+    """The objects one ``traverse`` call puts, by name."""
+
+    def __init__(self):
+        super().__init__()
+        self.objects = {}
+
+    def put(self, name, value, flags, *args):
+        if isinstance(value, mi.Object):
+            self.objects[name] = value
+
+
+def _children(obj):
+    cb = _Children()
+    obj.traverse(cb)
+    return cb.objects
+
+
+def _corners(bbox):
+    lo, hi = np.array(bbox.min, dtype=float), np.array(bbox.max, dtype=float)
+    return np.array([[(lo, hi)[(i >> k) & 1][k] for k in range(3)] for i in range(8)])
+
+
+def placed_bounds(bbox, m):
+    """Bounds of ``bbox`` placed by the 4x4 matrix ``m`` (as Mitsuba's
+    instance computes its own: the box around the 8 transformed corners)."""
+    p = _corners(bbox) @ m[:3, :3].T + m[:3, 3]
+    return p.min(axis=0), p.max(axis=0)
+
+
+def _same_bounds(a, b):
+    (lo_a, hi_a), (lo_b, hi_b) = a, b
+    size = max(float(np.max(hi_a - lo_a)), 1e-30)
+    return bool(np.all(np.abs(lo_a - lo_b) <= BOUNDS_MATCH * size) and
+                np.all(np.abs(hi_a - hi_b) <= BOUNDS_MATCH * size))
+
+
+def sdf_placements(scene):
+    """Every SDF of ``scene`` as a :class:`Placement`: the top-level ``sdf``
+    shapes first (in ``scene.shapes()`` order), then one record per
+    ``instance`` of a shapegroup holding ``sdf`` shapes, per such shape."""
+    placements = [Placement(s) for s in scene.shapes() if isinstance(s, SDFShape)]
+    groups = {}
+    for name, obj in _children(scene).items():
+        if obj.class_name() == "ShapeGroupPlugin":
+            sdfs = [s for s in _children(obj).values() if isinstance(s, SDFShape)]
+            if sdfs:
+                groups[name] = (obj, sdfs)
+    if not groups:
+        return placements
+    for shape in scene.shapes():
+        if shape.class_name() != "Instance":
+            continue
+        to_world = mi.ScalarTransform4f(_matrix(mi.traverse(shape)["to_world"]))
+        bounds = (np.array(shape.bbox().min, dtype=float), np.array(shape.bbox().max, dtype=float))
+        count = shape.effective_primitive_count()
+        matches = [g for g, (group, _) in groups.items()
+                   if group.primitive_count() == count and
+                   _same_bounds(placed_bounds(group.bbox(), _matrix(to_world)), bounds)]
+        if len(matches) > 1:
+            raise SceneError(f"instance '{shape.id()}': cannot tell which of the shapegroups "
+                             f"{sorted(matches)} it places (Mitsuba 3.9.1 does not expose an "
+                             f"instance's shapegroup; they have the same bounds and primitive "
+                             f"count): make their bounds differ")
+        if matches:
+            for sdf in groups[matches[0]][1]:
+                if sdf.emitter() is not None:
+                    raise SceneError(f"sdf shape '{sdf.id()}' in shapegroup '{matches[0]}': "
+                                     f"instanced area emitters are not supported (nor are "
+                                     f"they by Mitsuba's shapegroup)")
+                placements.append(Placement(sdf, shape, to_world))
+    return placements
