@@ -15,6 +15,8 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
 
+from .lights import SDFLights
+
 #: The inside ray of a silhouette enters the solid this many tracing eps.
 INSIDE_EPS_FACTOR = 8.0
 #: ... along the part of the normal perpendicular to the ray, at least this long.
@@ -84,15 +86,17 @@ class Paths:
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              stream=None, after=None):
+              stream=None, after=None, lights=None):
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
         pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
         terms of SDF silhouettes seen along bounce rays. ``after``: the
         state of a path whose vertex ``ray`` leaves, whose BSDF sample
         weighs emission at the first hit (MIS) as it does for ``after``'s
-        own next vertex."""
+        own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
+        (made here when None: outside any loop, as its kernel inputs must be)."""
         state = PathState(ray, L, δL, active, depth)
+        lights = lights or SDFLights(scene, tracer)
         if after is not None:
             state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
             state.prev_bsdf_delta = after.prev_bsdf_delta
@@ -102,19 +106,20 @@ class Paths:
             # reaching a parameter is summed over the lanes at once, and
             # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state,
+                state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
                                      last=k == self.max_depth - 1, stream=stream)
         else:
             while dr.hint(state.active, max_iterations=self.max_depth,
                           label=self.name if mode == dr.ADMode.Primal else
                           f"{self.name} ({mode.name})"):
-                state = self._vertex(mode, scene, tracer, plan, sampler, state, last=False,
-                                     stream=stream)
+                state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
+                                     last=False, stream=stream)
         return state
 
-    def _vertex(self, mode, scene, tracer, plan, sampler, s, last, stream=None):
+    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, stream=None):
         """One path vertex, as in Mitsuba's ``prb``: emission, emitter
-        sampling with a shadow ray that sees SDFs, BSDF sampling, Russian
+        sampling with a shadow ray that sees SDFs (SDF emitters sampled by
+        ``lights``, :class:`~.lights.SDFLights`), BSDF sampling, Russian
         roulette; in a derivative pass, the adjoint of this vertex's
         contribution, and the shadow ray's boundary term."""
         primal = mode == dr.ADMode.Primal
@@ -123,7 +128,7 @@ class Paths:
         si = hit.si
         incoming = mi.Spectrum(0.0)
         if not primal and plan.sdfs and stream is not None:
-            incoming = self._incoming_boundary(scene, tracer, plan, stream, s, hit)
+            incoming = self._incoming_boundary(scene, tracer, lights, plan, stream, s, hit)
         with dr.resume_grad(when=not primal):
             if not primal:
                 si = tracer.reattach(hit, s.ray)
@@ -132,8 +137,7 @@ class Paths:
             active_em_hit = s.active & (emitter != None) & \
                 ~(self.hide_emitters & (s.depth == 0))  # noqa: E711
             ds = mi.DirectionSample3f(scene, si, s.prev_si)
-            em_pdf = scene.pdf_emitter_direction(s.prev_si, ds,
-                                                 active_em_hit & ~s.prev_bsdf_delta)
+            em_pdf = lights.pdf_direction(s.prev_si, ds, active_em_hit & ~s.prev_bsdf_delta)
             mis = dr.select(s.prev_bsdf_delta, 1.0, mis_weight(s.prev_bsdf_pdf, em_pdf))
             Le = dr.select(active_em_hit, s.β * mis * emitter.eval(
                 si, active_em_hit & (s.prev_bsdf_pdf > 0)), 0.0)
@@ -153,10 +157,9 @@ class Paths:
         boundary = mi.Spectrum(0.0)
         if plan.emitter_sampling:
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            ds, em_weight = scene.sample_emitter_direction(dr.detach(si), sampler.next_2d(),
-                                                           False, active_em)
+            ds, em_weight, target = lights.sample_direction(hit, sampler.next_2d(), active_em)
             active_em &= ds.pdf != 0.0
-            shadow = tracer.spawn_ray_to(hit, ds.p)
+            shadow = tracer.spawn_ray_to(hit, target)
             active_em &= ~tracer.ray_test(shadow, active_em)
             with dr.resume_grad(when=not primal):
                 if not primal:
@@ -212,7 +215,7 @@ class Paths:
         s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
         return s
 
-    def _incoming_boundary(self, scene, tracer, plan, stream, s, hit):
+    def _incoming_boundary(self, scene, tracer, lights, plan, stream, s, hit):
         """The boundary term of SDF silhouettes that the ray arriving at
         this vertex passes (bounce rays: depth >= 1; the camera's are
         :class:`SDFPRBIntegrator`'s): as for the camera, a path traced just
@@ -227,7 +230,8 @@ class Paths:
         g, n = tracer.silhouette_field(near, t, index, found, width)
         inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
         inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
-                            mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth, after=s)
+                            mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth, after=s,
+                            lights=lights)
         delta = s.β * inside.L - s.L
         with dr.resume_grad():
             p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,

@@ -17,6 +17,7 @@ changing the two constants.)
 import mitsuba as mi
 
 from .instances import sdf_placements
+from .lights import SAMPLING, bounding_sphere
 from .shape import SDFShape
 
 #: Paths of at most this many vertices (max_depth) are unrolled, without a
@@ -101,6 +102,10 @@ class ScenePlan:
         if self.emitter_sampling:
             lines.append(f"emitter sampling (next-event estimation, MIS): {yes} "
                          f"({len(self.emitters)} emitter(s))")
+            for s in self.sdfs:
+                if s.emitter() is not None:
+                    lines.append(f"area emitter on sdf '{s.id()}': sampled by the "
+                                 f"{SAMPLING[bounding_sphere(s.root)[2]]}")
         else:
             why = ("no emitters" if not self.emitters else
                    "every BSDF is delta (specular)" if not self.smooth_bsdf else

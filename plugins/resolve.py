@@ -84,7 +84,7 @@ class SceneTracer:
         return mi.Ray3f(_affine(m, ray.o, 1.0), _affine(m, ray.d, 0.0), ray.maxt, ray.time,
                         ray.wavelengths)
 
-    def _trace_placement(self, ray, index, active):
+    def trace_placement(self, ray, index, active):
         """Trace placement ``index`` along ``ray``: one ``dr.switch`` over the
         distinct shapes (not over the placements: 1000 copies of a part
         are one kernel branch)."""
@@ -127,8 +127,8 @@ class SceneTracer:
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
-        sdf_si = self._sdf_interaction(ray, t, index, found)
-        offset = SPAWN_EPS_FACTOR * self.eps_of(index, found)
+        sdf_si = self.placement_interaction(ray, t, index, found)
+        offset = self.spawn_offset(index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
 
@@ -136,7 +136,11 @@ class SceneTracer:
         """The tracing eps of placed SDF ``index``, in world units."""
         return dr.gather(mi.Float, self._eps, index, active)
 
-    def _sdf_interaction(self, ray, t, index, found):
+    def spawn_offset(self, index, active=True):
+        """How far rays leaving a hit on placed SDF ``index`` start off it."""
+        return SPAWN_EPS_FACTOR * self.eps_of(index, active)
+
+    def placement_interaction(self, ray, t, index, found):
         """The surface interaction of the SDF hit at ``t`` (of placement
         ``index``): directly for one SDF, through one ``dr.switch`` over the
         shapes for several (each lane runs only its own shape's normal);
@@ -175,8 +179,8 @@ class SceneTracer:
         :meth:`SDFShape.interaction`). Mesh lanes are kept as they are."""
         if not self.sdfs:
             return hit.si
-        return dr.select(hit.sdf_found, self._sdf_interaction(ray, hit.sdf_t, hit.sdf_index,
-                                                               hit.sdf_found), hit.si)
+        return dr.select(hit.sdf_found, self.placement_interaction(
+            ray, hit.sdf_t, hit.sdf_index, hit.sdf_found), hit.si)
 
     def moving_point(self, ray, t, index, found):
         """The SDF hit ray(t) of shape ``index`` as it moves with the node
@@ -193,7 +197,7 @@ class SceneTracer:
         found, index = mi.Bool(False), mi.UInt32(0)
         iterations, residual = mi.Float(0.0), mi.Float(0.0)
         for k in range(len(self.placements)):
-            t, hit, it, res = self._trace_placement(self._clipped(ray, t_best), mi.UInt32(k),
+            t, hit, it, res = self.trace_placement(self._clipped(ray, t_best), mi.UInt32(k),
                                                     active)
             iterations += it
             t_best = dr.select(hit, t, t_best)
@@ -239,7 +243,7 @@ class SceneTracer:
 
         def body(t_best, found, index, iterations, residual, k, t_k):
             live = active & (t_k < t_best)
-            t, hit, it, res = self._trace_placement(self._clipped(ray, t_best), k, live)
+            t, hit, it, res = self.trace_placement(self._clipped(ray, t_best), k, live)
             hit &= live
             k_next, t_next = self._next_placement(ray, t_k, k, live)
             return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
@@ -261,7 +265,7 @@ class SceneTracer:
             return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
                                                        any_hit=True)[1]
         for k in range(len(self.placements)):
-            blocked |= self._trace_placement(ray, mi.UInt32(k), active & ~blocked)[1]
+            blocked |= self.trace_placement(ray, mi.UInt32(k), active & ~blocked)[1]
         return blocked
 
     # ---------------------------------------------------- secondary rays

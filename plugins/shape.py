@@ -76,11 +76,10 @@ class SDFShape(mi.Mesh):
             value = props[key]
             if isinstance(value, NodePlugin):
                 roots.append(value.node)
-            elif isinstance(value, mi.BSDF):
+            elif isinstance(value, (mi.BSDF, mi.Emitter)):
+                # (An area emitter attaches to the proxy as to any shape: hits
+                # read it through si.emitter(); plugins/lights.py samples it.)
                 mesh_props[key] = value
-            elif isinstance(value, mi.Emitter):
-                raise SceneError(f"{where}: area emitters on SDF shapes are not supported; "
-                                 f"put the emitter on a mesh")
             elif isinstance(value, mi.Object):
                 raise SceneError(f"{where}: unexpected child '{key}' "
                                  f"({value.class_name()}); expected SDF nodes (sdf_*) "

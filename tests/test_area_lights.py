@@ -1,0 +1,75 @@
+"""Area emitters on ``sdf`` shapes against Mitsuba's emitting shapes (``path``)."""
+
+import mitsuba as mi
+import pytest
+
+import mi_sdf
+from scenes_util import noise_ratio, render, studio
+
+T = mi.ScalarTransform4f
+EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": [6.0, 5.0, 4.0]}}
+CENTRE, RADIUS = (1.0, 1.6, 0.6), 0.4
+#: Samples per pixel of the SDF renders, against 32 of the references: a
+#: general tree's light samples that miss it (about 2 in 3 for the ball in
+#: a box) raise its variance about 3x, which 4x the samples more than
+#: makes up for (the comparison is in units of the references' noise).
+SPP = 128
+#: The lit object, seen in front of the light, and a floor it shadows.
+LIT = {"type": "sphere", "radius": 0.6, "bsdf": {"type": "diffuse"}}
+
+LIGHTS = {
+    # Mitsuba's emitting sphere: a closed-form SDF sphere (sampled through
+    # itself) and the same ball as a general tree (the intersection with a
+    # box around it: sampled through its bounding sphere, with misses).
+    "sphere": ({"type": "sphere", "radius": RADIUS, "center": list(CENTRE), "emitter": EMITTER},
+               mi_sdf.sphere(radius=RADIUS, center=CENTRE)),
+    "sphere as a tree": (
+        {"type": "sphere", "radius": RADIUS, "center": list(CENTRE), "emitter": EMITTER},
+        mi_sdf.sphere(radius=RADIUS, center=CENTRE) &
+        mi_sdf.box(half_extents=(0.6, 0.6, 0.6), center=CENTRE)),
+    # A large light next to the lit surfaces: its light-sampling pdf is
+    # close to the BSDF's, so that wrong MIS weights show.
+    "large sphere": ({"type": "sphere", "radius": 1.0, "center": [1.3, 0.4, -0.6],
+                      "emitter": EMITTER},
+                     mi_sdf.sphere(radius=1.0, center=(1.3, 0.4, -0.6))),
+    # Mitsuba's rectangle facing down: a thin box (its top and sides, up and
+    # sideways, add 0.05 % of the light).
+    "rectangle": ({"type": "rectangle", "emitter": EMITTER,
+                   "to_world": T().translate([1.0, 3.0, 1.0]).rotate([1, 0, 0], 90).scale(0.8)},
+                  mi_sdf.box(half_extents=(0.8, 1e-4, 0.8), center=(1.0, 3.0, 1.0))),
+}
+
+
+@pytest.mark.parametrize("integrator", ["sdf_path", "sdf_prb"])
+@pytest.mark.parametrize("kind", sorted(LIGHTS))
+def test_sdf_area_light_matches_mitsubas_emitting_shape(kind, integrator):
+    """Emission seen directly and through a reflection, and next-event
+    estimation with MIS (the scene also has a constant sky: the choice
+    between the two emitters enters every pdf)."""
+    analytic, node = LIGHTS[kind]
+    test = render(studio(LIT, integrator=integrator,
+                         extra={"light": {**node.to_dict(), "emitter": EMITTER}}), seed=1,
+                  spp=SPP)
+    ref_a = render(studio(LIT, integrator="path", extra={"light": analytic}), seed=2)
+    ref_b = render(studio(LIT, integrator="path", extra={"light": analytic}), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+def test_direct_lighting_alone_matches_too():
+    """max_depth 2, unrolled: emitter sampling carries all of the light on
+    the floor (no bounce to find the emitter by BSDF sampling later)."""
+    analytic, node = LIGHTS["sphere as a tree"]
+    extra = {"light": {**node.to_dict(), "emitter": EMITTER}}
+    test = render(studio(LIT, max_depth=2, extra=extra), seed=1, spp=SPP)
+    ref_a = render(studio(LIT, integrator="path", max_depth=2, extra={"light": analytic}), seed=2)
+    ref_b = render(studio(LIT, integrator="path", max_depth=2, extra={"light": analytic}), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+def test_instanced_sdf_emitters_are_refused():
+    from mi_sdf.plugins.plan import ScenePlan
+    part = {**mi_sdf.sphere(radius=0.3).to_dict(), "emitter": EMITTER}
+    extra = {"group": {"type": "shapegroup", "part": part},
+             "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}}
+    with pytest.raises(Exception, match="emitter"):
+        ScenePlan(studio(None, extra=extra))
