@@ -8,7 +8,10 @@ cannot answer and Python cannot override (DESIGN.md). The integrators of
 this package therefore sample SDF emitters here, and ask Mitsuba only for
 the others, with Mitsuba's own choice of emitter (``scene.sample_emitter``).
 
-The method, the same for every tree: solid-angle sampling of the cone that
+Boxes (placed by similarities) are sampled uniformly by area over their six
+faces, as Mitsuba samples its rectangles, with the pdf converted to solid
+angle at the sampled point. Every other tree, by one method: solid-angle
+sampling of the cone that
 the shape's bounding sphere subtends (uniform over all directions from
 inside it), then a ray along the sampled direction traced against the
 emitting shape alone; its first hit is the light sample. The pdf of the
@@ -20,7 +23,7 @@ samples (pdf 0: no shadow ray), never bias. For a sphere the bounding sphere
 is the sphere itself: every sample hits, and the estimator is Mitsuba's own
 for its ``sphere`` (uniform cone sampling). Other trees use the sphere
 around their bounding box; benchmarks/area_lights.py measures the variance
-this costs against Mitsuba's emitting sphere.
+this costs against Mitsuba's emitting sphere and rectangle.
 """
 
 import drjit as dr
@@ -28,41 +31,143 @@ import mitsuba as mi
 import numpy as np
 
 from mi_sdf.node import normalize_or, opaque
-from mi_sdf.primitives import Sphere
+from mi_sdf.primitives import Box, Sphere
 from mi_sdf.transforms import Transform
 
 
-#: How each SDF emitter is sampled, by whether its bounding sphere is tight.
-SAMPLING = {True: "solid angle of its own sphere (every sample hits)",
-            False: "solid angle of its bounding sphere (exact pdf; directions that miss "
-                   "it are wasted)"}
-
-
-def bounding_sphere(root):
-    """(centre, radius, tight) of a sphere around ``root``'s surface: the
-    sphere itself for a sphere, also placed by a similarity (``tight``);
-    else the sphere around its bounding box."""
+def _placed_leaf(root):
+    """(leaf, 4x4 matrix, is a similarity): ``root`` or the child of its
+    top transform, and the map that places it."""
     node, m = root, np.eye(4)
     if isinstance(node, Transform):
         node, m = node.children[0], node.matrix()
     sv = np.linalg.svd(m[:3, :3], compute_uv=False)
-    if isinstance(node, Sphere) and sv[0] - sv[-1] <= 1e-6 * sv[0]:
+    return node, m, bool(sv[0] - sv[-1] <= 1e-6 * sv[0])
+
+
+def bounding_sphere(root):
+    """(centre, radius) of a sphere around ``root``'s surface: the sphere
+    itself for a sphere (also placed by a similarity), else the sphere
+    around its bounding box."""
+    node, m, similar = _placed_leaf(root)
+    if isinstance(node, Sphere) and similar:
         centre = m[:3, :3] @ np.array(node.p["center"], dtype=float) + m[:3, 3]
-        return centre, float(node.p["radius"]) * float(sv[0]), True
+        return centre, float(node.p["radius"]) * float(np.linalg.norm(m[:3, 0]))
     b = root.bbox()
     lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
-    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2, False
+    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
+
+
+def sampling_method(root):
+    """How the emitter on a shape with tree ``root`` is sampled (one line)."""
+    node, _, similar = _placed_leaf(root)
+    if isinstance(node, Box) and similar:
+        return "uniformly by area over its box's faces"
+    if isinstance(node, Sphere) and similar:
+        return "by the solid angle of its own sphere (every sample hits)"
+    return ("by the solid angle of its bounding sphere (exact pdf; directions that miss "
+            "it are wasted)")
+
+
+class _Cone:
+    """Sampling an SDF emitter through the cone its bounding sphere
+    subtends; the light sample is the first hit along the sampled ray."""
+
+    def __init__(self, root):
+        centre, radius = bounding_sphere(root)
+        self.centre = opaque(tuple(float(x) for x in centre), mi.Point3f)
+        self.radius = opaque(float(radius), mi.Float)
+
+    def _cone(self, p):
+        """The frame and cos θ_max of the cone seen from ``p`` (cos θ_max =
+        -1, every direction, inside the sphere)."""
+        to_centre = self.centre - p
+        dist2 = dr.squared_norm(to_centre)
+        r2 = dr.square(self.radius)
+        cos_max = dr.select(dist2 > r2, dr.safe_sqrt(1.0 - r2 / dr.maximum(dist2, r2)), -1.0)
+        return mi.Frame3f(normalize_or(to_centre, mi.Vector3f(0, 0, 1))), cos_max
+
+    def sample(self, tracer, k, hit, si, sample, active):
+        """(ray, hit distance, found, solid-angle pdf, None)."""
+        frame, cos_max = self._cone(si.p)
+        local = mi.warp.square_to_uniform_cone(sample, cos_max)
+        ray = tracer.spawn_ray(hit, frame.to_world(local))
+        t, found, _, _ = tracer.trace_placement(ray, k, active)
+        return ray, t, found & active, mi.warp.square_to_uniform_cone_pdf(local, cos_max), None
+
+    def pdf(self, ref, ds):
+        frame, cos_max = self._cone(ref.p)
+        return mi.warp.square_to_uniform_cone_pdf(frame.to_local(ds.d), cos_max)
+
+
+class _BoxFaces:
+    """Area-uniform sampling of a box placed by a similarity, over the
+    faces that face the shading point (the others emit nothing towards it:
+    Mitsuba's area emitter is one-sided): one chosen by its area, a uniform
+    point on it, as Mitsuba samples its rectangles. The pdf, 1 / (the area
+    of the faces facing the point), is known on both sides of MIS."""
+
+    def __init__(self, root):
+        node, m, _ = _placed_leaf(root)
+        h = np.array(node.p["half_extents"], dtype=float)
+        scale = float(np.linalg.norm(m[:3, 0]))
+        inv = np.linalg.inv(m)
+        self.h = opaque(tuple(float(x) for x in h), mi.Vector3f)
+        self.centre = opaque(tuple(float(x) for x in node.p["center"]), mi.Vector3f)
+        self.rows = [opaque(tuple(float(x) for x in m[i]), mi.Vector4f) for i in range(3)]
+        self.inv_rows = [opaque(tuple(float(x) for x in inv[i]), mi.Vector4f) for i in range(3)]
+        #: Face areas (across x, y, z) in world units.
+        self.area = opaque(tuple(4.0 * scale * scale * float(x)
+                                 for x in (h[1] * h[2], h[2] * h[0], h[0] * h[1])), mi.Vector3f)
+
+    @staticmethod
+    def _apply(rows, p):
+        return [rows[i].x * p[0] + rows[i].y * p[1] + rows[i].z * p[2] + rows[i].w
+                for i in range(3)]
+
+    def _facing(self, p):
+        """The box-frame offset of ``p`` from the centre, and the world area
+        of the face across each axis that faces ``p`` (0 where none does)."""
+        q = [x - self.centre[i] for i, x in enumerate(self._apply(self.inv_rows, p))]
+        return q, [dr.select(dr.abs(q[i]) > self.h[i], self.area[i], 0.0) for i in range(3)]
+
+    def sample(self, tracer, k, hit, si, sample, active):
+        """(ray from ``si.p`` to the sampled point, its distance, found,
+        None, area pdf): the solid-angle pdf needs the point's normal."""
+        q_ref, area = self._facing(si.p)
+        total = area[0] + area[1] + area[2]
+        # The axis across the chosen face, by area; the rest of sample.x is
+        # one coordinate along it.
+        x = sample.x * total
+        axis = dr.select(x < area[0], 0, dr.select(x < area[0] + area[1], 1, 2))
+        below = dr.select(axis == 0, 0.0, dr.select(axis == 1, area[0], area[0] + area[1]))
+        chosen = dr.select(axis == 0, area[0], dr.select(axis == 1, area[1], area[2]))
+        u = dr.clip((x - below) / dr.maximum(chosen, 1e-30), 0.0, 1.0)
+        q = [dr.select(axis == i, dr.select(q_ref[i] > 0, 1.0, -1.0),
+                       dr.select(axis == (i + 2) % 3, 2.0 * u - 1.0, 2.0 * sample.y - 1.0)) *
+             self.h[i] + self.centre[i] for i in range(3)]
+        to_point = mi.Point3f(*self._apply(self.rows, q)) - si.p
+        dist = dr.norm(to_point)
+        ray = mi.Ray3f(si.p, to_point / dr.maximum(dist, 1e-30))
+        found = active & (total > 0) & (dist > 0)
+        return ray, dist, found, None, dr.rcp(dr.maximum(total, 1e-30))
+
+    def pdf(self, ref, ds):
+        _, area = self._facing(ref.p)
+        total = area[0] + area[1] + area[2]
+        cos = dr.abs(dr.dot(ds.n, ds.d))
+        return dr.select((cos > 0) & (total > 0),
+                         dr.square(ds.dist) / dr.maximum(cos * total, 1e-30), 0.0)
 
 
 class _Light:
     """One SDF emitter: its placement in the tracer, its index among the
-    scene's emitters, and its bounding sphere (kernel inputs)."""
+    scene's emitters, and how it is sampled (kernel inputs made now)."""
 
-    def __init__(self, placement, emitter, index, centre, radius, tight):
+    def __init__(self, placement, emitter, index, root):
         self.placement, self.emitter, self.index = placement, emitter, index
-        self.centre = opaque(tuple(float(x) for x in centre), mi.Point3f)
-        self.radius = opaque(float(radius), mi.Float)
-        self.tight = tight
+        node, _, similar = _placed_leaf(root)
+        self.method = _BoxFaces(root) if isinstance(node, Box) and similar else _Cone(root)
 
 
 class SDFLights:
@@ -78,17 +183,7 @@ class SDFLights:
             emitter = placement.shape.emitter()
             if emitter is not None:
                 index = next(i for i, e in enumerate(emitters) if e is emitter)
-                self.lights.append(_Light(k, emitter, index,
-                                          *bounding_sphere(placement.shape.root)))
-
-    def _cone(self, light, p):
-        """The frame and cos θ_max of the cone towards ``light``'s bounding
-        sphere seen from ``p`` (cos θ_max = -1, every direction, inside it)."""
-        to_centre = light.centre - p
-        dist2 = dr.squared_norm(to_centre)
-        r2 = dr.square(light.radius)
-        cos_max = dr.select(dist2 > r2, dr.safe_sqrt(1.0 - r2 / dr.maximum(dist2, r2)), -1.0)
-        return mi.Frame3f(normalize_or(to_centre, mi.Vector3f(0, 0, 1))), cos_max
+                self.lights.append(_Light(k, emitter, index, placement.shape.root))
 
     def _is_sdf_index(self, index):
         is_sdf = mi.Bool(False)
@@ -122,24 +217,27 @@ class SDFLights:
         return ds, weight, target
 
     def _sample_light(self, light, hit, si, sample, active):
-        frame, cos_max = self._cone(light, si.p)
-        local = mi.warp.square_to_uniform_cone(sample, cos_max)
-        pdf = mi.warp.square_to_uniform_cone_pdf(local, cos_max)
-        ray = self.tracer.spawn_ray(hit, frame.to_world(local))
         k = mi.UInt32(light.placement)
-        t, found, _, _ = self.tracer.trace_placement(ray, k, active)
-        found &= active
+        ray, t, found, pdf, pdf_area = light.method.sample(self.tracer, k, hit, si, sample,
+                                                            active)
         point = self.tracer.placement_interaction(ray, dr.select(found, t, 0.0), k, found)
         ds = dr.zeros(mi.DirectionSample3f)
         ds.p, ds.n, ds.uv, ds.time = point.p, point.n, point.uv, si.time
         to_point = point.p - si.p
         ds.dist = dr.norm(to_point)
         ds.d = to_point / dr.maximum(ds.dist, 1e-30)
+        if pdf is None:  # an area pdf: to solid angle at the point found
+            cos = dr.abs(dr.dot(point.n, ds.d))
+            # (Points on faces turned away emit nothing towards si.p: Mitsuba's
+            # area emitter is one-sided. No shadow ray for them.)
+            found &= dr.dot(point.n, ds.d) < 0
+            pdf = pdf_area * dr.square(ds.dist) / dr.maximum(cos, 1e-30)
         ds.pdf = dr.select(found, pdf, 0.0)
         ds.delta = mi.Bool(False)
         ds.emitter = mi.EmitterPtr(light.emitter)
         point.wi = point.to_local(-ds.d)
-        weight = dr.select(found, light.emitter.eval(point, found) / pdf, 0.0)
+        weight = dr.select(found, light.emitter.eval(point, found) / dr.maximum(pdf, 1e-30),
+                           0.0)
         # Shadow rays end just off the emitting surface, on the side they
         # arrive from: the emitter's own march never reaches its eps there.
         side = dr.select(dr.dot(point.n, ds.d) < 0, 1.0, -1.0)
@@ -158,8 +256,7 @@ class SDFLights:
         pdf = self.scene.pdf_emitter_direction(ref, ds, active & ~is_sdf)
         for light in self.lights:
             hit_light = active & (ds.emitter == mi.EmitterPtr(light.emitter))
-            frame, cos_max = self._cone(light, ref.p)
-            pdf_l = mi.warp.square_to_uniform_cone_pdf(frame.to_local(ds.d), cos_max) * \
+            pdf_l = light.method.pdf(ref, ds) * \
                 self.scene.pdf_emitter(mi.UInt32(light.index), hit_light)
             pdf = dr.select(hit_light, pdf_l, pdf)
         return pdf

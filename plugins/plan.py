@@ -17,7 +17,7 @@ changing the two constants.)
 import mitsuba as mi
 
 from .instances import sdf_placements
-from .lights import SAMPLING, bounding_sphere
+from .lights import sampling_method
 from .shape import SDFShape
 
 #: Paths of at most this many vertices (max_depth) are unrolled, without a
@@ -104,8 +104,8 @@ class ScenePlan:
                          f"({len(self.emitters)} emitter(s))")
             for s in self.sdfs:
                 if s.emitter() is not None:
-                    lines.append(f"area emitter on sdf '{s.id()}': sampled by the "
-                                 f"{SAMPLING[bounding_sphere(s.root)[2]]}")
+                    lines.append(f"area emitter on sdf '{s.id()}': sampled "
+                                 f"{sampling_method(s.root)}")
         else:
             why = ("no emitters" if not self.emitters else
                    "every BSDF is delta (specular)" if not self.smooth_bsdf else

@@ -20,6 +20,11 @@ from mi_sdf.tracing import closest_approach, prepare_approach, trace
 from .instances import placed_bounds
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
+#: Dispatches over at most this many placed SDFs find each ray's box
+#: entries once, unrolled; over more, they loop over the boxes at each step
+#: (benchmarks/many_sdfs.py times both by changing it).
+SCAN_UNROLL_MAX = 64
+
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
 #: they start outside the eps-shell where the tracer would report a hit again.
 SPAWN_EPS_FACTOR = 4.0
@@ -206,28 +211,49 @@ class SceneTracer:
             found |= hit
         return t_best, found, index, iterations, residual
 
-    def _next_placement(self, ray, t_last, k_last, active):
-        """The placement whose bounds ``ray`` enters nearest after entry
-        ``t_last`` of placement ``k_last`` (ties broken by index: each is
-        visited once, in order, for any number of them), and its entry;
-        (0, inf) when none is left. A loop over the placements' bounds
-        (held as arrays), so that the kernel does not grow with their
-        number."""
-        def cond(j, k, t_k):
-            return active & (j < len(self.placements))
+    def _entry(self, ray, j, active=True):
+        """Where ``ray`` enters the bounds of placement ``j`` (inf: never)."""
+        box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._box_min, j, active),
+                               dr.gather(mi.Point3f, self._box_max, j, active))
+        hit, t0, t1 = box.ray_intersect(ray)
+        return dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf)
 
-        def body(j, k, t_k):
-            box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._box_min, j, active),
-                                   dr.gather(mi.Point3f, self._box_max, j, active))
-            hit, t0, t1 = box.ray_intersect(ray)
-            entry = dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf)
+    def _placement_scan(self, ray, active):
+        """``next(t_last, k_last, live)``: the placement whose bounds ``ray``
+        enters nearest after entry ``t_last`` of placement ``k_last`` (ties
+        broken by index: each is visited once, in order, for any number of
+        them), and its entry; (0, inf) when none is left.
+
+        Up to SCAN_UNROLL_MAX placements, every entry is found once per ray
+        and each step compares them (unrolled); beyond, each step loops over
+        the placements' bounds (arrays): more work per step, but a kernel
+        that does not grow with their number."""
+        n = len(self.placements)
+
+        def nearer_after(j, entry, t_last, k_last, k, t_k):
             after = (entry > t_last) | ((entry == t_last) & (j > k_last))
             nearer = after & (entry < t_k)
-            return j + 1, dr.select(nearer, j, k), dr.select(nearer, entry, t_k)
+            return dr.select(nearer, j, k), dr.select(nearer, entry, t_k)
 
-        _, k, t_k = dr.while_loop((mi.UInt32(0), mi.UInt32(0), mi.Float(dr.inf)), cond, body,
-                                  label="sdf_next_placement")
-        return k, t_k
+        if n <= SCAN_UNROLL_MAX:
+            entries = [self._entry(ray, mi.UInt32(j), active) for j in range(n)]
+
+            def next_unrolled(t_last, k_last, live):
+                k, t_k = mi.UInt32(0), mi.Float(dr.inf)
+                for j in range(n):
+                    k, t_k = nearer_after(j, entries[j], t_last, k_last, k, t_k)
+                return k, t_k
+            return next_unrolled
+
+        def next_looped(t_last, k_last, live):
+            def body(j, k, t_k):
+                return (j + 1, *nearer_after(j, self._entry(ray, j, live), t_last, k_last,
+                                             k, t_k))
+            _, k, t_k = dr.while_loop((mi.UInt32(0), mi.UInt32(0), mi.Float(dr.inf)),
+                                      lambda j, k, t_k: live & (j < n), body,
+                                      label="sdf_next_placement")
+            return k, t_k
+        return next_looped
 
     def _nearest_by_dispatch(self, ray, t_best, active, any_hit=False):
         """Front to back over the placements whose bounds the ray enters
@@ -245,12 +271,13 @@ class SceneTracer:
             live = active & (t_k < t_best)
             t, hit, it, res = self.trace_placement(self._clipped(ray, t_best), k, live)
             hit &= live
-            k_next, t_next = self._next_placement(ray, t_k, k, live)
+            k_next, t_next = next_placement(t_k, k, live)
             return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
                     iterations + dr.select(live, it, 0.0), dr.select(hit, res, residual),
                     k_next, t_next)
 
-        k0, t0 = self._next_placement(ray, mi.Float(-dr.inf), mi.UInt32(0), active)
+        next_placement = self._placement_scan(ray, active)
+        k0, t0 = next_placement(mi.Float(-dr.inf), mi.UInt32(0), active)
         state = (mi.Float(t_best), mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(0.0),
                  k0, t0)
         t_best, found, index, iterations, residual, _, _ = dr.while_loop(

@@ -9,6 +9,10 @@
    * - bsdf
      - BSDF
      - Any Mitsuba BSDF (default: diffuse).
+   * - emitter
+     - emitter
+     - An ``area`` emitter: the surface emits; ``sdf_path`` and ``sdf_prb``
+       sample it (:mod:`.lights`). (Default: none)
    * - to_world
      - transform
      - Places the whole tree (composed with the nodes' own ``to_world``).
@@ -48,8 +52,8 @@ bounds are the SDF's bounding box. It is never hit by Embree, but it carries
 the BSDF, the id and the bounds (scene bounding sphere) of the SDF. The
 integrators of this package (``sdf_path``, ``sdf_aov``) find SDF hits by
 sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
-``direct``, ...) never see the SDF: it is invisible to them, and the
-``mi-sdf`` command refuses such scenes.
+``direct``, ...) never see the SDF: it is invisible to them (an emitter on it
+gives them no light), and the ``mi-sdf`` command refuses such scenes.
 """
 
 import drjit as dr
@@ -82,8 +86,8 @@ class SDFShape(mi.Mesh):
                 mesh_props[key] = value
             elif isinstance(value, mi.Object):
                 raise SceneError(f"{where}: unexpected child '{key}' "
-                                 f"({value.class_name()}); expected SDF nodes (sdf_*) "
-                                 f"and a BSDF")
+                                 f"({value.class_name()}); expected SDF nodes (sdf_*), "
+                                 f"a BSDF and an area emitter")
             elif key == "to_world":
                 to_world = value
             elif key in settings:

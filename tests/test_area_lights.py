@@ -9,6 +9,8 @@ from scenes_util import noise_ratio, render, studio
 T = mi.ScalarTransform4f
 EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": [6.0, 5.0, 4.0]}}
 CENTRE, RADIUS = (1.0, 1.6, 0.6), 0.4
+CUBE = T().translate([1.2, 1.4, -0.4]).rotate([1, 1, 0], 35).scale(0.4)
+LARGE_CUBE = T().translate([1.4, -0.1, -0.9]).rotate([0, 1, 0], 25).scale(0.7)
 #: Samples per pixel of the SDF renders, against 32 of the references: a
 #: general tree's light samples that miss it (about 2 in 3 for the ball in
 #: a box) raise its variance about 3x, which 4x the samples more than
@@ -32,6 +34,11 @@ LIGHTS = {
     "large sphere": ({"type": "sphere", "radius": 1.0, "center": [1.3, 0.4, -0.6],
                       "emitter": EMITTER},
                      mi_sdf.sphere(radius=1.0, center=(1.3, 0.4, -0.6))),
+    # Mitsuba's cube, turned: up to three faces face a point.
+    "cube": ({"type": "cube", "emitter": EMITTER, "to_world": CUBE},
+             mi_sdf.box(half_extents=(1.0, 1.0, 1.0)).transform(CUBE)),
+    "large cube": ({"type": "cube", "emitter": EMITTER, "to_world": LARGE_CUBE},
+                   mi_sdf.box(half_extents=(1.0, 1.0, 1.0)).transform(LARGE_CUBE)),
     # Mitsuba's rectangle facing down: a thin box (its top and sides, up and
     # sideways, add 0.05 % of the light).
     "rectangle": ({"type": "rectangle", "emitter": EMITTER,

@@ -83,3 +83,18 @@ def test_instances_of_shapegroups_that_cannot_be_told_apart_are_refused():
     with pytest.raises(ValueError, match=r"instance 'copy': cannot tell which of the "
                                          r"shapegroups \['a', 'b'\]"):
         ScenePlan(studio(None, extra=extra))
+
+
+def test_the_looped_scan_over_many_placements_renders_as_the_unrolled_one(monkeypatch):
+    """Past SCAN_UNROLL_MAX placements the dispatch loops over their bounds
+    at each step instead of finding every entry once: the same image."""
+    import sys
+    from mi_sdf.plugins.resolve import SceneTracer
+    resolve = sys.modules[SceneTracer.__module__]
+    scene = studio(None, extra=_instanced())
+    unrolled = render(scene, seed=4)
+    with monkeypatch.context() as m:
+        m.setattr(resolve, "SCAN_UNROLL_MAX", 0)
+        looped = render(scene, seed=4)
+    assert unrolled.max() > 0
+    np.testing.assert_allclose(looped, unrolled, rtol=1e-4, atol=1e-5)

@@ -138,8 +138,8 @@ BAD_SCENES = [
     ('<shape type="sdf"><texture type="sdf_plane"/></shape>', r"sdf shape.*unbounded"),
     ('<shape type="sdf"><texture type="sdf_sphere"/><float name="eps" value="-1"/></shape>',
      r"sdf shape.*'eps'"),
-    ('<shape type="sdf"><texture type="sdf_sphere"/><emitter type="area"/></shape>',
-     r"area emitters on SDF shapes are not supported"),
+    ('<shape type="sdf"><texture type="sdf_sphere"/><sensor type="perspective"/></shape>',
+     r"sdf shape: unexpected child.*expected SDF nodes \(sdf_\*\), a BSDF and an area emitter"),
     ('<shape type="sdf"><texture type="sdf_union"><texture type="sdf_sphere"/>'
      '<bsdf type="diffuse"/></texture></shape>', r"sdf_union.*not an SDF node"),
     ('<shape type="sdf"><texture type="sdf_sphere"><transform name="to_world">'
