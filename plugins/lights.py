@@ -46,35 +46,42 @@ def _placed_leaf(root):
 
 
 def bounding_sphere(root):
-    """(centre, radius) of a sphere around ``root``'s surface: the sphere
-    itself for a sphere (also placed by a similarity), else the sphere
-    around its bounding box."""
+    """(centre, radius, tight) of a sphere around ``root``'s surface: the
+    sphere itself for a sphere placed by a similarity (``tight``), else the
+    sphere around its bounding box."""
     node, m, similar = _placed_leaf(root)
     if isinstance(node, Sphere) and similar:
         centre = m[:3, :3] @ np.array(node.p["center"], dtype=float) + m[:3, 3]
-        return centre, float(node.p["radius"]) * float(np.linalg.norm(m[:3, 0]))
+        return centre, float(node.p["radius"]) * float(np.linalg.norm(m[:3, 0])), True
     b = root.bbox()
     lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
-    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
+    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2, False
+
+
+def _method(root):
+    """The sampling method of an emitter on a shape with tree ``root``."""
+    node, _, similar = _placed_leaf(root)
+    return _BoxFaces if isinstance(node, Box) and similar else _Cone
 
 
 def sampling_method(root):
     """How the emitter on a shape with tree ``root`` is sampled (one line)."""
-    node, _, similar = _placed_leaf(root)
-    if isinstance(node, Box) and similar:
-        return "uniformly by area over its box's faces"
-    if isinstance(node, Sphere) and similar:
-        return "by the solid angle of its own sphere (every sample hits)"
-    return ("by the solid angle of its bounding sphere (exact pdf; directions that miss "
-            "it are wasted)")
+    return _method(root).describe(root)
 
 
 class _Cone:
     """Sampling an SDF emitter through the cone its bounding sphere
     subtends; the light sample is the first hit along the sampled ray."""
 
+    @staticmethod
+    def describe(root):
+        if bounding_sphere(root)[2]:
+            return "by the solid angle of its own sphere (every sample hits)"
+        return ("by the solid angle of its bounding sphere (exact pdf; directions that "
+                "miss it are wasted)")
+
     def __init__(self, root):
-        centre, radius = bounding_sphere(root)
+        centre, radius, _ = bounding_sphere(root)
         self.centre = opaque(tuple(float(x) for x in centre), mi.Point3f)
         self.radius = opaque(float(radius), mi.Float)
 
@@ -106,6 +113,10 @@ class _BoxFaces:
     Mitsuba's area emitter is one-sided): one chosen by its area, a uniform
     point on it, as Mitsuba samples its rectangles. The pdf, 1 / (the area
     of the faces facing the point), is known on both sides of MIS."""
+
+    @staticmethod
+    def describe(root):
+        return "uniformly by area over its box's faces that face the point"
 
     def __init__(self, root):
         node, m, _ = _placed_leaf(root)
@@ -166,8 +177,7 @@ class _Light:
 
     def __init__(self, placement, emitter, index, root):
         self.placement, self.emitter, self.index = placement, emitter, index
-        node, _, similar = _placed_leaf(root)
-        self.method = _BoxFaces(root) if isinstance(node, Box) and similar else _Cone(root)
+        self.method = _method(root)(root)
 
 
 class SDFLights:

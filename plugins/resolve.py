@@ -357,7 +357,7 @@ class SceneTracer:
         gradient; the point ``si`` stepped over the crease along the
         surface's tangent plane, about as far beyond it as ``si`` is
         before it: where a camera ray just across the crease aims)."""
-        def crease(shape, si):
+        def crease(shape, si, active=True):  # (dr.switch passes its mask on)
             margin, other, ascent = shape.root.crease(si.p)
             n, up = dr.detach(si.n), dr.detach(ascent)
             along = up - n * dr.dot(n, up)
@@ -387,7 +387,7 @@ class SceneTracer:
         at t ± width/8 and weighting by those slopes gives both cases: at a
         smooth minimum the weights are about 1/2 and the two sides agree.
         (The value is f at the minimum: the two side values lie above it.)"""
-        def field(shape, ray, t, width):
+        def field(shape, ray, t, width, active=True):  # (dr.switch passes its mask on)
             inv_l = shape.root.inv_lipschitz()
             h = width * 0.125
             f_lo, g_lo = shape.root.eval_grad(ray(t - h))

@@ -9,7 +9,7 @@ from scenes_util import noise_ratio, render, studio
 T = mi.ScalarTransform4f
 EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": [6.0, 5.0, 4.0]}}
 CENTRE, RADIUS = (1.0, 1.6, 0.6), 0.4
-CUBE = T().translate([1.2, 1.4, -0.4]).rotate([1, 1, 0], 35).scale(0.4)
+CUBE = T().translate([1.2, 1.4, -0.4]).rotate([0.6, 0.8, 0.0], 35).scale(0.4)  # (a unit axis)
 LARGE_CUBE = T().translate([1.4, -0.1, -0.9]).rotate([0, 1, 0], 25).scale(0.7)
 #: Samples per pixel of the SDF renders, against 32 of the references: a
 #: general tree's light samples that miss it (about 2 in 3 for the ball in
@@ -80,3 +80,36 @@ def test_instanced_sdf_emitters_are_refused():
              "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}}
     with pytest.raises(Exception, match="emitter"):
         ScenePlan(studio(None, extra=extra))
+
+
+def _radius_gradient(light, seed):
+    import drjit as dr
+    obj = {**mi_sdf.sphere(radius=0.6).to_dict(), "id": "ball"}
+    scene = studio(obj, integrator="sdf_prb", size=24, spp=32, extra={"light": light})
+    params = mi.traverse(scene)
+    dr.enable_grad(params["ball.root.radius"])
+    params.update()
+    dr.backward(dr.mean(mi.render(scene, params, spp=32, seed=seed)))
+    return float(dr.grad(params["ball.root.radius"])[0])
+
+
+def test_sdf_prb_gradients_under_an_sdf_light_match_those_under_mitsubas():
+    """The lit ball's radius gradient (silhouette, shadow and shading
+    terms) is the same under an SDF sphere light as under Mitsuba's: the
+    derivative passes run with two SDFs and sample the SDF light."""
+    analytic, node = LIGHTS["sphere"]
+    sdf_light = {**node.to_dict(), "emitter": EMITTER}
+    ours = sum(_radius_gradient(sdf_light, seed) for seed in (1, 2)) / 2
+    ref = sum(_radius_gradient(analytic, seed) for seed in (1, 2)) / 2
+    assert ref < 0 and abs(ours - ref) < 0.3 * abs(ref)
+
+
+def test_the_plan_says_how_each_sdf_light_is_sampled():
+    from mi_sdf.plugins.plan import ScenePlan
+    lights = {name: {**node.to_dict(), "emitter": EMITTER, "id": name.replace(" ", "_")}
+              for name, (_, node) in LIGHTS.items() if name in ("sphere", "sphere as a tree",
+                                                                "cube")}
+    text = "\n".join(ScenePlan(studio(None, extra=lights), 6).explain())
+    assert "'sphere': sampled by the solid angle of its own sphere" in text
+    assert "'sphere_as_a_tree': sampled by the solid angle of its bounding sphere" in text
+    assert "'cube': sampled uniformly by area over its box's faces" in text
