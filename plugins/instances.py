@@ -105,10 +105,6 @@ def sdf_placements(scene):
                              f"instance's shapegroup; they have the same bounds and primitive "
                              f"count): make their bounds differ")
         if matches:
-            for sdf in groups[matches[0]][1]:
-                if sdf.emitter() is not None:
-                    raise SceneError(f"sdf shape '{sdf.id()}' in shapegroup '{matches[0]}': "
-                                     f"instanced area emitters are not supported (nor are "
-                                     f"they by Mitsuba's shapegroup)")
-                placements.append(Placement(sdf, shape, to_world))
+            # (No emitters among them: Mitsuba's shapegroup refuses them at load.)
+            placements.extend(Placement(sdf, shape, to_world) for sdf in groups[matches[0]][1])
     return placements

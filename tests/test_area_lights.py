@@ -73,13 +73,12 @@ def test_direct_lighting_alone_matches_too():
     assert noise_ratio(test, ref_a, ref_b) < 1.35
 
 
-def test_instanced_sdf_emitters_are_refused():
-    from mi_sdf.plugins.plan import ScenePlan
+def test_instanced_sdf_emitters_are_refused_at_load_as_mitsubas_are():
     part = {**mi_sdf.sphere(radius=0.3).to_dict(), "emitter": EMITTER}
     extra = {"group": {"type": "shapegroup", "part": part},
              "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}}
-    with pytest.raises(Exception, match="emitter"):
-        ScenePlan(studio(None, extra=extra))
+    with pytest.raises(Exception, match="Instancing of emitters is not supported"):
+        studio(None, extra=extra)
 
 
 def _radius_gradient(light, seed):
