@@ -188,11 +188,11 @@ class SceneTracer:
             ray, hit.sdf_t, hit.sdf_index, hit.sdf_found), hit.si)
 
     def moving_point(self, ray, t, index, found):
-        """The SDF hit ray(t) of shape ``index`` as it moves with the node
+        """The SDF hit ray(t) of placement ``index`` as it moves with the node
         parameters (:meth:`SDFShape.interaction`); fixed where not ``found``."""
         if not self.sdfs:
             return ray(t)
-        p = self._sdf_interaction(ray, t, index, found).p
+        p = self.placement_interaction(ray, t, index, found).p
         return dr.select(found, p, dr.detach(ray(t)))
 
     def _clipped(self, ray, t):
