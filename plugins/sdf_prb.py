@@ -122,7 +122,7 @@ class SDFPRBIntegrator(RBIntegrator):
         # of it (not traced again).
         first = state.first_sdf_found & active
         index0, t0 = state.first_sdf_index, state.first_sdf_t
-        si0 = tracer.sdf_interaction(ray, t0, index0, first)
+        si0 = tracer.placement_interaction(ray, t0, index0, first)
         crease_width = tracer.band_width(self.band, index0, first)
         h, other, beyond = tracer.crease(si0, index0, first, self.band)
         # A crease between two faces the camera sees (else it is a
@@ -142,7 +142,7 @@ class SDFPRBIntegrator(RBIntegrator):
         def attach(δL):
             with dr.resume_grad():
                 term = self.paths.band_term(tracer, near, delta, *silhouette)
-                h, _, _ = tracer.crease(tracer.sdf_interaction(ray, t0, index0, first),
+                h, _, _ = tracer.crease(tracer.placement_interaction(ray, t0, index0, first),
                                         index0, first, self.band)
                 term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
             s = PathState(); s.δL = δL
