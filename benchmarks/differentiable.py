@@ -80,6 +80,8 @@ CSV = os.path.join(HERE, "results", "differentiable.csv")
 CONFIGS = {
     "csg sdf_prb, 1 param": ("csg", "sdf_prb", 6, "radius"),
     "csg sdf_prb, 3 params": ("csg", "sdf_prb", 6, "radius, half_extents, cylinder radius"),
+    "csg sdf_prb, 1 param, no bounce-ray terms": ("csg", "sdf_prb indirect_boundary=false", 6,
+                                                  "radius"),
     "sphere prb": ("sphere", "prb", 4, "reflectance"),
     "sphere prb_projective, primary": ("sphere", "prb_projective sppi=0", 4, "translation"),
     "sphere prb_projective, grid": ("sphere", "prb_projective guiding=grid", 4, "translation"),
@@ -116,7 +118,8 @@ class Setup:
         spec = {"type": integrator, "max_depth": depth}
         for option in options:
             key, value = option.split("=")
-            spec[key] = int(value) if value.isdigit() else value
+            spec[key] = int(value) if value.isdigit() else \
+                {"true": True, "false": False}.get(value, value)
         res, spp = size
         self.spp = spp
         if scene_kind == "csg":
