@@ -3,6 +3,9 @@
     mi-sdf render SCENE.xml [SCENE.xml ...] [-o OUT] [-D key=value] [--spp N] [--seed S]
                   [--resolution WxH] [--variant V] [--method M] [--explain] [-q] [--debug]
     mi-sdf aov    SCENE.xml [SCENE.xml ...] [-o OUT] [same options, no --explain]
+    mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N] [--format ply|obj|stl]
+                  [--method dual_contouring|marching_cubes]
+    mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N]
     mi-sdf --version
 
 ``render`` writes SCENE.exr and a tonemapped SCENE.png beside each scene
@@ -10,6 +13,9 @@
 ``--resolution``, ``--spp`` and ``--seed`` apply to any scene: the film and
 sampler of every sensor are set through Mitsuba's scene parser after the
 file is read (no ``$resx`` needed), and the seed goes to each render pass.
+``mesh`` writes one mesh file per ``sdf`` shape into DIR, named by the
+shape's id; ``bake`` writes a plain Mitsuba scene (no mi_sdf needed to load
+it) with the sdf shapes as meshes or sdfgrids in OUT_files/ beside it.
 ``--variant auto`` (the default) picks the cheapest variant that represents
 the scene faithfully and says why; ``--explain`` is a dry run: it
 loads the scene, prints what the render would simulate and what it leaves
@@ -52,6 +58,8 @@ EPILOG = """examples:
   mi-sdf render scene.xml -D radius=0.5             sets $radius in the scene
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
+  mi-sdf mesh scenes/default.xml -o meshes/         writes meshes/csg_part.ply
+  mi-sdf bake scenes/default.xml -o baked/default.xml --as sdfgrid
 
 exit status: 0 success, 1 error while rendering or writing, 2 error in the
 command line or a scene, 130 interrupted (Ctrl-C; no file is left behind)."""
@@ -112,6 +120,17 @@ def _positive_int(text):
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
     return value
+
+
+def _cells(text):
+    from .meshing import check_resolution
+    try:
+        return check_resolution(int(text), "--resolution")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).replace("to_mesh(): ", "")
+                                         if text.strip().lstrip("-").isdigit()
+                                         else f"expected an integer number of cells, "
+                                              f"got {text!r}")
 
 
 def _define(text):
@@ -553,6 +572,41 @@ def aov_one(args, scene_path, files):
           f"max {image[..., -1].max():.0f} evaluations per ray)")
 
 
+def _sdf_shapes(args, scene_path, verb):
+    """The scene's sdf shapes by id (unnamed ones: sdf_0, sdf_1, ...)."""
+    variant = DEFAULT_RGB if args.variant == "auto" else args.variant
+    scene = load_scene(scene_path, variant, quiet=True, params=args.define)
+    from mi_sdf.plugins.plan import sdf_shapes  # (after the variant is set)
+    shapes = sdf_shapes(scene)
+    if not shapes:
+        raise CLIError(f"{scene_path}: the scene has no sdf shapes: nothing to {verb}")
+    return {shape.id() or f"sdf_{k}": shape for k, shape in enumerate(shapes)}
+
+
+def mesh_one(args, scene_path, files):
+    from .mesh_files import write_mesh
+    for name, shape in _sdf_shapes(args, scene_path, "mesh").items():
+        path = os.path.join(args.output, f"{name}.{args.format}")
+        mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method, name=name)
+        write_mesh(mesh, path)
+        print(f"wrote {path} ({mesh.face_count()} triangles, {mesh.vertex_count()} vertices)")
+
+
+def bake_one(args, scene_path, files):
+    from .bake import bake
+    if not args.output.lower().endswith(".xml"):
+        raise CLIError(f"-o must name the .xml scene to write, got {args.output!r}")
+    shapes = _sdf_shapes(args, scene_path, "bake")
+    try:
+        notes, written = bake(scene_path, shapes, args.output, args.route, args.resolution)
+    except ValueError as e:
+        raise CLIError(f"{scene_path}: {e}") from None
+    for note in notes:
+        print(f"note: {note}")
+    print(f"wrote {args.output} ({len(written)} {args.route} file(s) in "
+          f"{os.path.dirname(written[0]) or '.'})")
+
+
 # --- command line --------------------------------------------------------------------
 
 
@@ -573,7 +627,7 @@ def build_parser():
     p.add_argument("--version", action="version", version=_version(),
                    help="print the versions of mi-sdf, Mitsuba and Dr.Jit, and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                         help="render or aov; mi-sdf COMMAND -h lists its options")
+                         help="render, aov, mesh or bake; mi-sdf COMMAND -h lists its options")
 
     def common(sp, output_help, spp_default):
         sp.add_argument("scenes", nargs="+", metavar="SCENE",
@@ -614,6 +668,47 @@ def build_parser():
     common(a, "the image to write (.png, .pdf, .svg, ...), or a folder; default: "
               "SCENE_iterations.png beside the scene; with several scenes, a folder", "1")
     a.set_defaults(func=aov_one, explain=False)
+
+    def shared(sp):
+        sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
+                        metavar="KEY=VALUE", help="set the scene parameter $KEY (repeatable)")
+        sp.add_argument("--variant", default=DEFAULT_VARIANT, metavar="V",
+                        help=f"Mitsuba variant to load the scene in (default: {DEFAULT_RGB})")
+        sp.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error")
+
+    from .meshing import METHODS as MESH_METHODS
+    from .mesh_files import FORMATS
+    m = sub.add_parser("mesh", help="write a mesh file per sdf shape",
+                       description="Write one closed, outward-oriented mesh per sdf shape, "
+                                   "named by the shape's id, into a folder (created if "
+                                   "missing). Dual contouring keeps CSG edges sharp.")
+    m.add_argument("scenes", nargs="+", metavar="SCENE", help="Mitsuba XML scene file(s)")
+    m.add_argument("-o", "--output", required=True, metavar="DIR", help="folder to write to")
+    m.add_argument("--resolution", type=_cells, default=256, metavar="N",
+                   help="cells along the longest side of each shape's bounds, 4 to 4096 "
+                        "(default 256)")
+    m.add_argument("--format", choices=FORMATS, default="ply",
+                   help="file format (default ply; obj and stl need trimesh)")
+    m.add_argument("--method", choices=MESH_METHODS, default=MESH_METHODS[0],
+                   help="meshing method (default dual_contouring)")
+    shared(m)
+    m.set_defaults(func=mesh_one, quiet=True)
+    b = sub.add_parser("bake", help="write a plain Mitsuba scene (meshes or sdfgrids)",
+                       description="Write a scene that Mitsuba loads and renders without "
+                                   "mi_sdf: sdf shapes become meshes or sdfgrid volumes in "
+                                   "OUT_files/ beside OUT.xml, sdf_path becomes path, sdf_aov "
+                                   "aov; everything else carries over.")
+    b.add_argument("scenes", nargs=1, metavar="SCENE", help="Mitsuba XML scene file")
+    b.add_argument("-o", "--output", required=True, metavar="OUT.xml",
+                   help="the scene file to write")
+    b.add_argument("--as", dest="route", choices=("mesh", "sdfgrid"), default="mesh",
+                   help="mesh (dual contouring, PLY) or Mitsuba's sdfgrid (default mesh)")
+    b.add_argument("--resolution", type=_cells, default=256, metavar="N",
+                   help="mesh cells, or sdfgrid samples, along the longest side "
+                        "(default 256)")
+    shared(b)
+    b.set_defaults(func=bake_one, quiet=True)
     return p
 
 
@@ -636,7 +731,8 @@ def _report(message):
 
 def _run(args, interrupt):
     status = 0
-    files = output_paths(args.command, args.scenes, args.output)
+    files = (output_paths(args.command, args.scenes, args.output)
+             if args.command in ("render", "aov") else dict.fromkeys(args.scenes))
     for scene in args.scenes:
         try:
             args.func(args, scene, files[scene])

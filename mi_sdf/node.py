@@ -287,6 +287,23 @@ class Node:
         Example: ``mi_sdf.plane().is_bounded()`` is False"""
         return is_finite_box(self.bbox())
 
+    def to_mesh(self, resolution=None, max_error=None, method="dual_contouring",
+                name="sdf"):
+        """The surface as a closed, outward-oriented, indexed ``mi.Mesh`` with
+        vertex normals from the analytic gradient (:mod:`mi_sdf.meshing`).
+
+        Give one of ``resolution`` (cells along the longest side of the
+        bounds, an integer from 4 to 4096) or ``max_error`` (a distance:
+        the resolution doubles from 32 until |f| at every face centre is at
+        most this). ``method``: "dual_contouring" (default; keeps CSG edges
+        and corners sharp) or "marching_cubes" (scikit-image, the
+        reference). ``name``: the mesh's name. Raises ValueError for a bad
+        resolution or an unbounded tree.
+
+        Example: ``(mi_sdf.box() - mi_sdf.sphere(radius=1.2)).to_mesh(resolution=32)``"""
+        from .meshing import to_mesh
+        return to_mesh(self, resolution, max_error, method, name)
+
     # ---------------------------------------------------------- tree building
     def __or__(self, other):
         """``a | other``: :func:`mi_sdf.union` (a bound, exact outside for

@@ -1,0 +1,179 @@
+"""Baking: a scene with ``sdf`` shapes as a plain Mitsuba scene.
+
+The scene file is re-serialised element by element: every ``sdf`` shape
+becomes a ``ply`` mesh (dual contouring, :mod:`.meshing`) or Mitsuba's own
+``sdfgrid`` (the field sampled on a grid, a ``.vol`` file), keeping its BSDF;
+mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``, ``sdf_prb``
+-> ``prb``, ``sdf_aov`` -> ``aov``) with the same settings; top-level
+``sdf_*`` nodes are dropped; everything else (BSDFs, emitters, sensors,
+media, defaults, comments) carries over unchanged, relative file names
+rewritten to stay valid beside the output. Mitsuba loads the result without
+mi_sdf.
+"""
+
+import os
+import xml.etree.ElementTree as ET
+
+import mitsuba as mi
+import numpy as np
+
+from . import meshing
+from .mesh_files import write_mesh
+from .output import atomic_path
+
+ROUTES = ("mesh", "sdfgrid")
+INTEGRATORS = {"sdf_path": "path", "sdf_prb": "prb", "sdf_aov": "aov"}
+#: sdf_aov channel -> Mitsuba aov's "name:type" (iterations and residual have none).
+AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal"}
+#: Grid samples of padding around the bounds of an sdfgrid.
+GRID_PAD = 2
+
+
+def shape_ids(tree_root):
+    """The id of every ``sdf`` shape element in document order; unnamed
+    ones get ``sdf_<k>`` when they are the only sdf shape, else ValueError."""
+    elements = [e for e in tree_root.iter("shape") if e.get("type") == "sdf"]
+    if not elements:
+        raise ValueError("the scene has no sdf shapes: nothing to bake")
+    if len(elements) > 1 and any(not e.get("id") for e in elements):
+        raise ValueError("with several sdf shapes, each needs an id (the baked files are "
+                         "named by it)")
+    return elements, [e.get("id") or "sdf_0" for e in elements]
+
+
+def _parse(path):
+    parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
+    return ET.parse(path, parser)
+
+
+def _relocate_filenames(tree_root, scene_dir, out_dir):
+    """Relative file names are relative to the scene's folder: rewrite them
+    relative to the output's folder."""
+    for e in tree_root.iter():
+        if e.tag == "string" and e.get("name") == "filename":
+            value = e.get("value", "")
+            if value and not os.path.isabs(value) and "$" not in value:
+                e.set("value", os.path.relpath(os.path.join(scene_dir, value), out_dir))
+    for e in tree_root.iter("include"):
+        value = e.get("filename", "")
+        if value and not os.path.isabs(value) and "$" not in value:
+            e.set("filename", os.path.relpath(os.path.join(scene_dir, value), out_dir))
+
+
+def _map_integrators(tree_root, notes):
+    for e in tree_root.iter("integrator"):
+        kind = e.get("type")
+        if kind not in INTEGRATORS:
+            continue
+        e.set("type", INTEGRATORS[kind])
+        if kind == "sdf_aov":
+            channels = None
+            for child in list(e):
+                if child.get("name") == "aovs":
+                    channels = [c.strip() for c in child.get("value", "").split(",") if c.strip()]
+                    e.remove(child)
+            channels = channels or ["depth", "position", "normal", "iterations", "residual"]
+            kept = [c for c in channels if c in AOV_TYPES]
+            dropped = [c for c in channels if c not in AOV_TYPES]
+            if dropped:
+                notes.append(f"aov has no {', '.join(dropped)} channel (mi_sdf's own): "
+                             f"left out")
+            ET.SubElement(e, "string", name="aovs",
+                          value=",".join(f"{c}:{AOV_TYPES[c]}" for c in kept) or "depth:depth")
+
+
+def _kept_children(element, sdf_ids):
+    """Children of an sdf shape that a plain shape keeps: its BSDF (inline
+    or by reference), nothing of the SDF itself."""
+    out = []
+    for child in element:
+        if child.tag == "bsdf" or (child.tag == "ref" and child.get("id") not in sdf_ids):
+            out.append(child)
+    return out
+
+
+def grid_samples(node, resolution):
+    """(values, to_world) of an sdfgrid of ``resolution`` samples along each
+    side of a cube around the bounds (GRID_PAD samples of margin). Mitsuba's
+    convention: the grid spans [0,1]^3, mapped by to_world (a uniform scale
+    and a translation), sample i at i / (resolution - 1); values (z, y, x, 1)
+    float32, distances in those [0,1]^3 units."""
+    resolution = meshing.check_resolution(resolution)
+    b = meshing.bounded_box(node, "bake")
+    lo, hi = np.array(b.min, dtype=np.float64), np.array(b.max, dtype=np.float64)
+    cells = resolution - 1 - 2 * GRID_PAD  # the bounds' share of the grid
+    if cells < 1:
+        raise ValueError(f"bake: resolution must exceed {2 * GRID_PAD + 1}, got {resolution}")
+    h = float((hi - lo).max()) / cells
+    side = h * (resolution - 1)
+    origin = (lo + hi) / 2 - side / 2
+    axis = np.arange(resolution) * h
+    z, y, x = np.meshgrid(axis, axis, axis, indexing="ij")
+    points = origin + np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    values = meshing.evaluate(node, points) / side
+    to_world = mi.ScalarTransform4f().translate(origin.tolist()).scale(side)
+    return values.astype(np.float32).reshape(resolution, resolution, resolution, 1), to_world
+
+
+def write_grid(values, path):
+    """Write a (z, y, x, 1) grid as a Mitsuba .vol file, atomically."""
+    with atomic_path(path) as tmp:
+        mi.VolumeGrid(np.ascontiguousarray(values)).write(tmp)
+
+
+def _matrix_text(transform):
+    m = np.array(transform.matrix, dtype=np.float64)
+    return " ".join(repr(float(v)) for v in m.ravel())
+
+
+def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
+    """Write ``out_xml``, a plain Mitsuba scene of ``scene_path`` whose sdf
+    shapes (``shapes``: id -> loaded SDFShape) are baked to meshes or
+    sdfgrids in the folder ``<OUT>_files`` beside it. Returns the notes
+    (what the plain scene leaves out) and the files written."""
+    if route not in ROUTES:
+        raise ValueError(f"bake: route must be one of {ROUTES}, got {route!r}")
+    resolution = meshing.check_resolution(resolution, "resolution")
+    tree = _parse(scene_path)
+    root = tree.getroot()
+    elements, ids = shape_ids(root)
+    out_dir = os.path.dirname(os.path.abspath(out_xml))
+    stem = os.path.splitext(os.path.basename(out_xml))[0]
+    files_dir = f"{stem}_files"
+    notes, written = [], []
+    sdf_ids = {e.get("id") for e in root if e.tag == "texture"
+               and (e.get("type") or "").startswith("sdf_")}
+    _relocate_filenames(root, os.path.dirname(os.path.abspath(scene_path)), out_dir)
+    parents = {child: parent for parent in root.iter() for child in parent}
+    for element, shape_id in zip(elements, ids):
+        if shape_id not in shapes:
+            raise ValueError(f"sdf shape '{shape_id}' is in the file but not in the loaded "
+                             f"scene")
+        node = shapes[shape_id].root
+        kept = _kept_children(element, sdf_ids)
+        ext = "ply" if route == "mesh" else "vol"
+        rel = f"{files_dir}/{shape_id}.{ext}"
+        path = os.path.join(out_dir, rel)
+        new = ET.Element("shape", type="ply" if route == "mesh" else "sdfgrid")
+        if element.get("id"):
+            new.set("id", element.get("id"))
+        ET.SubElement(new, "string", name="filename", value=rel)
+        if route == "mesh":
+            write_mesh(node.to_mesh(resolution=resolution, name=shape_id), path)
+        else:
+            values, to_world = grid_samples(node, resolution)
+            write_grid(values, path)
+            ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
+                          value=_matrix_text(to_world))
+        written.append(path)
+        new.extend(kept)
+        new.tail = element.tail
+        parent = parents[element]
+        parent.insert(list(parent).index(element), new)
+        parent.remove(element)
+    for e in [e for e in root if e.tag == "texture" and e.get("id") in sdf_ids]:
+        root.remove(e)
+    _map_integrators(root, notes)
+    with atomic_path(out_xml) as tmp:
+        tree.write(tmp, encoding="utf-8", xml_declaration=False)
+    return notes, written
