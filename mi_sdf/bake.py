@@ -27,6 +27,12 @@ INTEGRATORS = {"sdf_path": "path", "sdf_prb": "prb", "sdf_aov": "aov"}
 AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal"}
 #: Grid samples of padding around the bounds of an sdfgrid.
 GRID_PAD = 2
+#: The samples sit this many sample spacings off the bounds, so that the
+#: faces of axis-aligned parts (which the bounds touch) never pass through a
+#: sample: Mitsuba 3.9.1's sdfgrid loses hits where the surface goes exactly
+#: through samples (a box baked at 128 samples rendered 6 % darker than the
+#: sdf shape, 0.1 % with the shift).
+SHIFT = 0.5
 
 
 def shape_ids(tree_root):
@@ -106,7 +112,7 @@ def grid_samples(node, resolution):
         raise ValueError(f"bake: resolution must exceed {2 * GRID_PAD + 1}, got {resolution}")
     h = float((hi - lo).max()) / cells
     side = h * (resolution - 1)
-    origin = (lo + hi) / 2 - side / 2
+    origin = (lo + hi) / 2 - side / 2 + SHIFT * h
     axis = np.arange(resolution) * h
     z, y, x = np.meshgrid(axis, axis, axis, indexing="ij")
     points = origin + np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)

@@ -1,0 +1,218 @@
+"""Mesh files, ``mi-sdf mesh`` and ``mi-sdf bake`` as a user meets them: the
+files read back by Mitsuba and trimesh, the commands as processes, and the
+baked scene rendered by a Python that never imports mi_sdf."""
+
+import os
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from mi_sdf import cli
+from mi_sdf.mesh_files import mesh_arrays, write_mesh
+
+from conftest import SCENES
+from test_meshing import carved_corner, signed_volume
+
+MI_SDF = os.path.join(os.path.dirname(sys.executable), "mi-sdf")
+TIMEOUT = 300
+
+#: A CSG part (the default scene's) under a sky and an area light, on a floor.
+SCENE = '''<scene version="3.0.0">
+  <default name="spp" value="64"/>
+  <integrator type="{integrator}"><integer name="max_depth" value="3"/></integrator>
+  <sensor type="perspective">
+    <float name="fov" value="35"/>
+    <transform name="to_world"><lookat origin="2.4, 1.8, 2.7" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+    <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/>
+      <rfilter type="box"/></film>
+  </sensor>
+  <bsdf type="diffuse" id="red"><rgb name="reflectance" value="0.75, 0.15, 0.1"/></bsdf>
+  <shape type="sdf" id="part">
+    <texture type="sdf_difference">
+      <texture type="sdf_intersection">
+        <texture type="sdf_box"><vector name="half_extents" value="0.75, 0.75, 0.75"/></texture>
+        <texture type="sdf_sphere"><float name="radius" value="1.0"/></texture>
+      </texture>
+      <texture type="sdf_infinite_cylinder"><float name="radius" value="0.42"/></texture>
+    </texture>
+    <ref id="red"/>
+  </shape>
+  <shape type="rectangle" id="floor">
+    <transform name="to_world"><rotate x="1" angle="-90"/><scale value="6"/><translate y="-0.75"/></transform>
+    <bsdf type="diffuse"/>
+  </shape>
+  <shape type="rectangle">
+    <transform name="to_world"><rotate x="1" angle="90"/><translate x="1" y="3" z="1"/></transform>
+    <emitter type="area"><rgb name="radiance" value="5, 5, 5"/></emitter>
+  </shape>
+  <emitter type="constant"><rgb name="radiance" value="0.3, 0.35, 0.4"/></emitter>
+</scene>'''
+
+#: Loads and renders a scene file in a Python that never imports mi_sdf.
+PLAIN_MITSUBA = '''
+import sys
+import mitsuba as mi
+import numpy as np
+mi.set_variant("llvm_ad_rgb")
+scene = mi.load_file(sys.argv[1])
+image = np.array(mi.render(scene, seed=int(sys.argv[2])))
+assert not any(m.startswith("mi_sdf") for m in sys.modules), "mi_sdf was imported"
+print(type(scene.integrator()).__name__, scene.integrator().class_name(), image.mean())
+'''
+
+
+def _command():
+    return [MI_SDF] if os.path.exists(MI_SDF) else [sys.executable, "-m", "mi_sdf.cli"]
+
+
+def _run(args):
+    return subprocess.run(_command() + args, capture_output=True, text=True, timeout=TIMEOUT)
+
+
+def _scene(folder, integrator="sdf_path"):
+    path = folder / "part.xml"
+    path.write_text(SCENE.format(integrator=integrator))
+    return path
+
+
+def _plain_render(path, seed=3):
+    out = subprocess.run([sys.executable, "-c", PLAIN_MITSUBA, str(path), str(seed)],
+                         capture_output=True, text=True, timeout=TIMEOUT,
+                         env={**os.environ, "PYTHONPATH": ""})
+    assert out.returncode == 0, out.stderr[-2000:]
+    kind, name, mean = out.stdout.split()
+    return name, float(mean)
+
+
+# --- writers -----------------------------------------------------------------------
+
+
+def test_ply_round_trips_through_mitsuba(tmp_path):
+    mesh = carved_corner().to_mesh(resolution=12)
+    path = tmp_path / "new" / "part.ply"  # the folder is created
+    write_mesh(mesh, str(path))
+    back = mi.load_dict({"type": "ply", "filename": str(path)})
+    v0, f0, n0 = mesh_arrays(mesh)
+    v1, f1, n1 = mesh_arrays(back)
+    assert np.array_equal(f0, f1)
+    assert np.allclose(v0, v1, atol=1e-6) and np.allclose(n0, n1, atol=1e-6)
+    assert os.listdir(path.parent) == ["part.ply"]  # no temporary left
+
+
+@pytest.mark.parametrize("fmt", ["obj", "stl"])
+def test_obj_and_stl_round_trip_through_trimesh(tmp_path, fmt):
+    trimesh = pytest.importorskip("trimesh")
+    mesh = carved_corner().to_mesh(resolution=12)
+    path = tmp_path / f"part.{fmt}"
+    write_mesh(mesh, str(path))
+    back = trimesh.load(str(path), force="mesh")
+    v, f, _ = mesh_arrays(mesh)
+    assert back.is_watertight and back.is_winding_consistent
+    assert back.volume == pytest.approx(signed_volume(v, f), rel=1e-5)
+    assert len(back.faces) == len(f)
+
+
+def test_unknown_extension_is_refused_and_writes_nothing(tmp_path):
+    with pytest.raises(ValueError, match=r"\.ply"):
+        write_mesh(mi_sdf.sphere().to_mesh(resolution=8), str(tmp_path / "part.xyz"))
+    assert os.listdir(tmp_path) == []
+
+
+# --- mi-sdf mesh -------------------------------------------------------------------
+
+
+def test_mesh_command_writes_one_file_per_sdf_shape(tmp_path):
+    out = tmp_path / "meshes" / "deep"
+    result = _run(["mesh", os.path.join(SCENES, "smooth_blend.xml"), "-o", str(out),
+                   "--resolution", "24"])
+    assert result.returncode == 0, result.stderr
+    assert sorted(os.listdir(out)) == ["blend.ply", "carved.ply"]
+    mesh = mi.load_dict({"type": "ply", "filename": str(out / "carved.ply")})
+    v, f, _ = mesh_arrays(mesh)
+    assert signed_volume(v, f) > 0
+    assert "wrote" in result.stdout and result.stderr == ""
+
+
+@pytest.mark.parametrize("args, words, status", [
+    (["--resolution", "3"], "between 4 and 4096", 2),
+    (["--resolution", "1.5"], "integer", 2),
+    (["--format", "step"], "invalid choice", 2),
+])
+def test_mesh_command_refuses_bad_options(tmp_path, args, words, status):
+    result = _run(["mesh", os.path.join(SCENES, "default.xml"), "-o", str(tmp_path / "m")]
+                  + args)
+    assert result.returncode == status
+    assert words in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "m").exists()
+
+
+def test_mesh_command_on_a_scene_without_sdf_shapes(tmp_path, capsys):
+    path = tmp_path / "plain.xml"
+    path.write_text('<scene version="3.0.0"><shape type="sphere"/></scene>')
+    rc = cli.main(["mesh", str(path), "-o", str(tmp_path / "m")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "no sdf shapes" in err[0] and str(path) in err[0]
+    assert not (tmp_path / "m").exists()
+
+
+# --- mi-sdf bake -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("route, resolution, shape_type", [
+    ("mesh", 48, "ply"), ("sdfgrid", 128, "sdfgrid"),
+])
+def test_baked_scene_renders_in_plain_mitsuba_like_the_sdf(tmp_path, route, resolution,
+                                                           shape_type):
+    scene = _scene(tmp_path)
+    out = tmp_path / "baked" / "part.xml"
+    result = _run(["bake", str(scene), "-o", str(out), "--as", route,
+                   "--resolution", str(resolution)])
+    assert result.returncode == 0, result.stderr
+    root = ET.parse(out).getroot()
+    shapes = {e.get("id"): e for e in root.iter("shape")}
+    assert shapes["part"].get("type") == shape_type
+    assert shapes["part"].find("ref").get("id") == "red"  # the BSDF carries over
+    assert root.find("integrator").get("type") == "path"
+    assert root.find("integrator/integer").get("value") == "3"  # same settings
+    ours = {"sdf", "sdf_path", "sdf_aov", "sdf_prb"}
+    assert not [e for e in root.iter() if e.get("type") in ours
+                or (e.get("type") or "").startswith("sdf_")]
+
+    name, baked = _plain_render(out)
+    assert name == "PathIntegrator"
+    reference = np.array(mi.render(mi.load_file(str(scene)), seed=3)).mean()
+    assert baked == pytest.approx(reference, rel=0.01)
+
+
+def test_bake_maps_sdf_aov_to_mitsubas_aov(tmp_path):
+    scene = tmp_path / "aov.xml"
+    scene.write_text(SCENE.format(integrator="sdf_aov").replace(
+        '<integer name="max_depth" value="3"/>', '<string name="aovs" value="depth,iterations"/>'))
+    out = tmp_path / "aov_baked.xml"
+    result = _run(["bake", str(scene), "-o", str(out), "--resolution", "16"])
+    assert result.returncode == 0, result.stderr
+    assert "iterations" in result.stdout  # said what it leaves out
+    integrator = ET.parse(out).getroot().find("integrator")
+    assert integrator.get("type") == "aov"
+    assert integrator.find("string").get("value") == "depth:depth"
+    name, _ = _plain_render(out)
+    assert name == "AOVIntegrator"
+
+
+def test_bake_refuses_bad_input(tmp_path):
+    scene = _scene(tmp_path)
+    result = _run(["bake", str(scene), "-o", str(tmp_path / "out.txt")])
+    assert result.returncode == 2 and ".xml" in result.stderr
+    plain = tmp_path / "plain.xml"
+    plain.write_text('<scene version="3.0.0"><shape type="sphere"/></scene>')
+    result = _run(["bake", str(plain), "-o", str(tmp_path / "out.xml")])
+    assert result.returncode == 2 and "no sdf shapes" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == ["part.xml", "plain.xml"]

@@ -1,0 +1,169 @@
+"""Node.to_mesh: closed, outward-oriented, sharp at CSG edges and corners,
+within the error targets of issue 11 (small resolutions)."""
+
+import math
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from mi_sdf import meshing
+from mi_sdf.mesh_files import mesh_arrays
+
+
+def default_part():
+    """scenes/default.xml's part: (box & sphere) minus three cylinders."""
+    bore = mi_sdf.infinite_cylinder(radius=0.42)
+    holes = (bore | bore.rotate((1, 0, 0), 90) | bore.rotate((0, 0, 1), 90))
+    return (mi_sdf.box(half_extents=(0.75,) * 3) & mi_sdf.sphere(radius=1.0)) - holes
+
+
+def carved_corner():
+    """A box with one corner scooped out by a sphere: volume 8 - pi/6, and
+    corners where the sphere meets three of the box's edges."""
+    return mi_sdf.box() - mi_sdf.sphere(radius=1.0, center=(1, 1, 1))
+
+
+def arrays(mesh):
+    vertices, triangles, normals = mesh_arrays(mesh)
+    return vertices, triangles, normals
+
+
+def signed_volume(vertices, triangles):
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    return np.einsum("ni,ni->n", a, np.cross(b, c)).sum() / 6
+
+
+def cell(node, resolution):
+    return meshing.Grid(node.bbox(), resolution).h
+
+
+PARTS = {
+    "sphere": lambda: mi_sdf.sphere(),
+    "box": lambda: mi_sdf.box(),
+    "carved_corner": carved_corner,
+    "default_part": default_part,
+    "thin_wedges": lambda: mi_sdf.box() - mi_sdf.sphere(radius=1.2),
+    "smooth_blend": lambda: mi_sdf.smooth_union(mi_sdf.sphere(radius=0.6),
+                                                mi_sdf.torus().translate((0.5, 0, 0)), k=0.2),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PARTS))
+def test_closed_and_outward(name):
+    node = PARTS[name]()
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=20))
+    directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    # Closed: every edge is in exactly two triangles ...
+    _, count = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    assert np.all(count == 2), f"{np.sum(count != 2)} edges not shared by exactly two faces"
+    # ... which run through it in opposite directions (consistent orientation).
+    _, count = np.unique(directed, axis=0, return_counts=True)
+    assert np.all(count == 1)
+    # Every vertex is used, and no triangle repeats a vertex.
+    assert len(np.unique(triangles)) == len(vertices)
+    assert np.all((triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2])
+                  & (triangles[:, 2] != triangles[:, 0]))
+    assert signed_volume(vertices, triangles) > 0  # outward
+
+
+@pytest.mark.parametrize("node, volume, tolerance", [
+    (mi_sdf.sphere(), 4 / 3 * math.pi, 0.005),
+    (mi_sdf.box(half_extents=(1.0, 0.5, 0.25)), 1.0, 0.001),
+    (carved_corner(), 8 - math.pi / 6, 0.005),
+], ids=["sphere", "box", "carved_corner"])
+def test_volume_matches_the_analytic_one(node, volume, tolerance):
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=32))
+    assert signed_volume(vertices, triangles) == pytest.approx(volume, rel=tolerance)
+
+
+def test_error_targets_on_a_csg_part():
+    node, resolution = default_part(), 32
+    h = cell(node, resolution)
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
+    at_vertices = np.abs(meshing.evaluate(node, vertices)) / h
+    at_faces = meshing.face_error(node, vertices, triangles) / h
+    assert at_vertices.max() <= 0.05
+    assert at_faces.max() <= 0.2
+    assert np.quantile(at_faces, 0.999) <= 0.05
+    # Marching cubes at the same resolution misses the targets (the chamfers).
+    pytest.importorskip("skimage")
+    mc_vertices, mc_triangles, _ = arrays(node.to_mesh(resolution=resolution,
+                                                       method="marching_cubes"))
+    assert meshing.face_error(node, mc_vertices, mc_triangles).max() / h > 0.2
+
+
+def test_corners_are_sharp():
+    """The vertices nearest the true corners sit on them: the box's own
+    corner, and the points where the sphere meets the box's edges."""
+    node, resolution = carved_corner(), 24
+    h = cell(node, resolution)
+    vertices, _, _ = arrays(node.to_mesh(resolution=resolution))
+    for corner in [(-1, -1, -1), (1, -1, -1), (1, 1, 0), (1, 0, 1), (0, 1, 1)]:
+        nearest = np.linalg.norm(vertices - np.array(corner), axis=1).min()
+        assert nearest <= 0.05 * h, (corner, nearest / h)
+
+
+def test_marching_cubes_is_closed_and_outward():
+    pytest.importorskip("skimage")
+    node = mi_sdf.sphere()
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=24, method="marching_cubes"))
+    _, count = np.unique(np.sort(np.concatenate(
+        [triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1),
+        axis=0, return_counts=True)
+    assert np.all(count == 2)
+    assert signed_volume(vertices, triangles) == pytest.approx(4 / 3 * math.pi, rel=0.02)
+
+
+def test_vertex_normals_are_the_analytic_gradient():
+    node = carved_corner()
+    vertices, _, normals = arrays(node.to_mesh(resolution=16))
+    _, g = meshing.evaluate_grad(node, vertices)
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    assert np.allclose(normals, g, atol=1e-5)
+
+
+def test_max_error_picks_a_resolution_that_meets_it():
+    node = mi_sdf.sphere()
+    vertices, triangles, resolution = meshing.contour(node, max_error=2e-4)
+    assert meshing.face_error(node, vertices, triangles).max() <= 2e-4
+    coarser = meshing.contour(node, resolution=resolution // 2)
+    assert meshing.face_error(node, *coarser[:2]).max() > 2e-4  # the smallest that does
+
+
+def test_mesh_is_a_mitsuba_shape_that_renders():
+    mesh = mi_sdf.sphere().to_mesh(resolution=16, name="ball")
+    assert mesh.id() == "ball" or mesh.class_name() == "Mesh"
+    scene = mi.load_dict({"type": "scene", "ball": mesh,
+                          "sensor": {"type": "perspective", "film": {
+                              "type": "hdrfilm", "width": 8, "height": 8},
+                              "to_world": mi.ScalarTransform4f().look_at(
+                                  origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0])}})
+    hit = scene.ray_intersect(mi.Ray3f(mi.Point3f(0, 0, 4), mi.Vector3f(0, 0, -1)))
+    assert bool(hit.is_valid()[0]) and float(hit.t[0]) == pytest.approx(3.0, abs=1e-2)
+
+
+@pytest.mark.parametrize("value, words", [
+    (3, "between 4 and 4096"), (4097, "between 4 and 4096"), (2.5, "integer"),
+    (True, "integer"), ("32", "integer"),
+])
+def test_bad_resolution_is_refused(value, words):
+    with pytest.raises(ValueError, match="resolution") as e:
+        mi_sdf.sphere().to_mesh(resolution=value)
+    assert words in str(e.value)
+
+
+@pytest.mark.parametrize("node", [mi_sdf.plane(), -mi_sdf.sphere()], ids=["plane", "complement"])
+def test_unbounded_tree_is_refused(node):
+    with pytest.raises(ValueError, match="unbounded"):
+        node.to_mesh(resolution=16)
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="max_error"):
+        mi_sdf.sphere().to_mesh(max_error=0.0)
+    with pytest.raises(ValueError, match="either resolution or max_error"):
+        mi_sdf.sphere().to_mesh(resolution=16, max_error=0.01)
+    with pytest.raises(ValueError, match="method"):
+        mi_sdf.sphere().to_mesh(resolution=16, method="voxels")
