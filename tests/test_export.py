@@ -216,3 +216,24 @@ def test_bake_refuses_bad_input(tmp_path):
     assert result.returncode == 2 and "no sdf shapes" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert sorted(os.listdir(tmp_path)) == ["part.xml", "plain.xml"]
+
+
+def test_sdfgrid_follows_mitsubas_grid_convention(tmp_path):
+    """Two off-centre balls (no symmetry swaps x and z) baked to a .vol file
+    and loaded by Mitsuba's sdfgrid are hit where they are (the [z, y, x]
+    order, the [0,1]^3 cube mapped by to_world)."""
+    from mi_sdf.bake import grid_samples, write_grid
+    node = (mi_sdf.sphere(radius=0.4, center=(0.5, 0.2, -0.3))
+            | mi_sdf.sphere(radius=0.2, center=(1.2, 0.2, -0.3)))
+    values, to_world = grid_samples(node, 48)
+    path = tmp_path / "ball.vol"
+    write_grid(values, str(path))
+    scene = mi.load_dict({"type": "scene", "ball": {
+        "type": "sdfgrid", "filename": str(path), "to_world": to_world}})
+    for origin, direction, t in [((0.5, 0.2, 3.0), (0, 0, -1), 3.3 - 0.4),
+                                 ((-3.0, 0.2, -0.3), (1, 0, 0), 3.5 - 0.4),
+                                 ((0.5, 3.0, -0.3), (0, -1, 0), 2.8 - 0.4),
+                                 ((1.2, 0.2, 3.0), (0, 0, -1), 3.3 - 0.2)]:
+        hit = scene.ray_intersect(mi.Ray3f(mi.Point3f(origin), mi.Vector3f(direction)))
+        assert bool(hit.is_valid()[0])
+        assert float(hit.t[0]) == pytest.approx(t, abs=0.01)

@@ -47,13 +47,26 @@ PARTS = {
     "thin_wedges": lambda: mi_sdf.box() - mi_sdf.sphere(radius=1.2),
     "smooth_blend": lambda: mi_sdf.smooth_union(mi_sdf.sphere(radius=0.6),
                                                 mi_sdf.torus().translate((0.5, 0, 0)), k=0.2),
+    "blobs": lambda: blobs(),
 }
+
+
+def blobs():
+    """40 small balls, some nearly touching: features near the cell size,
+    faces with four sign changes (the ambiguous case) and cells with two
+    patches."""
+    rng = np.random.default_rng(1)
+    node = None
+    for c in rng.uniform(-1, 1, (40, 3)):
+        ball = mi_sdf.sphere(radius=float(rng.uniform(0.05, 0.15)), center=tuple(c))
+        node = ball if node is None else node | ball
+    return node
 
 
 @pytest.mark.parametrize("name", sorted(PARTS))
 def test_closed_and_outward(name):
     node = PARTS[name]()
-    vertices, triangles, _ = arrays(node.to_mesh(resolution=20))
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=24))
     directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     # Closed: every edge is in exactly two triangles ...
     _, count = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
@@ -87,6 +100,9 @@ def test_error_targets_on_a_csg_part():
     assert at_vertices.max() <= 0.05
     assert at_faces.max() <= 0.2
     assert np.quantile(at_faces, 0.999) <= 0.05
+    # Measured 0.028: quads split along the diagonal nearer the surface (the
+    # crease); a fixed diagonal gives 0.064.
+    assert at_faces.max() <= 0.05
     # Marching cubes at the same resolution misses the targets (the chamfers).
     pytest.importorskip("skimage")
     mc_vertices, mc_triangles, _ = arrays(node.to_mesh(resolution=resolution,
@@ -117,11 +133,27 @@ def test_marching_cubes_is_closed_and_outward():
 
 
 def test_vertex_normals_are_the_analytic_gradient():
-    node = carved_corner()
+    node = carved_corner().scale((1.0, 2.0, 0.5))  # a bound: |gradient| != 1
     vertices, _, normals = arrays(node.to_mesh(resolution=16))
     _, g = meshing.evaluate_grad(node, vertices)
     g /= np.linalg.norm(g, axis=1, keepdims=True)
     assert np.allclose(normals, g, atol=1e-5)
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_qef_vertex_lands_on_a_sharp_crease():
+    """Two planes whose normals are 146 degrees apart (a cylinder cutting a
+    box face at a shallow angle): the singular values are 1.35 and 0.41,
+    both kept (the cutoff is Ju et al.'s 0.1 of singular values, not of
+    their squares), so the vertex is on the crease line (x = z = 0)."""
+    n1 = np.array([-1.0, 0.0, 0.0])
+    n2 = np.array([np.cos(np.radians(146)), 0.0, np.sin(np.radians(146))])
+    points = np.array([[0, 0.1, 0.0], [0, 0.9, 0.0], [0, 0.5, 0.0],
+                       [0, 0.2, 0.0], [0, 0.7, 0.0], [0, 0.4, 0.0]])
+    points[3:] += 0.3 * np.cross(n2, [0, 1, 0])  # on plane 2, off the crease
+    normals = np.array([n1] * 3 + [n2] * 3)
+    x = meshing._place_vertices(points, normals, np.zeros(6, dtype=np.int64), 1)
+    assert np.allclose(x[0, [0, 2]], 0.0, atol=1e-9)
 
 
 def test_max_error_picks_a_resolution_that_meets_it():
