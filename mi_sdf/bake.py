@@ -27,12 +27,13 @@ INTEGRATORS = {"sdf_path": "path", "sdf_prb": "prb", "sdf_aov": "aov"}
 AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal"}
 #: Grid samples of padding around the bounds of an sdfgrid.
 GRID_PAD = 2
-#: The samples sit this many sample spacings off the bounds, so that the
-#: faces of axis-aligned parts (which the bounds touch) never pass through a
-#: sample: Mitsuba 3.9.1's sdfgrid loses hits where the surface goes exactly
-#: through samples (a box baked at 128 samples rendered 6 % darker than the
-#: sdf shape, 0.1 % with the shift).
-SHIFT = 0.5
+#: The samples sit this many sample spacings off the bounds' corner, so that
+#: neither the faces of axis-aligned parts (which the bounds touch) nor the
+#: planes through the bounds' centre pass through samples, at any resolution:
+#: Mitsuba 3.9.1's sdfgrid loses hits where the surface goes exactly through
+#: samples (a box baked at 128 samples rendered 6 % darker than the sdf
+#: shape) and on rays running along a line of samples.
+SHIFT = 0.25
 
 
 def shape_ids(tree_root):
