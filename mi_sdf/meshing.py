@@ -233,23 +233,15 @@ def band_cells(node, grid):
 # --- dual contouring ---------------------------------------------------------------
 
 
-def _crossings(node, a, b, fa):
-    """Points where f changes sign on the segments a -> b (f(a) = fa):
-    bisection, then a linear step inside the last bracket."""
+def _crossings(node, a, b, lower_inside):
+    """Points where f changes sign on the segments a -> b (``lower_inside``:
+    f(a) < 0): bisection, then a linear step inside the last bracket."""
     lo, hi = a.copy(), b.copy()
-    lo_inside = fa < 0
-    f_lo = fa.copy()
-    f_hi = np.empty_like(fa)
-    for i in range(BISECTIONS + 1):
-        mid = (lo + hi) / 2 if i < BISECTIONS else hi
-        f_mid = evaluate(node, mid)
-        if i == BISECTIONS:
-            f_hi = f_mid
-            break
-        same = (f_mid < 0) == lo_inside
-        lo = np.where(same[:, None], mid, lo)
-        f_lo = np.where(same, f_mid, f_lo)
-        hi = np.where(same[:, None], hi, mid)
+    for _ in range(BISECTIONS):
+        mid = (lo + hi) / 2
+        same = (evaluate(node, mid) < 0) == lower_inside
+        lo[same], hi[~same] = mid[same], mid[~same]
+    f_lo, f_hi = evaluate(node, lo), evaluate(node, hi)
     # f_lo and f_hi have opposite signs (or f_hi is 0): interpolate.
     t = f_lo / np.where(f_lo - f_hi == 0, 1.0, f_lo - f_hi)
     return lo + np.clip(t, 0.0, 1.0)[:, None] * (hi - lo)
@@ -312,7 +304,7 @@ def dual_contour(node, grid):
     axis = edge_ids % 3
     a = grid.point(grid.point_ijk(edge_ids // 3))
     b = a + grid.h * np.eye(3)[axis]
-    p = _crossings(node, a, b, np.where(lower_inside, -1.0, 1.0))
+    p = _crossings(node, a, b, lower_inside)
     del a, b
     _, n = evaluate_grad(node, p)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
