@@ -585,8 +585,13 @@ def _sdf_shapes(args, scene_path, verb):
 
 def mesh_one(args, scene_path, files):
     from .mesh_files import write_mesh
+    written = vars(args).setdefault("written", {})  # path -> scene, over all scenes
     for name, shape in _sdf_shapes(args, scene_path, "mesh").items():
         path = os.path.join(args.output, f"{name}.{args.format}")
+        if os.path.abspath(path) in written:
+            raise CLIError(f"{written[os.path.abspath(path)]} and {scene_path} both have an "
+                           f"sdf shape '{name}': mesh them with separate -o")
+        written[os.path.abspath(path)] = scene_path
         mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method, name=name)
         write_mesh(mesh, path)
         print(f"wrote {path} ({mesh.face_count()} triangles, {mesh.vertex_count()} vertices)")

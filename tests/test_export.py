@@ -237,3 +237,13 @@ def test_sdfgrid_follows_mitsubas_grid_convention(tmp_path):
         hit = scene.ray_intersect(mi.Ray3f(mi.Point3f(origin), mi.Vector3f(direction)))
         assert bool(hit.is_valid()[0])
         assert float(hit.t[0]) == pytest.approx(t, abs=0.01)
+
+
+def test_mesh_command_refuses_two_scenes_writing_one_file(tmp_path, capsys):
+    a, b = tmp_path / "a.xml", tmp_path / "b.xml"
+    for path in (a, b):
+        path.write_text(SCENE.format(integrator="sdf_path"))
+    rc = cli.main(["mesh", str(a), str(b), "-o", str(tmp_path / "m"), "--resolution", "8"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "both have an sdf shape 'part'" in err[0]
+    assert os.listdir(tmp_path / "m") == ["part.ply"]  # the first scene's, not overwritten
