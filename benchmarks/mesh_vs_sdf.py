@@ -4,8 +4,9 @@ rendering the sdf shape itself with ``sdf_path``: side by side in one run.
 For each scene (the default CSG part, and the smooth blends of
 scenes/smooth_blend.xml) and each mesher (dual contouring, marching cubes)
 at 64, 128, 256 and 512 cells, a fresh process meshes every sdf shape and
-reports the meshing time, triangles, its peak memory above the process's
-baseline, and |f| at the face centres (max and p99, as a fraction of the
+reports the meshing time, triangles, its peak memory (the process's
+peak resident size, and that above its size before meshing: Mitsuba, the
+scene and the compiled kernels), and |f| at the face centres (max and p99, as a fraction of the
 part's size, the bounding-box diagonal, and in cells); the mesh scene is then
 rendered with ``path``. The sdf scene is rendered with ``sdf_path``; its
 exactness is the largest |f| at the primary hits (``sdf_aov`` residual).
@@ -100,7 +101,7 @@ def main():
         residual = mi.render(scene, integrator=aov, spp=1).numpy()[..., -1]
         size = max(bbox_diagonal(s.root.bbox()) for s in shapes.values())
         rows.append(dict(scene=label, method="sdf (sdf_path)", resolution="", triangles="",
-                         mesh_s="", peak_mb="", max_err=float(residual.max()) / size,
+                         mesh_s="", peak_mb="", rss_mb="", max_err=float(residual.max()) / size,
                          p99_err=float(sorted(residual.ravel())[int(0.99 * residual.size)]) / size,
                          max_cells="", p999_cells="", render_s=sdf["warm"], ratio=1.0))
         print(f"{label}: sdf_path {sdf['warm']:.2f} s, max residual {rows[-1]['max_err']:.1e} "
@@ -118,6 +119,7 @@ def main():
                            triangles=sum(x["triangles"] for x in parts),
                            mesh_s=sum(x["seconds"] for x in parts),
                            peak_mb=max(x["peak_mb"] for x in parts),
+                           rss_mb=max(x["rss_mb"] for x in parts),
                            max_err=max(x["max_err"] for x in parts),
                            p99_err=max(x["p99_err"] for x in parts),
                            max_cells=max(x["max_cells"] for x in parts),

@@ -103,7 +103,7 @@ def _patch_table():
     belongs to (-1: no crossing), and the number of patches. On a face with
     four crossings the inside corners are cut off separately."""
     faces = _faces_of_cell()
-    table = np.full((256, 12), -1, dtype=np.int64)
+    table = np.full((256, 12), -1, dtype=np.int8)
     count = np.zeros(256, dtype=np.int64)
     for config in range(256):
         inside = [(config >> k) & 1 for k in range(8)]
@@ -261,14 +261,15 @@ def _project(node, x, h):
 def corner_configs(node, grid, cells):
     """Per cell, the 8-bit pattern of its corners inside the solid (bit k:
     corner k has f < 0), evaluating the corners cell by cell in batches
-    (8 evaluations a cell cost less than sorting out the shared ones)."""
-    config = np.empty(len(cells), dtype=np.int64)
+    (8 evaluations a cell, but no array of all corners to sort the shared
+    ones out of: the memory stays that of one batch)."""
+    config = np.empty(len(cells), dtype=np.uint8)
     step = max(1, BATCH // 8)
     weights = 1 << np.arange(8)
     for s in range(0, len(cells), step):
         corners = grid.point(cells[s:s + step, None, :] + CORNERS[None]).reshape(-1, 3)
         inside = (evaluate(node, corners) < 0).reshape(-1, 8)
-        config[s:s + step] = inside @ weights
+        config[s:s + step] = inside.astype(np.uint8) @ weights.astype(np.uint8)
     return config
 
 
@@ -312,7 +313,7 @@ def dual_contour(node, grid):
     owner = np.empty(n_vertices, dtype=np.int64)
     owner[vertex] = cell_i
     cell_lo = grid.point(cells[owner])
-    x = _place_vertices(p[edge_of], n[edge_of], vertex, n_vertices)
+    x = _place_vertices(p, n, edge_of, vertex, n_vertices)
     x = np.clip(x, cell_lo, cell_lo + grid.h)
     x = _project(node, x, grid.h)
 
@@ -322,29 +323,30 @@ def dual_contour(node, grid):
     return x, _split_quads(node, x, quads)
 
 
-def _place_vertices(pe, ne, vertex, n_vertices):
-    """QEF minimum of each vertex's crossing planes (points ``pe``, unit
-    normals ``ne``, vertex of each ``vertex``). Flat patches (normals so close
+def _place_vertices(p, n, edge_of, vertex, n_vertices):
+    """QEF minimum of each vertex's crossing planes (crossing points ``p``
+    and unit normals ``n`` of the edges; occurrence k joins edge
+    ``edge_of[k]`` to vertex ``vertex[k]``). Flat patches (normals so close
     that the second singular value is below the cutoff) take the closed form
     along their mean normal; only the others are decomposed."""
-    def total(w):
-        return np.bincount(vertex, weights=w, minlength=n_vertices)
+    def total(per_edge):
+        return np.bincount(vertex, weights=per_edge[edge_of], minlength=n_vertices)
 
-    count = total(np.ones(len(vertex)))
-    mass = np.stack([total(pe[:, i]) for i in range(3)], axis=1) / count[:, None]
-    d = np.einsum("ni,ni->n", ne, pe)
+    count = np.bincount(vertex, minlength=n_vertices).astype(np.float64)
+    mass = np.stack([total(p[:, i]) for i in range(3)], axis=1) / count[:, None]
+    d = np.einsum("ni,ni->n", n, p)
     ata = np.empty((n_vertices, 3, 3))
     for i in range(3):
         for j in range(i, 3):
-            ata[:, i, j] = ata[:, j, i] = total(ne[:, i] * ne[:, j])
-    atb = np.stack([total(ne[:, i] * d) for i in range(3)], axis=1)
+            ata[:, i, j] = ata[:, j, i] = total(n[:, i] * n[:, j])
+    atb = np.stack([total(n[:, i] * d) for i in range(3)], axis=1)
     rhs = atb - np.einsum("nij,nj->ni", ata, mass)
     # Rayleigh: lambda_1 >= |sum n|^2 / k, and lambda_2 + lambda_3 <= k - |sum n|^2 / k.
-    nsum = np.stack([total(ne[:, i]) for i in range(3)], axis=1)
+    nsum = np.stack([total(n[:, i]) for i in range(3)], axis=1)
     top = np.einsum("ni,ni->n", nsum, nsum) / count
     flat = count - top < QEF_CUTOFF ** 2 * top
     u = nsum[flat] / np.sqrt(np.maximum(top[flat] * count[flat], 1e-300))[:, None]
-    x = mass.copy()
+    x = mass
     x[flat] += u * (np.einsum("ni,ni->n", u, rhs[flat])
                     / np.maximum(np.einsum("ni,nij,nj->n", u, ata[flat], u), 1e-300))[:, None]
     sharp = ~flat

@@ -152,7 +152,7 @@ def test_qef_vertex_lands_on_a_sharp_crease():
                        [0, 0.2, 0.0], [0, 0.7, 0.0], [0, 0.4, 0.0]])
     points[3:] += 0.3 * np.cross(n2, [0, 1, 0])  # on plane 2, off the crease
     normals = np.array([n1] * 3 + [n2] * 3)
-    x = meshing._place_vertices(points, normals, np.zeros(6, dtype=np.int64), 1)
+    x = meshing._place_vertices(points, normals, np.arange(6), np.zeros(6, dtype=np.int64), 1)
     assert np.allclose(x[0, [0, 2]], 0.0, atol=1e-9)
 
 
