@@ -2,7 +2,8 @@
 
 The scene file is re-serialised element by element: every ``sdf`` shape
 becomes a ``ply`` mesh (dual contouring, :mod:`.meshing`) or Mitsuba's own
-``sdfgrid`` (the field sampled on a grid, a ``.vol`` file), keeping its BSDF;
+``sdfgrid`` (the field sampled on a grid, a ``.vol`` file), keeping its BSDF
+and its area emitter (meshes only: Mitsuba's sdfgrid cannot emit);
 mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``, ``sdf_prb``
 -> ``prb``, ``sdf_aov`` -> ``aov``) with the same settings; top-level
 ``sdf_*`` nodes are dropped; everything else (BSDFs, emitters, sensors,
@@ -90,13 +91,10 @@ def _map_integrators(tree_root, notes):
 
 
 def _kept_children(element, sdf_ids):
-    """Children of an sdf shape that a plain shape keeps: its BSDF (inline
-    or by reference), nothing of the SDF itself."""
-    out = []
-    for child in element:
-        if child.tag == "bsdf" or (child.tag == "ref" and child.get("id") not in sdf_ids):
-            out.append(child)
-    return out
+    """Children of an sdf shape that a plain shape keeps: its BSDF and area
+    emitter (inline or by reference), nothing of the SDF itself."""
+    return [child for child in element if child.tag in ("bsdf", "emitter")
+            or (child.tag == "ref" and child.get("id") not in sdf_ids)]
 
 
 def grid_samples(node, resolution):
@@ -153,11 +151,17 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
     _relocate_filenames(root, os.path.dirname(os.path.abspath(scene_path)), out_dir)
     parents = {child: parent for parent in root.iter() for child in parent}
     for element, shape_id in zip(elements, ids):
+        if parents[element].tag == "shapegroup":
+            raise ValueError(f"sdf shape '{shape_id}' sits in a shapegroup: baking instanced "
+                             f"sdf shapes is not supported yet")
         if shape_id not in shapes:
             raise ValueError(f"sdf shape '{shape_id}' is in the file but not in the loaded "
                              f"scene")
         node = shapes[shape_id].root
         kept = _kept_children(element, sdf_ids)
+        if route == "sdfgrid" and any(c.tag == "emitter" for c in kept):
+            raise ValueError(f"sdf shape '{shape_id}' emits light, and Mitsuba's sdfgrid "
+                             f"cannot be an area emitter: bake it --as mesh")
         ext = "ply" if route == "mesh" else "vol"
         rel = f"{files_dir}/{shape_id}.{ext}"
         path = os.path.join(out_dir, rel)

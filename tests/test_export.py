@@ -247,3 +247,23 @@ def test_mesh_command_refuses_two_scenes_writing_one_file(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "both have an sdf shape 'part'" in err[0]
     assert os.listdir(tmp_path / "m") == ["part.ply"]  # the first scene's, not overwritten
+
+
+def test_bake_keeps_an_sdf_area_light(tmp_path):
+    """An emitting sdf ball over a floor: the baked mesh keeps the emitter
+    and lights the floor as the sdf shape does; sdfgrid (which Mitsuba does
+    not let emit) is refused with the reason."""
+    scene = tmp_path / "lamp.xml"
+    scene.write_text(SCENE.format(integrator="sdf_path").replace(
+        '<ref id="red"/>', '<ref id="red"/><emitter type="area">'
+        '<rgb name="radiance" value="4, 4, 4"/></emitter>'))
+    out = tmp_path / "lamp_baked.xml"
+    result = _run(["bake", str(scene), "-o", str(out), "--resolution", "48"])
+    assert result.returncode == 0, result.stderr
+    part = {e.get("id"): e for e in ET.parse(out).getroot().iter("shape")}["part"]
+    assert part.find("emitter").get("type") == "area"
+    _, baked = _plain_render(out)
+    reference = np.array(mi.render(mi.load_file(str(scene)), seed=3)).mean()
+    assert baked == pytest.approx(reference, rel=0.01)
+    result = _run(["bake", str(scene), "-o", str(tmp_path / "g.xml"), "--as", "sdfgrid"])
+    assert result.returncode == 2 and "cannot be an area emitter" in result.stderr
