@@ -9,6 +9,9 @@ traced, so that code for an absent effect is never generated.
 - No bounce loop for direct lighting (max_depth <= UNROLL_MAX_DEPTH).
 - One SDF traced directly; several (>= DISPATCH_MIN_SHAPES, instanced copies
   included) front to back through one dispatch.
+- Participating media (``sdf_volpath``) only for scenes whose shapes or
+  sensors have a medium; null collisions only for heterogeneous media, the
+  closed-form transmittance of shadow rays only for homogeneous ones.
 
 (benchmarks/effect_costs.py and many_sdfs.py time the alternatives by
 changing the two constants.)
@@ -64,6 +67,12 @@ class ScenePlan:
         self.embree = bool(self.meshes)
         self.unrolled = max_depth is not None and max_depth <= UNROLL_MAX_DEPTH
         self.dispatch = len(self.placements) >= DISPATCH_MIN_SHAPES
+        self.media = _media(shapes, scene.sensors())
+        self.heterogeneous = any(not m.is_homogeneous() for m in self.media)
+        self.homogeneous = any(m.is_homogeneous() for m in self.media)
+        #: Emitter sampling from scattering points inside media (their phase
+        #: functions are never delta).
+        self.medium_emitter_sampling = bool(self.emitters) and bool(self.media) and bounce
 
     def is_two_sided(self, index):
         return self.two_sided[index]
@@ -111,4 +120,23 @@ class ScenePlan:
                    "every BSDF is delta (specular)" if not self.smooth_bsdf else
                    "max_depth <= 1: no bounce to light")
             lines.append(f"emitter sampling: {no} ({why})")
+        if self.media:
+            kinds = [k for k, there in (("homogeneous", self.homogeneous),
+                                        ("heterogeneous: null collisions", self.heterogeneous))
+                     if there]
+            lines.append(f"participating media: {yes} by sdf_volpath ({len(self.media)} "
+                         f"medium(s), {', '.join(kinds)})")
+        else:
+            lines.append(f"participating media: {no} (no shape or sensor has a medium)")
         return lines
+
+
+def _media(shapes, sensors):
+    """The distinct media of the shapes' interiors and exteriors and of the
+    sensors, in scene order."""
+    found = []
+    candidates = [m for s in shapes for m in (s.interior_medium(), s.exterior_medium())]
+    for m in candidates + [s.get_medium() for s in sensors]:
+        if m is not None and not any(m is f for f in found):
+            found.append(m)
+    return found

@@ -40,25 +40,13 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
 
     def __init__(self, props):
         super().__init__(props)
-        self.max_depth = props.get("max_depth", 6)
-        self.rr_depth = props.get("rr_depth", 5)
-        self.hide_emitters = props.get("hide_emitters", False)
-        for name in ("max_depth", "rr_depth"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < -1 or (name == "rr_depth" and value < 1):
-                raise ValueError(f"sdf_path: parameter '{name}' must be an integer "
-                                 f"{'>= 1' if name == 'rr_depth' else '>= -1'}, got {value!r}")
-        self.max_depth = self.max_depth if self.max_depth >= 0 else 2 ** 31 - 1
+        self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_path", props)
         self.paths = Paths("sdf_path", self.max_depth, self.rr_depth, self.hide_emitters)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Decided per scene before tracing: only the effects it calls for.
         plan = ScenePlan(scene, self.max_depth)
-        for shape in plan.sdfs:
-            if shape.requires_grad():
-                raise ValueError(f"sdf_path: the parameters of sdf shape '{shape.id()}' have "
-                                 f"gradients enabled, which sdf_path does not compute; "
-                                 f"render with the differentiable 'sdf_prb' integrator")
+        refuse_gradients(plan, "sdf_path")
         state = self.paths.trace(dr.ADMode.Primal, scene, SceneTracer(scene, plan), plan,
                                  sampler, ray, mi.Spectrum(0.0), mi.Spectrum(0.0), active)
         return state.L, state.valid, []
@@ -69,6 +57,28 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
     def to_string(self):
         return (f"SDFPathIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
                 f"hide_emitters={self.hide_emitters}]")
+
+
+def path_settings(name, props):
+    """(max_depth, rr_depth, hide_emitters) of path tracer ``name``, checked;
+    max_depth -1 (unbounded) becomes the largest depth."""
+    max_depth, rr_depth = props.get("max_depth", 6), props.get("rr_depth", 5)
+    for key, value, low in (("max_depth", max_depth, -1), ("rr_depth", rr_depth, 1)):
+        if not isinstance(value, int) or value < low:
+            raise ValueError(f"{name}: parameter '{key}' must be an integer >= {low}, "
+                             f"got {value!r}")
+    return (max_depth if max_depth >= 0 else 2 ** 31 - 1), rr_depth, \
+        props.get("hide_emitters", False)
+
+
+def refuse_gradients(plan, name):
+    """Integrator ``name`` computes no derivatives: an SDF whose parameters
+    carry gradients is an error, not a silent zero."""
+    for shape in plan.sdfs:
+        if shape.requires_grad():
+            raise ValueError(f"{name}: the parameters of sdf shape '{shape.id()}' have "
+                             f"gradients enabled, which {name} does not compute; "
+                             f"render with the differentiable 'sdf_prb' integrator")
 
 
 def register():

@@ -13,6 +13,11 @@
      - emitter
      - An ``area`` emitter: the surface emits; ``sdf_path`` and ``sdf_prb``
        sample it (:mod:`.lights`). (Default: none)
+   * - interior, exterior
+     - medium
+     - Participating media inside and outside the surface, as on Mitsuba's
+       shapes (rendered by ``sdf_volpath``; a ``null`` BSDF makes the
+       surface an index-matched boundary).
    * - to_world
      - transform
      - Places the whole tree (composed with the nodes' own ``to_world``).
@@ -84,10 +89,15 @@ class SDFShape(mi.Mesh):
                 # (An area emitter attaches to the proxy as to any shape: hits
                 # read it through si.emitter(); plugins/lights.py samples it.)
                 mesh_props[key] = value
+            elif isinstance(value, mi.Medium) and key in ("interior", "exterior"):
+                # The proxy holds them as Mitsuba's shapes do, so that an
+                # SDF hit's si.target_medium() reports them (its normal
+                # points outward).
+                mesh_props[key] = value
             elif isinstance(value, mi.Object):
                 raise SceneError(f"{where}: unexpected child '{key}' "
                                  f"({value.class_name()}); expected SDF nodes (sdf_*), "
-                                 f"a BSDF and an area emitter")
+                                 f"a BSDF, an area emitter and 'interior'/'exterior' media")
             elif key == "to_world":
                 to_world = value
             elif key in settings:

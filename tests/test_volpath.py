@@ -1,0 +1,155 @@
+"""sdf_volpath: media inside and around SDF shapes, against Mitsuba's own
+``volpath`` rendering Mitsuba's analytic ``sphere``, within Monte Carlo
+noise measured from the renders themselves."""
+
+import functools
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from scenes_util import blocks, studio
+from test_specialisation import kernel_ir
+
+T = mi.ScalarTransform4f
+SIZE, SEEDS, SPP = 24, 16, 32
+
+#: Absorbing and scattering, different in each channel (coloured).
+HAZE = {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": [0.3, 0.6, 1.0]},
+        "scale": 2.0, "albedo": {"type": "rgb", "value": [0.9, 0.7, 0.5]}}
+GLASS = {"type": "dielectric", "int_ior": 1.5}
+NULL = {"type": "null"}
+BSDFS = {"glass": GLASS, "null": NULL}
+
+
+def smoke(scale=4.0):
+    """A heterogeneous medium: a density blob on a 16³ grid filling [-1, 1]³."""
+    x = np.linspace(-1.0, 1.0, 16)
+    X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
+    density = np.clip(1.0 - np.sqrt(X * X + Y * Y + Z * Z), 0.0, None) * \
+        (1.2 + np.sin(4.0 * X) * np.cos(3.0 * Y))
+    grid = mi.VolumeGrid(density[..., None].astype(np.float32))
+    return {"type": "heterogeneous", "scale": scale,
+            "sigma_t": {"type": "gridvolume", "grid": grid,
+                        "to_world": T().translate([-1, -1, -1]).scale(2)},
+            "albedo": {"type": "rgb", "value": [0.9, 0.7, 0.5]}}
+
+
+def sphere_scene(sdf, integrator, bsdf, interior, radius=1.0, max_depth=8):
+    shape = mi_sdf.sphere(radius=radius).to_dict() if sdf else \
+        {"type": "sphere", "radius": radius}
+    shape.update(bsdf=bsdf, interior=interior)
+    return studio(shape, integrator=integrator, size=SIZE, spp=SPP, max_depth=max_depth)
+
+
+def renders(scene, first_seed):
+    return np.stack([blocks(np.array(mi.render(scene, seed=first_seed + k), dtype=np.float64))
+                     for k in range(SEEDS)])
+
+
+def z_scores(test, ref):
+    """Per 4x4 block and channel: (mean of the test renders - mean of the
+    reference renders) over the standard error of that difference, both
+    estimated from the independent renders (seeds) themselves. About N(0, 1)
+    where the two agree in expectation."""
+    diff = test.mean(axis=0) - ref.mean(axis=0)
+    se2 = test.var(axis=0, ddof=1) / len(test) + ref.var(axis=0, ddof=1) / len(ref)
+    return diff / np.sqrt(se2 + 1e-12)
+
+
+#: Bound on mean(z²) over the 108 block-channel values. Measured on the fog
+#: scene (seeds 1000-1400 against the reference seeds 1-16): a second set of
+#: reference renders scores 0.71-1.14, the SDF sphere 0.79-1.08, a fog 10 %
+#: denser 3.5-4.0, a sphere 2 % larger 5.5-6.1. (Below 1 rather than at the
+#: Student-t's 1.07: fireflies inflate the variance estimates.)
+MAX_MEAN_Z2 = 2.0
+
+
+@functools.lru_cache(maxsize=None)
+def reference(bsdf, interior):
+    """volpath renders of Mitsuba's sphere (cached: shared by several tests)."""
+    media = {"haze": HAZE, "smoke": smoke()}
+    return renders(sphere_scene(False, "volpath", BSDFS[bsdf], media[interior]), 1)
+
+
+def mean_z2(test_scene, bsdf, interior):
+    return float(np.mean(z_scores(renders(test_scene, 100), reference(bsdf, interior)) ** 2))
+
+
+#: (bsdf, interior) of each comparison: coloured glass (a dielectric around
+#: an absorbing, scattering medium), fog in a null BSDF (an index-matched
+#: boundary), a heterogeneous grid medium in a null BSDF.
+CASES = {"coloured_glass": ("glass", "haze"), "fog_in_null": ("null", "haze"),
+         "smoke_in_null": ("null", "smoke")}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_sdf_media_match_volpath_on_mitsubas_sphere(case):
+    bsdf, interior = CASES[case]
+    medium = HAZE if interior == "haze" else smoke()
+    test = sphere_scene(True, "sdf_volpath", BSDFS[bsdf], medium)
+    assert mean_z2(test, bsdf, interior) < MAX_MEAN_Z2
+
+
+@pytest.mark.parametrize("change", ["denser", "larger"])
+def test_comparison_detects_a_small_change(change):
+    """The statistic fails a fog 10 % denser, or a sphere 2 % larger."""
+    if change == "denser":
+        test = sphere_scene(True, "sdf_volpath", NULL, {**HAZE, "scale": 2.2})
+    else:
+        test = sphere_scene(True, "sdf_volpath", NULL, HAZE, radius=1.02)
+    assert mean_z2(test, "null", "haze") > MAX_MEAN_Z2
+
+
+@pytest.mark.parametrize("case", ["glass_with_haze", "no_media"])
+def test_same_seed_same_image_as_volpath_without_sdfs(case):
+    """On Mitsuba's own shapes sdf_volpath draws volpath's random numbers in
+    volpath's order: the same seed gives the same image, to float rounding.
+    (Shadow rays through a homogeneous medium differ by design: sdf_volpath
+    evaluates their transmittance in closed form where volpath samples it,
+    so those scenes are compared within noise above.)"""
+    bsdf, interior = (GLASS, HAZE) if case == "glass_with_haze" else \
+        ({"type": "roughplastic", "alpha": 0.2}, None)
+    args = ({"bsdf": bsdf, "interior": interior} if interior else {"bsdf": bsdf})
+    ref = studio({"type": "sphere", **args}, integrator="volpath", size=SIZE, spp=8, max_depth=8)
+    test = studio({"type": "sphere", **args}, integrator="sdf_volpath", size=SIZE, spp=8,
+                  max_depth=8)
+    a = np.array(mi.render(ref, seed=5))
+    b = np.array(mi.render(test, seed=5))
+    assert a.mean() > 0.05
+    np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
+
+
+def test_medium_code_only_for_scenes_with_media():
+    sphere = {**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL}
+    plain = kernel_ir(studio(sphere, integrator="sdf_volpath", size=8))
+    assert "Symbolic loop: sdf_volpath" in plain and "Medium::" not in plain
+    hazy = kernel_ir(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8))
+    assert "Medium::sample_interaction" in hazy and "PhaseFunction::sample" in hazy
+
+
+def test_plan_reports_the_media():
+    from mi_sdf.plugins.plan import ScenePlan
+    sphere = {**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL}
+    plan = ScenePlan(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8), 8)
+    assert len(plan.media) == 1 and plan.homogeneous and not plan.heterogeneous
+    assert any("participating media: simulated" in line for line in plan.explain())
+    plan = ScenePlan(studio({**sphere, "interior": smoke()}, integrator="sdf_volpath", size=8), 8)
+    assert plan.heterogeneous and not plan.homogeneous
+    plan = ScenePlan(studio(sphere, integrator="sdf_volpath", size=8), 8)
+    assert plan.media == [] and not plan.medium_emitter_sampling
+
+
+def test_sdf_shape_carries_its_media():
+    scene = studio({**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL, "interior": HAZE},
+                   integrator="sdf_volpath", size=8)
+    shape = [s for s in scene.shapes() if hasattr(s, "settings")][0]
+    assert shape.is_medium_transition() and shape.interior_medium() is not None
+    assert shape.exterior_medium() is None
+
+
+def test_a_medium_under_another_name_is_refused():
+    with pytest.raises(Exception, match="sdf shape 'obj'.*'fog'.*'interior'/'exterior'"):
+        studio({**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL, "fog": HAZE},
+               integrator="sdf_volpath", size=8)
