@@ -20,14 +20,17 @@ HAZE = {"type": "homogeneous", "sigma_t": {"type": "rgb", "value": [0.3, 0.6, 1.
         "scale": 2.0, "albedo": {"type": "rgb", "value": [0.9, 0.7, 0.5]}}
 GLASS = {"type": "dielectric", "int_ior": 1.5}
 NULL = {"type": "null"}
-BSDFS = {"glass": GLASS, "null": NULL}
+BSDFS = {"glass": GLASS, "null": NULL,
+         "rough_glass": {"type": "roughdielectric", "int_ior": 1.5, "alpha": 0.5}}
 
 
 def smoke(scale=4.0):
-    """A heterogeneous medium: a density blob on a 16³ grid filling [-1, 1]³."""
+    """A heterogeneous medium: a density blob on a 16³ grid filling [-1, 1]³
+    (not zero at the unit sphere that holds it: what lies outside the
+    sphere must not count)."""
     x = np.linspace(-1.0, 1.0, 16)
     X, Y, Z = np.meshgrid(x, x, x, indexing="ij")
-    density = np.clip(1.0 - np.sqrt(X * X + Y * Y + Z * Z), 0.0, None) * \
+    density = (0.3 + np.clip(1.0 - np.sqrt(X * X + Y * Y + Z * Z), 0.0, None)) * \
         (1.2 + np.sin(4.0 * X) * np.cos(3.0 * Y))
     grid = mi.VolumeGrid(density[..., None].astype(np.float32))
     return {"type": "heterogeneous", "scale": scale,
@@ -36,11 +39,26 @@ def smoke(scale=4.0):
             "albedo": {"type": "rgb", "value": [0.9, 0.7, 0.5]}}
 
 
-def sphere_scene(sdf, integrator, bsdf, interior, radius=1.0, max_depth=8):
-    shape = mi_sdf.sphere(radius=radius).to_dict() if sdf else \
+#: A thin fog around the sphere: filling a null sphere of radius 2.5 that
+#: holds the sphere, the floor beneath it and not the camera nor the light.
+THIN_FOG = {"type": "homogeneous", "sigma_t": 0.15, "albedo": 0.8}
+
+
+def sphere_scene(sdf, integrator, bsdf, interior, radius=1.0, in_fog=False, spp=SPP,
+                 method="auto"):
+    """An SDF sphere (traced by ``method``) or Mitsuba's ``sphere`` with
+    ``bsdf`` around the medium ``interior``; ``in_fog``: itself inside
+    THIN_FOG (its exterior)."""
+    shape = mi_sdf.sphere(radius=radius).to_dict(method=method) if sdf else \
         {"type": "sphere", "radius": radius}
     shape.update(bsdf=bsdf, interior=interior)
-    return studio(shape, integrator=integrator, size=SIZE, spp=SPP, max_depth=max_depth)
+    extra = {}
+    if in_fog:
+        extra = {"thin_fog": THIN_FOG,
+                 "fog_volume": {"type": "sphere", "radius": 2.5, "bsdf": NULL,
+                                "interior": {"type": "ref", "id": "thin_fog"}}}
+        shape["exterior"] = {"type": "ref", "id": "thin_fog"}
+    return studio(shape, integrator=integrator, size=SIZE, spp=spp, max_depth=8, extra=extra)
 
 
 def renders(scene, first_seed):
@@ -66,30 +84,50 @@ def z_scores(test, ref):
 MAX_MEAN_Z2 = 2.0
 
 
+def case_scene(case, sdf, integrator, spp=SPP, method="auto"):
+    bsdf, interior, in_fog = CASES[case]
+    medium = HAZE if interior == "haze" else smoke()
+    return sphere_scene(sdf, integrator, BSDFS[bsdf], medium, in_fog=in_fog, spp=spp,
+                        method=method)
+
+
 @functools.lru_cache(maxsize=None)
-def reference(bsdf, interior):
+def reference(case):
     """volpath renders of Mitsuba's sphere (cached: shared by several tests)."""
-    media = {"haze": HAZE, "smoke": smoke()}
-    return renders(sphere_scene(False, "volpath", BSDFS[bsdf], media[interior]), 1)
+    return renders(case_scene(case, False, "volpath"), 1)
 
 
-def mean_z2(test_scene, bsdf, interior):
-    return float(np.mean(z_scores(renders(test_scene, 100), reference(bsdf, interior)) ** 2))
+def mean_z2(test_scene, case):
+    return float(np.mean(z_scores(renders(test_scene, 100), reference(case)) ** 2))
 
 
-#: (bsdf, interior) of each comparison: coloured glass (a dielectric around
-#: an absorbing, scattering medium), fog in a null BSDF (an index-matched
-#: boundary), a heterogeneous grid medium in a null BSDF.
-CASES = {"coloured_glass": ("glass", "haze"), "fog_in_null": ("null", "haze"),
-         "smoke_in_null": ("null", "smoke")}
+#: (bsdf, interior, inside the thin fog) of each comparison: coloured glass
+#: (a dielectric around an absorbing, scattering medium); rough coloured
+#: glass (emitter sampling from its surface, out of the medium); fog in a
+#: null BSDF (an index-matched boundary); a heterogeneous grid medium in a
+#: null BSDF inside the thin fog (the sphere's exterior medium).
+CASES = {"coloured_glass": ("glass", "haze", False), "rough_glass": ("rough_glass", "haze", False),
+         "fog_in_null": ("null", "haze", False), "smoke_in_fog": ("null", "smoke", True)}
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_sdf_media_match_volpath_on_mitsubas_sphere(case):
-    bsdf, interior = CASES[case]
-    medium = HAZE if interior == "haze" else smoke()
-    test = sphere_scene(True, "sdf_volpath", BSDFS[bsdf], medium)
-    assert mean_z2(test, bsdf, interior) < MAX_MEAN_Z2
+    assert mean_z2(case_scene(case, True, "sdf_volpath"), case) < MAX_MEAN_Z2
+
+
+@pytest.mark.parametrize("case,method", [(c, "auto") for c in sorted(CASES)] +
+                         [("coloured_glass", "hart"), ("fog_in_null", "hart")])
+def test_sdf_sphere_takes_the_paths_of_mitsubas_sphere(case, method):
+    """With the same seed, sdf_volpath draws the same paths through the SDF
+    sphere (in closed form, or marched: ``hart``) as through Mitsuba's
+    sphere: media entered and left at the same points, the same events.
+    Only rays grazing the silhouette (where the two surfaces differ by float
+    rounding, or by the tracing eps) may part: a few pixels."""
+    a = np.array(mi.render(case_scene(case, False, "sdf_volpath", spp=4), seed=7))
+    b = np.array(mi.render(case_scene(case, True, "sdf_volpath", spp=4, method=method),
+                           seed=7))
+    parted = np.abs(b - a).max(axis=2) > 1e-3
+    assert a.mean() > 0.05 and np.mean(parted) < 0.02
 
 
 @pytest.mark.parametrize("change", ["denser", "larger"])
@@ -99,7 +137,7 @@ def test_comparison_detects_a_small_change(change):
         test = sphere_scene(True, "sdf_volpath", NULL, {**HAZE, "scale": 2.2})
     else:
         test = sphere_scene(True, "sdf_volpath", NULL, HAZE, radius=1.02)
-    assert mean_z2(test, "null", "haze") > MAX_MEAN_Z2
+    assert mean_z2(test, "fog_in_null") > MAX_MEAN_Z2
 
 
 @pytest.mark.parametrize("case", ["glass_with_haze", "no_media"])
