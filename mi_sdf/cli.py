@@ -197,7 +197,7 @@ def _known_plugins():
     """Mitsuba's plugin names (its plugin folder) and the ones mi_sdf registers."""
     import mitsuba
     from mi_sdf.plugins.nodes import NODE_TYPES
-    names = set(NODE_TYPES) | {"sdf", "sdf_path", "sdf_aov"}
+    names = set(NODE_TYPES) | {"sdf", "sdf_path", "sdf_volpath", "sdf_aov"}
     folder = os.path.join(os.path.dirname(mitsuba.__file__), "plugins")
     with contextlib.suppress(OSError):
         names |= {os.path.splitext(f)[0] for f in os.listdir(folder) if f.endswith(".so")}
@@ -423,10 +423,11 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
 
 def check_integrator(scene, integrator=None):
     """Refuse to render SDF shapes with an integrator that cannot see them."""
-    from mi_sdf.plugins import resolve, sdf_aov, sdf_path
+    from mi_sdf.plugins import resolve, sdf_aov, sdf_path, sdf_volpath
     integrator = integrator or scene.integrator()
     if resolve.sdf_shapes(scene) and not isinstance(
-            integrator, (sdf_path.SDFPathIntegrator, sdf_aov.SDFAOVIntegrator)):
+            integrator, (sdf_path.SDFPathIntegrator, sdf_volpath.SDFVolpathIntegrator,
+                         sdf_aov.SDFAOVIntegrator)):
         raise CLIError(
             f"the scene holds 'sdf' shapes, but its integrator ({integrator.class_name()}) "
             f"cannot see them; use <integrator type=\"sdf_path\"> (or sdf_aov)")

@@ -124,8 +124,11 @@ class ScenePlan:
             kinds = [k for k, there in (("homogeneous", self.homogeneous),
                                         ("heterogeneous: null collisions", self.heterogeneous))
                      if there]
-            lines.append(f"participating media: {yes} by sdf_volpath ({len(self.media)} "
-                         f"medium(s), {', '.join(kinds)})")
+            lines.append(f"participating media: {len(self.media)} medium(s) "
+                         f"({', '.join(kinds)}): {yes} by sdf_volpath (sdf_path and "
+                         f"sdf_prb ignore them, as Mitsuba's path does)")
+            if self.medium_emitter_sampling:
+                lines.append(f"emitter sampling from scattering events in media: {yes}")
         else:
             lines.append(f"participating media: {no} (no shape or sensor has a medium)")
         return lines

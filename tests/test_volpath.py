@@ -172,7 +172,8 @@ def test_plan_reports_the_media():
     sphere = {**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL}
     plan = ScenePlan(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8), 8)
     assert len(plan.media) == 1 and plan.homogeneous and not plan.heterogeneous
-    assert any("participating media: simulated" in line for line in plan.explain())
+    assert any("participating media: 1 medium(s) (homogeneous): simulated by sdf_volpath"
+               in line for line in plan.explain())
     plan = ScenePlan(studio({**sphere, "interior": smoke()}, integrator="sdf_volpath", size=8), 8)
     assert plan.heterogeneous and not plan.homogeneous
     plan = ScenePlan(studio(sphere, integrator="sdf_volpath", size=8), 8)
