@@ -140,8 +140,10 @@ def test_comparison_detects_a_small_change(change):
     assert mean_z2(test, "fog_in_null") > MAX_MEAN_Z2
 
 
-@pytest.mark.parametrize("case", ["glass_with_haze", "no_media"])
-def test_same_seed_same_image_as_volpath_without_sdfs(case):
+@pytest.mark.parametrize("case,max_depth,hide", [("glass_with_haze", 8, False),
+                                                  ("glass_with_haze", 2, True),
+                                                  ("no_media", 8, False)])
+def test_same_seed_same_image_as_volpath_without_sdfs(case, max_depth, hide):
     """On Mitsuba's own shapes sdf_volpath draws volpath's random numbers in
     volpath's order: the same seed gives the same image, to float rounding.
     (Shadow rays through a homogeneous medium differ by design: sdf_volpath
@@ -150,11 +152,10 @@ def test_same_seed_same_image_as_volpath_without_sdfs(case):
     bsdf, interior = (GLASS, HAZE) if case == "glass_with_haze" else \
         ({"type": "roughplastic", "alpha": 0.2}, None)
     args = ({"bsdf": bsdf, "interior": interior} if interior else {"bsdf": bsdf})
-    ref = studio({"type": "sphere", **args}, integrator="volpath", size=SIZE, spp=8, max_depth=8)
-    test = studio({"type": "sphere", **args}, integrator="sdf_volpath", size=SIZE, spp=8,
-                  max_depth=8)
-    a = np.array(mi.render(ref, seed=5))
-    b = np.array(mi.render(test, seed=5))
+    scene = studio({"type": "sphere", **args}, integrator="volpath", size=SIZE, spp=8)
+    a, b = (np.array(mi.render(scene, seed=5, integrator=mi.load_dict(
+        {"type": name, "max_depth": max_depth, "hide_emitters": hide})))
+        for name in ("volpath", "sdf_volpath"))
     assert a.mean() > 0.05
     np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
 
