@@ -7,6 +7,7 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight
 from mitsuba.ad.integrators.prbvolpath import index_spectrum
 
+from .lights import SDFLights
 from .plan import ScenePlan
 from .resolve import Hit, SceneTracer
 from .sdf_path import path_settings, refuse_gradients
@@ -81,13 +82,16 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
     def sample(self, scene, sampler, ray, medium=None, active=True):
         plan = ScenePlan(scene, self.max_depth)
         refuse_gradients(plan, "sdf_volpath")
-        state = self.trace(scene, SceneTracer(scene, plan), plan, sampler, ray, medium, active)
+        tracer = SceneTracer(scene, plan)
+        state = self.trace(scene, tracer, SDFLights(scene, tracer), plan, sampler, ray, medium,
+                           active)
         return state.L, state.valid, []
 
     @dr.syntax
-    def trace(self, scene, tracer, plan, sampler, ray, medium, active):
+    def trace(self, scene, tracer, lights, plan, sampler, ray, medium, active):
         """Trace one path per lane from ``ray``, starting in ``medium``;
-        returns its final :class:`VolumeState`."""
+        returns its final :class:`VolumeState`. ``lights``: the scene's
+        :class:`~.lights.SDFLights` (emitters on SDFs sampled too)."""
         active = mi.Bool(active)
         valid = active & (not self.hide_emitters) & (scene.environment() is not None)
         s = VolumeState(ray, medium, active, valid, self.hide_emitters)
@@ -97,10 +101,10 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
             n = dr.size_v(mi.Spectrum)
             channel = mi.UInt32(dr.minimum(n * sampler.next_1d(active), n - 1))
         while dr.hint(s.active, label="sdf_volpath"):
-            s = self._event(scene, tracer, plan, sampler, channel, s)
+            s = self._event(scene, tracer, lights, plan, sampler, channel, s)
         return s
 
-    def _event(self, scene, tracer, plan, sampler, channel, s):
+    def _event(self, scene, tracer, lights, plan, sampler, channel, s):
         """One event of a path, as in Mitsuba's ``volpath``: Russian roulette;
         inside a medium a free-flight sample (scattering, a null collision,
         or the surface ahead); at a surface emission, emitter sampling and
@@ -128,8 +132,8 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         hit_emitter = on_surface & (emitter != None) & \
             ~((s.depth == 0) & self.hide_emitters)  # noqa: E711
         count_direct = (s.depth == 0) | s.specular_chain
-        em_pdf = scene.pdf_emitter_direction(s.prev, mi.DirectionSample3f(scene, s.si, s.prev),
-                                             hit_emitter & ~count_direct)
+        em_pdf = lights.pdf_direction(s.prev, mi.DirectionSample3f(scene, s.si, s.prev),
+                                      hit_emitter & ~count_direct)
         mis = dr.select(count_direct, 1.0, mis_weight(s.prev_pdf, em_pdf))
         s.L += dr.select(hit_emitter, s.β * mis * emitter.eval(s.si, hit_emitter), 0.0)
 
@@ -150,10 +154,9 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
             s.specular_chain = dr.select(scatter, ~sample_emitters, s.specular_chain)
             nee_medium = scatter & sample_emitters
         if plan.emitter_sampling or plan.medium_emitter_sampling:
-            ref = dr.select(nee_medium, mi.Interaction3f(mei), mi.Interaction3f(s.si)) \
-                if plan.medium_emitter_sampling else mi.Interaction3f(s.si)
-            emitted, ds = self._sample_emitter(scene, tracer, plan, sampler, channel, s, ref,
-                                               nee_surface, nee_medium)
+            emitted, ds = self._sample_emitter(tracer, lights, plan, sampler, channel, s,
+                                               mei if plan.media else None, nee_surface,
+                                               nee_medium)
             bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, s.si, s.si.to_local(ds.d), nee_surface)
             value, pdf = bsdf_val, bsdf_pdf
             if plan.medium_emitter_sampling:
@@ -248,22 +251,29 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         s.si = dr.select(lanes, hit.si, s.si)
         s.offset = dr.select(lanes, hit.spawn_offset, s.offset)
 
-    def _sample_emitter(self, scene, tracer, plan, sampler, channel, s, ref, surface, medium):
-        """An emitter sample seen from ``ref`` (the surface ``s.si`` for the
-        lanes ``surface``, a medium interaction for the lanes ``medium``),
-        with the transmittance of the media and null interfaces in between:
-        -> (emitted radiance / pdf x transmittance, the direction sample)."""
+    def _sample_emitter(self, tracer, lights, plan, sampler, channel, s, mei, surface, medium):
+        """An emitter sample seen from the surface ``s.si`` (the lanes
+        ``surface``) or from the medium interaction ``mei`` (the lanes
+        ``medium``), with the transmittance of the media and null interfaces
+        in between: -> (emitted radiance / pdf x transmittance, the direction
+        sample)."""
         active = surface | medium
-        ds, emitted = scene.sample_emitter_direction(ref, sampler.next_2d(active), False, active)
+        hit = _hit(s)
+        if plan.medium_emitter_sampling:
+            # A point in a medium, as a hit without a surface (no offset).
+            at_mei = dr.zeros(mi.SurfaceInteraction3f)
+            at_mei.p, at_mei.time = mei.p, mei.time
+            at_mei.wavelengths = mei.wavelengths
+            hit = Hit(dr.select(medium, at_mei, s.si), dr.select(medium, 0.0, s.offset),
+                      None, None)
+        ds, emitted, target = lights.sample_direction(hit, sampler.next_2d(active), active)
         active &= ds.pdf != 0.0
-        ray_surface = tracer.spawn_ray_to(_hit(s), ds.p)
-        ray = dr.select(surface, ray_surface, ref.spawn_ray_to(ds.p)) \
-            if plan.medium_emitter_sampling else ray_surface
+        ray = tracer.spawn_ray_to(hit, target)
         start = s.medium if plan.media else dr.zeros(mi.MediumPtr)
         if plan.media:
             crossing = surface & s.si.is_medium_transition()
             start = dr.select(crossing, s.si.target_medium(ds.d), start)
-        tr = self._transmittance(tracer, plan, sampler, channel, ray, ds.p, start, active)
+        tr = self._transmittance(tracer, plan, sampler, channel, ray, target, start, active)
         return dr.select(active, emitted * tr, 0.0), ds
 
     @dr.syntax

@@ -130,6 +130,22 @@ def test_sdf_sphere_takes_the_paths_of_mitsubas_sphere(case, method):
     assert a.mean() > 0.05 and np.mean(parted) < 0.02
 
 
+def test_sdf_area_light_seen_through_fog_matches_volpath():
+    """An emitting SDF sphere beside the fog (sampled by plugins/lights.py:
+    from surfaces and from scattering events in the fog), against Mitsuba's
+    emitting sphere with volpath."""
+    def scene(sdf, integrator):
+        lamp = mi_sdf.sphere(radius=0.3, center=(1.4, 0.4, 0.6)).to_dict() if sdf else \
+            {"type": "sphere", "radius": 0.3, "center": [1.4, 0.4, 0.6]}
+        lamp["emitter"] = {"type": "area", "radiance": {"type": "rgb", "value": [6, 5, 4]}}
+        fog = {"type": "sphere", "radius": 1.0, "bsdf": NULL, "interior": HAZE}
+        return studio(fog, integrator=integrator, size=SIZE, spp=SPP, max_depth=8,
+                      extra={"lamp": lamp})
+    ref = renders(scene(False, "volpath"), 1)
+    test = renders(scene(True, "sdf_volpath"), 100)
+    assert np.mean(z_scores(test, ref) ** 2) < MAX_MEAN_Z2
+
+
 @pytest.mark.parametrize("change", ["denser", "larger"])
 def test_comparison_detects_a_small_change(change):
     """The statistic fails a fog 10 % denser, or a sphere 2 % larger."""
