@@ -139,7 +139,7 @@ BAD_SCENES = [
     ('<shape type="sdf"><texture type="sdf_sphere"/><float name="eps" value="-1"/></shape>',
      r"sdf shape.*'eps'"),
     ('<shape type="sdf"><texture type="sdf_sphere"/><sensor type="perspective"/></shape>',
-     r"sdf shape: unexpected child.*expected SDF nodes \(sdf_\*\), a BSDF and an area emitter"),
+     r"sdf shape: unexpected child.*expected SDF nodes \(sdf_\*\), a BSDF, an area emitter and .interior./.exterior. media"),
     ('<shape type="sdf"><texture type="sdf_union"><texture type="sdf_sphere"/>'
      '<bsdf type="diffuse"/></texture></shape>', r"sdf_union.*not an SDF node"),
     ('<shape type="sdf"><texture type="sdf_sphere"><transform name="to_world">'
