@@ -368,7 +368,9 @@ class _Frame:
 
     def __init__(self, node):
         b = bounded_box(node)
-        centre = [0.5 * (b.min[i] + b.max[i]) for i in range(3)]
+        # A float32 centre: the shift kernels subtract (ray origins) and the
+        # one folded into the node (double) are then the same number.
+        centre = [float(np.float32(0.5 * (b.min[i] + b.max[i]))) for i in range(3)]
         self.centre = opaque(centre, mi.Vector3f)
         self.box = mi.BoundingBox3f(
             opaque([b.min[i] - centre[i] for i in range(3)], mi.Point3f),

@@ -251,7 +251,8 @@ class SDFLights:
         # Shadow rays end just off the emitting surface, on the side they
         # arrive from: the emitter's own march never reaches its eps there.
         side = dr.select(dr.dot(point.n, ds.d) < 0, 1.0, -1.0)
-        target = point.p + point.n * (side * self.tracer.spawn_offset(k, found))
+        offset = self.tracer.spawn_offset(point.p, k, found)
+        target = point.p + point.n * (side * offset)
         return ds, weight, target
 
     def pdf_direction(self, ref, ds, active):

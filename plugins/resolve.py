@@ -26,7 +26,8 @@ from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the 
 SCAN_UNROLL_MAX = 64
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
-#: they start outside the eps-shell where the tracer would report a hit again.
+#: they start outside the eps-shell where the tracer would report a hit again,
+#: plus Mitsuba's own offset (1 + max|p|)·RayEpsilon (``SceneTracer.spawn_offset``).
 SPAWN_EPS_FACTOR = 4.0
 
 
@@ -133,7 +134,7 @@ class SceneTracer:
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
         sdf_si = self.placement_interaction(ray, t, index, found)
-        offset = self.spawn_offset(index, found)
+        offset = self.spawn_offset(sdf_si.p, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
 
@@ -141,9 +142,15 @@ class SceneTracer:
         """The tracing eps of placed SDF ``index``, in world units."""
         return dr.gather(mi.Float, self._eps, index, active)
 
-    def spawn_offset(self, index, active=True):
-        """How far rays leaving a hit on placed SDF ``index`` start off it."""
-        return SPAWN_EPS_FACTOR * self.eps_of(index, active)
+    def spawn_offset(self, p, index, active=True):
+        """How far rays leaving the hit ``p`` (world) on placed SDF ``index``
+        start off it: the eps-shell the tracer reports hits in
+        (SPAWN_EPS_FACTOR·eps) plus Mitsuba's offset for its own shapes,
+        (1 + max|p|)·RayEpsilon (``Interaction::offset_p``), which grows
+        with the coordinates: far from the origin the rounding of p itself
+        exceeds any fixed distance."""
+        return (SPAWN_EPS_FACTOR * self.eps_of(index, active)
+                + (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
 
     def placement_interaction(self, ray, t, index, found):
         """The surface interaction of the SDF hit at ``t`` (of placement

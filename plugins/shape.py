@@ -248,6 +248,11 @@ class SDFShape(mi.Mesh):
         """Complete ``SurfaceInteraction3f`` of a hit at ``t`` along ``ray``,
         so that every Mitsuba BSDF, texture and emitter query works unchanged.
 
+        The point and the normal are evaluated in the frame the march runs
+        in, centred on the bounds (:func:`mi_sdf.tracing.prepare`): far from
+        the origin, world float32 coordinates cannot resolve the surface,
+        the centred ones can.
+
         When the node parameters carry gradients (under ``dr.resume_grad``),
         the hit is re-attached to them by the implicit function theorem:
         the march is detached, and t = t* - f_θ(x*)/(∇f·d) moves with the
@@ -255,18 +260,24 @@ class SDFShape(mi.Mesh):
         value is the march's residual). The denominator is kept at least
         COS_FLOOR·|∇f| away from zero: at grazing hits the derivative of t
         grows as 1/cos, which the floor bounds (the silhouette itself is the
-        boundary term's job). The normal is then the gradient at the moving
-        point, so it carries curvature terms too."""
-        p = ray(t)
-        f, g = self.root.eval_grad(p)
-        if dr.grad_enabled(f):
-            g0 = dr.detach(g)
-            cos = dr.dot(g0, ray.d)
-            floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
-            den = dr.select(cos < 0, dr.minimum(cos, -floor), dr.maximum(cos, floor))
-            t = t - (f - dr.detach(f)) / den
-            p = ray(t)
-            g = self.root.grad(p)
+        boundary term's job). The normal then carries the derivative of the
+        gradient at the moving point, curvature terms included. (Derivatives
+        come from the tree in world coordinates, which carries every
+        parameter, the shape's placement too; values from the centred frame.)"""
+        frame = tracing.prepare(self.root)
+        q = (ray.o - frame.centre) + ray.d * t
+        g = frame.local.grad(q)
+        p = frame.centre + q
+        if self.root.requires_grad():
+            f_world = self.root.eval(ray(t))
+            if dr.grad_enabled(f_world):
+                g0 = dr.detach(g)
+                cos = dr.dot(g0, ray.d)
+                floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
+                den = dr.select(cos < 0, dr.minimum(cos, -floor), dr.maximum(cos, floor))
+                t = t - (f_world - dr.detach(f_world)) / den
+                p = dr.replace_grad(dr.detach(p), ray(t))
+                g = dr.replace_grad(dr.detach(g), self.root.grad(p))
         n = normalize_or(g, -ray.d)
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(t))
         si.t = t
