@@ -140,6 +140,7 @@ class Node:
         Example: ``mi_sdf.sphere().prepare()``"""
         for _, node in self.walk():
             node.inv_lipschitz()
+            node._tex_box()
             node._prepare()
 
     def inv_lipschitz(self):
@@ -271,6 +272,29 @@ class Node:
 
         Example: ``mi_sdf.box().normal(mi.Point3f(2, 0, 0))``"""
         return normalize_or(self.grad(p), mi.Vector3f(fallback))
+
+    def tex_frame(self, p):
+        """Texture coordinates and tangents at the surface point ``p``:
+        (uv as ``mi.Point2f``, dp_du, dp_dv as ``mi.Vector3f``), in the
+        conventions of Mitsuba's own shapes where it has this one (see
+        :mod:`mi_sdf.texcoords`). Set operations answer with the operand
+        whose surface ``p`` lies on (the one that gives their value);
+        nodes without a parameterisation of their own, with the cube
+        mapping of their bounding box (the face of the dominant normal axis).
+
+        Example: ``uv, dp_du, dp_dv = mi_sdf.sphere().tex_frame(mi.Point3f(1, 0, 0))``"""
+        from . import texcoords
+        centre, half = self._tex_box()
+        return texcoords.cube(p - centre, half, self.grad(p))
+
+    def _tex_box(self):
+        """The cube of :meth:`tex_frame`'s fallback mapping (kernel inputs)."""
+        from . import texcoords
+
+        def make():
+            centre, half = texcoords.mapping_box(self.bbox())
+            return opaque(centre, mi.Vector3f), opaque(half, mi.Vector3f)
+        return self.derived("tex_box", make)
 
     def bbox(self, dilation=0.0):
         """Conservative ``mi.ScalarBoundingBox3f`` of the solid {f <= dilation}

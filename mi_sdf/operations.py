@@ -60,6 +60,18 @@ class _Combine(Node):
         start = len(self.children) if self.NEGATED_FROM is None else self.NEGATED_FROM
         return [1.0 if i < start else -1.0 for i in range(len(self.children))]
 
+    def tex_frame(self, p):
+        """The frame of the operand that gives the value at ``p`` (the
+        argument of the min or max: the surface ``p`` lies on), with ties
+        broken as :meth:`eval_grad` breaks them."""
+        terms = [(s * c.eval(p), c) for s, c in zip(self._signs(), self.children)]
+        best_d, frame = terms[0][0], terms[0][1].tex_frame(p)
+        for d, child in terms[1:]:
+            better = d < best_d if self.TAKES_MIN else d > best_d
+            best_d = dr.select(better, d, best_d)
+            frame = dr.select(better, child.tex_frame(p), frame)
+        return frame
+
     def crease(self, p):
         """The nearest edge of this set operation at a surface point ``p``:
         where the operand that gives the surface (the active one) meets the
@@ -148,6 +160,9 @@ class Complement(Node):
     def step(self, p, radius):
         return -self.children[0].step(p, radius)
 
+    def tex_frame(self, p):
+        return self.children[0].tex_frame(p)
+
     def crease(self, p):
         margin, g, ascent = self.children[0].crease(p)
         return margin, -g, ascent
@@ -194,6 +209,9 @@ class Offset(Node):
         d, g = self.children[0].eval_grad(p)
         return d - self.v["radius"], g
 
+    def tex_frame(self, p):
+        return self.children[0].tex_frame(p)
+
     def bbox(self, dilation=0.0):
         return self.children[0].bbox(dilation + self.p["radius"])
 
@@ -213,6 +231,9 @@ class Shell(Node):
     def eval_grad(self, p):
         d, g = self.children[0].eval_grad(p)
         return dr.abs(d) - self.v["thickness"], dr.select(d < 0, -g, g)
+
+    def tex_frame(self, p):
+        return self.children[0].tex_frame(p)
 
     def bbox(self, dilation=0.0):
         # {|f| - t <= r} lies inside {f <= r + t}.
@@ -241,10 +262,22 @@ class _Smooth(Node):
     def _properties(self):
         return False, max(c.lipschitz for c in self.children)
 
+    #: Signs of the two operands' terms and whether the blend is a smooth min.
+    TERMS, TAKES_MIN = (1.0, 1.0), False
+
+    def tex_frame(self, p):
+        """The frame of the operand nearer to winning the blend (the one the
+        hard operation would take)."""
+        (sa, sb), (a, b) = self.TERMS, self.children
+        da, db = sa * a.eval(p), sb * b.eval(p)
+        first = da <= db if self.TAKES_MIN else da >= db
+        return dr.select(first, a.tex_frame(p), b.tex_frame(p))
+
 
 class SmoothUnion(_Smooth):
     """Quadratic smooth minimum: the node of :func:`smooth_union`."""
     TYPE = "smooth_union"
+    TAKES_MIN = True
 
     def eval_grad(self, p):
         (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)
@@ -273,6 +306,7 @@ class SmoothIntersection(_Smooth):
 class SmoothDifference(_Smooth):
     """Smooth max(a, -b): the node of :func:`smooth_difference`."""
     TYPE = "smooth_difference"
+    TERMS = (1.0, -1.0)
 
     def eval_grad(self, p):
         (da, ga), (db, gb) = (c.eval_grad(p) for c in self.children)

@@ -11,7 +11,7 @@ import inspect
 import drjit as dr
 import mitsuba as mi
 
-from . import intervals
+from . import intervals, texcoords
 from . import validate as v
 from .node import INF, TINY, Node, root, safe_norm, scalar_bbox
 
@@ -95,6 +95,9 @@ class Sphere(Node):
         q = o - self.v["center"]
         return intervals.ball(q, d, self.v["radius"])
 
+    def tex_frame(self, p):
+        return texcoords.sphere(p - self.v["center"], self.v["radius"])
+
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], (self.p["radius"],) * 3, dilation)
 
@@ -137,6 +140,9 @@ class Box(Node):
     def ray_interval(self, o, d):
         q, h = o - self.v["center"], self.v["half_extents"]
         return intervals.intersect(*(intervals.slab(q[i], d[i], h[i]) for i in range(3)))
+
+    def tex_frame(self, p):
+        return texcoords.cube(p - self.v["center"], self.v["half_extents"], self.grad(p))
 
     def bbox(self, dilation=0.0):
         return _around(self.p["center"], self.p["half_extents"], dilation)
@@ -251,6 +257,13 @@ class CappedCylinder(Node):
         return intervals.intersect(intervals.ball([q.x, q.z], [d.x, d.z], self.v["radius"]),
                                    intervals.slab(q.y, d.y, self.v["half_height"]))
 
+    def tex_frame(self, p):
+        # The side as Mitsuba's cylinder; the caps by the cube mapping.
+        q = p - self.v["center"]
+        r, h = self.v["radius"], self.v["half_height"]
+        on_side = dr.sqrt(q.x * q.x + q.z * q.z) - r >= dr.abs(q.y) - h
+        return dr.select(on_side, texcoords.cylinder_side(q, r, h), super().tex_frame(p))
+
     def bbox(self, dilation=0.0):
         r, h = self.p["radius"], self.p["half_height"]
         return _around(self.p["center"], (r, h, r), dilation)
@@ -351,6 +364,9 @@ class Plane(Node):
     def ray_interval(self, o, d):
         n = self._unit_kernel()
         return intervals.half_space(dr.dot(o, n) - self.v["offset"], dr.dot(d, n))
+
+    def tex_frame(self, p):
+        return texcoords.plane(p, self._unit_kernel())
 
     def bbox(self, dilation=0.0):
         n, o = self._unit(), self.p["offset"] + max(dilation, 0.0)

@@ -105,9 +105,15 @@ class Transform(Node):
             s = values.attach(s, dr.norm(col))
         return s
 
+    def _forward(self):
+        """Kernel values of the rows of A (tangents to the world)."""
+        return self.derived("forward", lambda: [
+            opaque(tuple(float(x) for x in self._a[i]), mi.Vector3f) for i in range(3)])
+
     def _prepare(self):
         self._inverse()
         self._scale()
+        self._forward()
 
     def _local(self, p):
         """A⁻¹(p - t) and the rows of A⁻¹ (for the chain rule)."""
@@ -127,6 +133,16 @@ class Transform(Node):
         gw = rows[0] * g.x + rows[1] * g.y + rows[2] * g.z
         s = self._scale()
         return d * s, gw * s
+
+    def tex_frame(self, p):
+        """The child's frame at the local point, its tangents carried to
+        the world by A (uv stays)."""
+        uv, dp_du, dp_dv = self.children[0].tex_frame(self._local(p)[0])
+        rows = self._forward()
+
+        def world(v):
+            return mi.Vector3f(*(dr.dot(rows[i], v) for i in range(3)))
+        return uv, world(dp_du), world(dp_dv)
 
     def crease(self, p):
         q, rows = self._local(p)

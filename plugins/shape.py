@@ -283,10 +283,11 @@ class SDFShape(mi.Mesh):
         si.t = t
         si.p = p
         si.n = n
+        # The primitive the hit lies on textures it, and its tangents orient
+        # the shading frame, as Mitsuba's shapes do (initialize_sh_frame).
+        si.uv, si.dp_du, si.dp_dv = frame.local.tex_frame(dr.detach(q))
         si.sh_frame = mi.Frame3f(n)
-        si.dp_du, si.dp_dv = si.sh_frame.s, si.sh_frame.t
-        box = self.kernel_bounds()
-        si.uv = _spherical_uv(dr.normalize(dr.detach(p) - box.center() + dr.detach(n) * 1e-6))
+        si.initialize_sh_frame()
         si.time = ray.time
         si.wavelengths = ray.wavelengths
         si.shape = mi.ShapePtr(self)
@@ -295,13 +296,6 @@ class SDFShape(mi.Mesh):
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
-
-
-def _spherical_uv(d):
-    """Direction -> (u, v) in [0, 1]², the uv of an SDF hit."""
-    u = dr.atan2(d.x, -d.z) * dr.inv_two_pi + 0.5
-    v = dr.safe_acos(d.y) * dr.inv_pi
-    return mi.Point2f(u, v)
 
 
 def register():
