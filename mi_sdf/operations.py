@@ -11,6 +11,7 @@ import functools
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import validate as v
 from .node import TINY, Node, infinite_bbox, scalar_bbox
@@ -412,7 +413,9 @@ def shell(a, thickness):
 def _smooth(cls, plain, a, b, k):
     k = v.non_negative(cls.TYPE, "k", k)
     # k = 0 is the hard operation; the polynomial blend would divide by zero.
-    return plain(a, b) if k == 0 else cls(a, b, k=k)
+    # So is a k that float32 (the kernels, the scene format) holds as 0: its
+    # node would not load back from to_dict().
+    return plain(a, b) if np.float32(k) == 0 else cls(a, b, k=k)
 
 
 @defaults_from(SmoothUnion)

@@ -46,16 +46,16 @@ def blocks(img, k=4):
     return img[:h // k * k, :w // k * k].reshape(h // k, k, w // k, k, c).mean(axis=(1, 3))
 
 
-def _trimmed_mean(x, trim=0.05):
-    x = np.sort(np.ravel(x))
-    return x[:int(len(x) * (1 - trim))].mean()
-
-
-def noise_ratio(test, ref_a, ref_b):
+def noise_ratio(test, ref_a, ref_b, cap=0.99):
     """Mean |test - ref_a| over 4x4 blocks, in units of the Monte Carlo noise
     |ref_b - ref_a| of two independent reference renders: about 1 when test
-    and reference agree in expectation, larger when they differ. The largest
-    5 % of block differences are dropped from both means, so that a few
-    fireflies (rough metal reflecting a small light) do not decide it."""
-    noise = _trimmed_mean(np.abs(blocks(ref_b) - blocks(ref_a)))
-    return _trimmed_mean(np.abs(blocks(test) - blocks(ref_a))) / noise
+    and reference agree in expectation, larger when they differ. Every block
+    counts, silhouettes included (where geometric error shows); each block's
+    difference is capped at the ``cap`` quantile of the reference's own
+    block noise, so that a few fireflies (rough metal reflecting a small
+    light) do not decide it, while a systematic error over many blocks
+    still does."""
+    noise = np.abs(blocks(ref_b) - blocks(ref_a))
+    limit = np.quantile(noise, cap)
+    return (np.minimum(np.abs(blocks(test) - blocks(ref_a)), limit).mean()
+            / np.minimum(noise, limit).mean())

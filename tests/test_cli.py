@@ -63,10 +63,22 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
 
 
 def test_more_spp_than_one_pass_averages_passes(tmp_path):
+    """40 spp in passes of 16, 16 and 8: the image is their spp-weighted
+    mean, an estimate of the same image as one 40-spp render, with its
+    noise. (Summing them is 40x too bright; keeping one pass has the noise
+    of 8-16 spp: 2.5-5x the squared error.)"""
     out = tmp_path / "img.exr"
-    assert cli.main(["render", SCENE, "-o", str(out), "--spp", "40", "--resolution", "8x8",
+    assert cli.PASS_SPP < 40
+    assert cli.main(["render", SCENE, "-o", str(out), "--spp", "40", "--resolution", "16x16",
                      "-q"]) == 0
-    assert np.all(np.isfinite(_exr(out)))
+    img = np.asarray(_exr(out), dtype=np.float64)
+    scene = cli.load_scene(SCENE, "llvm_ad_rgb", (16, 16), quiet=True)
+    reference = np.array(mi.render(scene, spp=1024, seed=7), dtype=np.float64)
+    single = [np.array(mi.render(scene, spp=40, seed=s), dtype=np.float64) for s in (8, 9)]
+    assert abs(img.mean() / reference.mean() - 1) < 0.05
+    error = np.mean((img - reference) ** 2)
+    expected = np.mean([np.mean((x - reference) ** 2) for x in single])
+    assert 0.6 < error / expected < 1.6
 
 
 def test_resolution_and_spp_override_a_scene_without_parameters(tmp_path):

@@ -1,6 +1,7 @@
 """The paper's statements about operations, and properties every node keeps:
 Lipschitz bound, lower bound of the distance, analytic gradients, bounds."""
 
+import mitsuba as mi
 import numpy as np
 import pytest
 
@@ -112,6 +113,11 @@ def test_analytic_gradient_matches_finite_differences(rng, name):
         smooth &= np.abs((fp - f0) - (f0 - fm)) < 0.01 * h
     assert smooth.mean() > 0.8
     err = np.abs(g - fd)[smooth]
+    # Central differences of float32 values resolve ~1e-4: the catalogue's
+    # 99th percentiles are 6e-6 to 7e-5, so a gradient 0.1 % off (5e-4 on
+    # most points) fails. A few points just across a crease (both one-sided
+    # slopes alike at h, not at the point) may differ by more.
+    assert np.percentile(err, 99) < 3e-4, np.percentile(err, 99)
     assert np.max(err) < 1e-2, np.max(err)
 
 
@@ -159,6 +165,11 @@ def test_smooth_ops_with_k_zero_are_the_hard_ops():
     a, b = _sphere_pair()
     assert isinstance(mi_sdf.smooth_union(a, b, k=0), mi_sdf.operations.Union)
     assert isinstance(mi_sdf.smooth_difference(a, b, k=0), mi_sdf.operations.Difference)
+    # A k that float32 holds as 0 (a denormal double) is k = 0 too, so the
+    # node's scene form loads back (hypothesis found k = 5e-324 refused there).
+    tiny = mi_sdf.smooth_union(a, b, k=5e-324)
+    assert isinstance(tiny, mi_sdf.operations.Union)
+    mi.load_dict({"type": "scene", "s": tiny.to_dict()})
 
 
 def test_smooth_union_approaches_union_as_k_shrinks(rng):

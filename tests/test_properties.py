@@ -2,7 +2,10 @@
 reported hits within tolerance and within [0, maxt], unit normals, and
 deterministic results."""
 
+import functools
+
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import mi_sdf
@@ -24,6 +27,8 @@ primitives = st.one_of(
     st.builds(mi_sdf.capped_cone, half_height=size, bottom_radius=size, top_radius=size),
     st.builds(mi_sdf.octahedron, size=size),
     st.builds(mi_sdf.ellipsoid, radii=st.tuples(size, size, size)),
+    # Unbounded alone and in a union; bounded under an intersection.
+    st.builds(mi_sdf.plane, normal=st.tuples(size, coord, coord), offset=coord),
 )
 
 
@@ -42,7 +47,9 @@ def _combine(children):
         st.tuples(children, st.floats(0.5, 2.0)).map(lambda c: c[0].scale(c[1])),
         st.tuples(children, st.tuples(size, size, size)).map(
             lambda c: c[0].scale(tuple(2 * x for x in c[1]))),
-        st.tuples(children, st.floats(-90, 90)).map(lambda c: mi_sdf.twist(c[0], c[1])),
+        # (A twist refuses a child unbounded around its axis, at construction.)
+        st.tuples(children, st.floats(-90, 90)).filter(lambda c: c[0].is_bounded()).map(
+            lambda c: mi_sdf.twist(c[0], c[1])),
         st.tuples(children, st.floats(0.0, 0.1)).map(lambda c: c[0].offset(c[1])),
     )
 
@@ -68,7 +75,12 @@ def _random_rays(seed, node, n=256):
 @given(tree=trees, seed=st.integers(0, 2 ** 16), method=st.sampled_from(["hart", "relaxed", "local", "csg"]))
 def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, method):
     if not tree.is_bounded():
-        return  # (a complement-only tree: refused by trace, tested elsewhere)
+        # (A half-space, or a union with one: trace refuses it, never
+        # marches an infinite range.)
+        with pytest.raises(ValueError, match="unbounded"):
+            mi_sdf.trace(tree, rays(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]])),
+                         method=method)
+        return
     o, d = _random_rays(seed, tree)
     maxt = np.random.default_rng(seed).uniform(0.5, 10, size=len(o))
     eps = 1e-4
@@ -115,7 +127,20 @@ def test_rendered_radiance_of_random_trees_is_finite(tree, bsdf):
     from scenes_util import BSDFS, studio
     import mitsuba as mi
     if not tree.is_bounded():
+        # (Mitsuba's loader passes the shape's error on as a RuntimeError.)
+        with pytest.raises(RuntimeError, match="unbounded"):
+            studio({**tree.to_dict(), "bsdf": BSDFS[bsdf]}, size=12, spp=4)
         return
     scene = studio({**tree.to_dict(), "bsdf": BSDFS[bsdf]}, size=12, spp=4)
     img = np.array(mi.render(scene, seed=0))
     assert np.all(np.isfinite(img)) and np.all(img >= 0)
+    # Lit: an object in the studio hides part of its sky and floor, never
+    # most of their light (a black image, or a dark one, is a defect).
+    assert img.mean() > 0.3 * _empty_studio().mean()
+
+
+@functools.cache
+def _empty_studio():
+    import mitsuba as mi
+    from scenes_util import studio
+    return np.array(mi.render(studio(None, size=12, spp=4), seed=0))

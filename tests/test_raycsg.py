@@ -197,9 +197,16 @@ def test_csg_marches_a_warped_leaf_by_local_bounds(rng):
 
 
 def test_csg_on_a_tree_without_set_operations_is_harts_march(rng):
+    """Nothing to decide on the ray: ``csg`` says it traced by Hart's march
+    (what ``--explain`` and TraceResult.method report), and its hits are
+    right, as dense sampling of the field along each ray finds them."""
     node = mi_sdf.smooth_union(mi_sdf.sphere(radius=0.5), mi_sdf.torus(), k=0.2)
     o, d = _rays(rng, 500)
     csg = mi_sdf.trace(node, rays(o, d), eps=1e-5, method="csg")
-    hart = mi_sdf.trace(node, rays(o, d), eps=1e-5, method="hart")
-    np.testing.assert_array_equal(np.array(csg.t), np.array(hart.t))
-    np.testing.assert_array_equal(np.array(csg.iterations), np.array(hart.iterations))
+    assert csg.method == "hart"
+    first, step = _first_crossing(node, o, d)
+    hit, t = np.array(csg.hit), np.array(csg.t)
+    sampled = np.isfinite(first)
+    assert np.mean(hit != sampled) < 0.01 and hit.sum() > 100
+    both = hit & sampled
+    assert np.all((t[both] <= first[both] + 1e-4) & (t[both] >= first[both] - step - 1e-4))

@@ -9,10 +9,12 @@ import mi_sdf
 from scenes_util import BSDFS, noise_ratio, render, studio
 
 #: An SDF render may differ from the analytic one by this many noise units.
-#: A third seed of the analytic render itself scores 0.8-1.25 here (the
-#: statistic's own spread at 128 spp, seeds 3-9); a sphere 1 % too large
-#: scores 1.1-1.9 depending on material, 2 % too large about 2.3 (diffuse).
-MAX_RATIO = 1.4
+#: Measured with scenes_util.noise_ratio (every block counted, silhouettes
+#: included; differences capped at the reference noise's 99th percentile),
+#: 128 spp: further seeds of the analytic sphere itself score 0.92-1.14
+#: (seeds 3-6, diffuse, rough gold, glass); a sphere 1 % too large scores
+#: 1.23 (glass), 1.44 (diffuse), 1.45 (rough gold); 2 % too large 1.57-2.27.
+MAX_RATIO = 1.3
 SPP = 128
 
 SHAPES = {
@@ -51,8 +53,13 @@ def test_ray_csg_tracing_matches_analytic_within_noise(shape, bsdf):
     assert _ratio(SHAPES[shape][0](), shape, bsdf, method="csg") < MAX_RATIO
 
 
-def test_comparison_detects_a_two_percent_geometric_error():
-    assert _ratio(mi_sdf.sphere(radius=1.02), "sphere", "diffuse") > MAX_RATIO
+@pytest.mark.parametrize("bsdf", sorted(BSDFS))
+def test_comparison_detects_a_two_percent_geometric_error(bsdf):
+    assert _ratio(mi_sdf.sphere(radius=1.02), "sphere", bsdf) > MAX_RATIO
+
+
+def test_comparison_detects_a_one_percent_geometric_error_on_a_diffuse_sphere():
+    assert _ratio(mi_sdf.sphere(radius=1.01), "sphere", "diffuse") > MAX_RATIO
 
 
 def test_sdf_path_matches_path_on_a_scene_without_sdfs():

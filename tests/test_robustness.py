@@ -70,8 +70,8 @@ def test_rays_along_box_faces_edges_and_corners(o, d, must_hit, method):
     r = mi_sdf.trace(mi_sdf.box(half_extents=h), rays(o, d), method=method, eps=EPS)
     _finite_result(r)
     assert not r.exhausted[0]
-    assert r.hit[0] or not must_hit
-    if not r.hit[0]:
+    assert bool(r.hit[0]) == must_hit  # the skimming ray's miss too
+    if not must_hit:
         return
     p = o[0] + d[0] * r.t[0]
     assert abs(evaluate(mi_sdf.box(half_extents=h), p[None])[0]) <= EPS

@@ -24,6 +24,33 @@ def test_every_scene_file_loads_and_renders_small(path):
     img = np.array(mi.render(scene, spp=2, seed=0))
     assert img.shape[:2] == (12, 16)
     assert np.all(np.isfinite(img)) and img.mean() > 0.01
+    _assert_sdfs_visible(scene)
+
+
+def _assert_sdfs_visible(scene):
+    """The camera sees every scene's SDFs where they are, through the tracer
+    that the integrators use: the pixels whose centre ray meets an SDF
+    before any mesh, found by tracing each shape's tree directly
+    (mi_sdf.trace, outside the scene plan) against Embree's meshes, are
+    SDF hits of the scene's tracer, at the same distance. (A render's
+    mean brightness passes with an invisible SDF: the background shows.)"""
+    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.shape import SDFShape
+    w, h = scene.sensors()[0].film().size()
+    x, y = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
+    ray, _ = scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(x.ravel(), y.ravel()),
+                                           mi.Point2f(0.5))
+    ray = mi.Ray3f(ray)
+    t_sdf = np.full(w * h, np.inf)
+    for shape in (s for s in scene.shapes() if isinstance(s, SDFShape)):
+        r = mi_sdf.trace(shape.root, ray, eps=shape.eps, method=shape.method)
+        t_sdf = np.minimum(t_sdf, np.array(r.t))
+    seen = t_sdf < np.array(scene.ray_intersect(ray).t)
+    assert seen.mean() > 0.05  # every scene shows an SDF
+    hit = SceneTracer(scene).ray_intersect(ray)
+    found, t = np.array(hit.sdf_found), np.array(hit.si.t)
+    assert np.mean(found[seen]) > 0.98
+    np.testing.assert_allclose(t[seen & found], t_sdf[seen & found], rtol=1e-3)
 
 
 AOV_SPHERE = {**mi_sdf.sphere(radius=1.0).to_dict(eps=1e-5)}
