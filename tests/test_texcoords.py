@@ -144,6 +144,12 @@ def _bumps():
     return mi.Bitmap((n * 0.5 + 0.5).astype(np.float32))
 
 
+def _heights():
+    y, x = np.mgrid[0:64, 0:64] / 64
+    h = 0.5 + 0.5 * np.sin(8 * np.pi * x) * np.cos(6 * np.pi * y)
+    return mi.Bitmap(h.astype(np.float32)[..., None])
+
+
 TURNED = T().rotate([0, 1, 0], 30).scale(0.7)
 #: name -> (Mitsuba's shape, SDF shape, BSDF)
 RENDERS = {
@@ -158,6 +164,11 @@ RENDERS = {
     "anisotropic sphere": ({"type": "sphere"}, mi_sdf.sphere().to_dict(),
                            lambda: {"type": "roughconductor", "material": "Cu",
                                     "alpha_u": 0.05, "alpha_v": 0.4}),
+    # (bumpmap differentiates the height in uv: dp_du's length matters.)
+    "bump-mapped sphere": ({"type": "sphere"}, mi_sdf.sphere().to_dict(),
+                           lambda: {"type": "bumpmap", "scale": 0.3,
+                                    "arg": {"type": "bitmap", "bitmap": _heights(), "raw": True},
+                                    "bsdf": {"type": "roughplastic", "alpha": 0.1}}),
     "normal-mapped box": ({"type": "cube", "to_world": TURNED},
                           {**mi_sdf.box().to_dict(), "to_world": TURNED},
                           lambda: {"type": "normalmap",
