@@ -141,8 +141,10 @@ def bounded_box(node, func="trace"):
     half-space alone, a complement) with a clear error."""
     b = node.bbox()
     if not is_finite_box(b):
+        corners = " to ".join("[" + ", ".join(f"{float(x):g}" for x in c) + "]"
+                              for c in (b.min, b.max))
         raise ValueError(f"{func}(): the SDF tree {node.TYPE!r} is unbounded (bounding box "
-                         f"{b}); intersect infinite primitives with a bounded shape")
+                         f"{corners}); intersect infinite primitives with a bounded shape")
     return b
 
 

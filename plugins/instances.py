@@ -19,8 +19,12 @@ from .nodes import SceneError
 from .shape import SDFShape
 
 #: Instance bounds match a placed shapegroup's bounds to this fraction of
-#: their size (they are the same float32 corners, transformed twice).
+#: their size (they are the same float32 corners, transformed twice) ...
 BOUNDS_MATCH = 1e-5
+#: ... plus this many float32 ulps of the corners' coordinates (Mitsuba
+#: places them in float32: far from the origin its rounding exceeds any
+#: fraction of the size).
+BOUNDS_MATCH_ULPS = 8
 
 
 class Placement:
@@ -73,8 +77,9 @@ def placed_bounds(bbox, m):
 def _same_bounds(a, b):
     (lo_a, hi_a), (lo_b, hi_b) = a, b
     size = max(float(np.max(hi_a - lo_a)), 1e-30)
-    return bool(np.all(np.abs(lo_a - lo_b) <= BOUNDS_MATCH * size) and
-                np.all(np.abs(hi_a - hi_b) <= BOUNDS_MATCH * size))
+    far = float(np.max(np.abs(np.concatenate([lo_a, hi_a, lo_b, hi_b]))))
+    tol = BOUNDS_MATCH * size + BOUNDS_MATCH_ULPS * float(np.spacing(np.float32(far)))
+    return bool(np.all(np.abs(lo_a - lo_b) <= tol) and np.all(np.abs(hi_a - hi_b) <= tol))
 
 
 def sdf_placements(scene):
@@ -82,13 +87,11 @@ def sdf_placements(scene):
     shapes first (in ``scene.shapes()`` order), then one record per
     ``instance`` of a shapegroup holding ``sdf`` shapes, per such shape."""
     placements = [Placement(s) for s in scene.shapes() if isinstance(s, SDFShape)]
-    groups = {}
+    groups = {}  # every shapegroup: (group, its sdf shapes)
     for name, obj in _children(scene).items():
         if obj.class_name() == "ShapeGroupPlugin":
-            sdfs = [s for s in _children(obj).values() if isinstance(s, SDFShape)]
-            if sdfs:
-                groups[name] = (obj, sdfs)
-    if not groups:
+            groups[name] = (obj, [s for s in _children(obj).values() if isinstance(s, SDFShape)])
+    if not any(sdfs for _, sdfs in groups.values()):
         return placements
     for shape in scene.shapes():
         if shape.class_name() != "Instance":
@@ -104,7 +107,10 @@ def sdf_placements(scene):
                              f"{sorted(matches)} it places (Mitsuba 3.9.1 does not expose an "
                              f"instance's shapegroup; they have the same bounds and primitive "
                              f"count): make their bounds differ")
-        if matches:
-            # (No emitters among them: Mitsuba's shapegroup refuses them at load.)
-            placements.extend(Placement(sdf, shape, to_world) for sdf in groups[matches[0]][1])
+        if not matches:
+            # (Dropping it would make a copy silently invisible.)
+            raise SceneError(f"instance '{shape.id()}': its bounds match no shapegroup placed "
+                             f"by its to_world, so its sdf shapes cannot be placed")
+        # (No emitters among them: Mitsuba's shapegroup refuses them at load.)
+        placements.extend(Placement(sdf, shape, to_world) for sdf in groups[matches[0]][1])
     return placements

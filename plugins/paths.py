@@ -15,6 +15,8 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
 
+from mi_sdf.node import normalize_or
+
 from .lights import SDFLights
 
 #: The inside ray of a silhouette enters the solid this many tracing eps.
@@ -273,7 +275,9 @@ class Paths:
         Mitsuba's ``prb``): the direction towards the sampled point, and the
         emitted radiance over the detached pdf, carry derivatives."""
         is_infinite = mi.has_flag(ds.emitter.flags(), mi.EmitterFlags.Infinite)
-        ds.d = dr.replace_grad(ds.d, dr.select(is_infinite, ds.d, dr.normalize(ds.p - si.p)))
+        # (normalize_or: lanes without a sample have ds.p = si.p.)
+        ds.d = dr.replace_grad(ds.d, dr.select(is_infinite, ds.d,
+                                               normalize_or(ds.p - si.p, ds.d)))
         em_val = scene.eval_emitter_direction(si, ds, active)
         inv_pdf = dr.select(ds.pdf != 0, dr.rcp(ds.pdf), 0.0)
         em_weight = dr.replace_grad(em_weight, em_val * dr.detach(inv_pdf))

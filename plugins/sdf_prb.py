@@ -38,8 +38,9 @@ class SDFPRBIntegrator(RBIntegrator):
        - Boundary terms also for SDF silhouettes seen along bounce rays
          (interreflection, the sky seen past a rim); without them only the
          camera's silhouettes and shadow rays get one, which is faster
-         (CSG part: 4.2× the primal instead of 5.4×) but biased wherever
-         indirect light matters. (Default: |true|)
+         (CSG part: 4.3× the primal instead of 5.5–5.7×,
+         benchmarks/differentiable.py) but biased wherever indirect light
+         matters. (Default: |true|)
 
     Path replay backpropagation (Mitsuba's ``prb``) in which every ray query
     sees ``sdf`` shapes, with gradients of node parameters (radii, centres,

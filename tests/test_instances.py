@@ -74,6 +74,31 @@ def test_each_hit_knows_its_instance_and_lies_on_the_placed_surface():
         assert np.min(np.sum(n * np.array(hit.si.sh_frame.n), axis=0)) > 1 - 1e-4
 
 
+@pytest.mark.parametrize("distance", [1e3, 1e4, 1e5])
+def test_an_instance_far_from_the_origin_is_placed(distance):
+    """Mitsuba places an instance's bounds in float32: 1e4 away their
+    rounding exceeds any fraction of the part's size, and a copy matched by
+    bounds alone was dropped (invisible)."""
+    from mi_sdf.plugins.resolve import SceneTracer
+    to_world = T().translate([distance, 0.0, 0.0]).rotate([0, 1, 0], 30)
+    scene = mi.load_dict({"type": "scene", **_instanced([to_world])})
+    tracer = SceneTracer(scene)
+    assert len(tracer.placements) == 1
+    o = to_world @ mi.ScalarPoint3f(0.44, 3.0, 0.41)
+    ray = mi.Ray3f(mi.Point3f(*o), mi.Vector3f(to_world @ mi.ScalarVector3f(0, -1, 0)))
+    hit = tracer.ray_intersect(ray)
+    assert hit.si.is_valid()[0] and abs(hit.si.t[0] - 2.5) < 1e-2 * max(1.0, distance / 1e3)
+
+
+def test_an_instance_matching_no_shapegroup_is_refused(monkeypatch):
+    """(Rather than silently dropping its copy.)"""
+    from mi_sdf.plugins import instances
+    from mi_sdf.plugins.plan import ScenePlan
+    monkeypatch.setattr(instances, "_same_bounds", lambda a, b: False)
+    with pytest.raises(ValueError, match=r"instance 'copy0': its bounds match no shapegroup"):
+        ScenePlan(studio(None, extra=_instanced(PLACES[:1])))
+
+
 def test_instances_of_shapegroups_that_cannot_be_told_apart_are_refused():
     other = {**PART, "bsdf": {"type": "diffuse"}}
     extra = {"a": {"type": "shapegroup", "part": PART},
