@@ -237,9 +237,8 @@ class Paths:
         keeps the sky its points see."""
         near = mi.Ray3f(s.ray.o, s.ray.d, dr.minimum(s.ray.maxt, hit.si.t), s.ray.time,
                         s.ray.wavelengths)
-        found, index, t, width = self.band(tracer, near, s.active & (s.depth > 0))
-        g, n = tracer.silhouette_field(near, t, index, found, width)
-        inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
+        (found, index, t, width), inside_ray = self.silhouette(
+            tracer, near, s.active & (s.depth > 0))
         inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
                             mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth, after=s,
                             lights=lights)
@@ -292,6 +291,14 @@ class Paths:
         (found, shape index, t, band width)."""
         with dr.suspend_grad():
             return tracer.silhouette(ray, self.band_fraction, active)
+
+    def silhouette(self, tracer, ray, active):
+        """The band of ``ray`` (:meth:`band`) and the ray from its origin
+        just inside the silhouette it passes (:func:`silhouette_inside_ray`):
+        ((found, shape index, t, band width), inside ray)."""
+        found, index, t, width = band = self.band(tracer, ray, active)
+        g, n = tracer.silhouette_field(ray, t, index, found, width)
+        return band, silhouette_inside_ray(tracer, ray, t, g, n, index, found)
 
     @staticmethod
     def band_term(tracer, ray, delta, found, index, t, width):

@@ -7,7 +7,7 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
-from .paths import Paths, PathState, RandomStream, silhouette_inside_ray
+from .paths import Paths, PathState, RandomStream
 from .plan import ScenePlan
 from .resolve import SceneTracer
 
@@ -107,17 +107,15 @@ class SDFPRBIntegrator(RBIntegrator):
                          active):
         """The boundary terms of what the camera sees directly: SDF
         silhouettes (rays passing a surface within the band; a path traced
-        just inside, :meth:`_inside_ray`) and set-operation creases on the
+        just inside, :func:`~.paths.silhouette_inside_ray`) and set-operation creases on the
         visible surface (hits within the band of a crease between two
         front-facing faces; a path from a camera ray just across it). Each
         sends (L_across - L) · (-∂h/∂θ) / band along the
         adjoint, h being the ray's miss distance or the crease margin."""
         near = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, state.t_first), ray.time,
                         ray.wavelengths)
-        silhouette = self.paths.band(tracer, near, active)
-        found, index, t, width = silhouette
-        g, n = tracer.silhouette_field(near, t, index, found, width)
-        inside_ray = silhouette_inside_ray(tracer, near, t, g, n, index, found)
+        silhouette, inside_ray = self.paths.silhouette(tracer, near, active)
+        found = silhouette[0]
 
         # The camera ray's first SDF hit, rebuilt from the replay's record
         # of it (not traced again).
