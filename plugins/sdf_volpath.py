@@ -10,7 +10,7 @@ from mitsuba.ad.integrators.prbvolpath import index_spectrum
 from .lights import SDFLights
 from .plan import ScenePlan
 from .resolve import Hit, SceneTracer
-from .sdf_path import path_settings, refuse_gradients
+from .integrator_settings import path_settings, refuse_gradients
 
 
 class VolumeState:
