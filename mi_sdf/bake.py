@@ -4,14 +4,17 @@ The scene file is re-serialised element by element: every ``sdf`` shape
 becomes a ``ply`` mesh (dual contouring, :mod:`.meshing`) or Mitsuba's own
 ``sdfgrid`` (the field sampled on a grid, a ``.vol`` file), keeping its BSDF
 and its area emitter (meshes only: Mitsuba's sdfgrid cannot emit);
-mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``, ``sdf_prb``
--> ``prb``, ``sdf_aov`` -> ``aov``) with the same settings; top-level
-``sdf_*`` nodes are dropped; everything else (BSDFs, emitters, sensors,
-media, defaults, comments) carries over unchanged, relative file names
-rewritten to stay valid beside the output. Mitsuba loads the result without
-mi_sdf.
+its media (``interior``/``exterior``) and any other child a Mitsuba shape
+takes; mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``,
+``sdf_volpath`` -> ``volpath``, ``sdf_prb`` -> ``prb``, ``sdf_aov`` ->
+``aov``) with the same settings; top-level ``sdf_*`` nodes are dropped;
+everything else (BSDFs, emitters, sensors, media, defaults, comments)
+carries over unchanged, relative file names rewritten to stay valid beside
+the output. Mitsuba loads the result without mi_sdf. Every shape is checked
+before anything is written, and the files appear together or not at all.
 """
 
+import contextlib
 import os
 import xml.etree.ElementTree as ET
 
@@ -20,10 +23,18 @@ import numpy as np
 
 from . import meshing
 from .mesh_files import write_mesh
-from .output import atomic_path
+from .output import atomic_path, atomic_paths
 
 ROUTES = ("mesh", "sdfgrid")
-INTEGRATORS = {"sdf_path": "path", "sdf_prb": "prb", "sdf_aov": "aov"}
+INTEGRATORS = {"sdf_path": "path", "sdf_volpath": "volpath", "sdf_prb": "prb",
+               "sdf_aov": "aov"}
+#: Settings whose default differs between ours and Mitsuba's integrator
+#: (Mitsuba's path and volpath default to max_depth -1, unbounded): written
+#: out when the scene leaves them to the default.
+DEFAULTS = {"sdf_path": {"max_depth": 6}, "sdf_volpath": {"max_depth": 6}}
+#: Children of an sdf shape that a Mitsuba shape takes too (an inline SDF
+#: node is a <texture>, the shape's own settings are properties).
+SHAPE_CHILDREN = ("bsdf", "emitter", "medium", "sensor")
 #: sdf_aov channel -> Mitsuba aov's "name:type" (iterations and residual have none).
 AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal"}
 #: Grid samples of padding around the bounds of an sdfgrid.
@@ -74,6 +85,10 @@ def _map_integrators(tree_root, notes):
         if kind not in INTEGRATORS:
             continue
         e.set("type", INTEGRATORS[kind])
+        given = {child.get("name") for child in e}
+        for name, value in DEFAULTS.get(kind, {}).items():
+            if name not in given:
+                ET.SubElement(e, "integer", name=name, value=str(value))
         if kind == "sdf_aov":
             channels = None
             for child in list(e):
@@ -91,10 +106,33 @@ def _map_integrators(tree_root, notes):
 
 
 def _kept_children(element, sdf_ids):
-    """Children of an sdf shape that a plain shape keeps: its BSDF and area
-    emitter (inline or by reference), nothing of the SDF itself."""
-    return [child for child in element if child.tag in ("bsdf", "emitter")
+    """Children of an sdf shape that a plain shape keeps: its BSDF, area
+    emitter and media, inline or by reference, and comments; nothing of the
+    SDF itself (its node, its to_world and tracing settings)."""
+    return [child for child in element if child.tag in SHAPE_CHILDREN
+            or child.tag is ET.Comment
             or (child.tag == "ref" and child.get("id") not in sdf_ids)]
+
+
+@contextlib.contextmanager
+def all_or_none(paths):
+    """Yield a temporary path for each of ``paths``, all renamed into place
+    when the block succeeds; on any error or interrupt none is left, nor any
+    folder made for them."""
+    made = set()
+    for path in paths:
+        folder = os.path.dirname(os.path.abspath(path))
+        while not os.path.isdir(folder):
+            made.add(folder)
+            folder = os.path.dirname(folder)
+    try:
+        with atomic_paths(*paths) as temps:
+            yield [temps] if len(paths) == 1 else temps
+    except BaseException:
+        for folder in sorted(made, key=len, reverse=True):  # innermost first
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
+        raise
 
 
 def grid_samples(node, resolution):
@@ -145,11 +183,12 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
     out_dir = os.path.dirname(os.path.abspath(out_xml))
     stem = os.path.splitext(os.path.basename(out_xml))[0]
     files_dir = f"{stem}_files"
-    notes, written = [], []
+    notes = []
     sdf_ids = {e.get("id") for e in root if e.tag == "texture"
                and (e.get("type") or "").startswith("sdf_")}
     _relocate_filenames(root, os.path.dirname(os.path.abspath(scene_path)), out_dir)
     parents = {child: parent for parent in root.iter() for child in parent}
+    baked = []  # (element, id, node, kept children), all checked before any is written
     for element, shape_id in zip(elements, ids):
         if parents[element].tag == "shapegroup":
             raise ValueError(f"sdf shape '{shape_id}' sits in a shapegroup: baking instanced "
@@ -157,34 +196,34 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
         if shape_id not in shapes:
             raise ValueError(f"sdf shape '{shape_id}' is in the file but not in the loaded "
                              f"scene")
-        node = shapes[shape_id].root
         kept = _kept_children(element, sdf_ids)
         if route == "sdfgrid" and any(c.tag == "emitter" for c in kept):
             raise ValueError(f"sdf shape '{shape_id}' emits light, and Mitsuba's sdfgrid "
                              f"cannot be an area emitter: bake it --as mesh")
-        ext = "ply" if route == "mesh" else "vol"
-        rel = f"{files_dir}/{shape_id}.{ext}"
-        path = os.path.join(out_dir, rel)
-        new = ET.Element("shape", type="ply" if route == "mesh" else "sdfgrid")
-        if element.get("id"):
-            new.set("id", element.get("id"))
-        ET.SubElement(new, "string", name="filename", value=rel)
-        if route == "mesh":
-            write_mesh(node.to_mesh(resolution=resolution, name=shape_id), path)
-        else:
-            values, to_world = grid_samples(node, resolution)
-            write_grid(values, path)
-            ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
-                          value=_matrix_text(to_world))
-        written.append(path)
-        new.extend(kept)
-        new.tail = element.tail
-        parent = parents[element]
-        parent.insert(list(parent).index(element), new)
-        parent.remove(element)
-    for e in [e for e in root if e.tag == "texture" and e.get("id") in sdf_ids]:
-        root.remove(e)
-    _map_integrators(root, notes)
-    with atomic_path(out_xml) as tmp:
-        tree.write(tmp, encoding="utf-8", xml_declaration=False)
+        baked.append((element, shape_id, shapes[shape_id].root, kept))
+    ext = "ply" if route == "mesh" else "vol"
+    rels = [f"{files_dir}/{shape_id}.{ext}" for _, shape_id, _, _ in baked]
+    written = [os.path.join(out_dir, rel) for rel in rels]
+    with all_or_none(written + [out_xml]) as temps:
+        for (element, shape_id, node, kept), rel, tmp in zip(baked, rels, temps):
+            new = ET.Element("shape", type="ply" if route == "mesh" else "sdfgrid")
+            if element.get("id"):
+                new.set("id", element.get("id"))
+            ET.SubElement(new, "string", name="filename", value=rel)
+            if route == "mesh":
+                write_mesh(node.to_mesh(resolution=resolution, name=shape_id), tmp)
+            else:
+                values, to_world = grid_samples(node, resolution)
+                write_grid(values, tmp)
+                ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
+                              value=_matrix_text(to_world))
+            new.extend(kept)
+            new.tail = element.tail
+            parent = parents[element]
+            parent.insert(list(parent).index(element), new)
+            parent.remove(element)
+        for e in [e for e in root if e.tag == "texture" and e.get("id") in sdf_ids]:
+            root.remove(e)
+        _map_integrators(root, notes)
+        tree.write(temps[-1], encoding="utf-8", xml_declaration=False)
     return notes, written

@@ -585,17 +585,25 @@ def _sdf_shapes(args, scene_path, verb):
 
 
 def mesh_one(args, scene_path, files):
+    from .bake import all_or_none
     from .mesh_files import write_mesh
     written = vars(args).setdefault("written", {})  # path -> scene, over all scenes
-    for name, shape in _sdf_shapes(args, scene_path, "mesh").items():
-        path = os.path.join(args.output, f"{name}.{args.format}")
+    shapes = _sdf_shapes(args, scene_path, "mesh")
+    paths = {name: os.path.join(args.output, f"{name}.{args.format}") for name in shapes}
+    for name, path in paths.items():
         if os.path.abspath(path) in written:
             raise CLIError(f"{written[os.path.abspath(path)]} and {scene_path} both have an "
                            f"sdf shape '{name}': mesh them with separate -o")
-        written[os.path.abspath(path)] = scene_path
-        mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method, name=name)
-        write_mesh(mesh, path)
-        print(f"wrote {path} ({mesh.face_count()} triangles, {mesh.vertex_count()} vertices)")
+    lines = []
+    with all_or_none(list(paths.values())) as temps:  # every file of the scene, or none
+        for (name, shape), tmp in zip(shapes.items(), temps):
+            mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method,
+                                      name=name)
+            write_mesh(mesh, tmp)
+            lines.append(f"wrote {paths[name]} ({mesh.face_count()} triangles, "
+                         f"{mesh.vertex_count()} vertices)")
+    written.update(dict.fromkeys(map(os.path.abspath, paths.values()), scene_path))
+    print("\n".join(lines))
 
 
 def bake_one(args, scene_path, files):

@@ -267,3 +267,89 @@ def test_bake_keeps_an_sdf_area_light(tmp_path):
     assert baked == pytest.approx(reference, rel=0.01)
     result = _run(["bake", str(scene), "-o", str(tmp_path / "g.xml"), "--as", "sdfgrid"])
     assert result.returncode == 2 and "cannot be an area emitter" in result.stderr
+
+
+#: A ball of fog (a null BSDF around a homogeneous medium) under a sky, for
+#: sdf_volpath; max_depth is left to the default.
+FOG = '''<scene version="3.0.0">
+  <integrator type="sdf_volpath"/>
+  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0, 0.5, 3.5" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <sampler type="independent"><integer name="sample_count" value="64"/></sampler>
+    <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/>
+      <rfilter type="box"/></film>
+  </sensor>
+  <shape type="sdf" id="{first}">
+    <texture type="sdf_sphere"><float name="radius" value="1.0"/></texture>
+    <bsdf type="null"/>
+    <medium type="homogeneous" name="interior">
+      <float name="sigma_t" value="3"/><rgb name="albedo" value="0.9, 0.6, 0.3"/>
+    </medium>
+  </shape>
+  {second}
+  <shape type="rectangle">
+    <transform name="to_world"><rotate x="1" angle="90"/><translate y="2.5"/></transform>
+    <emitter type="area"><rgb name="radiance" value="4, 4, 4"/></emitter>
+  </shape>
+  <emitter type="constant"><rgb name="radiance" value="0.3, 0.35, 0.4"/></emitter>
+</scene>'''
+
+
+def test_bake_keeps_the_medium_of_an_sdf_fog_ball(tmp_path):
+    """A fog ball baked as a mesh keeps its interior medium, and sdf_volpath
+    becomes volpath with the same (default) depth: plain Mitsuba renders it
+    as sdf_volpath renders the sdf shape."""
+    scene = tmp_path / "fog.xml"
+    scene.write_text(FOG.format(first="fog", second=""))
+    out = tmp_path / "fog_baked.xml"
+    result = _run(["bake", str(scene), "-o", str(out), "--resolution", "48"])
+    assert result.returncode == 0, result.stderr
+    root = ET.parse(out).getroot()
+    fog = {e.get("id"): e for e in root.iter("shape")}["fog"]
+    assert fog.find("medium").get("name") == "interior"
+    assert root.find("integrator").get("type") == "volpath"
+    assert root.find("integrator/integer[@name='max_depth']").get("value") == "6"
+    name, baked = _plain_render(out)
+    assert name == "VolumetricPathIntegrator"
+    reference = np.array(mi.render(mi.load_file(str(scene)), seed=3)).mean()
+    assert baked == pytest.approx(reference, rel=0.01)
+
+
+LAMP = '''<shape type="sdf" id="b">
+    <texture type="sdf_sphere"><float name="radius" value="0.3"/><point name="center" value="0, 1.5, 0"/></texture>
+    <emitter type="area"><rgb name="radiance" value="2, 2, 2"/></emitter>
+  </shape>'''
+
+
+def _refuse_b(monkeypatch):
+    """Meshing shape 'b' fails (as it would on running out of memory)."""
+    to_mesh = mi_sdf.node.Node.to_mesh
+
+    def failing(self, *args, name="sdf", **kwargs):
+        if name == "b":
+            raise MemoryError("cannot mesh b")
+        return to_mesh(self, *args, name=name, **kwargs)
+    monkeypatch.setattr(mi_sdf.node.Node, "to_mesh", failing)
+
+
+@pytest.mark.parametrize("command, options, fails", [
+    ("bake", ["--as", "sdfgrid"], None),  # b emits: refused
+    ("bake", [], _refuse_b),
+    ("mesh", [], _refuse_b),
+])
+def test_a_refused_shape_leaves_no_file_and_no_folder(tmp_path, monkeypatch, capsys,
+                                                      command, options, fails):
+    """Shapes a and b, b refused after a was done: nothing is written, not
+    even the output folder."""
+    scene = tmp_path / "two.xml"
+    scene.write_text(FOG.format(first="a", second=LAMP).replace(
+        'type="sdf_volpath"', 'type="sdf_path"'))
+    if fails:
+        fails(monkeypatch)
+    out = tmp_path / "out" / ("two.xml" if command == "bake" else "meshes")
+    rc = cli.main([command, str(scene), "-o", str(out), "--resolution", "16"] + options)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == (2 if command == "bake" and not fails else 1) and len(err) == 1
+    assert ("cannot mesh b" if fails else "sdf shape 'b' emits light") in err[0]
+    assert sorted(os.listdir(tmp_path)) == ["two.xml"]
