@@ -711,8 +711,9 @@ def build_parser():
     b = sub.add_parser("bake", help="write a plain Mitsuba scene (meshes or sdfgrids)",
                        description="Write a scene that Mitsuba loads and renders without "
                                    "mi_sdf: sdf shapes become meshes or sdfgrid volumes in "
-                                   "OUT_files/ beside OUT.xml, sdf_path becomes path, sdf_aov "
-                                   "aov; everything else carries over.")
+                                   "OUT_files/ beside OUT.xml, sdf_path becomes path, "
+                                   "sdf_prb prb, sdf_volpath volpath, sdf_aov aov; everything "
+                                   "else carries over.")
     b.add_argument("scenes", nargs=1, metavar="SCENE", help="Mitsuba XML scene file")
     b.add_argument("-o", "--output", required=True, metavar="OUT.xml",
                    help="the scene file to write")
