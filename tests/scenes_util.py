@@ -1,6 +1,10 @@
 """Small comparison scenes: the same camera, lights and BSDF around either an
-SDF or Mitsuba's analytic counterpart."""
+SDF or Mitsuba's analytic counterpart; rendering them, and reading the
+kernels a render generates."""
 
+import re
+
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -59,3 +63,25 @@ def noise_ratio(test, ref_a, ref_b, cap=0.99):
     limit = np.quantile(noise, cap)
     return (np.minimum(np.abs(blocks(test) - blocks(ref_a)), limit).mean()
             / np.minimum(noise, limit).mean())
+
+
+def kernel_ir(scene, integrator=None):
+    """The IR text of the JIT kernels that one render of ``scene`` launches
+    (Dr.Jit's kernel history). In the LLVM backend's IR a symbolic loop shows
+    as ``Symbolic loop: <label>`` (see :func:`loops`), a virtual call as
+    ``Call: <Class>::<method>()`` and an Embree ray query as ``Ray trace``."""
+    was = dr.flag(dr.JitFlag.KernelHistory)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=0))
+        history = dr.kernel_history([dr.KernelType.JIT])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, was)
+    return "\n".join(k["ir"].getvalue() for k in history)
+
+
+def loops(ir):
+    """The labels of the symbolic loops in kernel ``ir``: exact names, so that
+    ``sphere_trace_hart`` is not mistaken for ``sphere_trace_hart_two_sided``."""
+    return set(re.findall(r"Symbolic loop: (.+?)\s*$", ir, flags=re.MULTILINE))

@@ -1,76 +1,74 @@
 """Code for an effect the scene does not call for is absent from the
-generated kernel (read from Dr.Jit's kernel history)."""
+generated kernel, and code for an effect it calls for is there: each check
+looks for the marker that only that effect's code leaves in the kernel IR
+(read from Dr.Jit's kernel history): a loop label, a virtual call, an
+Embree ray query, a film accumulation."""
 
-import drjit as dr
-import pytest
+import re
+
 import mitsuba as mi
+import pytest
 
 import mi_sdf
-from scenes_util import BSDFS, studio
-
-
-def kernel_ir(scene, integrator=None):
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history()  # clear
-        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=0))
-        history = dr.kernel_history()
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    return "\n".join(k["ir"].getvalue() for k in history if "ir" in k)
+from scenes_util import BSDFS, kernel_ir, loops, studio
 
 
 SPHERE = mi_sdf.sphere(radius=1.0)
 #: Marched with Hart's method, so that the tracing loops show in the kernel
 #: (``auto`` would intersect the sphere in closed form, without a loop).
 MARCHED_SPHERE = SPHERE.to_dict(method="hart")
+#: Mitsuba's Embree query (``scene.ray_intersect``/``ray_test``) in LLVM IR.
+EMBREE = "-------- Ray trace -------"
+EMITTER_SAMPLING = "Call: Emitter::sample_direction()"
 
 
-def test_no_sphere_tracing_without_sdf_shapes():
+def tracing_loops(ir):
+    """The loops of SDF tracing (mi_sdf/tracing.py, raycsg.py, resolve.py)."""
+    return {name for name in loops(ir)
+            if name.startswith(("sphere_trace", "ray_csg", "sdf_dispatch", "sdf_next_placement"))
+            or name in ("closest_approach", "narrow")}
+
+
+def test_sdf_tracing_only_with_sdf_shapes():
     ir = kernel_ir(studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8))
-    assert "Symbolic loop: sdf_path" in ir
-    assert "Symbolic loop: sphere_trace" not in ir
+    assert "sdf_path" in loops(ir) and tracing_loops(ir) == set()
     ir = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["diffuse"]}, size=8))
-    assert "Symbolic loop: sphere_trace" in ir
+    assert tracing_loops(ir) == {"sphere_trace_hart"}
 
 
 def test_inside_tracing_only_for_transmissive_sdfs():
     opaque = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["roughconductor"]}, size=8))
-    assert "Symbolic loop: sphere_trace_hart" in opaque
-    assert "two_sided" not in opaque
+    assert tracing_loops(opaque) == {"sphere_trace_hart"}
     glass = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["dielectric"]}, size=8))
-    assert "Symbolic loop: sphere_trace_hart_two_sided" in glass
+    assert tracing_loops(glass) == {"sphere_trace_hart_two_sided"}
 
 
-def _shape_and_ir(node):
+def _shape_and_loops(node):
     scene = studio({**node.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8)
     shape = [s for s in scene.shapes() if hasattr(s, "settings")][0]
-    return shape.method, kernel_ir(scene)
+    return shape.method, tracing_loops(kernel_ir(scene))
 
 
 def test_auto_strategy_follows_the_tree():
     box = mi_sdf.box(half_extents=(0.7, 0.5, 0.6))
     # Closed-form primitives under set operations: ray-CSG, no march at all.
-    method, ir = _shape_and_ir(box - mi_sdf.sphere(radius=0.8))
-    assert method == "csg"
-    assert "Symbolic loop: ray_csg_combine" in ir
-    assert "Symbolic loop: ray_csg_leaf" not in ir and "sphere_trace" not in ir
+    assert _shape_and_loops(box - mi_sdf.sphere(radius=0.8)) == ("csg", {"ray_csg_combine"})
     # An intersection of convex closed forms is one interval: no loop.
-    method, ir = _shape_and_ir(mi_sdf.plane(normal=(1, 1, 0)) & box)
-    assert method == "csg" and "ray_csg" not in ir and "sphere_trace" not in ir
+    assert _shape_and_loops(mi_sdf.plane(normal=(1, 1, 0)) & box) == ("csg", set())
     # A torus has no closed form: it alone is marched, inside the ray-CSG loop.
-    method, ir = _shape_and_ir(mi_sdf.torus() - box)
-    assert method == "csg" and "Symbolic loop: ray_csg_leaf" in ir
+    method, found = _shape_and_loops(mi_sdf.torus() - box)
+    assert method == "csg" and {"ray_csg_combine", "ray_csg_leaf"} <= found
+    assert not any(name.startswith("sphere_trace") for name in found)
     # A warp: local bounds.
-    method, ir = _shape_and_ir(mi_sdf.twist(box, rate=90))
-    assert method == "local" and "Symbolic loop: sphere_trace_local" in ir
-    method, ir = _shape_and_ir(mi_sdf.smooth_union(box, mi_sdf.torus(), k=0.2))
-    assert method == "hart" and "Symbolic loop: sphere_trace_hart" in ir
+    method, found = _shape_and_loops(mi_sdf.twist(box, rate=90))
+    assert method == "local" and "sphere_trace_local" in found
+    method, found = _shape_and_loops(mi_sdf.smooth_union(box, mi_sdf.torus(), k=0.2))
+    assert method == "hart" and "sphere_trace_hart" in found
 
 
-def _dark_scene(obj, emitters):
+def _dark_scene(obj, emitters, max_depth=6):
     T = mi.ScalarTransform4f
-    d = {"type": "scene", "integrator": {"type": "sdf_path"},
+    d = {"type": "scene", "integrator": {"type": "sdf_path", "max_depth": max_depth},
          "sensor": {"type": "perspective",
                     "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
                     "film": {"type": "hdrfilm", "width": 8, "height": 8}},
@@ -79,23 +77,38 @@ def _dark_scene(obj, emitters):
     return mi.load_dict(d)
 
 
-def test_no_emitter_sampling_without_emitters_or_smooth_bsdfs():
-    lit = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
-                                {"sky": {"type": "constant"}}))
-    assert "Call: Emitter::sample_direction()" in lit
-    dark = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, {}))
-    assert "Call: Emitter::sample_direction()" not in dark
-    mirror = kernel_ir(_dark_scene({**SPHERE.to_dict(), "bsdf": {"type": "conductor"}},
-                                   {"sky": {"type": "constant"}}))
-    assert "Call: Emitter::sample_direction()" not in mirror
+def test_emitter_sampling_only_with_emitters_smooth_bsdfs_and_a_bounce():
+    diffuse = {**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}
+    sky = {"sky": {"type": "constant"}}
+    assert EMITTER_SAMPLING in kernel_ir(_dark_scene(diffuse, sky))
+    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, {}))
+    mirror = {**SPHERE.to_dict(), "bsdf": {"type": "conductor"}}
+    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(mirror, sky))
+    # max_depth 1: the camera sees emitters directly, no bounce to light.
+    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, sky, max_depth=1))
 
 
-def test_only_requested_aov_channels_are_computed():
+def film_values(ir):
+    """How many floats each sample accumulates into the film: Mitsuba's
+    ImageBlock scatters one channel per ``reduce_add`` call, or N at once
+    through a ``scatter_add_Nx`` packet."""
+    singles = len(re.findall(r"call \S+ void @reduce_add_f32\w*\(", ir))
+    packets = re.findall(r"call \S+ void @scatter_add_(\d+)xf32\(", ir)
+    return singles + sum(int(n) for n in packets)
+
+
+def test_only_requested_aov_channels_reach_the_film():
+    """Each requested channel component adds one accumulation to the film's,
+    an unrequested one adds none (the kernel computes only what it stores)."""
+    from mi_sdf.plugins.sdf_aov import CHANNELS
     scene = studio(SPHERE.to_dict(), size=8)
-    depth = kernel_ir(scene, mi.load_dict({"type": "sdf_aov", "aovs": "depth"}))
-    full = kernel_ir(scene, mi.load_dict({"type": "sdf_aov"}))
-    count = lambda ir: ir.count("\n")  # noqa: E731
-    assert count(depth) < count(full)
+
+    def extra(aovs):
+        ir = kernel_ir(scene, mi.load_dict({"type": "sdf_aov", "aovs": aovs}))
+        return film_values(ir) - sum(len(CHANNELS[c][0]) for c in aovs.split(","))
+    # The same (the colour's and the weight's) whatever is asked, through
+    # single scatters (5 or 13 values) and an 8-wide packet alike.
+    assert extra("depth") == extra("depth,normal") == extra(",".join(CHANNELS)) > 0
 
 
 def test_scene_plan_explains_what_is_simulated():
@@ -114,36 +127,43 @@ def test_scene_plan_explains_what_is_simulated():
         ScenePlan(two, 6).explain())
 
 
+#: A tiny mesh far behind the camera: Embree runs, and hits nothing.
+FAR_MESH = {"speck": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
+    [0, 0, 50]).scale(0.01)}}
+
+
+def test_embree_only_with_mitsuba_shapes():
+    diffuse = {**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}
+    sky = {"sky": {"type": "constant"}}
+    assert EMBREE not in kernel_ir(_dark_scene(diffuse, sky))
+    assert EMBREE in kernel_ir(_dark_scene(diffuse, {**sky, **FAR_MESH}))
+
+
 def test_sdf_only_scenes_skip_embree_and_render_the_same():
     """Without Mitsuba shapes the Embree queries are left out; adding a tiny
     mesh far behind the camera (so Embree runs) changes no pixel."""
     import numpy as np
-    from mi_sdf.plugins.plan import ScenePlan
-    far_mesh = {"speck": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
-        [0, 0, 50]).scale(0.01)}}
-    images = []
-    for extra in ({}, far_mesh):
-        scene = _dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
-                            {"sky": {"type": "constant"}, **extra})
-        assert ScenePlan(scene).embree == bool(extra)
-        images.append(np.array(mi.render(scene, spp=16, seed=0)))
+    images = [np.array(mi.render(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
+                                             {"sky": {"type": "constant"}, **extra}),
+                                 spp=16, seed=0))
+              for extra in ({}, FAR_MESH)]
     assert 0.05 < images[0].mean() < 1.0
     np.testing.assert_allclose(images[0], images[1], rtol=1e-5, atol=1e-6)
 
 
 def test_several_sdfs_share_one_dispatch_and_one_sdf_has_none():
     one = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
-    assert "Symbolic loop: sdf_dispatch" not in one
+    assert "sdf_dispatch" not in loops(one)
     extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
     two = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra))
-    assert "Symbolic loop: sdf_dispatch" in two
+    assert "sdf_dispatch" in loops(two)
 
 
 def test_direct_lighting_has_no_bounce_loop():
     for depth, looped in ((1, False), (2, False), (3, True)):
         ir = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8,
                               max_depth=depth))
-        assert ("Symbolic loop: sdf_path" in ir) == looped, depth
+        assert ("sdf_path" in loops(ir)) == looped, depth
 
 
 @pytest.mark.parametrize("max_depth", [1, 2, 3])

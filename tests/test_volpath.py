@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from scenes_util import blocks, studio
-from test_specialisation import kernel_ir
+from scenes_util import blocks, kernel_ir, studio
+
 
 T = mi.ScalarTransform4f
 SIZE, SEEDS, SPP = 24, 16, 32
