@@ -66,9 +66,9 @@ def test_auto_strategy_follows_the_tree():
     assert method == "hart" and "sphere_trace_hart" in found
 
 
-def _dark_scene(obj, emitters, max_depth=6):
+def _dark_scene(obj, emitters, max_depth=6, integrator="sdf_path"):
     T = mi.ScalarTransform4f
-    d = {"type": "scene", "integrator": {"type": "sdf_path", "max_depth": max_depth},
+    d = {"type": "scene", "integrator": {"type": integrator, "max_depth": max_depth},
          "sensor": {"type": "perspective",
                     "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
                     "film": {"type": "hdrfilm", "width": 8, "height": 8}},
@@ -85,7 +85,10 @@ def test_emitter_sampling_only_with_emitters_smooth_bsdfs_and_a_bounce():
     mirror = {**SPHERE.to_dict(), "bsdf": {"type": "conductor"}}
     assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(mirror, sky))
     # max_depth 1: the camera sees emitters directly, no bounce to light.
-    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, sky, max_depth=1))
+    # (sdf_volpath: its bounce loop would keep the code; sdf_path's unrolled
+    # vertex masks it with a literal False, which Dr.Jit leaves out anyway.)
+    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, sky, max_depth=1,
+                                                         integrator="sdf_volpath"))
 
 
 def film_values(ir):
