@@ -199,6 +199,14 @@ class Grid:
         ny, nz = self.shape[1], self.shape[2]
         return (ijk[..., 0] * ny + ijk[..., 1]) * nz + ijk[..., 2]
 
+    def jit_point(self, ijk):
+        """Grid points at the coordinates ``ijk`` (three numpy arrays or
+        Dr.Jit arrays, in cells; fractions allowed) as an ``mi.Point3f``,
+        computed in the kernel: the same coordinates give the same point in
+        every stage, and no (n, 3) float64 array is made."""
+        return mi.Point3f(*[float(self.origin[a]) + mi.Float(ijk[a]) * self.h
+                            for a in range(3)])
+
     def point_ijk(self, pid):
         ny, nz = self.shape[1], self.shape[2]
         return np.stack([pid // (ny * nz), (pid // nz) % ny, pid % nz], axis=-1)
@@ -219,9 +227,11 @@ def band_cells(node, grid):
     while True:
         reach = node.lipschitz * np.sqrt(3.0) / 2 * size * grid.h * (1 + 1e-4) + slack
         keep = np.empty(len(blocks), dtype=bool)
-        for s in range(0, len(blocks), BATCH):  # (no array of all centres at once)
-            centres = grid.point((blocks[s:s + BATCH] + 0.5) * size)
-            keep[s:s + BATCH] = np.abs(evaluate(node, centres)) <= reach
+        for s in range(0, len(blocks), BATCH):
+            b = blocks[s:s + BATCH]
+            centre = grid.jit_point([(mi.Float(np.ascontiguousarray(b[:, a])) + 0.5) * size
+                                     for a in range(3)])
+            keep[s:s + BATCH] = (dr.abs(node.eval(centre)) <= reach).numpy()
         blocks = blocks[keep]
         if size == 1:
             return blocks
@@ -233,43 +243,60 @@ def band_cells(node, grid):
 # --- dual contouring ---------------------------------------------------------------
 
 
-def _crossings(node, a, b, lower_inside):
-    """Points where f changes sign on the segments a -> b (``lower_inside``:
-    f(a) < 0): bisection, then a linear step inside the last bracket."""
-    lo, hi = a.copy(), b.copy()
-    for _ in range(BISECTIONS):
-        mid = (lo + hi) / 2
-        same = (evaluate(node, mid) < 0) == lower_inside
-        lo[same], hi[~same] = mid[same], mid[~same]
-    f_lo, f_hi = evaluate(node, lo), evaluate(node, hi)
-    # f_lo and f_hi have opposite signs (or f_hi is 0): interpolate.
-    t = f_lo / np.where(f_lo - f_hi == 0, 1.0, f_lo - f_hi)
-    return lo + np.clip(t, 0.0, 1.0)[:, None] * (hi - lo)
+def _crossings(node, grid, low, axis, lower_inside):
+    """Points where f changes sign on the grid edges from the points ``low``
+    ((n, 3) grid coordinates) one cell along ``axis`` (``lower_inside``:
+    f < 0 at the lower end), and the unit normals there: bisection, then a
+    linear step inside the last bracket; one kernel per batch."""
+    p, n = np.empty((len(low), 3)), np.empty((len(low), 3))
+    for s in range(0, len(low), BATCH):
+        a = grid.jit_point([np.ascontiguousarray(low[s:s + BATCH, k]) for k in range(3)])
+        ax = mi.UInt32(axis[s:s + BATCH].astype(np.uint32))
+        d = mi.Vector3f(*[dr.select(ax == k, grid.h, 0.0) for k in range(3)])
+        inside = mi.Bool(lower_inside[s:s + BATCH])
+        t_lo, t_hi = mi.Float(0.0), mi.Float(1.0)
+        for _ in range(BISECTIONS):
+            t = (t_lo + t_hi) / 2
+            same = (node.eval(a + t * d) < 0) == inside
+            t_lo, t_hi = dr.select(same, t, t_lo), dr.select(same, t_hi, t)
+        f_lo, f_hi = node.eval(a + t_lo * d), node.eval(a + t_hi * d)
+        # f_lo and f_hi have opposite signs (or f_hi is 0): interpolate.
+        t = dr.clip(f_lo / dr.select(f_lo - f_hi == 0, 1.0, f_lo - f_hi), 0.0, 1.0)
+        x = a + (t_lo + t * (t_hi - t_lo)) * d
+        g = node.eval_grad(x)[1]
+        g = g / dr.maximum(dr.norm(g), 1e-30)
+        dr.eval(x, g)  # one kernel for both
+        p[s:s + BATCH], n[s:s + BATCH] = x.numpy().T, g.numpy().T
+    return p, n
 
 
 def _project(node, x, h):
-    """Newton steps onto f = 0 along the gradient, each at most one cell."""
-    for _ in range(PROJECTIONS):
-        f, g = evaluate_grad(node, x)
-        g2 = np.einsum("ni,ni->n", g, g)
-        step = np.where(g2 > 0, f / np.where(g2 > 0, g2, 1.0), 0.0)[:, None] * g
-        length = np.linalg.norm(step, axis=1, keepdims=True)
-        x = x - step * np.minimum(1.0, h / np.maximum(length, 1e-300))
-    return x
+    """Newton steps onto f = 0 along the gradient, each at most one cell;
+    one kernel per batch."""
+    out = np.empty_like(x)
+    for s in range(0, len(x), BATCH):
+        p = _points(x[s:s + BATCH])
+        for _ in range(PROJECTIONS):
+            f, g = node.eval_grad(p)
+            g2 = dr.squared_norm(g)
+            step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
+            p = p - step * dr.minimum(1.0, h / dr.maximum(dr.norm(step), 1e-30))
+        out[s:s + BATCH] = p.numpy().T
+    return out
 
 
 def corner_configs(node, grid, cells):
     """Per cell, the 8-bit pattern of its corners inside the solid (bit k:
-    corner k has f < 0), evaluating the corners cell by cell in batches
-    (8 evaluations a cell, but no array of all corners to sort the shared
-    ones out of: the memory stays that of one batch)."""
+    corner k has f < 0): the 8 corners of each cell evaluated in one kernel
+    per batch (no array of all corners to sort the shared ones out of)."""
     config = np.empty(len(cells), dtype=np.uint8)
-    step = max(1, BATCH // 8)
-    weights = 1 << np.arange(8)
-    for s in range(0, len(cells), step):
-        corners = grid.point(cells[s:s + step, None, :] + CORNERS[None]).reshape(-1, 3)
-        inside = (evaluate(node, corners) < 0).reshape(-1, 8)
-        config[s:s + step] = inside.astype(np.uint8) @ weights.astype(np.uint8)
+    for s in range(0, len(cells), BATCH):
+        c = [mi.Int32(np.ascontiguousarray(cells[s:s + BATCH, a])) for a in range(3)]
+        bits = mi.UInt32(0)
+        for k, corner in enumerate(CORNERS):
+            f = node.eval(grid.jit_point([c[a] + int(corner[a]) for a in range(3)]))
+            bits |= dr.select(f < 0, mi.UInt32(1 << k), mi.UInt32(0))
+        config[s:s + BATCH] = bits.numpy()
     return config
 
 
@@ -302,13 +329,7 @@ def dual_contour(node, grid):
     lower_inside = ((config[cell_i[first]] >> EDGE_CORNERS[local[first], 0]) & 1) == 1
 
     # Exact crossing points and normals on the unique edges.
-    axis = edge_ids % 3
-    a = grid.point(grid.point_ijk(edge_ids // 3))
-    b = a + grid.h * np.eye(3)[axis]
-    p = _crossings(node, a, b, lower_inside)
-    del a, b
-    _, n = evaluate_grad(node, p)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    p, n = _crossings(node, grid, grid.point_ijk(edge_ids // 3), edge_ids % 3, lower_inside)
 
     owner = np.empty(n_vertices, dtype=np.int64)
     owner[vertex] = cell_i
@@ -365,15 +386,18 @@ def _solve_qef(ata, rhs):
 
 def _split_quads(node, x, quads):
     """Two triangles per quad, along the diagonal whose triangles lie closer
-    to the surface (at their centroids): along a crease, that is the crease."""
-    v = x[quads]
-    centre = {
-        "02": (v[:, [0, 1, 2]].mean(1), v[:, [0, 2, 3]].mean(1)),
-        "13": (v[:, [0, 1, 3]].mean(1), v[:, [1, 2, 3]].mean(1)),
-    }
-    err = {k: np.maximum(np.abs(evaluate(node, c0)), np.abs(evaluate(node, c1)))
-           for k, (c0, c1) in centre.items()}
-    use02 = err["02"] <= err["13"]
+    to the surface (at their centroids): along a crease, that is the crease.
+    The centroids are gathered in the kernel, one per batch."""
+    xs = mi.Point3f(*[mi.Float(np.ascontiguousarray(x[:, a])) for a in range(3)])
+    use02 = np.empty(len(quads), dtype=bool)
+    for s in range(0, len(quads), BATCH):
+        v = [dr.gather(mi.Point3f, xs, mi.UInt32(quads[s:s + BATCH, k].astype(np.uint32)))
+             for k in range(4)]
+
+        def err(i, j, k):
+            return dr.abs(node.eval((v[i] + v[j] + v[k]) / 3))
+        use02[s:s + BATCH] = (dr.maximum(err(0, 1, 2), err(0, 2, 3))
+                              <= dr.maximum(err(0, 1, 3), err(1, 2, 3))).numpy()
     q = quads
     t0 = np.where(use02[:, None], q[:, [0, 1, 2]], q[:, [0, 1, 3]])
     t1 = np.where(use02[:, None], q[:, [0, 2, 3]], q[:, [1, 2, 3]])

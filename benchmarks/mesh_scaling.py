@@ -1,0 +1,87 @@
+"""Dual contouring's time and peak memory on the default CSG part, each
+measurement in a fresh process; optionally against another version of
+``mi_sdf/meshing.py`` (e.g. main's) side by side in the same run.
+
+    .venv/bin/python benchmarks/mesh_scaling.py [--resolutions 128 256 512]
+        [--repeats 3] [--before OLD_MESHING.py]
+
+    git show main:mi_sdf/meshing.py > /tmp/meshing_main.py
+    .venv/bin/python benchmarks/mesh_scaling.py --before /tmp/meshing_main.py
+
+Peak memory is the process's peak resident size (VmHWM), and that above its
+size just before meshing (Mitsuba, the scene and warm kernels loaded).
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+
+CHILD = r'''
+import importlib.util, json, sys, time
+import mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+import mi_sdf
+from mi_sdf import meshing
+from mi_sdf.plugins.plan import sdf_shapes
+scene, resolution, module = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+if module:  # another version of the mesher, as a module of the package
+    spec = importlib.util.spec_from_file_location("mi_sdf._meshing_other", module)
+    meshing = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(meshing)
+
+def hwm_mb():
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) for l in f if l.startswith("VmHWM")) / 1024
+
+node = sdf_shapes(mi.load_file(scene))[0].root
+meshing.contour(node, resolution=16)  # compile the kernels
+base = hwm_mb()
+start = time.perf_counter()
+vertices, triangles, _ = meshing.contour(node, resolution=resolution)
+seconds = time.perf_counter() - start
+peak = hwm_mb()
+err = meshing.face_error(node, vertices, triangles) / meshing.Grid(node.bbox(), resolution).h
+print(json.dumps(dict(seconds=seconds, peak_mb=peak, above_mb=peak - base,
+                      triangles=len(triangles), vertices=len(vertices),
+                      max_cells=float(err.max()))))
+'''
+
+
+def measure(scene, resolution, module):
+    out = subprocess.run([sys.executable, "-c", CHILD, scene, str(resolution), module or ""],
+                         capture_output=True, text=True, cwd=REPO)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--resolutions", type=int, nargs="+", default=[128, 256, 512])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--scene", default=os.path.join(REPO, "scenes", "default.xml"))
+    p.add_argument("--before", help="another meshing.py to measure alongside this one")
+    args = p.parse_args()
+    versions = [("before", args.before)] if args.before else []
+    versions.append(("this", None))
+    print("| version | cells | triangles | seconds (median) | peak RSS MB | above start MB | max |f| cells |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for resolution in args.resolutions:
+        for label, module in versions:
+            runs = [measure(args.scene, resolution, module) for _ in range(args.repeats)]
+            r = runs[0]
+            print(f"| {label} | {resolution} | {r['triangles']:,} | "
+                  f"{statistics.median(x['seconds'] for x in runs):.2f} | "
+                  f"{statistics.median(x['peak_mb'] for x in runs):.0f} | "
+                  f"{statistics.median(x['above_mb'] for x in runs):.0f} | "
+                  f"{r['max_cells']:.3f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
