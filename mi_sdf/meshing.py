@@ -306,35 +306,51 @@ def dual_contour(node, grid):
     config = corner_configs(node, grid, cells)
     active = (config > 0) & (config < 255)
     cells, config = cells[active], config[active]
+    del active
+    # Cells in grid order: the edges each cell owns (those at its corner 0)
+    # then come out sorted by id, and every occurrence finds its edge by
+    # binary search (no sort of all occurrences).
+    cell_pid = grid.point_id(cells)
+    order = np.argsort(cell_pid, kind="stable")
+    cells, config, cell_pid = cells[order], config[order], cell_pid[order]
+    del order
 
-    # One vertex per patch of each active cell.
-    first_vertex = np.concatenate([[0], np.cumsum(PATCH_COUNT[config])])
+    # One vertex per patch of each active cell, numbered cell by cell.
+    count = PATCH_COUNT[config]
+    first_vertex = np.concatenate([[0], np.cumsum(count)]).astype(np.int32)
+    n_vertices = int(first_vertex[-1])
     patch = PATCH_OF_EDGE[config]  # (cells, 12)
     cell_i, local = np.nonzero(patch >= 0)
+    cell_i, local = cell_i.astype(np.int32), local.astype(np.int8)
     vertex = first_vertex[cell_i] + patch[cell_i, local]
-    n_vertices = int(first_vertex[-1])
-    del patch
+    del patch, first_vertex
 
     # Crossing edges (each seen from its 4 cells): id = 3 * lower point id + axis.
     edge_offset = grid.point_id(EDGE_LO) * 3 + EDGE_AXIS
-    edge_id = (grid.point_id(cells) * 3)[cell_i] + edge_offset[local]
-    edge_ids, first, edge_of = np.unique(edge_id, return_index=True, return_inverse=True)
-    del edge_id
-    quads = np.full((len(edge_ids), 4), -1, dtype=np.int64)
-    quads[edge_of, EDGE_SLOT[local]] = vertex
-    if np.any(quads < 0):  # the band test guarantees all four; float slack guards it
+    edge_id = cell_pid[cell_i] * 3 + edge_offset[local]
+    del cell_pid
+    slot = EDGE_SLOT[local]
+    owns = slot == 2  # the cell at offset (0, 0) from the edge: its lower end is corner 0
+    edge_ids = edge_id[owns]
+    edge_of = np.minimum(np.searchsorted(edge_ids, edge_id),
+                         max(len(edge_ids) - 1, 0)).astype(np.int32)
+    quads = np.full((len(edge_ids), 4), -1, dtype=np.int32)
+    # The band test guarantees all four cells; float slack guards it.
+    if len(edge_ids) < len(edge_id) / 4 or np.any(edge_ids[edge_of] != edge_id) or \
+            not _scatter_complete(quads, edge_of, slot, vertex):
         raise RuntimeError("to_mesh(): a cell around a crossing edge fell outside the "
                            "evaluated band (is the node's Lipschitz bound right?)")
-    # Is the edge's lower end inside? Bit of its corner in the cell's pattern.
-    lower_inside = ((config[cell_i[first]] >> EDGE_CORNERS[local[first], 0]) & 1) == 1
+    del edge_id, slot
+    # Is the edge's lower end inside? Bit 0 of its owner's pattern.
+    lower_inside = (config[cell_i[owns]] & 1) == 1
+    del owns
 
     # Exact crossing points and normals on the unique edges.
     p, n = _crossings(node, grid, grid.point_ijk(edge_ids // 3), edge_ids % 3, lower_inside)
 
-    owner = np.empty(n_vertices, dtype=np.int64)
-    owner[vertex] = cell_i
-    cell_lo = grid.point(cells[owner])
     x = _place_vertices(p, n, edge_of, vertex, n_vertices)
+    del p, n, edge_of, vertex, cell_i, local
+    cell_lo = grid.point(np.repeat(cells, count, axis=0))
     x = np.clip(x, cell_lo, cell_lo + grid.h)
     x = _project(node, x, grid.h)
 
@@ -342,6 +358,12 @@ def dual_contour(node, grid):
     # outward direction when the edge's lower end is inside.
     quads = np.where(lower_inside[:, None], quads, quads[:, ::-1])
     return x, _split_quads(node, x, quads)
+
+
+def _scatter_complete(quads, edge_of, slot, vertex):
+    """quads[edge_of, slot] = vertex; whether every slot got a vertex."""
+    quads[edge_of, slot] = vertex
+    return not np.any(quads < 0)
 
 
 def _place_vertices(p, n, edge_of, vertex, n_vertices):
