@@ -42,6 +42,8 @@ PAD = 1
 #: Ju et al.'s 0.1. (Eigenvalues of A^T A are the squares: a crease of 146
 #: degrees, a cylinder cutting a box face, has a ratio of 0.3.)
 QEF_CUTOFF = 0.1
+#: Cells whose vertices are placed at once (bounds the QEF's arrays).
+SLAB = 1 << 18
 BISECTIONS = 8
 PROJECTIONS = 3
 
@@ -322,8 +324,8 @@ def dual_contour(node, grid):
     patch = PATCH_OF_EDGE[config]  # (cells, 12)
     cell_i, local = np.nonzero(patch >= 0)
     cell_i, local = cell_i.astype(np.int32), local.astype(np.int8)
-    vertex = first_vertex[cell_i] + patch[cell_i, local]
-    del patch, first_vertex
+    vertex = (first_vertex[cell_i] + patch[cell_i, local]).astype(np.intp)  # bincount's type
+    del patch
 
     # Crossing edges (each seen from its 4 cells): id = 3 * lower point id + axis.
     edge_offset = grid.point_id(EDGE_LO) * 3 + EDGE_AXIS
@@ -348,10 +350,20 @@ def dual_contour(node, grid):
     # Exact crossing points and normals on the unique edges.
     p, n = _crossings(node, grid, grid.point_ijk(edge_ids // 3), edge_ids % 3, lower_inside)
 
-    x = _place_vertices(p, n, edge_of, vertex, n_vertices)
-    del p, n, edge_of, vertex, cell_i, local
-    cell_lo = grid.point(np.repeat(cells, count, axis=0))
-    x = np.clip(x, cell_lo, cell_lo + grid.h)
+    # Vertices placed a slab of cells at a time (the QEF sums of one slab
+    # at once): occurrences are in cell order, so a run of cells owns a run
+    # of occurrences and of vertices.
+    x = np.empty((n_vertices, 3))
+    for c0 in range(0, len(cells), SLAB):
+        c1 = min(c0 + SLAB, len(cells))
+        k0, k1 = np.searchsorted(cell_i, [c0, c1])
+        v0, v1 = first_vertex[c0], first_vertex[c1]
+        # The slab's edges, one row per occurrence (so products are per slab).
+        e = edge_of[k0:k1]
+        xs = _place_vertices(p[e], n[e], None, vertex[k0:k1] - v0, v1 - v0)
+        cell_lo = grid.point(np.repeat(cells[c0:c1], count[c0:c1], axis=0))
+        x[v0:v1] = np.clip(xs, cell_lo, cell_lo + grid.h)
+    del p, n, edge_of, vertex, cell_i, local, e, xs, cell_lo
     x = _project(node, x, grid.h)
 
     # Outward orientation: the slots run counter-clockwise around +axis, the
@@ -369,11 +381,12 @@ def _scatter_complete(quads, edge_of, slot, vertex):
 def _place_vertices(p, n, edge_of, vertex, n_vertices):
     """QEF minimum of each vertex's crossing planes (crossing points ``p``
     and unit normals ``n`` of the edges; occurrence k joins edge
-    ``edge_of[k]`` to vertex ``vertex[k]``). Flat patches (normals so close
+    ``edge_of[k]`` to vertex ``vertex[k]``; None: row k is occurrence k). Flat patches (normals so close
     that the second singular value is below the cutoff) take the closed form
     along their mean normal; only the others are decomposed."""
     def total(per_edge):
-        return np.bincount(vertex, weights=per_edge[edge_of], minlength=n_vertices)
+        weights = per_edge if edge_of is None else per_edge[edge_of]
+        return np.bincount(vertex, weights=weights, minlength=n_vertices)
 
     count = np.bincount(vertex, minlength=n_vertices).astype(np.float64)
     mass = np.stack([total(p[:, i]) for i in range(3)], axis=1) / count[:, None]
