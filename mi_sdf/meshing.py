@@ -160,6 +160,12 @@ def _points(xyz):
     return mi.Point3f(xyz[:, 0], xyz[:, 1], xyz[:, 2])
 
 
+def _opaque(value):
+    """A per-call constant as a kernel parameter, not a literal: kernels
+    then compile once for every grid instead of once per resolution."""
+    return dr.opaque(mi.Float, float(value))
+
+
 def evaluate(node, xyz):
     """f at the points ``xyz`` ((n, 3) numpy), as a float64 numpy array."""
     out = np.empty(len(xyz))
@@ -206,7 +212,7 @@ class Grid:
         Dr.Jit arrays, in cells; fractions allowed) as an ``mi.Point3f``,
         computed in the kernel: the same coordinates give the same point in
         every stage, and no (n, 3) float64 array is made."""
-        return mi.Point3f(*[float(self.origin[a]) + mi.Float(ijk[a]) * self.h
+        return mi.Point3f(*[_opaque(self.origin[a]) + mi.Float(ijk[a]) * _opaque(self.h)
                             for a in range(3)])
 
     def point_ijk(self, pid):
@@ -231,9 +237,9 @@ def band_cells(node, grid):
         keep = np.empty(len(blocks), dtype=bool)
         for s in range(0, len(blocks), BATCH):
             b = blocks[s:s + BATCH]
-            centre = grid.jit_point([(mi.Float(np.ascontiguousarray(b[:, a])) + 0.5) * size
-                                     for a in range(3)])
-            keep[s:s + BATCH] = (dr.abs(node.eval(centre)) <= reach).numpy()
+            centre = grid.jit_point([(mi.Float(np.ascontiguousarray(b[:, a])) + 0.5)
+                                     * _opaque(size) for a in range(3)])
+            keep[s:s + BATCH] = (dr.abs(node.eval(centre)) <= _opaque(reach)).numpy()
         blocks = blocks[keep]
         if size == 1:
             return blocks
@@ -254,7 +260,7 @@ def _crossings(node, grid, low, axis, lower_inside):
     for s in range(0, len(low), BATCH):
         a = grid.jit_point([np.ascontiguousarray(low[s:s + BATCH, k]) for k in range(3)])
         ax = mi.UInt32(axis[s:s + BATCH].astype(np.uint32))
-        d = mi.Vector3f(*[dr.select(ax == k, grid.h, 0.0) for k in range(3)])
+        d = mi.Vector3f(*[dr.select(ax == k, _opaque(grid.h), 0.0) for k in range(3)])
         inside = mi.Bool(lower_inside[s:s + BATCH])
         t_lo, t_hi = mi.Float(0.0), mi.Float(1.0)
         for _ in range(BISECTIONS):
@@ -282,7 +288,7 @@ def _project(node, x, h):
             f, g = node.eval_grad(p)
             g2 = dr.squared_norm(g)
             step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
-            p = p - step * dr.minimum(1.0, h / dr.maximum(dr.norm(step), 1e-30))
+            p = p - step * dr.minimum(1.0, _opaque(h) / dr.maximum(dr.norm(step), 1e-30))
         out[s:s + BATCH] = p.numpy().T
     return out
 
