@@ -70,7 +70,7 @@ def main():
     args = p.parse_args()
     versions = [("before", args.before)] if args.before else []
     versions.append(("this", None))
-    print("| version | cells | triangles | seconds (median) | peak RSS MB | above start MB | max |f| cells |")
+    print("| version | cells | triangles | seconds (median) | peak RSS MB | above start MB | max \\|f\\| cells |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for resolution in args.resolutions:
         for label, module in versions:

@@ -15,9 +15,14 @@ are then projected onto the surface (Newton steps along the gradient).
 
 Only cells near the surface are evaluated: blocks of cells are refined
 coarse to fine, and a block whose centre has |f| > L * half its diagonal (L:
-the node's Lipschitz bound) cannot contain surface, so it is dropped. Values
-come from the node's Dr.Jit kernels in large batches; the combinatorics are
-numpy.
+the node's Lipschitz bound) cannot contain surface, so it is dropped. Each
+evaluating stage (band test, corner patterns, crossing points with their
+normals, projection, quad split) is one Dr.Jit kernel per batch of BATCH
+points, which computes the grid points from integer coordinates itself; the
+combinatorics are numpy on int32 indices: cells are put in grid order, so
+each crossing edge is owned by the cell at its lower corner and its other
+three occurrences find it by binary search (no sort of all occurrences), and
+vertices are placed a slab of SLAB cells at a time (bounded memory).
 
 ``method="marching_cubes"`` meshes a dense grid with scikit-image instead (the
 reference the comparison in the README measures against).
