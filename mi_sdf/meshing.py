@@ -374,7 +374,7 @@ def dual_contour(node, grid):
         xs = _place_vertices(p[e], n[e], None, vertex[k0:k1] - v0, v1 - v0)
         cell_lo = grid.point(np.repeat(cells[c0:c1], count[c0:c1], axis=0))
         x[v0:v1] = np.clip(xs, cell_lo, cell_lo + grid.h)
-    del p, n, edge_of, vertex, cell_i, local, e, xs, cell_lo
+    del p, n, edge_of, vertex, cell_i, local  # (a slab's arrays may not exist: no cells)
     x = _project(node, x, grid.h)
 
     # Outward orientation: the slots run counter-clockwise around +axis, the
