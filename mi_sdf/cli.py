@@ -74,8 +74,14 @@ class _Interrupt:
     KeyboardInterrupt once (later presses only count, so that clean-up runs).
 
     Dr.Jit can turn the KeyboardInterrupt into another exception (a
-    RuntimeError when it arrives inside a ``drjit.custom`` operation), so the
-    flag, not the exception type, says whether the user interrupted."""
+    RuntimeError when it arrives inside a ``drjit.custom`` operation), or it
+    can be lost inside a render (Mitsuba's own SIGINT handler cancels the
+    render and passes the signal on while the kernels are being traced), so
+    the flag, not the exception, says whether the user interrupted: render
+    loops check it between passes (:func:`stop_if_interrupted`)."""
+
+    #: The handler :meth:`installed` put in place, if any.
+    active = None
 
     def __init__(self):
         self.hit = False
@@ -92,11 +98,20 @@ class _Interrupt:
             previous = signal.signal(signal.SIGINT, self)
         except ValueError:  # not the main thread: leave signals alone
             previous = None
+        _Interrupt.active = self
         try:
             yield self
         finally:
+            _Interrupt.active = None
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)
+
+
+def stop_if_interrupted():
+    """Raise KeyboardInterrupt if Ctrl-C was pressed since the CLI started,
+    even when the exception it raised then was lost."""
+    if _Interrupt.active is not None and _Interrupt.active.hit:
+        raise KeyboardInterrupt
 
 
 # --- argument types ------------------------------------------------------------------
@@ -509,6 +524,7 @@ def render_passes(scene, spp, seed, integrator=None, progress=True):
             with _errors_only():
                 img = np.array(mi.render(scene, integrator=integrator, spp=spp_k,
                                          seed=seed * 65536 + k))
+            stop_if_interrupted()
             total = img * spp_k if total is None else total + img * spp_k
             done += spp_k
             bar.update(k + 1, n, done, spp, time.time() - start)

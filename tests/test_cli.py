@@ -380,3 +380,25 @@ def test_help_describes_every_option_without_markup(capsys):
     out = capsys.readouterr().out
     import mi_sdf
     assert out.startswith(f"mi-sdf {mi_sdf.__version__} (mitsuba 3.9.1, drjit 1.5.0)")
+
+
+def test_a_ctrl_c_whose_exception_was_lost_still_stops_the_render(tmp_path, monkeypatch, capsys):
+    """Mitsuba's own SIGINT handler cancels a render and passes the signal
+    on; the KeyboardInterrupt our handler then raises can be lost inside the
+    render, which then went on for every remaining pass. The flag stops it
+    after the pass."""
+    passes = []
+    real_render = mi.render
+
+    def render_and_lose_the_interrupt(*args, **kwargs):
+        passes.append(1)
+        cli._Interrupt.active.hit = True  # the handler ran; its exception was lost
+        return real_render(*args, **kwargs)
+
+    monkeypatch.setattr(mi, "render", render_and_lose_the_interrupt)
+    out = tmp_path / "x.exr"
+    status = cli.main(["render", os.path.join(SCENES, "default.xml"), "-o", str(out), "--spp", "64",
+                       "--resolution", "16x12", "--quiet"])
+    assert status == 130 and len(passes) == 1
+    assert capsys.readouterr().err.strip().splitlines() == ["mi-sdf: interrupted"]
+    assert list(tmp_path.iterdir()) == []
