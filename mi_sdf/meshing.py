@@ -522,6 +522,7 @@ def make_mesh(node, vertices, triangles, name="sdf"):
     length = np.linalg.norm(g, axis=1, keepdims=True)
     normals = np.where(length > 0, g / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])
     mesh = mi.Mesh(name, len(vertices), len(triangles), has_vertex_normals=True)
+    mesh.set_id(name)  # (the constructor's name is not the id scenes and writers use)
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
     params["vertex_normals"] = mi.Float(normals.astype(np.float32).ravel())

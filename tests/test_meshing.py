@@ -166,7 +166,7 @@ def test_max_error_picks_a_resolution_that_meets_it():
 
 def test_mesh_is_a_mitsuba_shape_that_renders():
     mesh = mi_sdf.sphere().to_mesh(resolution=16, name="ball")
-    assert mesh.id() == "ball" or mesh.class_name() == "Mesh"
+    assert mesh.id() == "ball" and mesh.class_name() == "Mesh"
     scene = mi.load_dict({"type": "scene", "ball": mesh,
                           "sensor": {"type": "perspective", "film": {
                               "type": "hdrfilm", "width": 8, "height": 8},
