@@ -496,15 +496,31 @@ def contour(node, resolution=None, max_error=None, method="dual_contouring"):
         return (*mesher(node, Grid(bbox, resolution)), resolution)
     if not isinstance(max_error, numbers.Real) or not max_error > 0:
         raise ValueError(f"to_mesh(): max_error must be a positive distance, got {max_error!r}")
-    resolution = 32
+    resolution, errors = 32, []
     while True:
         vertices, triangles = mesher(node, Grid(bbox, resolution))
-        if face_error(node, vertices, triangles).max() <= max_error:
+        errors.append(float(face_error(node, vertices, triangles).max()))
+        if errors[-1] <= max_error:
             return vertices, triangles, resolution
-        if resolution * 2 > MAX_RESOLUTION:
-            raise ValueError(f"to_mesh(): max_error={max_error} is not reached at "
-                             f"resolution {resolution}; the largest is {MAX_RESOLUTION}")
+        needed = _needed_resolution(resolution, errors, max_error)
+        if needed > MAX_RESOLUTION:
+            # (Refused before meshing a grid that cannot reach it: at 4096
+            # cells the mesher would need tens of GB.)
+            raise ValueError(f"to_mesh(): max_error={max_error} is not reached at resolution "
+                             f"{resolution} (error {errors[-1]:.3g}); about {needed:.0f} cells "
+                             f"would be needed, the largest is {MAX_RESOLUTION}")
         resolution *= 2
+
+
+def _needed_resolution(resolution, errors, max_error):
+    """The resolution at which the face error would fall to ``max_error``,
+    extrapolated from the errors of the resolutions tried so far (each
+    twice the last): at the rate the last doubling showed, at most h^2
+    (smooth surfaces), at least h^0.5 (features below a cell shrink slowly);
+    h^2 before a second level exists. At least the next level."""
+    rate = 2.0 if len(errors) < 2 else \
+        min(max(np.log2(max(errors[-2], 1e-300) / max(errors[-1], 1e-300)), 0.5), 2.0)
+    return max(2 * resolution, resolution * (errors[-1] / max_error) ** (1.0 / rate))
 
 
 def face_error(node, vertices, triangles):

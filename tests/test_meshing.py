@@ -156,6 +156,25 @@ def test_qef_vertex_lands_on_a_sharp_crease():
     assert np.allclose(x[0, [0, 2]], 0.0, atol=1e-9)
 
 
+def test_an_unreachable_max_error_is_refused_before_meshing_huge_grids(monkeypatch):
+    """1e-9 of a unit sphere would need millions of cells: refused after the
+    first levels, not by meshing at every resolution up to 4096."""
+    sizes = []
+    real = meshing.dual_contour
+
+    def counting(node, grid):
+        sizes.append(grid)
+        return real(node, grid)
+
+    monkeypatch.setattr(meshing, "dual_contour", counting)
+    # (A smaller largest resolution keeps a broken prediction cheap to catch.)
+    monkeypatch.setattr(meshing, "MAX_RESOLUTION", 256)
+    with pytest.raises(ValueError, match=r"max_error=1e-09 is not reached at resolution 32 "
+                                         r".*cells would be needed, the largest is 256"):
+        mi_sdf.sphere().to_mesh(max_error=1e-9)
+    assert len(sizes) == 1
+
+
 def test_max_error_picks_a_resolution_that_meets_it():
     node = mi_sdf.sphere()
     vertices, triangles, resolution = meshing.contour(node, max_error=2e-4)
