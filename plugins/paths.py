@@ -235,8 +235,7 @@ class Paths:
         leaves the previous vertex as it moves (its direction held, as path
         replay holds sampled directions): a dent that grows like itself
         keeps the sky its points see."""
-        near = mi.Ray3f(s.ray.o, s.ray.d, dr.minimum(s.ray.maxt, hit.si.t), s.ray.time,
-                        s.ray.wavelengths)
+        near = tracer.clipped(s.ray, hit.si.t)
         (found, index, t, width), inside_ray = self.silhouette(
             tracer, near, s.active & (s.depth > 0))
         inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,

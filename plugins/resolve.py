@@ -202,14 +202,16 @@ class SceneTracer:
         p = self.placement_interaction(ray, t, index, found).p
         return dr.select(found, p, dr.detach(ray(t)))
 
-    def _clipped(self, ray, t):
+    @staticmethod
+    def clipped(ray, t):
+        """``ray`` ending at ``t`` if that is nearer than its own end."""
         return mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, t), ray.time, ray.wavelengths)
 
     def _nearest_by_chain(self, ray, t_best, active):
         found, index = mi.Bool(False), mi.UInt32(0)
         iterations, residual = mi.Float(0.0), mi.Float(0.0)
         for k in range(len(self.placements)):
-            t, hit, it, res = self.trace_placement(self._clipped(ray, t_best), mi.UInt32(k),
+            t, hit, it, res = self.trace_placement(self.clipped(ray, t_best), mi.UInt32(k),
                                                     active)
             iterations += it
             t_best = dr.select(hit, t, t_best)
@@ -276,7 +278,7 @@ class SceneTracer:
 
         def body(t_best, found, index, iterations, residual, k, t_k):
             live = active & (t_k < t_best)
-            t, hit, it, res = self.trace_placement(self._clipped(ray, t_best), k, live)
+            t, hit, it, res = self.trace_placement(self.clipped(ray, t_best), k, live)
             hit &= live
             k_next, t_next = next_placement(t_k, k, live)
             return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),

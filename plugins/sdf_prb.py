@@ -112,8 +112,7 @@ class SDFPRBIntegrator(RBIntegrator):
         front-facing faces; a path from a camera ray just across it). Each
         sends (L_across - L) · (-∂h/∂θ) / band along the
         adjoint, h being the ray's miss distance or the crease margin."""
-        near = mi.Ray3f(ray.o, ray.d, dr.minimum(ray.maxt, state.t_first), ray.time,
-                        ray.wavelengths)
+        near = tracer.clipped(ray, state.t_first)
         silhouette, inside_ray = self.paths.silhouette(tracer, near, active)
         found = silhouette[0]
 
