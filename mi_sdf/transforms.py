@@ -14,7 +14,7 @@ import numpy as np
 from . import validate as v
 from . import values
 from .values import MATRIX, SCALAR, VECTOR
-from .node import INF, TINY, Node, infinite_bbox, is_finite_box, opaque, root, scalar_bbox
+from .node import INF, Node, infinite_bbox, is_finite_box, opaque, root, scalar_bbox
 from .primitives import defaults_from
 
 
