@@ -137,12 +137,14 @@ class Paths:
             s.first_sdf_index = dr.select(first, hit.sdf_index, s.first_sdf_index)
             s.first_sdf_found = dr.select(first, hit.sdf_found, s.first_sdf_found)
         si = hit.si
-        incoming = mi.Spectrum(0.0)
-        if not primal and plan.sdfs and stream is not None:
-            incoming = self._incoming_boundary(scene, tracer, lights, plan, stream, s, hit)
         with dr.resume_grad(when=not primal):
             if not primal:
                 si = tracer.reattach(hit, s.ray)
+        if not primal and plan.sdfs and stream is not None:
+            # (After the hit is re-attached: what the node parameters derive
+            # lazily for it must not first be made inside a conditional.)
+            self._incoming_boundary(mode, scene, tracer, lights, plan, stream, s, hit)
+        with dr.resume_grad(when=not primal):
             emitter = si.emitter(scene)
             # Masks keep the emitter's virtual calls off lanes that hit none.
             active_em_hit = s.active & (emitter != None) & \
@@ -156,7 +158,7 @@ class Paths:
         if last:
             s.valid |= s.active & si.is_valid()
             s.L = (s.L + Le) if primal else (s.L - Le)
-            self.backpropagate(mode, s, Le + incoming)
+            self.backpropagate(mode, s, Le)
             s.active = mi.Bool(False)
             return s
 
@@ -165,7 +167,6 @@ class Paths:
         ctx = mi.BSDFContext()
 
         Lr_dir = mi.Spectrum(0.0)
-        boundary = mi.Spectrum(0.0)
         if plan.emitter_sampling:
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
             ds, em_weight, target = lights.sample_direction(hit, sampler.next_2d(), active_em)
@@ -188,8 +189,17 @@ class Paths:
                     # samples alone estimate the whole shadow boundary).
                     weight = mis_em if stream is not None else 1.0
                     delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
-                    boundary = self.band_term(tracer, _moving(shadow, si, ds), -delivered,
-                                               *self.band(tracer, shadow, active_em))
+                    band = self.band(tracer, shadow, active_em)
+
+                    def shadow_term(_):
+                        # (The moving shading point is attached again in
+                        # here: AD edges must not leave the conditional.)
+                        with dr.resume_grad():
+                            si_here = tracer.reattach(hit, s.ray)
+                            return self.band_term(tracer, _moving(shadow, si_here, ds),
+                                                  -delivered, *band)
+                    self._propagate_where(mode, s, band[0], shadow_term,
+                                          "sdf_prb_shadow_boundary")
 
         bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
                                                sampler.next_2d(), active_next)
@@ -203,7 +213,7 @@ class Paths:
                 # fixed while the surface and its frame move).
                 bsdf_val_next = bsdf.eval(ctx, si, si.to_local(wo_world), active_next)
                 Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
-                self.backpropagate(mode, s, Le + Lr_dir + Lr_ind + boundary + incoming)
+                self.backpropagate(mode, s, Le + Lr_dir + Lr_ind)
 
         if not primal and hit.sdf_found is not None:
             s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), hit.sdf_t
@@ -226,7 +236,7 @@ class Paths:
         s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
         return s
 
-    def _incoming_boundary(self, scene, tracer, lights, plan, stream, s, hit):
+    def _incoming_boundary(self, mode, scene, tracer, lights, plan, stream, s, hit):
         """The boundary term of SDF silhouettes that the ray arriving at
         this vertex passes (bounce rays: depth >= 1; the camera's are
         :class:`SDFPRBIntegrator`'s): as for the camera, a path traced just
@@ -234,20 +244,41 @@ class Paths:
         what the rest of this path brings, ``s.L`` in the replay. The ray
         leaves the previous vertex as it moves (its direction held, as path
         replay holds sampled directions): a dent that grows like itself
-        keeps the sky its points see."""
+        keeps the sky its points see. Propagated where the ray is in a
+        band only (about 1 % of bounce rays)."""
         near = tracer.clipped(s.ray, hit.si.t)
-        (found, index, t, width), inside_ray = self.silhouette(
-            tracer, near, s.active & (s.depth > 0))
-        inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
-                            mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth, after=s,
-                            lights=lights)
-        delta = s.β * inside.L - s.L
-        with dr.resume_grad():
-            p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
-                                    found & s.prev_sdf_found)
-            moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
-                              near.wavelengths)
-            return self.band_term(tracer, moving, delta, found, index, t, width)
+        band = self.band(tracer, near, s.active & (s.depth > 0))
+        found, index, t, width = band
+
+        def term(stream):
+            with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
+                inside_ray = self.inside_ray(tracer, near, band)
+                inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
+                                    mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth,
+                                    after=s, lights=lights)
+            delta = s.β * inside.L - s.L
+            with dr.resume_grad():
+                p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
+                                        found & s.prev_sdf_found)
+                moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
+                                  near.wavelengths)
+                return self.band_term(tracer, moving, delta, *band)
+        self._propagate_where(mode, s, found, term, "sdf_prb_bounce_boundary", stream)
+
+    def _propagate_where(self, mode, s, where, term, label, stream=None):
+        """Propagate the contribution ``term()`` (built inside) of the lanes
+        ``where``, in a symbolic conditional: the lanes of a boundary band
+        are a few %, and the work of building the term and of its adjoint
+        then runs only in the SIMD packets that hold one. ``stream``: the
+        random numbers ``term`` draws from (state of the conditional)."""
+        def attach(δL, stream):
+            t = PathState(); t.δL = δL
+            self.backpropagate(mode, t, term(stream))
+            return t.δL, stream
+        s.δL, drawn = dr.if_stmt((s.δL, stream), where, attach, lambda δL, st: (δL, st),
+                                 mode="symbolic", label=label)
+        if stream is not None:
+            stream.rng = drawn.rng  # (the enclosing loop's state is this object)
 
     @staticmethod
     def backpropagate(mode, s, Lo):
@@ -293,11 +324,19 @@ class Paths:
 
     def silhouette(self, tracer, ray, active):
         """The band of ``ray`` (:meth:`band`) and the ray from its origin
-        just inside the silhouette it passes (:func:`silhouette_inside_ray`):
+        just inside the silhouette it passes (:meth:`inside_ray`):
         ((found, shape index, t, band width), inside ray)."""
-        found, index, t, width = band = self.band(tracer, ray, active)
-        g, n = tracer.silhouette_field(ray, t, index, found, width)
-        return band, silhouette_inside_ray(tracer, ray, t, g, n, index, found)
+        band = self.band(tracer, ray, active)
+        return band, self.inside_ray(tracer, ray, band)
+
+    @staticmethod
+    def inside_ray(tracer, ray, band):
+        """The ray just inside the silhouette that ``ray`` passes in
+        ``band`` (:func:`silhouette_inside_ray`)."""
+        found, index, t, width = band
+        with dr.suspend_grad():
+            g, n = tracer.silhouette_field(ray, t, index, found, width)
+        return silhouette_inside_ray(tracer, ray, t, g, n, index, found)
 
     @staticmethod
     def band_term(tracer, ray, delta, found, index, t, width):

@@ -7,6 +7,7 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
+from .lights import SDFLights
 from .paths import Paths, PathState, RandomStream
 from .plan import ScenePlan
 from .resolve import SceneTracer
@@ -113,7 +114,7 @@ class SDFPRBIntegrator(RBIntegrator):
         sends (L_across - L) · (-∂h/∂θ) / band along the
         adjoint, h being the ray's miss distance or the crease margin."""
         near = tracer.clipped(ray, state.t_first)
-        silhouette, inside_ray = self.paths.silhouette(tracer, near, active)
+        silhouette = self.paths.band(tracer, near, active)
         found = silhouette[0]
 
         # The camera ray's first SDF hit, rebuilt from the replay's record
@@ -130,14 +131,20 @@ class SDFPRBIntegrator(RBIntegrator):
         facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
         on_crease = first & ~found & (h > 0) & (h < crease_width) & \
             (facing_other > 0) & (-dr.dot(si0.n, ray.d) >= facing_other)
-        across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
-                              ray.wavelengths)
-        inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
-                                  dr.select(found, inside_ray, across_ray), mi.Spectrum(0.0),
-                                  mi.Spectrum(0.0), found | on_crease)
-        delta = inside.L - state_in
+        lights = SDFLights(scene, tracer)  # (kernel inputs: made outside the conditional)
 
-        def attach(δL):
+        def attach(δL, sampler):
+            # Only the lanes in a band (a few %) get here: the path across
+            # the silhouette or crease is traced in the SIMD packets that
+            # hold one.
+            inside_ray = self.paths.inside_ray(tracer, near, silhouette)
+            across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
+                                  ray.wavelengths)
+            inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
+                                      dr.select(found, inside_ray, across_ray),
+                                      mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
+                                      lights=lights)
+            delta = inside.L - state_in
             with dr.resume_grad():
                 term = self.paths.band_term(tracer, near, delta, *silhouette)
                 h, _, _ = tracer.crease(tracer.placement_interaction(ray, t0, index0, first),
@@ -145,10 +152,12 @@ class SDFPRBIntegrator(RBIntegrator):
                 term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
             s = PathState(); s.δL = δL
             self.paths.backpropagate(mode, s, term)
-            return s.δL
+            return s.δL, sampler
 
-        state.δL = dr.if_stmt((state.δL,), found | on_crease, attach, lambda δL: δL,
-                              mode="symbolic", label="sdf_prb_camera_boundary")
+        # (The sampler is state: the path across draws from it.)
+        state.δL, _ = dr.if_stmt((state.δL, sampler), found | on_crease, attach,
+                                 lambda δL, sampler: (δL, sampler), mode="symbolic",
+                                 label="sdf_prb_camera_boundary")
 
     def to_string(self):
         return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
