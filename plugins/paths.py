@@ -181,7 +181,7 @@ class Paths:
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
                 mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
                 Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
-                if not primal and plan.sdfs:
+                if not primal and tracer.moving:
                     # The light this unoccluded shadow ray delivers is what
                     # an SDF silhouette next to it would take away: with
                     # its MIS weight where BSDF-sampled rays carry boundary

@@ -54,6 +54,11 @@ class SceneTracer:
         self.placements = self.plan.placements
         for shape in self.sdfs:
             shape.prepare()
+        #: Does any SDF move, i.e. do node parameters (or a shape's
+        #: ``to_world``) carry gradients? If none does, a derivative pass
+        #: has no SDF surface motion to follow: no re-attached hits, no
+        #: boundary terms (they would all be zero).
+        self.moving = any(shape.requires_grad() for shape in self.sdfs)
         if self.placements:
             self._placement_arrays()
 
@@ -189,7 +194,7 @@ class SceneTracer:
         detached hit distance, under gradient tracking: position, normal
         and frame then carry the derivatives of the node parameters (see
         :meth:`SDFShape.interaction`). Mesh lanes are kept as they are."""
-        if not self.sdfs:
+        if not self.moving:
             return hit.si
         return dr.select(hit.sdf_found, self.placement_interaction(
             ray, hit.sdf_t, hit.sdf_index, hit.sdf_found), hit.si)
@@ -197,7 +202,7 @@ class SceneTracer:
     def moving_point(self, ray, t, index, found):
         """The SDF hit ray(t) of placement ``index`` as it moves with the node
         parameters (:meth:`SDFShape.interaction`); fixed where not ``found``."""
-        if not self.sdfs:
+        if not self.moving:
             return ray(t)
         p = self.placement_interaction(ray, t, index, found).p
         return dr.select(found, p, dr.detach(ray(t)))

@@ -88,16 +88,18 @@ class SDFPRBIntegrator(RBIntegrator):
         primal = mode == dr.ADMode.Primal
         plan = ScenePlan(scene, self.max_depth)
         tracer = SceneTracer(scene, plan)
-        if not primal:
+        # Boundary terms where SDF surfaces move (else they are all zero).
+        boundaries = not primal and tracer.moving
+        if boundaries:
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
         stream = RandomStream(sampler, dr.width(ray.o)) \
-            if not primal and plan.sdfs and self.indirect_boundary else None
+            if boundaries and self.indirect_boundary else None
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                                  mi.Spectrum(0.0 if primal else state_in),
                                  mi.Spectrum(δL if δL is not None else 0.0), active,
                                  stream=stream)
-        if dr.hint(not primal and bool(plan.sdfs), mode="scalar"):
+        if dr.hint(boundaries, mode="scalar"):
             # Silhouettes and creases seen by the camera.
             self._camera_boundary(mode, scene, tracer, plan, sampler, ray, state, state_in,
                                   active)

@@ -201,6 +201,61 @@ def test_bsdf_and_emitter_gradients_on_an_sdf():
         assert ad == pytest.approx(fd, rel=0.05), key
 
 
+def reverse_pass(sc, key, make, x0, monkeypatch):
+    """One reverse-mode pass (``dr.backward``) of a render of ``sc`` with a
+    gradient on ``key``: (the labels of the symbolic loops and conditionals
+    in the kernels it launches, how often it traced a silhouette band)."""
+    import re
+    from mi_sdf.plugins import resolve
+    traced = []
+
+    def counted(*args, **kwargs):
+        traced.append(1)
+        return closest_approach(*args, **kwargs)
+    closest_approach = resolve.closest_approach
+    params = mi.traverse(sc)
+    x = mi.Float(x0)
+    dr.enable_grad(x)
+    params[key] = make(x)
+    params.update()
+    # (The history must be on from the render: the reverse pass's kernels
+    # are only recorded then.)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        img = mi.render(sc, params, spp=1, seed=0)
+        dr.eval(img)
+        dr.kernel_history()  # clear
+        monkeypatch.setattr(resolve, "closest_approach", counted)
+        dr.backward(loss(img))
+        dr.eval(dr.grad(x))
+        ir = "\n".join(k["ir"].getvalue() for k in dr.kernel_history([dr.KernelType.JIT]))
+    finally:
+        monkeypatch.undo()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        params[key] = make(x0)
+        params.update()
+    labels = set(re.findall(r"Symbolic (?:loop|conditional): (.+?)\s*$", ir, flags=re.M))
+    return labels, len(traced)
+
+
+def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
+    """A gradient of a BSDF alone moves no SDF surface: its reverse pass
+    traces no silhouette band. (Dr.Jit would drop the kernel code of those
+    all-zero terms, but tracing them cost CPU time: 2.5x the primal instead
+    of 1.9x on the CSG part.) A node parameter brings the bands of the
+    camera, shadow and bounce rays back."""
+    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
+    labels, bands = reverse_pass(sc, "obj.bsdf.reflectance.value", lambda x: mi.Color3f(x),
+                                 0.5, monkeypatch)
+    assert "sdf_prb (Backward)" in labels  # (the replay was read)
+    assert bands == 0
+    band_code = {"closest_approach", "sdf_prb_camera_boundary", "sdf_prb_shadow_boundary",
+                 "sdf_prb_bounce_boundary"}
+    labels, bands = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    assert bands > 0
+    assert band_code <= labels, band_code - labels
+
+
 @pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
 def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin):
     """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
