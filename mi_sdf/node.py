@@ -35,16 +35,15 @@ def root(x):
 
 
 def safe_norm(v):
-    """|v| (at least TINY) and a denominator that is never zero."""
-    n = root(dr.squared_norm(v))
-    return n, n
+    """|v|, at least TINY: a denominator that is never zero."""
+    return root(dr.squared_norm(v))
 
 
 def normalize_or(v, fallback):
     """v/|v|, or ``fallback`` where v vanishes (the defined normal at a
     singular point such as a sphere's centre)."""
-    n, den = safe_norm(v)
-    return dr.select(n > TINY, v / den, fallback)
+    n = safe_norm(v)
+    return dr.select(n > TINY, v / n, fallback)
 
 
 class Node:

@@ -40,7 +40,7 @@ def _box_eval_grad(q, h):
     s = mi.Vector3f(_sign(q.x), _sign(q.y), _sign(q.z))
     d = dr.abs(q) - h
     outside = dr.maximum(d, 0.0)
-    n_out, den = safe_norm(outside)
+    n_out = safe_norm(outside)
     inner = dr.minimum(dr.max(d), 0.0)
     # Inside: the face with the largest d is nearest; its axis is the gradient.
     ax_x = (d.x >= d.y) & (d.x >= d.z)
@@ -48,7 +48,7 @@ def _box_eval_grad(q, h):
     g_in = mi.Vector3f(dr.select(ax_x, 1.0, 0.0), dr.select(ax_y, 1.0, 0.0),
                        dr.select(ax_x | ax_y, 0.0, 1.0))
     is_out = n_out > TINY
-    g = dr.select(is_out, outside / den, g_in) * s
+    g = dr.select(is_out, outside / n_out, g_in) * s
     return n_out + inner, g
 
 
@@ -86,9 +86,9 @@ class Sphere(Node):
 
     def eval_grad(self, p):
         q = p - self.v["center"]
-        n, den = safe_norm(q)
+        n = safe_norm(q)
         # At the centre every direction is a gradient; pick +z.
-        g = dr.select(n > TINY, q / den, mi.Vector3f(0, 0, 1))
+        g = dr.select(n > TINY, q / n, mi.Vector3f(0, 0, 1))
         return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
@@ -211,8 +211,8 @@ class Capsule(Node):
         pa, ba = p - a, b - a
         h = dr.clip(dr.dot(pa, ba) / dr.maximum(dr.dot(ba, ba), TINY), 0.0, 1.0)
         w = pa - ba * h
-        n, den = safe_norm(w)
-        g = dr.select(n > TINY, w / den, mi.Vector3f(0, 0, 1))
+        n = safe_norm(w)
+        g = dr.select(n > TINY, w / n, mi.Vector3f(0, 0, 1))
         return n - self.v["radius"], g
 
     def ray_interval(self, o, d):
@@ -449,8 +449,8 @@ class Ellipsoid(Node):
         r = self.v["radii"]
         rmin = dr.min(r)
         u = (p - self.v["center"]) / r
-        n, den = safe_norm(u)
-        g = dr.select(n > TINY, rmin * u / (r * den), mi.Vector3f(0, 0, 1))
+        n = safe_norm(u)
+        g = dr.select(n > TINY, rmin * u / (r * n), mi.Vector3f(0, 0, 1))
         return (n - 1.0) * rmin, g
 
     def ray_interval(self, o, d):

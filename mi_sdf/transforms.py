@@ -374,9 +374,8 @@ class _RadialWarp(Node):
             return self.children[0].eval_grad(p)
         R, k = self._R_kernel(), self._k_kernel()
         a, b = self._plane(p)
-        rho = root(a * a + b * b)
-        den = rho
-        clamp = dr.minimum(1.0, R / den)
+        rho = root(a * a + b * b)  # (never 0: a denominator)
+        clamp = dr.minimum(1.0, R / rho)
         pc = self._with_plane(p, a * clamp, b * clamp)
         q, jt = self._warp(pc, k)
         d, g = self.children[0].eval_grad(q)
@@ -384,7 +383,7 @@ class _RadialWarp(Node):
         gw = jt(g) / stretch
         # Through the radial clamp: (R/ρ)(I - u uᵀ) in the plane where ρ > R.
         ga, gb = self._plane(gw)
-        ua, ub = a / den, b / den
+        ua, ub = a / rho, b / rho
         along = ga * ua + gb * ub
         outside = rho > R
         ga = dr.select(outside, clamp * (ga - along * ua), ga)
