@@ -92,15 +92,20 @@ class Paths:
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              stream=None, lights=None):
+              stream=None, after=None, lights=None):
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
         pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
-        terms of SDF silhouettes seen along bounce rays. Emission at the
-        first hit is not MIS-weighted. ``lights``: the scene's :class:`~.lights.SDFLights`
+        terms of SDF silhouettes seen along bounce rays. ``after``: the
+        state of a path whose vertex ``ray`` leaves, whose BSDF sample
+        weighs emission at the first hit (MIS) as it does for ``after``'s
+        own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
         (made here when None: outside any loop, as its kernel inputs must be)."""
         state = PathState(ray, L, δL, active, depth)
         lights = lights or SDFLights(scene, tracer)
+        if after is not None:
+            state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
+            state.prev_bsdf_delta = after.prev_bsdf_delta
         if dr.hint(plan.unrolled and mode == dr.ADMode.Primal, mode="scalar"):
             # Direct lighting: at most two vertices, unrolled (no loop). Not
             # in derivative passes: outside a symbolic loop, each gradient
@@ -240,17 +245,7 @@ class Paths:
         leaves the previous vertex as it moves (its direction held, as path
         replay holds sampled directions): a dent that grows like itself
         keeps the sky its points see. Propagated where the ray is in a
-        band only (about 1 % of bounce rays).
-
-        Emission where the path from inside first hits (the silhouette's
-        own surface) is weighted 1, not by MIS against emitter sampling at
-        this path's previous vertex: the band's direction, just outside the
-        silhouette, is one that emitter sampling never estimates the
-        light's own silhouette with (a sphere's cone samples all hit it; a
-        tree's bounding-cone samples that miss it deliver nothing to take
-        away), so bounce rays alone carry that boundary. MIS-weighted
-        there, an emitting SDF sphere's radius lost 23 % of its gradient on
-        the floor it lights (AD/FD 0.77, now 1.004)."""
+        band only (about 1 % of bounce rays)."""
         near = tracer.clipped(s.ray, hit.si.t)
         band = self.band(tracer, near, s.active & (s.depth > 0))
         found, index, t, width = band
@@ -260,7 +255,7 @@ class Paths:
                 inside_ray = self.inside_ray(tracer, near, band)
                 inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
                                     mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth,
-                                    lights=lights)
+                                    after=s, lights=lights)
             delta = s.β * inside.L - s.L
             with dr.resume_grad():
                 p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,

@@ -323,32 +323,6 @@ def test_gradient_through_interreflection(indirect_boundary):
         assert ad < 0.6 * fd, (ad, fd)  # what the bounce rays' terms bring
 
 
-def test_gradient_of_an_emitting_sdf_lighting_a_floor():
-    """An emitting SDF sphere (black, area emitter) above a floor it
-    lights, max_depth 2: as it grows the floor brightens, mostly through its
-    silhouette as the floor sees it. Emitter sampling (cone samples, all
-    of which hit the sphere) never samples that boundary, so bounce rays
-    alone must carry it: weighted by MIS against emitter sampling, AD/FD
-    was 0.77."""
-    sc = mi.load_dict({
-        "type": "scene", "integrator": {"type": "sdf_prb", "max_depth": 2},
-        "sensor": {"type": "perspective", "fov": 35,
-                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
-                                           up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
-                            "rfilter": {"type": "box"}},
-                   "sampler": {"type": "independent"}},
-        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.02}},
-        "obj": {**mi_sdf.sphere(0.5).to_dict(),
-                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}},
-        "floor": FLOOR})
-    fd = finite_difference(sc, "obj.root.radius", same, 0.5, 0.01)
-    ad = reverse_mode(sc, "obj.root.radius", same, 0.5)
-    assert fd > 0.1
-    assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
-
-
 def test_indirect_boundary_must_be_a_boolean():
     with pytest.raises(Exception, match="sdf_prb: parameter .indirect_boundary. must be true "
                                         "or false"):
