@@ -115,11 +115,20 @@ class Paths:
                 state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
                                      last=k == self.max_depth - 1, stream=stream)
         else:
-            while dr.hint(state.active, max_iterations=self.max_depth,
-                          label=self.name if mode == dr.ADMode.Primal else
-                          f"{self.name} ({mode.name})"):
-                state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                     last=False, stream=stream)
+            # Dr.Jit's loop optimisation records a loop body a second time
+            # when a state variable comes out unchanged (here the rays'
+            # time, samplers' stream constants, and in a pass's mode what
+            # it does not update), and every loop nested in it with it:
+            # that doubled the Python tracing of every render and
+            # quadrupled it in the nested paths of a derivative pass.
+            # Unchanged variables left in the state cost the compiled
+            # kernel nothing (LLVM folds them).
+            with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
+                while dr.hint(state.active, max_iterations=self.max_depth,
+                              label=self.name if mode == dr.ADMode.Primal else
+                              f"{self.name} ({mode.name})"):
+                    state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
+                                         last=False, stream=stream)
         return state
 
     def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, stream=None):
