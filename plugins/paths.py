@@ -121,8 +121,9 @@ class Paths:
             # it does not update), and every loop nested in it with it:
             # that doubled the Python tracing of every render and
             # quadrupled it in the nested paths of a derivative pass.
-            # Unchanged variables left in the state cost the compiled
-            # kernel nothing (LLVM folds them).
+            # (Unchanged variables then stay in the loop's state, where
+            # LLVM's own optimiser sees them unchanged; kernel times were
+            # the same within this machine's noise.)
             with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
                 while dr.hint(state.active, max_iterations=self.max_depth,
                               label=self.name if mode == dr.ADMode.Primal else
