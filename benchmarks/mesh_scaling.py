@@ -2,13 +2,15 @@
 measurement in a fresh process; optionally against another version of
 ``mi_sdf/meshing.py`` (e.g. main's) side by side in the same run.
 
-    .venv/bin/python benchmarks/mesh_scaling.py [--resolutions 128 256 512]
+    .venv/bin/python benchmarks/mesh_scaling.py [--resolutions 32 64 128 256 512]
         [--repeats 3] [--before OLD_MESHING.py]
 
     git show main:mi_sdf/meshing.py > /tmp/meshing_main.py
     .venv/bin/python benchmarks/mesh_scaling.py --before /tmp/meshing_main.py
 
-Peak memory is the process's peak resident size (VmHWM), and that above its
+Seconds are wall-clock; CPU seconds are the process's CPU time (all its
+threads) over the same call, which a machine shared with other jobs
+inflates less. Peak memory is the process's peak resident size (VmHWM), and that above its
 size just before meshing (Mitsuba, the scene and warm kernels loaded).
 """
 
@@ -42,12 +44,12 @@ def hwm_mb():
 node = sdf_shapes(mi.load_file(scene))[0].root
 meshing.contour(node, resolution=16)  # compile the kernels
 base = hwm_mb()
-start = time.perf_counter()
+start, cpu = time.perf_counter(), time.process_time()
 vertices, triangles, _ = meshing.contour(node, resolution=resolution)
-seconds = time.perf_counter() - start
+seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
 peak = hwm_mb()
 err = meshing.face_error(node, vertices, triangles) / meshing.Grid(node.bbox(), resolution).h
-print(json.dumps(dict(seconds=seconds, peak_mb=peak, above_mb=peak - base,
+print(json.dumps(dict(seconds=seconds, cpu=cpu, peak_mb=peak, above_mb=peak - base,
                       triangles=len(triangles), vertices=len(vertices),
                       max_cells=float(err.max()))))
 '''
@@ -61,23 +63,30 @@ def measure(scene, resolution, module):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _seconds(s):
+    """Seconds, as ms below one second (the small grids of scene-load proxies)."""
+    return f"{s * 1000:.0f} ms" if s < 1 else f"{s:.2f}"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--resolutions", type=int, nargs="+", default=[128, 256, 512])
+    p.add_argument("--resolutions", type=int, nargs="+", default=[32, 64, 128, 256, 512])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--scene", default=os.path.join(REPO, "scenes", "default.xml"))
     p.add_argument("--before", help="another meshing.py to measure alongside this one")
     args = p.parse_args()
     versions = [("before", args.before)] if args.before else []
     versions.append(("this", None))
-    print("| version | cells | triangles | seconds (median) | peak RSS MB | above start MB | max \\|f\\| cells |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| version | cells | triangles | seconds (median) | CPU seconds (median) | peak RSS MB "
+          "| above start MB | max \\|f\\| cells |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for resolution in args.resolutions:
         for label, module in versions:
             runs = [measure(args.scene, resolution, module) for _ in range(args.repeats)]
             r = runs[0]
             print(f"| {label} | {resolution} | {r['triangles']:,} | "
-                  f"{statistics.median(x['seconds'] for x in runs):.2f} | "
+                  f"{_seconds(statistics.median(x['seconds'] for x in runs))} | "
+                  f"{_seconds(statistics.median(x['cpu'] for x in runs))} | "
                   f"{statistics.median(x['peak_mb'] for x in runs):.0f} | "
                   f"{statistics.median(x['above_mb'] for x in runs):.0f} | "
                   f"{r['max_cells']:.3f} |", flush=True)

@@ -15,6 +15,7 @@ before anything is written, and the files appear together or not at all.
 """
 
 import contextlib
+import json
 import os
 import xml.etree.ElementTree as ET
 
@@ -22,7 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import meshing
-from .mesh_files import write_mesh
+from .mesh_files import file_stems, write_mesh
 from .output import atomic_path, atomic_paths
 
 ROUTES = ("mesh", "sdfgrid")
@@ -46,18 +47,21 @@ GRID_PAD = 2
 #: samples (a box baked at 128 samples rendered 6 % darker than the sdf
 #: shape) and on rays running along a line of samples.
 SHIFT = 0.25
+#: In OUT_files/: the file names the last bake wrote there, so that a re-bake
+#: removes those of shapes that are gone (and nothing else).
+MANIFEST = "bake-manifest.json"
 
 
 def shape_ids(tree_root):
-    """The id of every ``sdf`` shape element in document order; unnamed
-    ones get ``sdf_<k>`` when they are the only sdf shape, else ValueError."""
+    """The id of every ``sdf`` shape element in document order ('' for
+    none: allowed when it is the only sdf shape, else ValueError)."""
     elements = [e for e in tree_root.iter("shape") if e.get("type") == "sdf"]
     if not elements:
         raise ValueError("the scene has no sdf shapes: nothing to bake")
     if len(elements) > 1 and any(not e.get("id") for e in elements):
         raise ValueError("with several sdf shapes, each needs an id (the baked files are "
                          "named by it)")
-    return elements, [e.get("id") or "sdf_0" for e in elements]
+    return elements, [e.get("id") or "" for e in elements]
 
 
 def _parse(path):
@@ -172,8 +176,11 @@ def _matrix_text(transform):
 def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
     """Write ``out_xml``, a plain Mitsuba scene of ``scene_path`` whose sdf
     shapes (``shapes``: id -> loaded SDFShape) are baked to meshes or
-    sdfgrids in the folder ``<OUT>_files`` beside it. Returns the notes
-    (what the plain scene leaves out) and the files written."""
+    sdfgrids in the folder ``<OUT>_files`` beside it, named by the shapes'
+    ids (:func:`.mesh_files.file_stems`). Files that an earlier bake listed
+    in that folder's MANIFEST and this one does not write are removed once
+    the new files are in place. Returns the notes (what the plain scene
+    leaves out) and the files written."""
     if route not in ROUTES:
         raise ValueError(f"bake: route must be one of {ROUTES}, got {route!r}")
     resolution = meshing.check_resolution(resolution, "resolution")
@@ -189,22 +196,29 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
     _relocate_filenames(root, os.path.dirname(os.path.abspath(scene_path)), out_dir)
     parents = {child: parent for parent in root.iter() for child in parent}
     baked = []  # (element, id, node, kept children), all checked before any is written
-    for element, shape_id in zip(elements, ids):
+    stems = file_stems(ids)
+    for element, shape_id, stem in zip(elements, ids, stems):
+        label = shape_id or stem
         if parents[element].tag == "shapegroup":
-            raise ValueError(f"sdf shape '{shape_id}' sits in a shapegroup: baking instanced "
+            raise ValueError(f"sdf shape '{label}' sits in a shapegroup: baking instanced "
                              f"sdf shapes is not supported yet")
         if shape_id not in shapes:
-            raise ValueError(f"sdf shape '{shape_id}' is in the file but not in the loaded "
+            raise ValueError(f"sdf shape '{label}' is in the file but not in the loaded "
                              f"scene")
         kept = _kept_children(element, sdf_ids)
         if route == "sdfgrid" and any(c.tag == "emitter" for c in kept):
-            raise ValueError(f"sdf shape '{shape_id}' emits light, and Mitsuba's sdfgrid "
+            raise ValueError(f"sdf shape '{label}' emits light, and Mitsuba's sdfgrid "
                              f"cannot be an area emitter: bake it --as mesh")
-        baked.append((element, shape_id, shapes[shape_id].root, kept))
+        baked.append((element, stem, shapes[shape_id].root, kept))
     ext = "ply" if route == "mesh" else "vol"
-    rels = [f"{files_dir}/{shape_id}.{ext}" for _, shape_id, _, _ in baked]
+    names = [f"{stem}.{ext}" for stem in stems]
+    rels = [f"{files_dir}/{name}" for name in names]
     written = [os.path.join(out_dir, rel) for rel in rels]
-    with all_or_none(written + [out_xml]) as temps:
+    manifest = os.path.join(out_dir, files_dir, MANIFEST)
+    earlier = _listed(manifest)
+    with all_or_none(written + [manifest, out_xml]) as temps:
+        with open(temps[-2], "w", encoding="utf-8") as f:
+            json.dump({"scene": os.path.basename(out_xml), "files": names}, f, indent=1)
         for (element, shape_id, node, kept), rel, tmp in zip(baked, rels, temps):
             new = ET.Element("shape", type="ply" if route == "mesh" else "sdfgrid")
             if element.get("id"):
@@ -226,4 +240,19 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
             root.remove(e)
         _map_integrators(root, notes)
         tree.write(temps[-1], encoding="utf-8", xml_declaration=False)
+    for name in set(earlier) - set(names):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(out_dir, files_dir, name))
     return notes, written
+
+
+def _listed(manifest):
+    """The file names a bake's MANIFEST lists (plain names in its folder
+    only; none if it is missing or unreadable)."""
+    try:
+        with open(manifest, encoding="utf-8") as f:
+            names = json.load(f)["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [n for n in names if isinstance(n, str) and n not in (MANIFEST, "", ".", "..")
+            and os.path.basename(n) == n]

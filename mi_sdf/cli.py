@@ -590,35 +590,36 @@ def aov_one(args, scene_path, files):
 
 
 def _sdf_shapes(args, scene_path, verb):
-    """The scene's sdf shapes by id (unnamed ones: sdf_0, sdf_1, ...)."""
+    """The scene's sdf shapes as (id, shape) in scene order ('' for no id)."""
     variant = DEFAULT_RGB if args.variant == "auto" else args.variant
     scene = load_scene(scene_path, variant, quiet=True, params=args.define)
     from mi_sdf.plugins.plan import sdf_shapes  # (after the variant is set)
     shapes = sdf_shapes(scene)
     if not shapes:
         raise CLIError(f"{scene_path}: the scene has no sdf shapes: nothing to {verb}")
-    return {shape.id() or f"sdf_{k}": shape for k, shape in enumerate(shapes)}
+    return [(shape.id(), shape) for shape in shapes]
 
 
 def mesh_one(args, scene_path, files):
     from .bake import all_or_none
-    from .mesh_files import write_mesh
+    from .mesh_files import file_stems, write_mesh
     written = vars(args).setdefault("written", {})  # path -> scene, over all scenes
     shapes = _sdf_shapes(args, scene_path, "mesh")
-    paths = {name: os.path.join(args.output, f"{name}.{args.format}") for name in shapes}
-    for name, path in paths.items():
+    stems = file_stems([shape_id for shape_id, _ in shapes])
+    paths = [os.path.join(args.output, f"{stem}.{args.format}") for stem in stems]
+    for stem, path in zip(stems, paths):
         if os.path.abspath(path) in written:
             raise CLIError(f"{written[os.path.abspath(path)]} and {scene_path} both have an "
-                           f"sdf shape '{name}': mesh them with separate -o")
+                           f"sdf shape '{stem}': mesh them with separate -o")
     lines = []
-    with all_or_none(list(paths.values())) as temps:  # every file of the scene, or none
-        for (name, shape), tmp in zip(shapes.items(), temps):
+    with all_or_none(paths) as temps:  # every file of the scene, or none
+        for (_, shape), stem, path, tmp in zip(shapes, stems, paths, temps):
             mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method,
-                                      name=name)
+                                      name=stem)
             write_mesh(mesh, tmp)
-            lines.append(f"wrote {paths[name]} ({mesh.face_count()} triangles, "
+            lines.append(f"wrote {path} ({mesh.face_count()} triangles, "
                          f"{mesh.vertex_count()} vertices)")
-    written.update(dict.fromkeys(map(os.path.abspath, paths.values()), scene_path))
+    written.update(dict.fromkeys(map(os.path.abspath, paths), scene_path))
     print("\n".join(lines))
 
 
@@ -626,7 +627,7 @@ def bake_one(args, scene_path, files):
     from .bake import bake
     if not args.output.lower().endswith(".xml"):
         raise CLIError(f"-o must name the .xml scene to write, got {args.output!r}")
-    shapes = _sdf_shapes(args, scene_path, "bake")
+    shapes = dict(_sdf_shapes(args, scene_path, "bake"))
     try:
         notes, written = bake(scene_path, shapes, args.output, args.route, args.resolution)
     except ValueError as e:

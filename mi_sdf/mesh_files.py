@@ -8,6 +8,7 @@ to a temporary name and renamed into place (:func:`mi_sdf.output.atomic_path`).
 """
 
 import os
+import re
 
 import mitsuba as mi
 import numpy as np
@@ -15,6 +16,7 @@ import numpy as np
 from .output import atomic_path
 
 FORMATS = ("ply", "obj", "stl")
+SAFE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
 
 
 def mesh_arrays(mesh):
@@ -27,6 +29,33 @@ def mesh_arrays(mesh):
     if mesh.has_vertex_normals():
         normals = np.array(params["vertex_normals"], dtype=np.float64).reshape(-1, 3)
     return vertices, triangles, normals
+
+
+def file_stems(ids):
+    """Unique file names (without extension) for shapes with these ids, in
+    order, decided by the ids alone. An id that is a safe file name (letters,
+    digits, ``-``, ``_``, ``.``; not starting with a dot) keeps it; other
+    characters become ``_`` (an id cannot name a folder, a hidden file or
+    ``..``); a shape without id is ``sdf_<k>``, k its position. Names are
+    compared ignoring case (as macOS and Windows file systems do): ids that
+    are safe names are served first, then a name already taken gets ``_2``,
+    ``_3``, ..."""
+    taken, stems, later = set(), [None] * len(ids), []
+    for k, shape_id in enumerate(ids):
+        if shape_id and SAFE_NAME.fullmatch(shape_id) and shape_id.casefold() not in taken:
+            taken.add(shape_id.casefold())
+            stems[k] = shape_id
+        else:
+            later.append(k)
+    for k in later:
+        stem = re.sub(r"[^A-Za-z0-9_.-]", "_", ids[k] or "").lstrip(".") or f"sdf_{k}"
+        unique, n = stem, 1
+        while unique.casefold() in taken:
+            n += 1
+            unique = f"{stem}_{n}"
+        taken.add(unique.casefold())
+        stems[k] = unique
+    return stems
 
 
 def format_of(path):

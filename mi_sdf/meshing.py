@@ -47,8 +47,18 @@ PAD = 1
 #: Ju et al.'s 0.1. (Eigenvalues of A^T A are the squares: a crease of 146
 #: degrees, a cylinder cutting a box face, has a ratio of 0.3.)
 QEF_CUTOFF = 0.1
-#: Cells whose vertices are placed at once (bounds the QEF's arrays).
-SLAB = 1 << 18
+#: How far (in cells) a crease vertex (two singular values kept) may leave
+#: its cell. A rotated crease that passes beside a cell whose crossings see
+#: both of its planes has its QEF minimum outside the cell: clipped to the
+#: cell, the vertex fell onto one face and the triangles across the crease
+#: cut it (rotated boxes: face centres p99.9 0.10 -> 0.01 cells at 32
+#: cells). Corners (three kept) stay in their cell: near a curved surface
+#: their tangent planes meet off the true corner, and the cell snaps them
+#: back onto it.
+CLIP_MARGIN = 1.0
+#: Cyclic Jacobi sweeps for the QEF's 3x3 eigenproblem (quadratic
+#: convergence: float32 precision after four).
+JACOBI_SWEEPS = 5
 BISECTIONS = 8
 PROJECTIONS = 3
 
@@ -76,12 +86,13 @@ EDGE_HI = EDGE_LO + np.eye(3, dtype=int)[EDGE_AXIS]
 _CORNER_INDEX = {tuple(c): k for k, c in enumerate(CORNERS)}
 EDGE_CORNERS = np.array([[_CORNER_INDEX[tuple(lo)], _CORNER_INDEX[tuple(hi)]]
                          for lo, hi in zip(EDGE_LO, EDGE_HI)])
-#: Where the cell sits among the four cells around its edge, counter-clockwise
-#: seen from the edge's +axis: (0,0) -> (1,0) -> (1,1) -> (0,1) in the
-#: edge's offsets (u, v) along (b, c) are the cells at (-u, -v), so the cell
-#: with offset (u, v) takes slot [(1,1), (0,1), (0,0), (1,0)].index((u, v)).
-EDGE_SLOT = np.array([[(1, 1), (0, 1), (0, 0), (1, 0)].index(
-    (lo[(a + 1) % 3], lo[(a + 2) % 3])) for a, lo in EDGES])
+#: Where a cell sits among the four cells around one of its edges,
+#: counter-clockwise seen from the edge's +axis: the cell in which the edge
+#: has offsets (u, v) along (b, c) = (a+1, a+2) is at (-u, -v) from the
+#: edge's owner; slot k holds offsets SLOT_OFFSETS[k].
+SLOT_OFFSETS = ((1, 1), (0, 1), (0, 0), (1, 0))
+#: The four edges along each axis, in EDGES' order, by their offsets (u, v).
+RING = ((0, 0), (1, 0), (1, 1), (0, 1))
 
 
 def _faces_of_cell():
@@ -203,251 +214,333 @@ class Grid:
         self.dims = inner + 2 * PAD
         self.origin = (lo + hi) / 2 - self.dims * self.h / 2
         self.shape = self.dims + 1  # grid points
+        self._kernel_origin = self._kernel_h = None
 
     def point(self, ijk):
         return self.origin + np.asarray(ijk, dtype=np.float64) * self.h
-
-    def point_id(self, ijk):
-        ijk = np.asarray(ijk, dtype=np.int64)
-        ny, nz = self.shape[1], self.shape[2]
-        return (ijk[..., 0] * ny + ijk[..., 1]) * nz + ijk[..., 2]
 
     def jit_point(self, ijk):
         """Grid points at the coordinates ``ijk`` (three numpy arrays or
         Dr.Jit arrays, in cells; fractions allowed) as an ``mi.Point3f``,
         computed in the kernel: the same coordinates give the same point in
         every stage, and no (n, 3) float64 array is made."""
-        return mi.Point3f(*[_opaque(self.origin[a]) + mi.Float(ijk[a]) * _opaque(self.h)
+        if self._kernel_h is None:  # (made once: each opaque value costs a launch)
+            self._kernel_origin = [_opaque(o) for o in self.origin]
+            self._kernel_h = _opaque(self.h)
+        return mi.Point3f(*[self._kernel_origin[a] + mi.Float(ijk[a]) * self._kernel_h
                             for a in range(3)])
 
-    def point_ijk(self, pid):
-        ny, nz = self.shape[1], self.shape[2]
-        return np.stack([pid // (ny * nz), (pid // nz) % ny, pid % nz], axis=-1)
+    def kernel_h(self):
+        """The cell size as a kernel parameter."""
+        self.jit_point([0, 0, 0])
+        return self._kernel_h
 
 
 def band_cells(node, grid):
-    """(n, 3) integer coordinates of every cell that can contain surface:
-    blocks refined coarse to fine, dropping those whose centre is farther
-    than L * half-diagonal from it (Lipschitz: |f(c)| <= L |c - s| for any
-    surface point s)."""
+    """Integer coordinates (three ``mi.UInt32``) of every cell that can
+    contain surface: blocks refined coarse to fine, dropping those whose
+    centre is farther than L * half-diagonal from it (Lipschitz: |f(c)| <= L
+    |c - s| for any surface point s). Each level is one kernel over the
+    children of the blocks kept so far, then a stream compaction."""
     size = 1
     while grid.dims.max() > 16 * size:
         size *= 2
-    blocks = np.stack(np.meshgrid(*[np.arange(-(-d // size), dtype=np.int32)
-                                    for d in grid.dims], indexing="ij"), axis=-1).reshape(-1, 3)
+    blocks = dr.meshgrid(*[dr.arange(mi.UInt32, -(-int(d) // size)) for d in grid.dims], indexing="ij")
     # Slack for float32 evaluation and for the exact-distance rounding.
     slack = 1e-5 * grid.h * grid.dims.max()
     while True:
         reach = node.lipschitz * np.sqrt(3.0) / 2 * size * grid.h * (1 + 1e-4) + slack
-        keep = np.empty(len(blocks), dtype=bool)
-        for s in range(0, len(blocks), BATCH):
-            b = blocks[s:s + BATCH]
-            centre = grid.jit_point([(mi.Float(np.ascontiguousarray(b[:, a])) + 0.5)
-                                     * _opaque(size) for a in range(3)])
-            keep[s:s + BATCH] = (dr.abs(node.eval(centre)) <= _opaque(reach)).numpy()
-        blocks = blocks[keep]
+        centre = grid.jit_point([(mi.Float(b) + 0.5) * _opaque(size) for b in blocks])
+        kept = dr.compress(dr.abs(node.eval(centre)) <= _opaque(reach))
+        blocks = [dr.gather(mi.UInt32, b, kept) for b in blocks]
         if size == 1:
             return blocks
         size //= 2
-        blocks = (blocks[:, None, :] * 2 + CORNERS[None].astype(np.int32)).reshape(-1, 3)
-        blocks = blocks[np.all(blocks * size < grid.dims, axis=1)]
+        # The (up to) eight children of every kept block, inside the grid.
+        child = dr.arange(mi.UInt32, 8 * len(blocks[0]))
+        coords = [2 * dr.gather(mi.UInt32, b, child >> 3) + ((child >> a) & 1) for a, b in enumerate(blocks)]
+        inside = (coords[0] * size < int(grid.dims[0])) & (coords[1] * size < int(grid.dims[1])) \
+            & (coords[2] * size < int(grid.dims[2]))
+        kept = dr.compress(inside)
+        blocks = [dr.gather(mi.UInt32, c, kept) for c in coords]
+        dr.eval(blocks)
 
 
-# --- dual contouring ---------------------------------------------------------------
+class CellIndex:
+    """The rank of a cell among a set of cells, by a bitmap of the grid (one
+    bit per cell, rows along z padded to 32-bit words) and the prefix sum of
+    its words' bit counts: a lookup is two gathers and a bit count, and the
+    ranks number the cells in grid order (no sort, no hash). Memory: 8 bytes
+    per 32 grid cells (34 MB at 512 cells)."""
+
+    def __init__(self, grid, cells):
+        self.dims = [int(d) for d in grid.dims]
+        self.words_per_row = (self.dims[2] + 31) // 32
+        word, bit = self._word_bit(cells)
+        self.words = dr.zeros(mi.UInt32, self.dims[0] * self.dims[1] * self.words_per_row)
+        dr.scatter_add(self.words, mi.UInt32(1) << bit, word)  # each bit once: add is or
+        self.before = dr.prefix_sum(dr.popcnt(self.words))
+        dr.eval(self.words, self.before)
+
+    def _word_bit(self, c):
+        return (c[0] * self.dims[1] + c[1]) * self.words_per_row + (c[2] >> 5), c[2] & 31
+
+    def rank(self, c, active=True):
+        """(rank, present) of the cells ``c``; cells outside the grid (or
+        not ``active``) are not present."""
+        active = active & (c[0] < self.dims[0]) & (c[1] < self.dims[1]) & (c[2] < self.dims[2])
+        word, bit = self._word_bit(c)
+        w = dr.gather(mi.UInt32, self.words, word, active)
+        below = w & ((mi.UInt32(1) << bit) - 1)
+        return dr.gather(mi.UInt32, self.before, word, active) + dr.popcnt(below), \
+            active & (((w >> bit) & 1) == 1)
 
 
 def _crossings(node, grid, low, axis, lower_inside):
-    """Points where f changes sign on the grid edges from the points ``low``
-    ((n, 3) grid coordinates) one cell along ``axis`` (``lower_inside``:
-    f < 0 at the lower end), and the unit normals there: bisection, then a
-    linear step inside the last bracket; one kernel per batch."""
-    p, n = np.empty((len(low), 3)), np.empty((len(low), 3))
-    for s in range(0, len(low), BATCH):
-        a = grid.jit_point([np.ascontiguousarray(low[s:s + BATCH, k]) for k in range(3)])
-        ax = mi.UInt32(axis[s:s + BATCH].astype(np.uint32))
-        d = mi.Vector3f(*[dr.select(ax == k, _opaque(grid.h), 0.0) for k in range(3)])
-        inside = mi.Bool(lower_inside[s:s + BATCH])
-        t_lo, t_hi = mi.Float(0.0), mi.Float(1.0)
-        for _ in range(BISECTIONS):
-            t = (t_lo + t_hi) / 2
-            same = (node.eval(a + t * d) < 0) == inside
-            t_lo, t_hi = dr.select(same, t, t_lo), dr.select(same, t_hi, t)
-        f_lo, f_hi = node.eval(a + t_lo * d), node.eval(a + t_hi * d)
-        # f_lo and f_hi have opposite signs (or f_hi is 0): interpolate.
-        t = dr.clip(f_lo / dr.select(f_lo - f_hi == 0, 1.0, f_lo - f_hi), 0.0, 1.0)
-        x = a + (t_lo + t * (t_hi - t_lo)) * d
-        g = node.eval_grad(x)[1]
-        g = g / dr.maximum(dr.norm(g), 1e-30)
-        dr.eval(x, g)  # one kernel for both
-        p[s:s + BATCH], n[s:s + BATCH] = x.numpy().T, g.numpy().T
-    return p, n
+    """Where f changes sign on the grid edges from the grid points ``low``
+    (three ``mi.UInt32``) one cell along ``axis``: the fraction t of the
+    edge and the unit normal there (bisection, then a linear step inside the
+    last bracket); one kernel."""
+    a = grid.jit_point(low)
+    d = mi.Vector3f(*[dr.select(axis == k, grid.kernel_h(), 0.0) for k in range(3)])
+    t_lo, t_hi = mi.Float(0.0), mi.Float(1.0)
+    for _ in range(BISECTIONS):
+        t = (t_lo + t_hi) / 2
+        same = (node.eval(a + t * d) < 0) == lower_inside
+        t_lo, t_hi = dr.select(same, t, t_lo), dr.select(same, t_hi, t)
+    f_lo, f_hi = node.eval(a + t_lo * d), node.eval(a + t_hi * d)
+    # f_lo and f_hi have opposite signs (or f_hi is 0): interpolate.
+    t = dr.clip(f_lo / dr.select(f_lo - f_hi == 0, 1.0, f_lo - f_hi), 0.0, 1.0)
+    t = t_lo + t * (t_hi - t_lo)
+    g = node.eval_grad(a + t * d)[1]
+    g = g / dr.maximum(dr.norm(g), 1e-30)
+    dr.eval(t, g)  # one kernel for both
+    return t, g
 
 
-def _project(node, x, h):
-    """Newton steps onto f = 0 along the gradient, each at most one cell;
-    one kernel per batch."""
-    out = np.empty_like(x)
-    for s in range(0, len(x), BATCH):
-        p = _points(x[s:s + BATCH])
-        for _ in range(PROJECTIONS):
-            f, g = node.eval_grad(p)
-            g2 = dr.squared_norm(g)
-            step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
-            p = p - step * dr.minimum(1.0, _opaque(h) / dr.maximum(dr.norm(step), 1e-30))
-        out[s:s + BATCH] = p.numpy().T
-    return out
+def _project(node, p, h):
+    """Newton steps onto f = 0 along the gradient, each at most one cell."""
+    for _ in range(PROJECTIONS):
+        f, g = node.eval_grad(p)
+        g2 = dr.squared_norm(g)
+        step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
+        p = mi.Point3f(p - step * dr.minimum(1.0, h / dr.maximum(dr.norm(step), 1e-30)))
+    return p
 
 
 def corner_configs(node, grid, cells):
     """Per cell, the 8-bit pattern of its corners inside the solid (bit k:
     corner k has f < 0): the 8 corners of each cell evaluated in one kernel
-    per batch (no array of all corners to sort the shared ones out of)."""
-    config = np.empty(len(cells), dtype=np.uint8)
-    for s in range(0, len(cells), BATCH):
-        c = [mi.Int32(np.ascontiguousarray(cells[s:s + BATCH, a])) for a in range(3)]
-        bits = mi.UInt32(0)
-        for k, corner in enumerate(CORNERS):
-            f = node.eval(grid.jit_point([c[a] + int(corner[a]) for a in range(3)]))
-            bits |= dr.select(f < 0, mi.UInt32(1 << k), mi.UInt32(0))
-        config[s:s + BATCH] = bits.numpy()
-    return config
+    (no array of all corners to sort the shared ones out of)."""
+    bits = mi.UInt32(0)
+    for k, corner in enumerate(CORNERS):
+        f = node.eval(grid.jit_point([cells[a] + int(corner[a]) for a in range(3)]))
+        bits |= dr.select(f < 0, mi.UInt32(1 << k), mi.UInt32(0))
+    return bits
+
+
+def _table(values, unsigned=False):
+    """A small lookup table (numpy) as a Dr.Jit array, flattened row-major."""
+    values = np.ascontiguousarray(np.asarray(values).ravel(), dtype=np.uint32 if unsigned else np.int32)
+    return mi.UInt32(values) if unsigned else mi.Int32(values)
+
+
+def _eigh3(a):
+    """Eigenvalues and eigenvectors (columns of V) of symmetric 3x3 matrices
+    ``a`` (nested lists of ``mi.Float``): cyclic Jacobi rotations, each
+    written with a safe tangent (no division by a vanishing off-diagonal)."""
+    A = [list(row) for row in a]
+    V = [[mi.Float(1.0 if i == j else 0.0) for j in range(3)] for i in range(3)]
+    for _ in range(JACOBI_SWEEPS):
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            r = 3 - p - q
+            apq, d = A[p][q], A[q][q] - A[p][p]
+            t = 2 * apq * dr.select(d >= 0, 1.0, -1.0) \
+                / dr.maximum(dr.abs(d) + dr.sqrt(d * d + 4 * apq * apq), 1e-30)
+            c = dr.rsqrt(1 + t * t)
+            s = t * c
+            arp, arq = A[r][p], A[r][q]
+            A[p][p], A[q][q] = A[p][p] - t * apq, A[q][q] + t * apq
+            A[p][q] = A[q][p] = mi.Float(0.0)
+            A[r][p] = A[p][r] = c * arp - s * arq
+            A[r][q] = A[q][r] = s * arp + c * arq
+            for k in range(3):
+                V[k][p], V[k][q] = c * V[k][p] - s * V[k][q], s * V[k][p] + c * V[k][q]
+    return [A[i][i] for i in range(3)], V
+
+
+def qef_minimum(count, point_sum, ata, atb, normal_sum):
+    """The QEF minimum of each vertex's crossing planes, from its sums over
+    its crossings (``mi.Float``/``mi.Vector3f``; ``ata`` a nested 3x3 list):
+    the mass point plus the minimum-norm correction. Flat patches (normals
+    so close that the second singular value is below the cutoff) take the
+    closed form along their mean normal; the others drop the singular values
+    below the cutoff."""
+    mass = point_sum / dr.maximum(count, 1.0)
+    rhs = mi.Vector3f(*[atb[i] - sum(ata[i][j] * mass[j] for j in range(3)) for i in range(3)])
+    # Rayleigh: lambda_1 >= |sum n|^2 / k, and lambda_2 + lambda_3 <= k - |sum n|^2 / k.
+    top = dr.squared_norm(normal_sum) / dr.maximum(count, 1.0)
+    flat = count - top < QEF_CUTOFF ** 2 * top
+    u = normal_sum / dr.sqrt(dr.maximum(top * count, 1e-30))
+    uau = sum(u[i] * ata[i][j] * u[j] for i in range(3) for j in range(3))
+    along = u * (dr.dot(u, rhs) / dr.maximum(uau, 1e-30))
+    w, V = _eigh3(ata)
+    largest = dr.maximum(dr.maximum(w[0], w[1]), w[2])
+    sharp, kept = mi.Vector3f(0.0), mi.Float(0.0)
+    for k in range(3):
+        v = mi.Vector3f(V[0][k], V[1][k], V[2][k])
+        keep = w[k] > QEF_CUTOFF ** 2 * largest
+        sharp += v * (dr.dot(v, rhs) * dr.select(keep, 1.0, 0.0) / dr.maximum(w[k], 1e-30))
+        kept += dr.select(keep, 1.0, 0.0)
+    return mass + dr.select(flat, along, sharp), dr.select(flat, 1.0, kept)
 
 
 def dual_contour(node, grid):
     """(vertices (n, 3), triangles (m, 3)) of the node's surface on ``grid``."""
     cells = band_cells(node, grid)
     config = corner_configs(node, grid, cells)
-    active = (config > 0) & (config < 255)
-    cells, config = cells[active], config[active]
-    del active
-    # Cells in grid order: the edges each cell owns (those at its corner 0)
-    # then come out sorted by id, and every occurrence finds its edge by
-    # binary search (no sort of all occurrences).
-    cell_pid = grid.point_id(cells)
-    order = np.argsort(cell_pid, kind="stable")
-    cells, config, cell_pid = cells[order], config[order], cell_pid[order]
-    del order
+    active = dr.compress((config != 0) & (config != 255))
+    if len(active) == 0:
+        return np.empty((0, 3)), np.empty((0, 3), dtype=np.int64)
+    cells = [dr.gather(mi.UInt32, c, active) for c in cells]
+    config = dr.gather(mi.UInt32, config, active)
+    dr.eval(cells, config)
+    # Active cells in grid order, so that the index's rank is their position.
+    index = CellIndex(grid, cells)
+    rank, _ = index.rank(cells)
+    n = len(config)
+    cells = [_scatter_to(c, rank, n) for c in cells]
+    config = _scatter_to(config, rank, n)
+    ids = dr.arange(mi.UInt32, n)
 
     # One vertex per patch of each active cell, numbered cell by cell.
-    count = PATCH_COUNT[config]
-    first_vertex = np.concatenate([[0], np.cumsum(count)]).astype(np.int32)
-    n_vertices = int(first_vertex[-1])
-    patch = PATCH_OF_EDGE[config]  # (cells, 12)
-    cell_i, local = np.nonzero(patch >= 0)
-    cell_i, local = cell_i.astype(np.int32), local.astype(np.int8)
-    vertex = (first_vertex[cell_i] + patch[cell_i, local]).astype(np.intp)  # bincount's type
-    del patch
+    count = dr.gather(mi.UInt32, _table(PATCH_COUNT, unsigned=True), config)
+    first_vertex = dr.prefix_sum(count)
+    n_vertices = int(dr.sum(count)[0])
+    cell_of_vertex = dr.zeros(mi.UInt32, n_vertices)
+    for k in range(int(PATCH_COUNT.max())):
+        dr.scatter(cell_of_vertex, ids, first_vertex + k, k < count)
+    # Each crossing edge is owned by the cell at its lower end (its corner 0),
+    # edges numbered owner by owner, then by axis.
+    owned = mi.UInt32(0)
+    for a in range(3):
+        owned |= ((config ^ (config >> (1 << a))) & 1) << a
+    first_edge = dr.prefix_sum(dr.popcnt(owned))
+    n_edges = int(dr.sum(dr.popcnt(owned))[0])
+    edge_cell, edge_axis = dr.zeros(mi.UInt32, n_edges), dr.zeros(mi.UInt32, n_edges)
+    for a in range(3):
+        slot = first_edge + dr.popcnt(owned & ((1 << a) - 1))
+        dr.scatter(edge_cell, ids, slot, ((owned >> a) & 1) == 1)
+        dr.scatter(edge_axis, mi.UInt32(a), slot, ((owned >> a) & 1) == 1)
+    dr.eval(cells, config, first_vertex, cell_of_vertex, owned, first_edge, edge_cell, edge_axis)
 
-    # Crossing edges (each seen from its 4 cells): id = 3 * lower point id + axis.
-    edge_offset = grid.point_id(EDGE_LO) * 3 + EDGE_AXIS
-    edge_id = cell_pid[cell_i] * 3 + edge_offset[local]
-    del cell_pid
-    slot = EDGE_SLOT[local]
-    owns = slot == 2  # the cell at offset (0, 0) from the edge: its lower end is corner 0
-    edge_ids = edge_id[owns]
-    edge_of = np.minimum(np.searchsorted(edge_ids, edge_id),
-                         max(len(edge_ids) - 1, 0)).astype(np.int32)
-    quads = np.full((len(edge_ids), 4), -1, dtype=np.int32)
-    # The band test guarantees all four cells; float slack guards it.
-    if len(edge_ids) < len(edge_id) / 4 or np.any(edge_ids[edge_of] != edge_id) or \
-            not _scatter_complete(quads, edge_of, slot, vertex):
+    # Exact crossing points (as fractions of their edges) and normals.
+    low = [dr.gather(mi.UInt32, c, edge_cell) for c in cells]
+    lower_inside = (dr.gather(mi.UInt32, config, edge_cell) & 1) == 1
+    t, normal = _crossings(node, grid, low, edge_axis, lower_inside)
+
+    x, missing = _place_vertices(node, grid, index, cells, config, first_vertex,
+                                 cell_of_vertex, owned, first_edge, t, normal)
+    quads, missing_cell = _quads(index, config, first_vertex, low, edge_cell, edge_axis,
+                                 lower_inside)
+    if dr.any(missing | missing_cell)[0]:
         raise RuntimeError("to_mesh(): a cell around a crossing edge fell outside the "
                            "evaluated band (is the node's Lipschitz bound right?)")
-    del edge_id, slot
-    # Is the edge's lower end inside? Bit 0 of its owner's pattern.
-    lower_inside = (config[cell_i[owns]] & 1) == 1
-    del owns
-
-    # Exact crossing points and normals on the unique edges.
-    p, n = _crossings(node, grid, grid.point_ijk(edge_ids // 3), edge_ids % 3, lower_inside)
-
-    # Vertices placed a slab of cells at a time (the QEF sums of one slab
-    # at once): occurrences are in cell order, so a run of cells owns a run
-    # of occurrences and of vertices.
-    x = np.empty((n_vertices, 3))
-    for c0 in range(0, len(cells), SLAB):
-        c1 = min(c0 + SLAB, len(cells))
-        k0, k1 = np.searchsorted(cell_i, [c0, c1])
-        v0, v1 = first_vertex[c0], first_vertex[c1]
-        # The slab's edges, one row per occurrence (so products are per slab).
-        e = edge_of[k0:k1]
-        xs = _place_vertices(p[e], n[e], None, vertex[k0:k1] - v0, v1 - v0)
-        cell_lo = grid.point(np.repeat(cells[c0:c1], count[c0:c1], axis=0))
-        x[v0:v1] = np.clip(xs, cell_lo, cell_lo + grid.h)
-    del p, n, edge_of, vertex, cell_i, local  # (a slab's arrays may not exist: no cells)
-    x = _project(node, x, grid.h)
-
-    # Outward orientation: the slots run counter-clockwise around +axis, the
-    # outward direction when the edge's lower end is inside.
-    quads = np.where(lower_inside[:, None], quads, quads[:, ::-1])
-    return x, _split_quads(node, x, quads)
+    triangles = _split_quads(node, x, quads)
+    return x.numpy().T.astype(np.float64), triangles
 
 
-def _scatter_complete(quads, edge_of, slot, vertex):
-    """quads[edge_of, slot] = vertex; whether every slot got a vertex."""
-    quads[edge_of, slot] = vertex
-    return not np.any(quads < 0)
+def _scatter_to(values, position, n):
+    out = dr.zeros(type(values), n)
+    dr.scatter(out, values, position)
+    return out
 
 
-def _place_vertices(p, n, edge_of, vertex, n_vertices):
-    """QEF minimum of each vertex's crossing planes (crossing points ``p``
-    and unit normals ``n`` of the edges; occurrence k joins edge
-    ``edge_of[k]`` to vertex ``vertex[k]``; None: row k is occurrence k). Flat patches (normals so close
-    that the second singular value is below the cutoff) take the closed form
-    along their mean normal; only the others are decomposed."""
-    def total(per_edge):
-        weights = per_edge if edge_of is None else per_edge[edge_of]
-        return np.bincount(vertex, weights=weights, minlength=n_vertices)
+def _place_vertices(node, grid, index, cells, config, first_vertex, cell_of_vertex, owned,
+                    first_edge, t, normal):
+    """Per vertex (one kernel): the sums of the QEF over its patch's crossing
+    edges, gathered from their owners (no atomics: deterministic), the QEF
+    minimum, kept within CLIP_MARGIN cells of its cell, projected onto the
+    surface. Returns (positions, whether an owner was missing)."""
+    cell = cell_of_vertex
+    patch = mi.Int32(dr.arange(mi.UInt32, len(cell)) - dr.gather(mi.UInt32, first_vertex, cell))
+    cfg = dr.gather(mi.UInt32, config, cell)
+    c = [dr.gather(mi.UInt32, k, cell) for k in cells]
+    patch_of_edge = _table(PATCH_OF_EDGE)
+    count, point_sum, normal_sum = mi.Float(0.0), mi.Vector3f(0.0), mi.Vector3f(0.0)
+    ata = [[mi.Float(0.0)] * 3 for _ in range(3)]
+    atb = mi.Vector3f(0.0)
+    missing = mi.Bool(False)
+    for e in range(12):
+        axis, lo = int(EDGE_AXIS[e]), EDGE_LO[e]
+        mine = dr.gather(mi.Int32, patch_of_edge, cfg * 12 + e) == patch
+        owner, present = index.rank([c[k] + int(lo[k]) for k in range(3)], mine)
+        missing |= mine & ~present
+        edge = dr.gather(mi.UInt32, first_edge, owner, present) \
+            + dr.popcnt(dr.gather(mi.UInt32, owned, owner, present) & ((1 << axis) - 1))
+        n = dr.gather(mi.Vector3f, normal, edge, present)
+        # The crossing in cell units from the cell's lower corner.
+        q = mi.Vector3f(*[float(lo[k]) for k in range(3)])
+        q[axis] = q[axis] + dr.gather(mi.Float, t, edge, present)
+        w = dr.select(present, 1.0, 0.0)
+        count += w
+        point_sum += w * q
+        normal_sum += n
+        nq = dr.dot(n, q)
+        atb += n * nq
+        for i in range(3):
+            for j in range(3):
+                ata[i][j] = ata[i][j] + n[i] * n[j]
+    x, rank = qef_minimum(count, point_sum, ata, atb, normal_sum)
+    margin = dr.select(rank == 2, CLIP_MARGIN, 0.0)
+    x = dr.clip(x, -margin, 1 + margin)
+    p = _project(node, grid.jit_point([mi.Float(c[k]) + x[k] for k in range(3)]), grid.kernel_h())
+    dr.eval(p, missing)
+    return p, dr.any(missing)
 
-    count = np.bincount(vertex, minlength=n_vertices).astype(np.float64)
-    mass = np.stack([total(p[:, i]) for i in range(3)], axis=1) / count[:, None]
-    d = np.einsum("ni,ni->n", n, p)
-    ata = np.empty((n_vertices, 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            ata[:, i, j] = ata[:, j, i] = total(n[:, i] * n[:, j])
-    atb = np.stack([total(n[:, i] * d) for i in range(3)], axis=1)
-    rhs = atb - np.einsum("nij,nj->ni", ata, mass)
-    # Rayleigh: lambda_1 >= |sum n|^2 / k, and lambda_2 + lambda_3 <= k - |sum n|^2 / k.
-    nsum = np.stack([total(n[:, i]) for i in range(3)], axis=1)
-    top = np.einsum("ni,ni->n", nsum, nsum) / count
-    flat = count - top < QEF_CUTOFF ** 2 * top
-    u = nsum[flat] / np.sqrt(np.maximum(top[flat] * count[flat], 1e-300))[:, None]
-    x = mass
-    x[flat] += u * (np.einsum("ni,ni->n", u, rhs[flat])
-                    / np.maximum(np.einsum("ni,nij,nj->n", u, ata[flat], u), 1e-300))[:, None]
-    sharp = ~flat
-    x[sharp] += _solve_qef(ata[sharp], rhs[sharp])
-    return x
 
-
-def _solve_qef(ata, rhs):
-    """Per vertex: the minimum-norm y with A^T A y = rhs, singular values
-    below the cutoff dropped."""
-    w, q = np.linalg.eigh(ata)
-    keep = w > QEF_CUTOFF ** 2 * w[:, -1:]
-    inv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
-    return np.einsum("nij,nj,nj->ni", q, inv, np.einsum("nji,nj->ni", q, rhs))
+def _quads(index, config, first_vertex, low, edge_cell, edge_axis, lower_inside):
+    """Per crossing edge, the vertices of the four cells around it, counter-
+    clockwise seen from outside (one kernel). Returns (four ``mi.UInt32``,
+    whether a cell was missing)."""
+    patch_of_edge = _table(PATCH_OF_EDGE)
+    quad, missing = [], mi.Bool(False)
+    for slot, (u, v) in enumerate(SLOT_OFFSETS):
+        # The cell at (-u, -v) along the edge's (b, c) axes sees it at offsets (u, v).
+        offset = _table([[-(u if k == (a + 1) % 3 else 0) - (v if k == (a + 2) % 3 else 0)
+                          for k in range(3)] for a in range(3)])
+        nb = [low[k] + mi.UInt32(dr.gather(mi.Int32, offset, edge_axis * 3 + k)) for k in range(3)]
+        if (u, v) == (0, 0):
+            r, present = edge_cell, mi.Bool(True)
+        else:
+            r, present = index.rank(nb)
+        missing |= ~present
+        local = edge_axis * 4 + RING.index((u, v))
+        cfg = dr.gather(mi.UInt32, config, r, present)
+        quad.append(dr.gather(mi.UInt32, first_vertex, r, present)
+                    + mi.UInt32(dr.gather(mi.Int32, patch_of_edge, cfg * 12 + local, present)))
+    # The slots run counter-clockwise around +axis, the outward direction
+    # when the edge's lower end is inside.
+    quad = [dr.select(lower_inside, quad[k], quad[3 - k]) for k in range(4)]
+    dr.eval(quad, missing)
+    return quad, dr.any(missing)
 
 
 def _split_quads(node, x, quads):
     """Two triangles per quad, along the diagonal whose triangles lie closer
-    to the surface (at their centroids): along a crease, that is the crease.
-    The centroids are gathered in the kernel, one per batch."""
-    xs = mi.Point3f(*[mi.Float(np.ascontiguousarray(x[:, a])) for a in range(3)])
-    use02 = np.empty(len(quads), dtype=bool)
-    for s in range(0, len(quads), BATCH):
-        v = [dr.gather(mi.Point3f, xs, mi.UInt32(quads[s:s + BATCH, k].astype(np.uint32)))
-             for k in range(4)]
+    to the surface (at their centroids): along a crease, that is the crease
+    (one kernel)."""
+    v = [dr.gather(mi.Point3f, x, q) for q in quads]
 
-        def err(i, j, k):
-            return dr.abs(node.eval((v[i] + v[j] + v[k]) / 3))
-        use02[s:s + BATCH] = (dr.maximum(err(0, 1, 2), err(0, 2, 3))
-                              <= dr.maximum(err(0, 1, 3), err(1, 2, 3))).numpy()
+    def err(i, j, k):
+        return dr.abs(node.eval((v[i] + v[j] + v[k]) / 3))
+    use02 = dr.maximum(err(0, 1, 2), err(0, 2, 3)) <= dr.maximum(err(0, 1, 3), err(1, 2, 3))
     q = quads
-    t0 = np.where(use02[:, None], q[:, [0, 1, 2]], q[:, [0, 1, 3]])
-    t1 = np.where(use02[:, None], q[:, [0, 2, 3]], q[:, [1, 2, 3]])
-    return np.concatenate([t0, t1])
+    t0 = [q[0], q[1], dr.select(use02, q[2], q[3])]
+    t1 = [dr.select(use02, q[0], q[1]), q[2], q[3]]
+    dr.eval(t0, t1)
+    return np.concatenate([np.stack([k.numpy() for k in t0], 1),
+                           np.stack([k.numpy() for k in t1], 1)]).astype(np.int64)
 
 
 # --- marching cubes ----------------------------------------------------------------

@@ -353,3 +353,68 @@ def test_a_refused_shape_leaves_no_file_and_no_folder(tmp_path, monkeypatch, cap
     assert rc == (2 if command == "bake" and not fails else 1) and len(err) == 1
     assert ("cannot mesh b" if fails else "sdf shape 'b' emits light") in err[0]
     assert sorted(os.listdir(tmp_path)) == ["two.xml"]
+
+
+# --- file names and re-bakes -------------------------------------------------------
+
+#: Four sdf shapes whose ids would collide as file names: none (sdf_<k>), an
+#: explicit 'sdf_0', 'a/b' (not a file name) and 'a_b'; 'Part' and 'part'
+#: differ only in case.
+NAMES = '''<scene version="3.0.0">
+  <shape type="sdf"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="a/b"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="sdf_0"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="a_b"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="Part"><texture type="sdf_box" name="sdf"/></shape>
+  <shape type="sdf" id="part"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="../up"><texture type="sdf_sphere" name="sdf"/></shape>
+</scene>'''
+
+
+def test_file_stems_are_unique_safe_and_keep_valid_ids():
+    from mi_sdf.mesh_files import file_stems
+    ids = ["", "a/b", "sdf_0", "a_b", "Part", "part", "../up", ".hidden", "a_b_2"]
+    stems = file_stems(ids)
+    # Valid ids keep their name, whatever comes before them; the others are
+    # made safe and numbered after them.
+    assert stems == ["sdf_0_2", "a_b_3", "sdf_0", "a_b", "Part", "part_2", "_up", "hidden",
+                     "a_b_2"]
+    assert len({s.casefold() for s in stems}) == len(stems)
+    assert file_stems(ids) == stems  # decided by the ids alone
+
+
+def test_mesh_command_gives_colliding_ids_distinct_files(tmp_path, capsys):
+    scene = tmp_path / "names.xml"
+    scene.write_text(NAMES)
+    out = tmp_path / "m"
+    assert cli.main(["mesh", str(scene), "-o", str(out), "--resolution", "8"]) == 0
+    assert sorted(os.listdir(out)) == sorted(
+        ["sdf_0_2.ply", "a_b_2.ply", "sdf_0.ply", "a_b.ply", "Part.ply", "part_2.ply",
+         "_up.ply"])
+    assert sorted(os.listdir(tmp_path)) == ["m", "names.xml"]  # nothing outside -o
+    # The box is the one named 'Part' (not overwritten by the sphere 'part').
+    v, _, _ = mesh_arrays(mi.load_dict({"type": "ply", "filename": str(out / "Part.ply")}))
+    assert np.abs(v).max() == pytest.approx(1.0, abs=1e-3) and np.abs(v).min(axis=0).max() < 0.2
+
+
+#: Two sdf shapes, then one of them removed.
+TWO = '''<scene version="3.0.0">
+  <shape type="sdf" id="ball"><texture type="sdf_sphere" name="sdf"/></shape>
+  {second}
+</scene>'''
+
+
+def test_rebake_removes_the_files_of_shapes_that_are_gone(tmp_path, capsys):
+    scene, out = tmp_path / "two.xml", tmp_path / "baked" / "two.xml"
+    files = tmp_path / "baked" / "two_files"
+    scene.write_text(TWO.format(second='<shape type="sdf" id="cube">'
+                                       '<texture type="sdf_box" name="sdf"/></shape>'))
+    assert cli.main(["bake", str(scene), "-o", str(out), "--resolution", "8"]) == 0
+    assert sorted(os.listdir(files)) == sorted(["ball.ply", "bake-manifest.json", "cube.ply"])
+    (files / "notes.txt").write_text("the user's own file")
+    scene.write_text(TWO.format(second=""))
+    assert cli.main(["bake", str(scene), "-o", str(out), "--resolution", "8"]) == 0
+    # cube.ply was this bake's own output: gone; the user's file stays.
+    assert sorted(os.listdir(files)) == sorted(["ball.ply", "bake-manifest.json", "notes.txt"])
+    root = ET.parse(out).getroot()
+    assert [e.get("value") for e in root.iter("string")] == ["two_files/ball.ply"]
