@@ -373,12 +373,13 @@ NAMES = '''<scene version="3.0.0">
 
 def test_file_stems_are_unique_safe_and_keep_valid_ids():
     from mi_sdf.mesh_files import file_stems
-    ids = ["", "a/b", "sdf_0", "a_b", "Part", "part", "../up", ".hidden", "a_b_2"]
+    ids = ["", "a/b", "sdf_0", "a_b", "Part", "part", "../up", ".hidden", "a_b_2",
+           "widget", "Widget", "A/B"]
     stems = file_stems(ids)
     # Valid ids keep their name, whatever comes before them; the others are
-    # made safe and numbered after them.
+    # made safe and numbered after them; case does not tell names apart.
     assert stems == ["sdf_0_2", "a_b_3", "sdf_0", "a_b", "Part", "part_2", "_up", "hidden",
-                     "a_b_2"]
+                     "a_b_2", "widget", "Widget_2", "A_B_4"]
     assert len({s.casefold() for s in stems}) == len(stems)
     assert file_stems(ids) == stems  # decided by the ids alone
 
