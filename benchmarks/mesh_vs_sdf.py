@@ -38,14 +38,13 @@ import mitsuba as mi
 mi.set_variant("llvm_ad_rgb")
 import mi_sdf
 from mi_sdf import meshing, tracing
-from mi_sdf.mesh_files import write_mesh
+from mi_sdf.mesh_files import file_stems, write_mesh
 from mi_sdf.plugins.plan import sdf_shapes
 scene_path, method, resolution, folder = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 shapes = sdf_shapes(mi.load_file(scene_path))
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 out = []
-for k, shape in enumerate(shapes):
-    name = shape.id() or f"sdf_{k}"
+for name, shape in zip(file_stems([s.id() for s in shapes]), shapes):
     node = shape.root
     start = time.perf_counter()
     vertices, triangles, _ = meshing.contour(node, resolution=resolution, method=method)
@@ -95,7 +94,7 @@ def main():
     work = tempfile.mkdtemp(prefix="mesh_vs_sdf-")
     for label, scene_path in SCENES.items():
         scene = mi.load_file(scene_path, **view)
-        shapes = {s.id() or f"sdf_{k}": s for k, s in enumerate(sdf_shapes(scene))}
+        shapes = {s.id(): s for s in sdf_shapes(scene)}
         sdf = time_render(scene, args.spp, args.repeats)
         aov = mi.load_dict({"type": "sdf_aov", "aovs": "residual"})
         residual = mi.render(scene, integrator=aov, spp=1).numpy()[..., -1]

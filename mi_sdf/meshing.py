@@ -399,6 +399,7 @@ def dual_contour(node, grid):
     """(vertices (n, 3), triangles (m, 3)) of the node's surface on ``grid``."""
     cells = band_cells(node, grid)
     config = corner_configs(node, grid, cells)
+    dr.eval(config)  # (else the gather below would evaluate the corners again)
     active = dr.compress((config != 0) & (config != 255))
     if len(active) == 0:
         return np.empty((0, 3)), np.empty((0, 3), dtype=np.int64)

@@ -3,6 +3,7 @@ within the error targets of issue 11 (small resolutions)."""
 
 import math
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -110,6 +111,61 @@ def test_error_targets_on_a_csg_part():
     assert meshing.face_error(node, mc_vertices, mc_triangles).max() / h > 0.2
 
 
+@pytest.mark.parametrize("node", [
+    mi_sdf.box(half_extents=(1.0, 0.6, 0.4)).rotate((1, 2, 3), 37),
+    mi_sdf.box().rotate((1, 1, 0), 45),
+    default_part().rotate((1, 2, 3), 37),
+], ids=["box", "cube", "default_part"])
+def test_error_targets_off_the_grid_axes(node):
+    """Rotated parts: creases that cross cells at every angle. A crease
+    vertex whose QEF minimum lies just outside its cell stays on the crease
+    (clipped into the cell it fell onto one face: p99.9 0.10 cells)."""
+    resolution = 32
+    h = cell(node, resolution)
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
+    at_faces = meshing.face_error(node, vertices, triangles) / h
+    assert np.abs(meshing.evaluate(node, vertices)).max() / h <= 0.05
+    assert at_faces.max() <= 0.2
+    assert np.quantile(at_faces, 0.999) <= 0.05
+
+
+def test_rotated_box_volume():
+    node = mi_sdf.box(half_extents=(1.0, 0.6, 0.4)).rotate((1, 2, 3), 37)
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=32))
+    assert signed_volume(vertices, triangles) == pytest.approx(1.92, rel=0.0005)
+
+
+def test_cell_index_ranks_cells_in_grid_order():
+    grid = meshing.Grid(mi.ScalarBoundingBox3f([0, 0, 0], [1.0, 0.5, 2.0]), 40)
+    rng = np.random.default_rng(3)
+    cells = np.unique(rng.integers(0, grid.dims, (500, 3)), axis=0)  # lexicographic
+    chosen = [mi.UInt32(cells[:, a].astype(np.uint32)) for a in range(3)]
+    index = meshing.CellIndex(grid, [dr.reverse(c) for c in chosen])  # any order in
+    rank, present = index.rank(chosen)
+    assert np.array_equal(rank.numpy(), np.arange(len(cells))) and np.all(present.numpy())
+    others = np.array([c for c in rng.integers(0, grid.dims, (300, 3))
+                       if not (cells == c).all(axis=1).any()]
+                      + [grid.dims - 1, [int(grid.dims[0]), 0, 0], [2**32 - 1, 0, 0]])
+    _, present = index.rank([mi.UInt32(others[:, a].astype(np.uint32)) for a in range(3)])
+    assert not np.any(present.numpy())
+
+
+def test_qef_vertex_lands_on_a_rotated_corner():
+    """Three orthogonal planes in a general orientation meet at one point:
+    rank 3 and the vertex there (the eigen-solver must rotate)."""
+    rotation = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))[0]
+    corner = np.array([0.3, 0.6, 0.45])
+    points, normals = [], []
+    for axis in range(3):
+        for offset in (0.2, 0.5):
+            tangent = rotation[:, (axis + 1) % 3] * offset + rotation[:, (axis + 2) % 3] * 0.3
+            points.append(corner + tangent)
+            normals.append(rotation[:, axis])
+    x, rank = qef(np.array(points), np.array(normals))
+    assert rank == 3
+    assert np.allclose(x, corner, atol=1e-5)
+
+
 def test_corners_are_sharp():
     """The vertices nearest the true corners sit on them: the box's own
     corner, and the points where the sphere meets the box's edges."""
@@ -152,8 +208,20 @@ def test_qef_vertex_lands_on_a_sharp_crease():
                        [0, 0.2, 0.0], [0, 0.7, 0.0], [0, 0.4, 0.0]])
     points[3:] += 0.3 * np.cross(n2, [0, 1, 0])  # on plane 2, off the crease
     normals = np.array([n1] * 3 + [n2] * 3)
-    x = meshing._place_vertices(points, normals, np.arange(6), np.zeros(6, dtype=np.int64), 1)
-    assert np.allclose(x[0, [0, 2]], 0.0, atol=1e-9)
+    x, rank = qef(points, normals)
+    assert rank == 2
+    assert np.allclose(x[[0, 2]], 0.0, atol=1e-6)
+
+
+def qef(points, normals):
+    """meshing.qef_minimum of one vertex with these crossing planes: (x, rank)."""
+    f = lambda v: mi.Float(float(v))  # noqa: E731
+    vec = lambda v: mi.Vector3f(*[f(c) for c in v])  # noqa: E731
+    ata = [[f(normals[:, i] @ normals[:, j]) for j in range(3)] for i in range(3)]
+    nq = np.einsum("ni,ni->n", normals, points)
+    x, rank = meshing.qef_minimum(f(len(points)), vec(points.sum(0)), ata,
+                                  vec(normals.T @ nq), vec(normals.sum(0)))
+    return np.array([x[i][0] for i in range(3)]), rank[0]
 
 
 def test_an_unreachable_max_error_is_refused_before_meshing_huge_grids(monkeypatch):
