@@ -15,14 +15,16 @@ are then projected onto the surface (Newton steps along the gradient).
 
 Only cells near the surface are evaluated: blocks of cells are refined
 coarse to fine, and a block whose centre has |f| > L * half its diagonal (L:
-the node's Lipschitz bound) cannot contain surface, so it is dropped. Each
-evaluating stage (band test, corner patterns, crossing points with their
-normals, projection, quad split) is one Dr.Jit kernel per batch of BATCH
-points, which computes the grid points from integer coordinates itself; the
-combinatorics are numpy on int32 indices: cells are put in grid order, so
-each crossing edge is owned by the cell at its lower corner and its other
-three occurrences find it by binary search (no sort of all occurrences), and
-vertices are placed a slab of SLAB cells at a time (bounded memory).
+the node's Lipschitz bound) cannot contain surface, so it is dropped. All of
+it runs in Dr.Jit kernels on integer cell coordinates (grid points computed
+in the kernels): a refinement level is one kernel and a stream compaction;
+the active cells are ranked by a bitmap of the grid (CellIndex: a neighbour
+is two gathers and a bit count, no sort or search); each crossing edge is
+owned by the cell at its lower end; each vertex gathers its crossings from
+their owners and solves its QEF (Jacobi on the 3x3 normal matrix) and its
+projection in one kernel; each crossing edge finds its four cells and splits
+its quad in another. Sums are gathered, never accumulated by atomics, so the
+mesh does not depend on thread timing.
 
 ``method="marching_cubes"`` meshes a dense grid with scikit-image instead (the
 reference the comparison in the README measures against).
