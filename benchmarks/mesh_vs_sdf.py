@@ -8,8 +8,10 @@ reports the meshing time, triangles, its peak memory (the process's
 peak resident size, and that above its size before meshing: Mitsuba, the
 scene and the compiled kernels), and |f| at the face centres (max and p99, as a fraction of the
 part's size, the bounding-box diagonal, and in cells); the mesh scene is then
-rendered with ``path``. The sdf scene is rendered with ``sdf_path``; its
-exactness is the largest |f| at the primary hits (``sdf_aov`` residual).
+rendered with ``path``, and the sdf scene with ``sdf_path`` right after it,
+so that each ratio compares two renders made under the same load (the sdf
+row's time is the median of all its renders). The sdf shape's exactness is
+the largest |f| at the primary hits (``sdf_aov`` residual).
 
     .venv/bin/python benchmarks/mesh_vs_sdf.py [--resolutions 64 128 256 512]
         [--size 256] [--spp 64] [--csv benchmarks/results/mesh_vs_sdf.csv]
@@ -20,6 +22,7 @@ import argparse
 import csv
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -102,7 +105,9 @@ def main():
         rows.append(dict(scene=label, method="sdf (sdf_path)", resolution="", triangles="",
                          mesh_s="", peak_mb="", rss_mb="", max_err=float(residual.max()) / size,
                          p99_err=float(sorted(residual.ravel())[int(0.99 * residual.size)]) / size,
-                         max_cells="", p999_cells="", render_s=sdf["warm"], ratio=1.0))
+                         max_cells="", p999_cells="", render_s=sdf["warm"], sdf_s=sdf["warm"],
+                         ratio=1.0))
+        sdf_row, besides = rows[-1], [sdf["warm"]]
         print(f"{label}: sdf_path {sdf['warm']:.2f} s, max residual {rows[-1]['max_err']:.1e} "
               f"of the size", flush=True)
         # A plain-Mitsuba template of the scene: its ply paths are filled per run.
@@ -114,6 +119,10 @@ def main():
                                       os.path.join(work, f"{label}_files"))
                 mesh_scene = mi.load_file(template, **view)
                 render = time_render(mesh_scene, args.spp, args.repeats)
+                # sdf_path again, right after: the ratio compares renders made
+                # under the same load (the machine may be shared).
+                beside = time_render(scene, args.spp, args.repeats)["warm"]
+                besides.append(beside)
                 row = dict(scene=label, method=method, resolution=resolution,
                            triangles=sum(x["triangles"] for x in parts),
                            mesh_s=sum(x["seconds"] for x in parts),
@@ -123,14 +132,17 @@ def main():
                            p99_err=max(x["p99_err"] for x in parts),
                            max_cells=max(x["max_cells"] for x in parts),
                            p999_cells=max(x["p999_cells"] for x in parts),
-                           render_s=render["warm"], ratio=render["warm"] / sdf["warm"])
+                           render_s=render["warm"], sdf_s=beside, ratio=render["warm"] / beside)
                 rows.append(row)
                 print(f"{label} {method} {resolution}: mesh {row['mesh_s']:.2f} s, "
                       f"{row['triangles']} triangles, +{row['peak_mb']:.0f} MB, error max "
                       f"{row['max_err']:.1e} p99 {row['p99_err']:.1e} of the size "
                       f"({row['max_cells']:.3f} / p99.9 {row['p999_cells']:.3f} cells), "
-                      f"path {row['render_s']:.2f} s ({row['ratio']:.2f}x sdf_path)", flush=True)
+                      f"path {row['render_s']:.2f} s ({row['ratio']:.2f}x sdf_path's "
+                      f"{beside:.2f} s beside it)", flush=True)
                 del mesh_scene
+        # The sdf shape's render time: the median of all its renders in the run.
+        sdf_row["render_s"] = sdf_row["sdf_s"] = statistics.median(besides)
     os.makedirs(os.path.dirname(args.csv), exist_ok=True)
     with open(args.csv, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))

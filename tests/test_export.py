@@ -357,16 +357,19 @@ def test_a_refused_shape_leaves_no_file_and_no_folder(tmp_path, monkeypatch, cap
 
 # --- file names and re-bakes -------------------------------------------------------
 
-#: Four sdf shapes whose ids would collide as file names: none (sdf_<k>), an
-#: explicit 'sdf_0', 'a/b' (not a file name) and 'a_b'; 'Part' and 'part'
-#: differ only in case.
+#: sdf shapes whose ids would collide as file names: none (sdf_<k>), an
+#: explicit 'sdf_0', 'a/b' (not a file name) and 'a_b'; 'Part' and 'part',
+#: 'widget' and 'Widget' differ only in case. The boxes are the shapes whose
+#: own id is a file name ('sdf_0', 'Widget' is not: 'widget' came first).
 NAMES = '''<scene version="3.0.0">
   <shape type="sdf"><texture type="sdf_sphere" name="sdf"/></shape>
   <shape type="sdf" id="a/b"><texture type="sdf_sphere" name="sdf"/></shape>
-  <shape type="sdf" id="sdf_0"><texture type="sdf_sphere" name="sdf"/></shape>
-  <shape type="sdf" id="a_b"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="sdf_0"><texture type="sdf_box" name="sdf"/></shape>
+  <shape type="sdf" id="a_b"><texture type="sdf_box" name="sdf"/></shape>
   <shape type="sdf" id="Part"><texture type="sdf_box" name="sdf"/></shape>
   <shape type="sdf" id="part"><texture type="sdf_sphere" name="sdf"/></shape>
+  <shape type="sdf" id="widget"><texture type="sdf_box" name="sdf"/></shape>
+  <shape type="sdf" id="Widget"><texture type="sdf_sphere" name="sdf"/></shape>
   <shape type="sdf" id="../up"><texture type="sdf_sphere" name="sdf"/></shape>
 </scene>'''
 
@@ -389,13 +392,14 @@ def test_mesh_command_gives_colliding_ids_distinct_files(tmp_path, capsys):
     scene.write_text(NAMES)
     out = tmp_path / "m"
     assert cli.main(["mesh", str(scene), "-o", str(out), "--resolution", "8"]) == 0
-    assert sorted(os.listdir(out)) == sorted(
-        ["sdf_0_2.ply", "a_b_2.ply", "sdf_0.ply", "a_b.ply", "Part.ply", "part_2.ply",
-         "_up.ply"])
+    files = {"sdf_0_2": False, "a_b_2": False, "sdf_0": True, "a_b": True, "Part": True,
+             "part_2": False, "widget": True, "Widget_2": False, "_up": False}
+    assert sorted(os.listdir(out)) == sorted(f"{stem}.ply" for stem in files)
     assert sorted(os.listdir(tmp_path)) == ["m", "names.xml"]  # nothing outside -o
-    # The box is the one named 'Part' (not overwritten by the sphere 'part').
-    v, _, _ = mesh_arrays(mi.load_dict({"type": "ply", "filename": str(out / "Part.ply")}))
-    assert np.abs(v).max() == pytest.approx(1.0, abs=1e-3) and np.abs(v).min(axis=0).max() < 0.2
+    for stem, box in files.items():  # each file holds its own shape
+        v, _, _ = mesh_arrays(mi.load_dict({"type": "ply", "filename": str(out / f"{stem}.ply")}))
+        # On a cube every vertex has a coordinate of +-1; on a sphere not.
+        assert (np.abs(v).max(axis=1).min() > 0.99) == box, stem
 
 
 #: Two sdf shapes, then one of them removed.

@@ -101,8 +101,7 @@ def test_error_targets_on_a_csg_part():
     assert at_vertices.max() <= 0.05
     assert at_faces.max() <= 0.2
     assert np.quantile(at_faces, 0.999) <= 0.05
-    # Measured 0.028: quads split along the diagonal nearer the surface (the
-    # crease); a fixed diagonal gives 0.064.
+    # Measured 0.020 (crease vertices may leave their cell; before, 0.028).
     assert at_faces.max() <= 0.05
     # Marching cubes at the same resolution misses the targets (the chamfers).
     pytest.importorskip("skimage")
@@ -127,6 +126,16 @@ def test_error_targets_off_the_grid_axes(node):
     assert np.abs(meshing.evaluate(node, vertices)).max() / h <= 0.05
     assert at_faces.max() <= 0.2
     assert np.quantile(at_faces, 0.999) <= 0.05
+
+
+def test_quads_split_along_the_crease():
+    """Each quad is split along the diagonal whose triangles lie closer to
+    the surface: on a rotated box p99.9 0.010 cells at 32 cells, 0.031 with
+    a fixed diagonal."""
+    node = mi_sdf.box(half_extents=(1.0, 0.6, 0.4)).rotate((1, 2, 3), 37)
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=32))
+    at_faces = meshing.face_error(node, vertices, triangles) / cell(node, 32)
+    assert np.quantile(at_faces, 0.999) <= 0.02
 
 
 def test_rotated_box_volume():
@@ -156,8 +165,8 @@ def test_qef_vertex_lands_on_a_rotated_corner():
     rotation = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))[0]
     corner = np.array([0.3, 0.6, 0.45])
     points, normals = [], []
-    for axis in range(3):
-        for offset in (0.2, 0.5):
+    for axis in range(3):  # 1, 2, 3 crossings: A^T A is not diagonal in any axes but these
+        for offset in (0.2, 0.5, 0.7)[:axis + 1]:
             tangent = rotation[:, (axis + 1) % 3] * offset + rotation[:, (axis + 2) % 3] * 0.3
             points.append(corner + tangent)
             normals.append(rotation[:, axis])
