@@ -273,7 +273,7 @@ class CellIndex:
     bit per cell, rows along z padded to 32-bit words) and the prefix sum of
     its words' bit counts: a lookup is two gathers and a bit count, and the
     ranks number the cells in grid order (no sort, no hash). Memory: 8 bytes
-    per 32 grid cells (34 MB at 512 cells)."""
+    per 32 grid cells (36 MB at 512 cells)."""
 
     def __init__(self, grid, cells):
         self.dims = [int(d) for d in grid.dims]
