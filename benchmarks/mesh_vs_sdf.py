@@ -8,8 +8,10 @@ reports the meshing time, triangles, its peak memory (the process's
 peak resident size, and that above its size before meshing: Mitsuba, the
 scene and the compiled kernels), and |f| at the face centres (max and p99, as a fraction of the
 part's size, the bounding-box diagonal, and in cells); the mesh scene is then
-rendered with ``path``. The sdf scene is rendered with ``sdf_path``; its
-exactness is the largest |f| at the primary hits (``sdf_aov`` residual).
+rendered with ``path``, and the sdf scene with ``sdf_path`` right after it,
+so that each ratio compares two renders made under the same load (the sdf
+row's time is the median of all its renders). The sdf shape's exactness is
+the largest |f| at the primary hits (``sdf_aov`` residual).
 
     .venv/bin/python benchmarks/mesh_vs_sdf.py [--resolutions 64 128 256 512]
         [--size 256] [--spp 64] [--csv benchmarks/results/mesh_vs_sdf.csv]
@@ -20,6 +22,7 @@ import argparse
 import csv
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -38,14 +41,13 @@ import mitsuba as mi
 mi.set_variant("llvm_ad_rgb")
 import mi_sdf
 from mi_sdf import meshing, tracing
-from mi_sdf.mesh_files import write_mesh
+from mi_sdf.mesh_files import file_stems, write_mesh
 from mi_sdf.plugins.plan import sdf_shapes
 scene_path, method, resolution, folder = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 shapes = sdf_shapes(mi.load_file(scene_path))
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 out = []
-for k, shape in enumerate(shapes):
-    name = shape.id() or f"sdf_{k}"
+for name, shape in zip(file_stems([s.id() for s in shapes]), shapes):
     node = shape.root
     start = time.perf_counter()
     vertices, triangles, _ = meshing.contour(node, resolution=resolution, method=method)
@@ -95,7 +97,7 @@ def main():
     work = tempfile.mkdtemp(prefix="mesh_vs_sdf-")
     for label, scene_path in SCENES.items():
         scene = mi.load_file(scene_path, **view)
-        shapes = {s.id() or f"sdf_{k}": s for k, s in enumerate(sdf_shapes(scene))}
+        shapes = {s.id(): s for s in sdf_shapes(scene)}
         sdf = time_render(scene, args.spp, args.repeats)
         aov = mi.load_dict({"type": "sdf_aov", "aovs": "residual"})
         residual = mi.render(scene, integrator=aov, spp=1).numpy()[..., -1]
@@ -103,7 +105,9 @@ def main():
         rows.append(dict(scene=label, method="sdf (sdf_path)", resolution="", triangles="",
                          mesh_s="", peak_mb="", rss_mb="", max_err=float(residual.max()) / size,
                          p99_err=float(sorted(residual.ravel())[int(0.99 * residual.size)]) / size,
-                         max_cells="", p999_cells="", render_s=sdf["warm"], ratio=1.0))
+                         max_cells="", p999_cells="", render_s=sdf["warm"], sdf_s=sdf["warm"],
+                         ratio=1.0))
+        sdf_row, besides = rows[-1], [sdf["warm"]]
         print(f"{label}: sdf_path {sdf['warm']:.2f} s, max residual {rows[-1]['max_err']:.1e} "
               f"of the size", flush=True)
         # A plain-Mitsuba template of the scene: its ply paths are filled per run.
@@ -115,6 +119,10 @@ def main():
                                       os.path.join(work, f"{label}_files"))
                 mesh_scene = mi.load_file(template, **view)
                 render = time_render(mesh_scene, args.spp, args.repeats)
+                # sdf_path again, right after: the ratio compares renders made
+                # under the same load (the machine may be shared).
+                beside = time_render(scene, args.spp, args.repeats)["warm"]
+                besides.append(beside)
                 row = dict(scene=label, method=method, resolution=resolution,
                            triangles=sum(x["triangles"] for x in parts),
                            mesh_s=sum(x["seconds"] for x in parts),
@@ -124,14 +132,17 @@ def main():
                            p99_err=max(x["p99_err"] for x in parts),
                            max_cells=max(x["max_cells"] for x in parts),
                            p999_cells=max(x["p999_cells"] for x in parts),
-                           render_s=render["warm"], ratio=render["warm"] / sdf["warm"])
+                           render_s=render["warm"], sdf_s=beside, ratio=render["warm"] / beside)
                 rows.append(row)
                 print(f"{label} {method} {resolution}: mesh {row['mesh_s']:.2f} s, "
                       f"{row['triangles']} triangles, +{row['peak_mb']:.0f} MB, error max "
                       f"{row['max_err']:.1e} p99 {row['p99_err']:.1e} of the size "
                       f"({row['max_cells']:.3f} / p99.9 {row['p999_cells']:.3f} cells), "
-                      f"path {row['render_s']:.2f} s ({row['ratio']:.2f}x sdf_path)", flush=True)
+                      f"path {row['render_s']:.2f} s ({row['ratio']:.2f}x sdf_path's "
+                      f"{beside:.2f} s beside it)", flush=True)
                 del mesh_scene
+        # The sdf shape's render time: the median of all its renders in the run.
+        sdf_row["render_s"] = sdf_row["sdf_s"] = statistics.median(besides)
     os.makedirs(os.path.dirname(args.csv), exist_ok=True)
     with open(args.csv, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
