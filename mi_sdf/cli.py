@@ -416,7 +416,9 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
         mi.parser.transform_all(config, state)
         override_sensors(state, resolution, spp)
         tree = _Tree(state)
-        scene = mi.parser.instantiate(config, state)
+        from mi_sdf.plugins import proxy
+        with proxy.quiet():  # (check_integrator says what applies, knowing the integrator)
+            scene = mi.parser.instantiate(config, state)
     except RuntimeError as e:  # Mitsuba's parser: its message, with the plugin's inside
         message = explain_error(e, path, tree)
         from_d = [f"-D {k}={v}" for k, v in params if v and f'"{v}"' in message]
@@ -437,15 +439,28 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
 
 
 def check_integrator(scene, integrator=None):
-    """Refuse to render SDF shapes with an integrator that cannot see them."""
-    from mi_sdf.plugins import resolve, sdf_aov, sdf_path, sdf_volpath
+    """SDF shapes with one of Mitsuba's own integrators: they see each shape
+    through its proxy mesh (``plugins/proxy.py``), so the render is
+    approximate (a warning on stderr, naming sdf_path); a shape without one
+    (``proxy_resolution`` 0) would be invisible: refused."""
+    from mi_sdf.plugins import proxy, resolve, sdf_aov, sdf_path, sdf_prb, sdf_volpath
     integrator = integrator or scene.integrator()
-    if resolve.sdf_shapes(scene) and not isinstance(
-            integrator, (sdf_path.SDFPathIntegrator, sdf_volpath.SDFVolpathIntegrator,
-                         sdf_aov.SDFAOVIntegrator)):
+    shapes = resolve.sdf_shapes(scene)
+    if not shapes or isinstance(integrator, (
+            sdf_path.SDFPathIntegrator, sdf_volpath.SDFVolpathIntegrator,
+            sdf_aov.SDFAOVIntegrator, sdf_prb.SDFPRBIntegrator)):
+        return
+    name = integrator.class_name()
+    invisible = [s.id() or "sdf" for s in shapes if not s.proxy_has_area()]
+    if invisible:
         raise CLIError(
-            f"the scene holds 'sdf' shapes, but its integrator ({integrator.class_name()}) "
-            f"cannot see them; use <integrator type=\"sdf_path\"> (or sdf_aov)")
+            f"the sdf shape(s) {', '.join(repr(i) for i in invisible)} have "
+            f"proxy_resolution 0, so the scene's integrator ({name}) cannot see them; "
+            f"use <integrator type=\"sdf_path\"> (or sdf_volpath, sdf_aov)")
+    meshes = "; ".join(f"'{s.id() or 'sdf'}': {proxy.describe(s.proxy)}" for s in shapes)
+    sys.stderr.write(f"mi-sdf: warning: the scene's integrator ({name}) renders its sdf "
+                     f"shapes approximately, as proxy meshes ({meshes}); "
+                     f"<integrator type=\"sdf_path\"> traces the exact surfaces\n")
 
 
 # --- rendering -----------------------------------------------------------------------

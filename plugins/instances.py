@@ -82,17 +82,17 @@ def _same_bounds(a, b):
     return bool(np.all(np.abs(lo_a - lo_b) <= tol) and np.all(np.abs(hi_a - hi_b) <= tol))
 
 
-def sdf_placements(scene):
-    """Every SDF of ``scene`` as a :class:`Placement`: the top-level ``sdf``
-    shapes first (in ``scene.shapes()`` order), then one record per
-    ``instance`` of a shapegroup holding ``sdf`` shapes, per such shape."""
-    placements = [Placement(s) for s in scene.shapes() if isinstance(s, SDFShape)]
-    groups = {}  # every shapegroup: (group, its sdf shapes)
-    for name, obj in _children(scene).items():
-        if obj.class_name() == "ShapeGroupPlugin":
-            groups[name] = (obj, [s for s in _children(obj).values() if isinstance(s, SDFShape)])
-    if not any(sdfs for _, sdfs in groups.values()):
-        return placements
+def _shapegroups(scene):
+    """Every shapegroup of ``scene``: {name: (group, its sdf shapes)}."""
+    return {name: (obj, [s for s in _children(obj).values() if isinstance(s, SDFShape)])
+            for name, obj in _children(scene).items()
+            if obj.class_name() == "ShapeGroupPlugin"}
+
+
+def _instance_groups(scene, groups):
+    """(instance, the name of the shapegroup it places, its to_world) for
+    every ``instance`` of ``scene``."""
+    found = []
     for shape in scene.shapes():
         if shape.class_name() != "Instance":
             continue
@@ -111,6 +111,57 @@ def sdf_placements(scene):
             # (Dropping it would make a copy silently invisible.)
             raise SceneError(f"instance '{shape.id()}': its bounds match no shapegroup placed "
                              f"by its to_world, so its sdf shapes cannot be placed")
+        found.append((shape, matches[0], to_world))
+    return found
+
+
+def sdf_placements(scene):
+    """Every SDF of ``scene`` as a :class:`Placement`: the top-level ``sdf``
+    shapes first (in ``scene.shapes()`` order), then one record per
+    ``instance`` of a shapegroup holding ``sdf`` shapes, per such shape."""
+    placements = [Placement(s) for s in scene.shapes() if isinstance(s, SDFShape)]
+    groups = _shapegroups(scene)
+    if not any(sdfs for _, sdfs in groups.values()):
+        return placements
+    for instance, name, to_world in _instance_groups(scene, groups):
         # (No emitters among them: Mitsuba's shapegroup refuses them at load.)
-        placements.extend(Placement(sdf, shape, to_world) for sdf in groups[matches[0]][1])
+        placements.extend(Placement(sdf, instance, to_world) for sdf in groups[name][1])
     return placements
+
+
+def mesh_shapes(scene):
+    """The shapes of ``scene`` other than ``sdf`` proxies, for the ray
+    queries of this package's integrators (:func:`.proxy.tracer_scene`):
+    the user's objects, except that a shapegroup holding ``sdf`` shapes is
+    replaced by one of its other shapes (new ``instance`` objects place it:
+    hits on them report a different ``si.instance``), or dropped with its
+    instances if it holds nothing else."""
+    groups = _shapegroups(scene)
+    shapes = [s for s in scene.shapes() if not isinstance(s, SDFShape)]
+    if not any(sdfs for _, sdfs in groups.values()):
+        return shapes + [group for group, _ in groups.values()]
+    shapes = [s for s in shapes if s.class_name() != "Instance"]
+    plain = {}  # shapegroup name -> the group of its non-sdf shapes (None: empty)
+    for name, (group, sdfs) in groups.items():
+        others = [s for s in _children(group).values()
+                  if isinstance(s, mi.Shape) and not isinstance(s, SDFShape)]
+        if not sdfs:
+            plain[name] = group
+        elif others:
+            props = mi.Properties("shapegroup")
+            for k, s in enumerate(others):
+                props[f"shape_{k}"] = s
+            plain[name] = mi.PluginManager.instance().create_object(props)
+        else:
+            plain[name] = None
+    for instance, name, to_world in _instance_groups(scene, groups):
+        if plain[name] is None:
+            continue
+        if not groups[name][1]:
+            shapes.append(instance)
+            continue
+        props = mi.Properties("instance")
+        props["shapegroup"] = plain[name]
+        props["to_world"] = to_world
+        shapes.append(mi.PluginManager.instance().create_object(props))
+    return shapes + [g for g in plain.values() if g is not None]

@@ -35,7 +35,7 @@ from mi_sdf.primitives import Box, Sphere
 from mi_sdf.transforms import Transform
 
 
-def _placed_leaf(root):
+def placed_leaf(root):
     """(leaf, 4x4 matrix, is a similarity): ``root`` or the child of its
     top transform, and the map that places it."""
     node, m = root, np.eye(4)
@@ -49,7 +49,7 @@ def bounding_sphere(root):
     """(centre, radius, tight) of a sphere around ``root``'s surface: the
     sphere itself for a sphere placed by a similarity (``tight``), else the
     sphere around its bounding box."""
-    node, m, similar = _placed_leaf(root)
+    node, m, similar = placed_leaf(root)
     if isinstance(node, Sphere) and similar:
         centre = m[:3, :3] @ np.array(node.p["center"], dtype=float) + m[:3, 3]
         return centre, float(node.p["radius"]) * float(np.linalg.norm(m[:3, 0])), True
@@ -60,7 +60,7 @@ def bounding_sphere(root):
 
 def _method(root):
     """The sampling method of an emitter on a shape with tree ``root``."""
-    node, _, similar = _placed_leaf(root)
+    node, _, similar = placed_leaf(root)
     return _BoxFaces if isinstance(node, Box) and similar else _Cone
 
 
@@ -119,7 +119,7 @@ class _BoxFaces:
         return "uniformly by area over its box's faces that face the point"
 
     def __init__(self, root):
-        node, m, _ = _placed_leaf(root)
+        node, m, _ = placed_leaf(root)
         h = np.array(node.p["half_extents"], dtype=float)
         scale = float(np.linalg.norm(m[:3, 0]))
         inv = np.linalg.inv(m)

@@ -3,7 +3,9 @@ traced, so that code for an absent effect is never generated.
 
 - SDF tracing only for scenes with ``sdf`` shapes; inside-the-solid tracing
   (two-sided marching) only for SDFs whose BSDF transmits.
-- Embree only when the scene has shapes other than SDF proxies.
+- Embree only when the scene has shapes other than SDF proxies; where the
+  proxies are meshes (``proxy_resolution`` > 0), through a scene of the
+  other shapes only (:func:`.instances.mesh_shapes`), which never hits them.
 - Emitter sampling only when there is an emitter, a BSDF with a smooth
   (non-delta) component to evaluate it with, and a bounce to use it.
 - No bounce loop for direct lighting (max_depth <= UNROLL_MAX_DEPTH).
@@ -19,7 +21,7 @@ changing the two constants.)
 
 import mitsuba as mi
 
-from .instances import sdf_placements
+from .instances import mesh_shapes, sdf_placements
 from .lights import sampling_method
 from .shape import SDFShape
 
@@ -64,7 +66,12 @@ class ScenePlan:
         #: Per SDF shape (in ``sdfs`` order): does its BSDF transmit, so that
         #: rays travel inside it?
         self.two_sided = [_has(s.bsdf().flags(), mi.BSDFFlags.Transmission) for s in self.sdfs]
-        self.embree = bool(self.meshes)
+        #: The shapes this package's ray queries hand to Embree: None where
+        #: the scene itself can be asked (no proxy has area, none is hit).
+        self.tracer_shapes = (mesh_shapes(scene) if any(s.proxy_has_area() for s in self.sdfs)
+                              else None)
+        self.embree = bool(self.meshes if self.tracer_shapes is None else
+                           [s for s in self.tracer_shapes if s.class_name() != "ShapeGroupPlugin"])
         self.unrolled = max_depth is not None and max_depth <= UNROLL_MAX_DEPTH
         self.dispatch = len(self.placements) >= DISPATCH_MIN_SHAPES
         self.media = _media(shapes, scene.sensors())
@@ -103,7 +110,9 @@ class ScenePlan:
             lines.append(f"{copies} of the SDF shapes are instanced copies (instance shapes "
                          f"placing shapegroups), each traced in its instance's frame")
         lines.append(f"Embree ray queries: {yes if self.embree else no} "
-                     f"({len(self.meshes)} Mitsuba shape(s))")
+                     f"({len(self.meshes)} Mitsuba shape(s)"
+                     + (", through a scene without the sdf shapes' proxy meshes)"
+                        if self.tracer_shapes is not None and self.embree else ")"))
         if self.max_depth is not None:
             lines.append(f"bounce loop: {no} (max_depth {self.max_depth}: direct lighting, "
                          f"unrolled)" if self.unrolled else

@@ -2,8 +2,9 @@
 where SDF hits are found. Every integrator of this package and every shadow
 ray goes through :class:`SceneTracer`.
 
-Mesh hits come from Mitsuba's own ``scene.ray_intersect`` (the SDF proxies
-have zero area and are never hit). The SDFs are then traced along the ray,
+Mesh hits come from Mitsuba's own ``ray_intersect``, on a scene without the
+SDF proxies' meshes (:func:`.proxy.tracer_scene`; zero-area proxies are
+never hit, and then the user's scene is asked). The SDFs are then traced along the ray,
 clipped to the nearest hit found so far: one SDF directly, several front to
 back through one dispatch (the plan decides); the nearest hit wins, and its
 surface interaction is built once.
@@ -18,6 +19,7 @@ import numpy as np
 from mi_sdf.node import normalize_or
 from mi_sdf.tracing import closest_approach, prepare_approach, trace
 from .instances import placed_bounds
+from .proxy import tracer_scene
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Dispatches over at most this many placed SDFs find each ray's box
@@ -50,6 +52,14 @@ class SceneTracer:
     def __init__(self, scene, plan=None):
         self.scene = scene
         self.plan = plan or ScenePlan(scene)
+        #: The scene whose Embree answers mesh queries.
+        self.mesh_scene = scene
+        if self.plan.embree and self.plan.tracer_shapes is not None:
+            self.mesh_scene = tracer_scene(scene, self.plan.tracer_shapes)
+            # (Mitsuba points each mesh at the last scene made of it, with a
+            # plain pointer: the sdf shapes keep that scene alive with theirs.)
+            for shape in self.plan.sdfs:
+                shape.tracer_scene = self.mesh_scene
         self.sdfs = self.plan.sdfs
         self.placements = self.plan.placements
         for shape in self.sdfs:
@@ -114,8 +124,8 @@ class SceneTracer:
 
     def _mesh_intersect(self, ray, active):
         if self.plan.embree:
-            return self.scene.ray_intersect(ray, active)
-        # Only SDF proxies, which are never hit: skip Embree altogether.
+            return self.mesh_scene.ray_intersect(ray, active)
+        # Only SDF proxies, which must not be hit: skip Embree altogether.
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.o))
         si.t = dr.inf
         si.wavelengths = ray.wavelengths
@@ -301,7 +311,7 @@ class SceneTracer:
     def ray_test(self, ray, active=True):
         """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
         active = mi.Bool(active)
-        blocked = self.scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
+        blocked = self.mesh_scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
         if self.plan.dispatch:
             return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
                                                        any_hit=True)[1]

@@ -67,6 +67,7 @@ import numpy as np
 
 from mi_sdf import tracing, values
 from mi_sdf.node import TINY, normalize_or, opaque
+from . import proxy
 from .nodes import NodePlugin, SceneError
 
 
@@ -80,7 +81,7 @@ class SDFShape(mi.Mesh):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
         settings = dict(tracing.DEFAULTS)  # the defaults trace() has
-        to_world = None
+        to_world, resolution = None, proxy.DEFAULT_RESOLUTION
         for key in props.keys():
             value = props[key]
             if isinstance(value, NodePlugin):
@@ -100,11 +101,13 @@ class SDFShape(mi.Mesh):
                                  f"a BSDF, an area emitter and 'interior'/'exterior' media")
             elif key == "to_world":
                 to_world = value
+            elif key == "proxy_resolution":
+                resolution = value
             elif key in settings:
                 settings[key] = value
             else:
                 raise SceneError(f"{where}: unknown parameter '{key}'; expected "
-                                 f"{sorted(settings) + ['to_world', 'bsdf']}")
+                                 f"{sorted(settings) + ['to_world', 'proxy_resolution', 'bsdf']}")
         if len(roots) != 1:
             raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
                              f"got {len(roots)}")
@@ -129,14 +132,22 @@ class SDFShape(mi.Mesh):
             self.set_method(method, "set in the scene")
         except (TypeError, ValueError) as e:
             raise SceneError(f"{where}: {e}") from None
+        try:
+            #: Cells of the proxy mesh along the longest side (0: no mesh).
+            self.proxy_resolution = proxy.check_resolution(resolution)
+            self.proxy = proxy.build(self.root, self.proxy_resolution)
+        except ValueError as e:
+            raise SceneError(f"{where}: {e}") from None
 
-        super().__init__(props.id() or "sdf", 3, 1, mesh_props)
+        super().__init__(props.id() or "sdf", len(self.proxy.vertices), len(self.proxy.faces),
+                         mesh_props, has_vertex_normals=True)
         self.set_id(props.id())
         # Mitsuba's scene loader merges plain meshes that share a BSDF into one
         # mesh, which would replace the proxies by a single C++ Mesh. Meshes
         # with attributes are never merged: mark the proxy with one.
-        self.add_attribute("face_sdf_proxy", 1, [1.0])
+        self.add_attribute("face_sdf_proxy", 1, [1.0] * len(self.proxy.faces))
         self._update_proxy()
+        proxy.log_loaded(self)
 
     def set_method(self, method, reason):
         """Use tracing strategy ``method`` (``auto``: the one the tree calls
@@ -150,15 +161,19 @@ class SDFShape(mi.Mesh):
 
     # ---------------------------------------------------------------- proxy
     def _update_proxy(self):
-        """Fill the zero-area proxy triangle spanning the SDF's bounds."""
-        b = self.root.bbox()
-        lo, hi = list(b.min), list(b.max)
+        """Write ``self.proxy`` (:mod:`.proxy`) into the mesh Mitsuba sees."""
         self._own_traversal = False
         params = mi.traverse(self)
-        params["vertex_positions"] = mi.Float(lo + hi + lo)
-        params["faces"] = mi.UInt32([0, 1, 2])
+        params["vertex_positions"] = mi.Float(self.proxy.vertices.astype(np.float32).ravel())
+        params["vertex_normals"] = mi.Float(self.proxy.normals.astype(np.float32).ravel())
+        params["faces"] = mi.UInt32(self.proxy.faces.astype(np.uint32).ravel())
+        params["face_sdf_proxy"] = dr.full(mi.Float, 1.0, len(self.proxy.faces))
         params.update()
         self._own_traversal = True
+
+    def proxy_has_area(self):
+        """Do Mitsuba's own integrators see this shape (a proxy mesh)?"""
+        return self.proxy.has_area
 
     # ----------------------------------------------------- scene parameters
     def traverse(self, callback):
@@ -199,6 +214,7 @@ class SDFShape(mi.Mesh):
                     mi.set_property(value, kind.kernel(host[name]))
                 node.set_params(dict(node.v))
             raise
+        self.proxy = proxy.refit(self.proxy, self.root, self.proxy_resolution)
         self._update_proxy()
 
     def _refuse_gradients(self, path, node):

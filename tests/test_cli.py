@@ -298,13 +298,40 @@ def test_debug_shows_the_traceback(tmp_path, capsys):
     assert err.strip().splitlines()[-1].startswith("mi-sdf: error: ")
 
 
-def test_sdf_scene_with_mitsubas_path_integrator_is_refused(tmp_path, capsys):
+def test_sdf_scene_with_mitsubas_path_renders_its_proxy_mesh_with_a_warning(tmp_path, capsys):
+    """Mitsuba's path sees the sphere's proxy mesh: the render shows it (the
+    centre is the sphere's diffuse shade, not the sky behind it), and the
+    warning on stderr says it is approximate and names sdf_path."""
+    scene = tmp_path / "mitsuba_path.xml"
+    scene.write_text('<scene version="3.0.0"><integrator type="path"/>'
+                     '<emitter type="constant"/>'
+                     '<sensor type="perspective"><float name="fov" value="30"/>'
+                     '<transform name="to_world"><lookat origin="0,0,5" target="0,0,0" '
+                     'up="0,1,0"/></transform>'
+                     '<film type="hdrfilm"><integer name="width" value="16"/>'
+                     '<integer name="height" value="16"/></film></sensor>'
+                     '<shape type="sdf" id="ball"><texture type="sdf_sphere"/>'
+                     '<bsdf type="diffuse"><rgb name="reflectance" value="0.2"/></bsdf>'
+                     '</shape></scene>')
+    out = tmp_path / "x.exr"
+    assert cli.main(["render", str(scene), "-o", str(out), "--spp", "4", "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "'ball'" in err and "proxy mesh" in err and "sdf_path" in err
+    image = np.asarray(_exr(out), dtype=np.float64)
+    # (Under a constant sky of 1 a diffuse ball of albedo 0.2 has radiance
+    # at most 0.2, its silhouette aside; the sky behind it is 1.)
+    assert image[8, 8].mean() < 0.3 and image[0, 0].mean() > 0.9
+
+
+def test_sdf_scene_with_mitsubas_path_and_no_proxy_mesh_is_refused(tmp_path, capsys):
     scene = tmp_path / "wrong.xml"
     scene.write_text('<scene version="3.0.0"><integrator type="path"/>'
-                     '<shape type="sdf"><texture type="sdf_sphere"/></shape></scene>')
+                     '<shape type="sdf" id="ball"><texture type="sdf_sphere"/>'
+                     '<integer name="proxy_resolution" value="0"/></shape></scene>')
     assert cli.main(["render", str(scene), "-o", str(tmp_path / "x.exr")]) == 2
     err = _error_line(capsys)
-    assert "wrong.xml" in err and "sdf_path" in err and "cannot see them" in err
+    assert "wrong.xml" in err and "'ball'" in err and "proxy_resolution 0" in err
+    assert "sdf_path" in err and "cannot see them" in err
     assert _files(tmp_path) == ["wrong.xml"]
 
 

@@ -1,0 +1,256 @@
+"""What Mitsuba's own integrators see of an ``sdf`` shape (its proxy mesh,
+``plugins/proxy.py``), and that this package's integrators never see it."""
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from mi_sdf.plugins import proxy
+from mi_sdf.plugins.nodes import SceneError
+from scenes_util import BSDFS, noise_ratio, render, studio
+
+T = mi.ScalarTransform4f
+DIFFUSE = BSDFS["diffuse"]
+#: Mitsuba's shape and the SDF of the same solid.
+SOLIDS = {
+    "sphere": ({"type": "sphere", "radius": 0.8, "center": [0.1, 0.0, -0.2]},
+               mi_sdf.sphere(radius=0.8, center=(0.1, 0.0, -0.2))),
+    "cube": ({"type": "cube", "to_world": T().rotate([0, 1, 0], 30).scale(0.7)},
+             mi_sdf.box(half_extents=(0.7, 0.7, 0.7)).transform(T().rotate([0, 1, 0], 30))),
+}
+CSG = (mi_sdf.box(half_extents=(0.75, 0.75, 0.75)) & mi_sdf.sphere(radius=1.0)) - \
+    mi_sdf.infinite_cylinder(radius=0.42)
+EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": [6.0, 5.0, 4.0]}}
+
+
+def sdf(node, resolution=None, **extra):
+    d = {**node.to_dict(), **extra}
+    if resolution is not None:
+        d["proxy_resolution"] = resolution
+    return d
+
+
+@pytest.mark.parametrize("kind", sorted(SOLIDS))
+def test_mitsubas_path_renders_an_sdf_sphere_and_box_as_its_own_shapes(kind):
+    """Closed-form proxies: the box is exact, the sphere's faces lie within
+    6e-4 of its radius (0.04 % of a pixel at 48², far below the noise): the
+    same noise statistic and bound as every reference test here."""
+    analytic, node = SOLIDS[kind]
+    test = render(studio(sdf(node, bsdf=DIFFUSE), integrator="path"), seed=1)
+    ref_a = render(studio({**analytic, "bsdf": DIFFUSE}, integrator="path"), seed=2)
+    ref_b = render(studio({**analytic, "bsdf": DIFFUSE}, integrator="path"), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+def test_mitsubas_path_renders_a_csg_part_close_to_sdf_paths_exact_image():
+    """A dual-contoured proxy (sharp CSG edges): Mitsuba's path on it against
+    sdf_path's exact surface, the same bound. Measured: 1.18 at the default
+    32 cells; 1.39 at 16, 1.49 at 8 and 2.58 at 4 (interpolated normals
+    across the creases, chords), which the bound rejects."""
+    shape = sdf(CSG, bsdf=DIFFUSE)
+    test = render(studio(shape, integrator="path"), seed=1)
+    ref_a = render(studio(shape), seed=2)
+    ref_b = render(studio(shape), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+def test_aov_depth_of_the_proxy_matches_mitsubas_sphere():
+    """Mitsuba's aov integrator on the proxy: its depth is that of Mitsuba's
+    sphere up to the mesh's error (chords: at most 6e-4 of the radius),
+    away from the silhouette (where a pixel straddles the edge)."""
+    def depth(obj):
+        scene = studio(obj, integrator="path", spp=1)
+        aov = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
+        return np.array(mi.render(scene, integrator=aov, seed=0), dtype=np.float64)[..., 0]
+    analytic, node = SOLIDS["sphere"]
+    test, ref = depth(sdf(node)), depth(analytic)
+    ref_floor = depth(None)
+    on_sphere = np.abs(ref - ref_floor) > 0.05  # (the sphere covers the floor there)
+    assert on_sphere.sum() > 100
+    # (The centre of each pixel, one sample: both see the same points.)
+    inner = on_sphere & np.roll(on_sphere, 1, 0) & np.roll(on_sphere, -1, 0) & \
+        np.roll(on_sphere, 1, 1) & np.roll(on_sphere, -1, 1)
+    assert np.abs(test - ref)[inner].max() < 1e-3 * ref[inner].max()
+    assert np.abs(test - ref)[~on_sphere].max() < 1e-4
+
+
+def _instanced(obj, integrator="path"):
+    """Two instances of a shapegroup holding ``obj`` and a thin Mitsuba cube
+    beneath it (a mesh beside the SDF in the group)."""
+    return studio(None, integrator=integrator, extra={
+        "group": {"type": "shapegroup", "obj": {**obj, "bsdf": DIFFUSE},
+                  "plinth": {"type": "cube", "bsdf": DIFFUSE,
+                             "to_world": T().translate([0, -0.85, 0]).scale([0.6, 0.05, 0.6])}},
+        "left": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                 "to_world": T().translate([-0.9, 0, 0]).scale(0.6)},
+        "right": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                  "to_world": T().translate([0.9, 0.2, -0.3]).rotate([0, 1, 0], 40).scale(0.7)}})
+
+
+def test_instanced_sdf_shapes_are_visible_to_mitsubas_path():
+    analytic, node = SOLIDS["cube"]
+    test = render(_instanced(sdf(node)), seed=1)
+    ref_a = render(_instanced(analytic), seed=2)
+    ref_b = render(_instanced(analytic), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+def _lit(light_resolution, integrator, obj_resolution=None, **kw):
+    """An SDF object lit by an emitting SDF tree (sampled through its
+    bounding sphere), beside the studio's rectangle light and floor."""
+    light = (mi_sdf.sphere(radius=0.4, center=(1.0, 1.6, 0.6)) &
+             mi_sdf.box(half_extents=(0.6, 0.6, 0.6), center=(1.0, 1.6, 0.6)))
+    return studio(sdf(CSG, obj_resolution, bsdf=BSDFS["dielectric"]), integrator=integrator,
+                  extra={"glow": sdf(light, light_resolution, emitter=EMITTER)}, **kw)
+
+
+@pytest.mark.parametrize("integrator", ["sdf_path", "sdf_volpath", "sdf_prb", "sdf_aov"])
+def test_this_packages_integrators_never_see_the_proxy(integrator):
+    """The same seed with and without proxy meshes gives the same image, bit
+    for bit: the tracer's Embree scene holds the floor and the light
+    rectangle but not the proxies (a dielectric part: rays travel inside
+    it too), and the SDF light is sampled exactly, not through Mitsuba's
+    sampling of its (deliberately coarse) proxy mesh."""
+    kw = {"max_depth": 4, "size": 24, "spp": 8}
+    if integrator == "sdf_aov":  # (primary rays: depth, position, normal, ...)
+        aov = mi.load_dict({"type": "sdf_aov"})
+
+        def image(scene):
+            return np.array(mi.render(scene, integrator=aov, seed=5))
+        integrator = "sdf_path"
+    else:
+        def image(scene):
+            return render(scene, seed=5)
+    with_mesh = image(_lit(4, integrator, **kw))
+    without = image(_lit(0, integrator, obj_resolution=0, **kw))
+    assert with_mesh.mean() > 0.01
+    assert np.array_equal(with_mesh, without)
+
+
+def test_instanced_sdf_shapes_with_meshes_in_their_group_render_as_without_proxies():
+    """The tracer's scene replaces a shapegroup holding an sdf shape and a
+    mesh by one holding the mesh alone: sdf_path's image does not change
+    (to the last float32 bits: its new instances invert their to_world from
+    the float32 matrix Mitsuba exposes; measured 6e-8 at most)."""
+    _, node = SOLIDS["sphere"]
+    with_mesh = render(_instanced(sdf(node), "sdf_path"), seed=4, spp=8)
+    without = render(_instanced(sdf(node, 0), "sdf_path"), seed=4, spp=8)
+    assert with_mesh.mean() > 0.01
+    assert np.abs(with_mesh - without).max() < 1e-6
+
+
+def test_mitsubas_path_is_lit_by_an_sdf_area_light():
+    """Mitsuba samples the proxy's triangles: an emitting SDF sphere lights
+    the scene as Mitsuba's emitting sphere does."""
+    lit = {"type": "sphere", "radius": 0.6, "bsdf": DIFFUSE}
+    light = {"type": "sphere", "radius": 0.4, "center": [1.0, 1.6, 0.6], "emitter": EMITTER}
+    node = mi_sdf.sphere(radius=0.4, center=(1.0, 1.6, 0.6))
+    test = render(studio(lit, integrator="path",
+                         extra={"light": sdf(node, emitter=EMITTER)}), seed=1)
+    ref_a = render(studio(lit, integrator="path", extra={"light": light}), seed=2)
+    ref_b = render(studio(lit, integrator="path", extra={"light": light}), seed=3)
+    assert noise_ratio(test, ref_a, ref_b) < 1.35
+
+
+@pytest.mark.parametrize("value", [-1, 1, 3, 5000, 2.5, True, "32"])
+def test_a_bad_proxy_resolution_is_one_clear_error(value):
+    """(Mitsuba's loader wraps the plugin's error in its own; the plugin's is
+    one line, the last.)"""
+    with pytest.raises(Exception) as e:
+        mi.load_dict({"type": "scene", "part": sdf(mi_sdf.sphere(), value)})
+    line = str(e.value).strip().splitlines()[-1]
+    assert line.startswith(f"{SceneError.__name__}: sdf shape 'part': parameter "
+                           f"'proxy_resolution' must be 0")
+    assert line.endswith(f"got {value!r}")
+
+
+def test_a_part_smaller_than_a_proxy_cell_is_refused_naming_the_parameter():
+    """A thin wall between cell corners gives dual contouring no triangles:
+    an error, not a shape that is silently invisible to path."""
+    wall = mi_sdf.box(half_extents=(1.0, 1.0, 1e-3)) & mi_sdf.sphere(radius=1.2)
+    with pytest.raises(Exception, match="sdf shape 'wall': parameter 'proxy_resolution' = 4"
+                                        ".*no triangles"):
+        mi.load_dict({"type": "scene", "wall": sdf(wall, 4)})
+
+
+def _proxy_arrays(shape):
+    v = np.array(shape.vertex_positions_buffer(), dtype=np.float64).reshape(-1, 3)
+    f = np.array(shape.faces_buffer()).reshape(-1, 3)
+    return v, f
+
+
+def test_proxies_are_closed_and_face_outward():
+    """Every edge (between vertex positions: the box's faces have their own
+    vertices, for flat normals) is shared by two faces in opposite
+    directions, and the faces' winding (the geometric normal Mitsuba's area
+    emitter is one-sided by) agrees with the vertex normals."""
+    for node in (SOLIDS["sphere"][1], SOLIDS["cube"][1], CSG):
+        shape = mi.load_dict({"type": "scene", "s": sdf(node)}).shapes()[0]
+        v, f = _proxy_arrays(shape)
+        n = np.array(shape.vertex_normals_buffer()).reshape(-1, 3)
+        _, same = np.unique(np.round(v, 5), axis=0, return_inverse=True)
+        g = same.ravel()[f]
+        edges = np.concatenate([g[:, [0, 1]], g[:, [1, 2]], g[:, [2, 0]]])
+        forward = {tuple(e) for e in edges}
+        assert len(forward) == len(edges)
+        assert all((b, a) in forward for a, b in edges)
+        ng = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        assert np.mean(np.einsum("ij,ij->i", ng, n[f].mean(axis=1)) > 0) > 0.999
+
+
+def test_params_update_keeps_the_proxy_on_the_surface():
+    """A new radius and a new placement (the shape's to_world, a node
+    parameter) move the proxy with the surface: a sphere's anew in closed
+    form, the CSG part's refit (or meshed anew)."""
+    scene = mi.load_dict({"type": "scene", "ball": sdf(mi_sdf.sphere(radius=0.5)),
+                          "part": sdf(CSG)})
+    ball, part = scene.shapes()
+    params = mi.traverse(scene)
+    params["ball.root.radius"] = 0.8
+    params["part.root.0.1.radius"] = 0.9
+    params.update()
+    v, _ = _proxy_arrays(ball)
+    assert np.allclose(np.linalg.norm(v, axis=1), 0.8, atol=1e-6)
+    v, f = _proxy_arrays(part)
+    fresh = proxy.build(part.root, proxy.DEFAULT_RESOLUTION)
+    assert proxy.meshing.face_error(part.root, v, f).max() <= 2.0 * fresh.error + 1e-7
+    assert np.allclose(v.min(axis=0), fresh.vertices.min(axis=0), atol=2e-3)
+    assert np.allclose(v.max(axis=0), fresh.vertices.max(axis=0), atol=2e-3)
+    # The whole part moved: the proxy follows.
+    moved = mi.load_dict({"type": "scene", "part": sdf(CSG, to_world=T().translate([0, 2, 0]))})
+    params = mi.traverse(moved)
+    params["part.root.to_world"] = T().translate([1, 0, 0]).matrix
+    params.update()
+    v, f = _proxy_arrays(moved.shapes()[0])
+    assert np.allclose((v.min(axis=0) + v.max(axis=0)) / 2, [1, 0, 0], atol=1e-3)
+    assert proxy.meshing.face_error(moved.shapes()[0].root, v, f).max() < 2e-3
+
+
+def test_the_load_time_line_names_the_exact_integrators(capfd):
+    """Logged once per process as a warning, then as information; with
+    proxy_resolution 0 it says the shape is invisible to Mitsuba's."""
+    logger = mi.logger()
+    level = logger.log_level()
+    proxy._state["warned"] = False
+    try:
+        logger.set_log_level(mi.LogLevel.Info)
+        mi.load_dict({"type": "scene", "part": sdf(CSG)})
+        mi.load_dict({"type": "scene", "ball": sdf(mi_sdf.sphere(), 0)})
+    finally:
+        logger.set_log_level(level)
+    lines = [line for line in capfd.readouterr().out.splitlines() if "sdf shape" in line]
+    assert len(lines) == 2
+    assert "WARN" in lines[0] and "sdf shape 'part'" in lines[0]
+    assert "approximate mesh" in lines[0] and "dual contouring" in lines[0]
+    assert "INFO" in lines[1] and "sdf shape 'ball'" in lines[1] and "invisible" in lines[1]
+    for line in lines:
+        assert "path, volpath, aov" in line and "sdf_path, sdf_volpath, sdf_prb" in line
+
+
+def test_the_plan_explains_the_tracers_scene():
+    scene = studio(sdf(CSG), spp=1)
+    from mi_sdf.plugins.plan import ScenePlan
+    lines = ScenePlan(scene).explain()
+    assert any("without the sdf shapes' proxy meshes" in line for line in lines)
+    assert ScenePlan(studio(sdf(CSG, 0), spp=1)).tracer_shapes is None
