@@ -28,6 +28,7 @@ import numpy as np
 
 from mi_sdf import meshing
 from mi_sdf.primitives import Box, Sphere
+from mi_sdf.node import normalize_or
 from .lights import placed_leaf
 
 #: Cells along the longest side of the bounds. Measured on scenes/default.xml's
@@ -36,9 +37,11 @@ from .lights import placed_leaf
 #: surface (16: 0.07 s, 1.2e-3; 64: 0.3 s, 2.3e-4).
 DEFAULT_RESOLUTION = 32
 
-#: After a parameter change the proxy is refit (its vertices projected onto
-#: the new surface) unless its faces then lie farther off the surface than
-#: this many times the error of the last fresh mesh: then it is meshed anew.
+#: After parameter changes a dual-contoured proxy is refit (its vertices
+#: projected onto the new surface); once its faces lie farther off than this
+#: many times the fresh mesh's error, a warning suggests meshing it anew.
+#: (Measured on the CSG part: a refit after a 0.1 % change of its sphere's
+#: radius keeps the fresh error, 1e-3 of it; after 1 %, 5.3x.)
 REFIT_TOLERANCE = 2.0
 
 
@@ -55,17 +58,51 @@ def check_resolution(value):
 
 
 class Proxy:
-    """The arrays of a proxy mesh: ``vertices`` and unit ``normals`` ((n, 3)),
-    ``faces`` ((m, 3), outward), how it was made (``kind``), and ``error``:
-    the largest |f| at its face centroids, in world units (0 where exact)."""
+    """A proxy mesh as Dr.Jit arrays (so that updates never go through numpy
+    buffers, whose alignment Dr.Jit specialises kernels on): ``points``
+    (``mi.Point3f``), unit ``normals`` (``mi.Vector3f``), ``faces``
+    (``mi.Vector3u``, outward), how it was made (``kind``) and ``error``: the
+    largest |f| at its face centroids, in world units (0 where exact)."""
 
-    def __init__(self, vertices, normals, faces, kind, error):
-        self.vertices, self.normals, self.faces = vertices, normals, faces
+    def __init__(self, points, normals, faces, kind, error):
+        self.points, self.normals, self.faces = points, normals, faces
         self.kind, self.error = kind, float(error)
 
     @property
     def has_area(self):
         return self.kind != "bounds"
+
+    @property
+    def triangle_count(self):
+        return dr.width(self.faces)
+
+
+def _aligned(a, dtype):
+    """``a`` as a contiguous numpy array whose data starts on 64 bytes: Dr.Jit
+    maps numpy memory without copying and specialises its kernels on the
+    alignment of their inputs, so an array at a random address would
+    compile new kernels now and then."""
+    a = np.asarray(a, dtype=dtype).ravel()
+    buffer = np.empty(a.size + 64 // a.itemsize, dtype=dtype)
+    start = (-buffer.ctypes.data % 64) // a.itemsize
+    out = buffer[start:start + a.size]
+    out[...] = a
+    return out
+
+
+def _from_numpy(vertices, normals, faces, kind, root):
+    def columns(cls, a, dtype=np.float32):
+        return cls(*[_aligned(a[:, k], dtype) for k in range(3)])
+    points, faces = columns(mi.Point3f, vertices), columns(mi.Vector3u, faces, np.uint32)
+    error = 0.0 if kind in ("box", "bounds") else _face_error(root, points, faces)
+    return Proxy(points, columns(mi.Vector3f, normals), faces, kind, error)
+
+
+def _face_error(root, points, faces):
+    """The largest |f| at the centroids of ``faces``: one kernel."""
+    flat = dr.ravel(points)
+    centroid = sum(dr.gather(mi.Point3f, flat, faces[k]) for k in range(3)) / 3.0
+    return dr.max(dr.abs(root.eval(centroid)))[0]
 
 
 def _placed(vertices, normals, m):
@@ -88,17 +125,17 @@ def _sphere(resolution):
                     axis=-1).reshape(-1, 3)
     v = np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]])
     top, bottom = 0, len(v) - 1
-
-    def at(i, j):  # vertex of ring i, meridian j
-        return 1 + i * n_lon + j % n_lon
-    faces = []
-    for j in range(n_lon):
-        faces.append((top, at(0, j), at(0, j + 1)))
-        faces.append((bottom, at(n_lat - 2, j + 1), at(n_lat - 2, j)))
-        for i in range(n_lat - 2):
-            a, b, c, d = at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)
-            faces += [(a, b, c), (a, c, d)]
-    return v, v.copy(), np.array(faces, dtype=np.int64)
+    j = np.arange(n_lon)
+    jn = (j + 1) % n_lon
+    i = np.arange(n_lat - 2)[:, None]
+    a, b = 1 + i * n_lon + j, 1 + (i + 1) * n_lon + j  # (ring i, meridian j), ring i + 1
+    c, d = 1 + (i + 1) * n_lon + jn, 1 + i * n_lon + jn
+    last = 1 + (n_lat - 2) * n_lon
+    faces = np.concatenate([
+        np.stack([np.full(n_lon, top), 1 + j, 1 + jn], axis=1),
+        np.stack([np.full(n_lon, bottom), last + jn, last + j], axis=1),
+        np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3)])
+    return v, v.copy(), faces
 
 
 def _box():
@@ -122,68 +159,89 @@ def _box():
 
 def build(root, resolution):
     """The :class:`Proxy` of the tree ``root`` at ``resolution`` cells."""
-    if resolution == 0:
-        b = root.bbox()
-        lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
-        return Proxy(np.array([lo, hi, lo]), np.tile([0.0, 0.0, 1.0], (3, 1)),
-                     np.array([[0, 1, 2]]), "bounds", 0.0)
-    leaf, m, _ = placed_leaf(root)
-    with dr.suspend_grad():  # (host values: no gradients to record)
-        if isinstance(leaf, Sphere):
-            v, n, f = _sphere(resolution)
-            local = np.diag([float(leaf.p["radius"])] * 3 + [1.0])
+    with dr.suspend_grad():  # (no gradients to record)
+        if resolution == 0:
+            b = root.bbox()
+            lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
+            return _from_numpy(np.array([lo, hi, lo]), np.tile([0.0, 0.0, 1.0], (3, 1)),
+                               np.array([[0, 1, 2]]), "bounds", root)
+        leaf, m, _ = placed_leaf(root)
+        if isinstance(leaf, (Sphere, Box)):
+            v, n, f = _sphere(resolution) if isinstance(leaf, Sphere) else _box()
+            size = leaf.p["radius"] if isinstance(leaf, Sphere) else leaf.p["half_extents"]
+            local = np.diag(list(np.broadcast_to(np.asarray(size, dtype=float), 3)) + [1.0])
             local[:3, 3] = leaf.p["center"]
             v, n = _placed(v, n, m @ local)
-            return Proxy(v, n, f, "sphere", meshing.face_error(root, v, f).max())
-        if isinstance(leaf, Box):
-            v, n, f = _box()
-            local = np.diag(list(np.asarray(leaf.p["half_extents"], dtype=float)) + [1.0])
-            local[:3, 3] = leaf.p["center"]
-            v, n = _placed(v, n, m @ local)
-            return Proxy(v, n, f, "box", 0.0)
+            return _from_numpy(v, n, f, "sphere" if isinstance(leaf, Sphere) else "box", root)
         v, f, _ = meshing.contour(root, resolution)
         if len(f) == 0:
             raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
                              f"smaller than a cell, its mesh has no triangles (raise it, or "
                              f"0: no mesh)")
-        return Proxy(v, _normals(root, v), f, "dual contouring",
-                     meshing.face_error(root, v, f).max())
+        proxy = _from_numpy(v, np.zeros_like(v), f, "dual contouring", root)
+        proxy.normals = _normals(root, proxy.points)
+        return proxy
 
 
-def _normals(root, vertices):
-    _, g = meshing.evaluate_grad(root, vertices)
-    length = np.linalg.norm(g, axis=1, keepdims=True)
-    return np.where(length > 0, g / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])
+def _normals(root, points):
+    return normalize_or(root.eval_grad(points)[1], mi.Vector3f(0, 0, 1))
 
 
-def refit(proxy, root, resolution):
-    """``proxy`` after a change of ``root``'s parameters: a sphere or a box
-    made anew (closed form: cheap); a dual-contoured mesh refit, its
-    vertices projected onto the new surface with the same triangles, and
-    meshed anew only when that leaves faces more than REFIT_TOLERANCE times
-    its fresh error off the surface (or a cell, if the fresh mesh was exact)."""
+def refit(proxy, root, resolution, moved=None):
+    """``proxy`` after a change of ``root``'s parameters (``params.update()``):
+    a sphere's or a box's made anew (closed form); a dual-contoured mesh
+    refit: its vertices moved onto the new surface by Newton steps along
+    the gradient (as the mesher projects its own, each at most a cell),
+    the same triangles, its ``error`` measured anew. Never meshed anew here:
+    an optimisation or animation loop then pays two kernels a frame, and
+    compiles nothing after its first frame (dual contouring costs 0.1-0.3 s
+    and, its numpy arrays at varying addresses, compiles kernels now and
+    then). :meth:`SDFShape.remesh_proxy` meshes anew. ``moved``: the 4x4
+    map by which the whole part moved (only its placement changed), which
+    moves the mesh exactly."""
     if proxy.kind != "dual contouring":
         return build(root, resolution)
     with dr.suspend_grad():
-        cell = _cell(root, resolution)
-        v = meshing._project(root, proxy.vertices, cell)
-        error = meshing.face_error(root, v, proxy.faces).max()
-        if error > REFIT_TOLERANCE * max(proxy.error, 1e-3 * cell):
-            return build(root, resolution)
-        # (The mesh's error stays the fresh one's: what the refit is held to.)
-        return Proxy(v, _normals(root, v), proxy.faces, proxy.kind, proxy.error)
+        if moved is not None:
+            return _moved(proxy, moved)
+        b = root.bbox()
+        cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
+        p = mi.Point3f(proxy.points)
+        for _ in range(meshing.PROJECTIONS):
+            f, g = root.eval_grad(p)
+            g2 = dr.squared_norm(g)
+            step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
+            p = p - step * dr.minimum(1.0, cell / dr.maximum(dr.norm(step), 1e-30))
+        n = _normals(root, p)
+        dr.eval(p, n)
+        refit = Proxy(p, n, proxy.faces, proxy.kind, _face_error(root, p, proxy.faces))
+    refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
+    return refit
 
 
-def _cell(root, resolution):
-    """The cell size of the proxy's grid: the longest side of the bounds
-    over ``resolution``."""
-    b = root.bbox()
-    return float(np.max(np.array(b.max, dtype=float) - np.array(b.min, dtype=float))) / resolution
+def _moved(proxy, m):
+    """``proxy`` mapped by the affine 4x4 ``m`` (normals by the inverse
+    transpose), its error scaled by the map's largest stretch."""
+    matrix = mi.Matrix4f(m)
+    dr.make_opaque(matrix)  # (a kernel input: a new move compiles nothing)
+    to = mi.Transform4f(matrix)
+    p, n = to @ proxy.points, dr.normalize(to @ mi.Normal3f(proxy.normals))
+    dr.eval(p, n)
+    stretch = float(np.linalg.norm(m[:3, :3], 2))
+    moved = Proxy(mi.Point3f(p), mi.Vector3f(n), proxy.faces, proxy.kind, proxy.error * stretch)
+    moved.fresh_error = getattr(proxy, "fresh_error", proxy.error) * stretch
+    return moved
+
+
+def drifted(proxy):
+    """Has a refit left ``proxy`` more than REFIT_TOLERANCE times its fresh
+    mesh's error off the surface?"""
+    return proxy.error > REFIT_TOLERANCE * getattr(proxy, "fresh_error", proxy.error)
 
 
 def describe(proxy):
     """'N triangles (how, error)': what Mitsuba's integrators see."""
-    return (f"{len(proxy.faces)} triangles ({proxy.kind}"
+    return (f"{proxy.triangle_count} triangles ({proxy.kind}"
             + (", exact)" if proxy.error == 0 else f", faces up to {proxy.error:.2g} off "
                                                    f"the surface)"))
 

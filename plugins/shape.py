@@ -50,15 +50,29 @@
    * - refine
      - boolean
      - Refine hits by bracketing and regula falsi, below eps. (Default: false)
+   * - proxy_resolution
+     - integer
+     - Cells, along the longest side of the bounds, of the mesh that
+       Mitsuba's own integrators see (below); 0: no mesh, the shape is
+       invisible to them. Spheres and boxes (placed by any affine map) get a
+       closed-form mesh instead (a box's is exact). (Default: 32)
 
 Mitsuba 3.9.1 cannot run Python intersection code inside its own ray
-traversal, so the shape hands Mitsuba a *proxy*: a zero-area triangle whose
-bounds are the SDF's bounding box. It is never hit by Embree, but it carries
-the BSDF, the id and the bounds (scene bounding sphere) of the SDF. The
-integrators of this package (``sdf_path``, ``sdf_aov``) find SDF hits by
-sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
-``direct``, ...) never see the SDF: it is invisible to them (an emitter on it
-gives them no light), and the ``mi-sdf`` command refuses such scenes.
+traversal, so the shape hands Mitsuba a *proxy* (:mod:`.proxy`): a closed
+mesh of the part carrying its BSDF, area emitter, media and id. Mitsuba's
+own integrators (``path``, ``volpath``, ``aov``, ``direct``, ``prb``,
+``ptracer``, ...) render that mesh: the shape is approximate to them (its
+faces up to about 5e-4 of the part's size off the surface at the default,
+shading normals interpolated across CSG creases), and an area emitter on it
+lights through Mitsuba's sampling of the triangles. The first shape loaded
+in a process logs a warning saying so and naming the exact integrators.
+The integrators of this package (``sdf_path``, ``sdf_volpath``,
+``sdf_prb``, ``sdf_aov``) never see the proxy: their tracer
+(:mod:`.resolve`) asks a scene of the other shapes for mesh hits and finds
+SDF hits by sphere tracing; :mod:`.lights` samples SDF emitters exactly.
+After ``params.update()`` the proxy follows the new surface (a sphere's or
+box's anew; a meshed part's vertices projected onto it, meshed anew when
+that leaves it more than twice as far off as a fresh mesh).
 """
 
 import drjit as dr
@@ -67,6 +81,7 @@ import numpy as np
 
 from mi_sdf import tracing, values
 from mi_sdf.node import TINY, normalize_or, opaque
+from mi_sdf.transforms import Transform
 from . import proxy
 from .nodes import NodePlugin, SceneError
 
@@ -136,16 +151,17 @@ class SDFShape(mi.Mesh):
             #: Cells of the proxy mesh along the longest side (0: no mesh).
             self.proxy_resolution = proxy.check_resolution(resolution)
             self.proxy = proxy.build(self.root, self.proxy_resolution)
+            self._proxy_stale = False
         except ValueError as e:
             raise SceneError(f"{where}: {e}") from None
 
-        super().__init__(props.id() or "sdf", len(self.proxy.vertices), len(self.proxy.faces),
-                         mesh_props, has_vertex_normals=True)
+        super().__init__(props.id() or "sdf", dr.width(self.proxy.points),
+                         self.proxy.triangle_count, mesh_props, has_vertex_normals=True)
         self.set_id(props.id())
         # Mitsuba's scene loader merges plain meshes that share a BSDF into one
         # mesh, which would replace the proxies by a single C++ Mesh. Meshes
         # with attributes are never merged: mark the proxy with one.
-        self.add_attribute("face_sdf_proxy", 1, [1.0] * len(self.proxy.faces))
+        self.add_attribute("face_sdf_proxy", 1, [1.0] * self.proxy.triangle_count)
         self._update_proxy()
         proxy.log_loaded(self)
 
@@ -164,10 +180,10 @@ class SDFShape(mi.Mesh):
         """Write ``self.proxy`` (:mod:`.proxy`) into the mesh Mitsuba sees."""
         self._own_traversal = False
         params = mi.traverse(self)
-        params["vertex_positions"] = mi.Float(self.proxy.vertices.astype(np.float32).ravel())
-        params["vertex_normals"] = mi.Float(self.proxy.normals.astype(np.float32).ravel())
-        params["faces"] = mi.UInt32(self.proxy.faces.astype(np.uint32).ravel())
-        params["face_sdf_proxy"] = dr.full(mi.Float, 1.0, len(self.proxy.faces))
+        params["vertex_positions"] = dr.ravel(self.proxy.points)
+        params["vertex_normals"] = dr.ravel(self.proxy.normals)
+        params["faces"] = dr.ravel(self.proxy.faces)
+        params["face_sdf_proxy"] = dr.full(mi.Float, 1.0, self.proxy.triangle_count)
         params.update()
         self._own_traversal = True
 
@@ -214,8 +230,49 @@ class SDFShape(mi.Mesh):
                     mi.set_property(value, kind.kernel(host[name]))
                 node.set_params(dict(node.v))
             raise
-        self.proxy = proxy.refit(self.proxy, self.root, self.proxy_resolution)
+        changed = [node for node, host in saved if not _same(host, node.p)]
+        if not changed:
+            return  # (a BSDF parameter, or the same values: the surface did not move)
+        # Only the placement of the whole part changed: its proxy moves with it.
+        placed = len(changed) == 1 and changed[0] is self.root and isinstance(self.root, Transform)
+        self._proxy_moved = (self.root.matrix() @ np.linalg.inv(
+            np.array(saved[0][1]["to_world"]).reshape(4, 4))) if placed else None
+        if self.root.requires_grad():
+            # An optimisation loop (params.update(opt)): refreshing the proxy
+            # would cost Mitsuba a BVH rebuild per step (0.1 s at 15 k
+            # triangles), for integrators that cannot use the gradients.
+            if not self._proxy_stale:
+                mi.Log(mi.LogLevel.Info, f"sdf shape '{self.id()}': its parameters carry "
+                       f"gradients: its proxy mesh (what Mitsuba's own integrators see) "
+                       f"follows at the next update without them, or shape.refresh_proxy()")
+            self._proxy_stale, self._proxy_moved = True, None
+        else:
+            self.refresh_proxy()
+
+    def refresh_proxy(self):
+        """Make the proxy follow the parameters (:func:`.proxy.refit`: a
+        sphere's or box's anew, a meshed part's vertices projected onto the
+        new surface); ``params.update()`` calls it unless the parameters
+        carry gradients."""
+        was_drifted = proxy.drifted(self.proxy)
+        self.proxy = proxy.refit(self.proxy, self.root, self.proxy_resolution,
+                                 getattr(self, "_proxy_moved", None))
+        self._proxy_moved = None
         self._update_proxy()
+        self._proxy_stale = False
+        if proxy.drifted(self.proxy) and not was_drifted:
+            mi.Log(mi.LogLevel.Warn, f"sdf shape '{self.id()}': its proxy mesh, refit after "
+                   f"parameter changes, now lies up to {self.proxy.error:.2g} off the surface "
+                   f"({self.proxy.fresh_error:.2g} when meshed): Mitsuba's own integrators "
+                   f"see it so (this package's trace the exact surface); "
+                   f"shape.remesh_proxy() meshes it anew")
+
+    def remesh_proxy(self):
+        """Mesh the proxy anew at ``proxy_resolution`` (parameter changes
+        only refit it: see :func:`.proxy.refit`)."""
+        self.proxy = proxy.build(self.root, self.proxy_resolution)
+        self._update_proxy()
+        self._proxy_stale = False
 
     def _refuse_gradients(self, path, node):
         """A gradient enabled on a parameter that cannot have one (integer
@@ -312,6 +369,13 @@ class SDFShape(mi.Mesh):
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _same(a, b):
+    """Do two nodes' host parameters hold the same values, as the kernels
+    read them? (The first update rounds the host values to float32.)"""
+    return all(np.array_equal(np.asarray(a[k], dtype=np.float32),
+                              np.asarray(b[k], dtype=np.float32)) for k in a)
 
 
 def register():

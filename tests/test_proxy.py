@@ -1,6 +1,7 @@
 """What Mitsuba's own integrators see of an ``sdf`` shape (its proxy mesh,
 ``plugins/proxy.py``), and that this package's integrators never see it."""
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -199,24 +200,43 @@ def test_proxies_are_closed_and_face_outward():
         assert np.mean(np.einsum("ij,ij->i", ng, n[f].mean(axis=1)) > 0) > 0.999
 
 
-def test_params_update_keeps_the_proxy_on_the_surface():
+def _vertex_distance(shape):
+    v, _ = _proxy_arrays(shape)
+    return np.abs(proxy.meshing.evaluate(shape.root, v)).max()
+
+
+def test_params_update_keeps_the_proxy_on_the_surface(capfd):
     """A new radius and a new placement (the shape's to_world, a node
     parameter) move the proxy with the surface: a sphere's anew in closed
-    form, the CSG part's refit (or meshed anew)."""
+    form, the CSG part's refit (its vertices projected onto the new
+    surface). A small change keeps the fresh mesh's error; a large one
+    (10 %) is said in a warning, and remesh_proxy() meshes anew."""
     scene = mi.load_dict({"type": "scene", "ball": sdf(mi_sdf.sphere(radius=0.5)),
                           "part": sdf(CSG)})
     ball, part = scene.shapes()
+    fresh_error = part.proxy.error
     params = mi.traverse(scene)
     params["ball.root.radius"] = 0.8
-    params["part.root.0.1.radius"] = 0.9
+    params["part.root.0.1.radius"] = 0.999
     params.update()
     v, _ = _proxy_arrays(ball)
     assert np.allclose(np.linalg.norm(v, axis=1), 0.8, atol=1e-6)
     v, f = _proxy_arrays(part)
-    fresh = proxy.build(part.root, proxy.DEFAULT_RESOLUTION)
-    assert proxy.meshing.face_error(part.root, v, f).max() <= 2.0 * fresh.error + 1e-7
-    assert np.allclose(v.min(axis=0), fresh.vertices.min(axis=0), atol=2e-3)
-    assert np.allclose(v.max(axis=0), fresh.vertices.max(axis=0), atol=2e-3)
+    assert _vertex_distance(part) < 1e-5
+    assert proxy.meshing.face_error(part.root, v, f).max() <= 2.0 * fresh_error
+    assert "remesh_proxy" not in capfd.readouterr().out
+
+    params["part.root.0.1.radius"] = 0.9
+    params.update()
+    assert _vertex_distance(part) < 1e-5
+    v, f = _proxy_arrays(part)
+    error = proxy.meshing.face_error(part.root, v, f).max()
+    assert error == pytest.approx(part.proxy.error, rel=1e-3) and error > 2.0 * fresh_error
+    assert "sdf shape 'part'" in capfd.readouterr().out  # (the warning names remesh_proxy)
+    part.remesh_proxy()
+    v, f = _proxy_arrays(part)
+    assert proxy.meshing.face_error(part.root, v, f).max() <= 2.0 * fresh_error
+
     # The whole part moved: the proxy follows.
     moved = mi.load_dict({"type": "scene", "part": sdf(CSG, to_world=T().translate([0, 2, 0]))})
     params = mi.traverse(moved)
@@ -224,7 +244,27 @@ def test_params_update_keeps_the_proxy_on_the_surface():
     params.update()
     v, f = _proxy_arrays(moved.shapes()[0])
     assert np.allclose((v.min(axis=0) + v.max(axis=0)) / 2, [1, 0, 0], atol=1e-3)
-    assert proxy.meshing.face_error(moved.shapes()[0].root, v, f).max() < 2e-3
+    assert _vertex_distance(moved.shapes()[0]) < 1e-5
+
+
+def test_parameters_with_gradients_leave_the_proxy_until_refreshed():
+    """In an optimisation loop (values with gradients) the proxy is left as
+    it was, so that Mitsuba does not rebuild its BVH every step;
+    refresh_proxy() or an update without gradients makes it follow."""
+    scene = mi.load_dict({"type": "scene", "part": sdf(CSG)})
+    part = scene.shapes()[0]
+    params = mi.traverse(scene)
+    before, _ = _proxy_arrays(part)
+    radius = mi.Float(0.98)
+    dr.enable_grad(radius)
+    params["part.root.0.1.radius"] = radius
+    params.update()
+    assert np.array_equal(_proxy_arrays(part)[0], before)
+    part.refresh_proxy()
+    assert _vertex_distance(part) < 1e-5
+    params["part.root.0.1.radius"] = mi.Float(0.97)
+    params.update()
+    assert _vertex_distance(part) < 1e-5
 
 
 def test_the_load_time_line_names_the_exact_integrators(capfd):
