@@ -114,9 +114,14 @@ def _placed(vertices, normals, m):
 
 
 def _sphere(resolution):
-    """The unit sphere as a latitude-longitude mesh with about ``resolution``
-    / 2 cells per radius between its vertices (poles: fans)."""
-    n_lat = max(3, int(np.ceil(np.pi * resolution / 2)))
+    """The unit sphere as a latitude-longitude mesh, vertices on it, 2 x
+    ``resolution`` meridians and ``resolution`` bands (poles: fans): its
+    faces lie within 1 - cos(pi / (2 resolution)) of it (1.2e-3 of the
+    radius at 32, 3.5e-4 of the bounding-box diagonal: below the 5e-4 of
+    the CSG part's dual contouring at 32 cells), in 4 k triangles (a third
+    of one cell between vertices would be 10 k: Embree's build time, at
+    load and after each change, grows with them)."""
+    n_lat = max(3, resolution)
     n_lon = 2 * n_lat
     theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]
     phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)

@@ -70,9 +70,13 @@ The integrators of this package (``sdf_path``, ``sdf_volpath``,
 ``sdf_prb``, ``sdf_aov``) never see the proxy: their tracer
 (:mod:`.resolve`) asks a scene of the other shapes for mesh hits and finds
 SDF hits by sphere tracing; :mod:`.lights` samples SDF emitters exactly.
-After ``params.update()`` the proxy follows the new surface (a sphere's or
-box's anew; a meshed part's vertices projected onto it, meshed anew when
-that leaves it more than twice as far off as a fresh mesh).
+After ``params.update()`` the proxy follows the new surface
+(:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
+moved with its placement or its vertices projected onto the surface; a
+warning when that leaves it more than twice as far off as a fresh mesh,
+:meth:`SDFShape.remesh_proxy` meshes anew). While the parameters carry
+gradients (an optimisation loop) it is left as it was: Mitsuba would
+rebuild its BVH every step for integrators that cannot use them.
 """
 
 import drjit as dr
