@@ -22,6 +22,8 @@ scene of the other shapes (:func:`tracer_shapes`, ``plugins/resolve.py``),
 and traces the exact SDF.
 """
 
+import functools
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -90,11 +92,14 @@ def _aligned(a, dtype):
     return out
 
 
-def _from_numpy(vertices, normals, faces, kind, root):
+def _from_numpy(vertices, normals, faces, kind, root, error=None):
+    """A :class:`Proxy` of numpy arrays; its ``error`` measured (one kernel)
+    unless given."""
     def columns(cls, a, dtype=np.float32):
         return cls(*[_aligned(a[:, k], dtype) for k in range(3)])
     points, faces = columns(mi.Point3f, vertices), columns(mi.Vector3u, faces, np.uint32)
-    error = 0.0 if kind in ("box", "bounds") else _face_error(root, points, faces)
+    if error is None:
+        error = _face_error(root, points, faces)
     return Proxy(points, columns(mi.Vector3f, normals), faces, kind, error)
 
 
@@ -113,6 +118,7 @@ def _placed(vertices, normals, m):
     return v, n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
+@functools.lru_cache(maxsize=8)
 def _sphere(resolution):
     """The unit sphere as a latitude-longitude mesh, vertices on it, 2 x
     ``resolution`` meridians and ``resolution`` bands (poles: fans): its
@@ -140,7 +146,9 @@ def _sphere(resolution):
         np.stack([np.full(n_lon, top), 1 + j, 1 + jn], axis=1),
         np.stack([np.full(n_lon, bottom), last + jn, last + j], axis=1),
         np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3)])
-    return v, v.copy(), faces
+    # (Its faces' largest depth inside the unit sphere, at their centroids.)
+    depth = 1.0 - np.linalg.norm(v[faces].mean(axis=1), axis=1).min()
+    return v, v.copy(), faces, depth
 
 
 def _box():
@@ -159,7 +167,7 @@ def _box():
             quad = (0, 1, 2, 3) if side > 0 else (0, 3, 2, 1)
             faces += [(base + quad[0], base + quad[1], base + quad[2]),
                       (base + quad[0], base + quad[2], base + quad[3])]
-    return np.array(v), np.array(n), np.array(faces, dtype=np.int64)
+    return np.array(v), np.array(n), np.array(faces, dtype=np.int64), 0.0
 
 
 def build(root, resolution):
@@ -169,15 +177,19 @@ def build(root, resolution):
             b = root.bbox()
             lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
             return _from_numpy(np.array([lo, hi, lo]), np.tile([0.0, 0.0, 1.0], (3, 1)),
-                               np.array([[0, 1, 2]]), "bounds", root)
+                               np.array([[0, 1, 2]]), "bounds", root, 0.0)
         leaf, m, _ = placed_leaf(root)
         if isinstance(leaf, (Sphere, Box)):
-            v, n, f = _sphere(resolution) if isinstance(leaf, Sphere) else _box()
+            # (Closed forms: their error too, with no kernel: 256 spheres
+            # load in a few seconds.)
+            v, n, f, depth = _sphere(resolution) if isinstance(leaf, Sphere) else _box()
             size = leaf.p["radius"] if isinstance(leaf, Sphere) else leaf.p["half_extents"]
             local = np.diag(list(np.broadcast_to(np.asarray(size, dtype=float), 3)) + [1.0])
             local[:3, 3] = leaf.p["center"]
             v, n = _placed(v, n, m @ local)
-            return _from_numpy(v, n, f, "sphere" if isinstance(leaf, Sphere) else "box", root)
+            stretch = float(np.linalg.norm((m @ local)[:3, :3], 2))
+            return _from_numpy(v, n, f, "sphere" if isinstance(leaf, Sphere) else "box", root,
+                               depth * stretch)
         v, f, _ = meshing.contour(root, resolution)
         if len(f) == 0:
             raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
@@ -263,8 +275,9 @@ def log_loaded(shape):
     it: at load time the shape cannot know the scene's integrator (Mitsuba
     tells a shape nothing of its scene), so the line says what is true for
     any: Warn for the first shape of the process, Info for the others."""
-    if _state["quiet"]:
-        return
+    level = mi.LogLevel.Info if _state["warned"] else mi.LogLevel.Warn
+    if _state["quiet"] or level < mi.logger().log_level():
+        return  # (not shown: not made either, which costs a 256-shape scene 1 s)
     name = f"sdf shape '{shape.id()}'" if shape.id() else "sdf shape"
     if shape.proxy.has_area:
         message = (f"{name}: Mitsuba's own integrators ({MITSUBA_INTEGRATORS}) render an "
@@ -273,7 +286,7 @@ def log_loaded(shape):
     else:
         message = (f"{name}: proxy_resolution=0: invisible to Mitsuba's own integrators "
                    f"({MITSUBA_INTEGRATORS}); only {SDF_INTEGRATORS} render it")
-    mi.Log(mi.LogLevel.Info if _state["warned"] else mi.LogLevel.Warn, message)
+    mi.Log(level, message)
     _state["warned"] = True
 
 
