@@ -63,8 +63,9 @@ class Proxy:
     """A proxy mesh as Dr.Jit arrays (so that updates never go through numpy
     buffers, whose alignment Dr.Jit specialises kernels on): ``points``
     (``mi.Point3f``), unit ``normals`` (``mi.Vector3f``), ``faces``
-    (``mi.Vector3u``, outward), how it was made (``kind``) and ``error``: the
-    largest |f| at its face centroids, in world units (0 where exact)."""
+    (``mi.Vector3u``, outward), how it was made (``kind``) and ``error``, in
+    world units: the largest |f| at its face centroids (a sphere's: its
+    faces' largest depth inside it; 0 where exact)."""
 
     def __init__(self, points, normals, faces, kind, error):
         self.points, self.normals, self.faces = points, normals, faces
@@ -146,8 +147,12 @@ def _sphere(resolution):
         np.stack([np.full(n_lon, top), 1 + j, 1 + jn], axis=1),
         np.stack([np.full(n_lon, bottom), last + jn, last + j], axis=1),
         np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3)])
-    # (Its faces' largest depth inside the unit sphere, at their centroids.)
-    depth = 1.0 - np.linalg.norm(v[faces].mean(axis=1), axis=1).min()
+    # (Its faces' largest depth inside the unit sphere: where the plane of a
+    # face is nearest the centre, the foot of the perpendicular.)
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    normal = np.cross(b - a, c - a)
+    plane = np.abs(np.einsum("ij,ij->i", normal, a)) / np.linalg.norm(normal, axis=1)
+    depth = 1.0 - plane.min()
     return v, v.copy(), faces, depth
 
 

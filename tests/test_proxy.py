@@ -58,22 +58,29 @@ def test_mitsubas_path_renders_a_csg_part_close_to_sdf_paths_exact_image():
 
 def test_aov_depth_of_the_proxy_matches_mitsubas_sphere():
     """Mitsuba's aov integrator on the proxy: its depth is that of Mitsuba's
-    sphere up to the mesh's error (chords: at most 6e-4 of the radius),
-    away from the silhouette (where a pixel straddles the edge)."""
-    def depth(obj):
+    sphere up to the mesh's error (its faces lie up to ``proxy.error``
+    inside the sphere, so along a ray at angle θ to the normal the hit moves
+    by about error / cos θ at most; 5 % for the tilt of the faces), where the sphere faces the camera (cos θ >
+    0.5: the silhouette aside, where a pixel straddles the edge)."""
+    def aovs(obj):
         scene = studio(obj, integrator="path", spp=1)
-        aov = mi.load_dict({"type": "aov", "aovs": "dd.y:depth"})
-        return np.array(mi.render(scene, integrator=aov, seed=0), dtype=np.float64)[..., 0]
+        aov = mi.load_dict({"type": "aov", "aovs": "dd.y:depth,nn:geo_normal,pp:position"})
+        return scene, np.array(mi.render(scene, integrator=aov, seed=0), dtype=np.float64)
     analytic, node = SOLIDS["sphere"]
-    test, ref = depth(sdf(node)), depth(analytic)
-    ref_floor = depth(None)
-    on_sphere = np.abs(ref - ref_floor) > 0.05  # (the sphere covers the floor there)
-    assert on_sphere.sum() > 100
-    # (The centre of each pixel, one sample: both see the same points.)
-    inner = on_sphere & np.roll(on_sphere, 1, 0) & np.roll(on_sphere, -1, 0) & \
-        np.roll(on_sphere, 1, 1) & np.roll(on_sphere, -1, 1)
-    assert np.abs(test - ref)[inner].max() < 1e-3 * ref[inner].max()
-    assert np.abs(test - ref)[~on_sphere].max() < 1e-4
+    scene, test = aovs(sdf(node))
+    _, ref = aovs(analytic)
+    _, floor = aovs(None)
+    on_sphere = np.abs(ref[..., 0] - floor[..., 0]) > 0.05  # (it hides the floor there)
+    origin = np.array(scene.sensors()[0].world_transform().translation()).ravel()
+    to_point = ref[..., 4:7] - origin
+    cos = np.abs(np.einsum("ijk,ijk->ij", ref[..., 1:4], to_point)) / \
+        np.linalg.norm(to_point, axis=-1)
+    facing = on_sphere & (cos > 0.5)
+    assert facing.sum() > 100
+    error = next(s for s in scene.shapes() if s.id() == "obj").proxy.error
+    assert 0 < error < 2e-3
+    assert np.all(np.abs(test[..., 0] - ref[..., 0])[facing] <= error / cos[facing] * 1.05)
+    assert np.abs(test[..., 0] - ref[..., 0])[~on_sphere].max() < 1e-4
 
 
 def _instanced(obj, integrator="path"):
