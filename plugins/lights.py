@@ -3,10 +3,12 @@
 An ``<emitter type="area">`` on an ``sdf`` shape attaches to the shape's
 proxy as to any Mitsuba shape, so a ray that hits the SDF reads its radiance
 through ``si.emitter()``. Mitsuba's area emitter samples its shape through
-``sample_position``/``pdf_position``, which the proxy (a zero-area triangle)
-cannot answer and Python cannot override (DESIGN.md). The integrators of
-this package therefore sample SDF emitters here, and ask Mitsuba only for
-the others, with Mitsuba's own choice of emitter (``scene.sample_emitter``).
+``sample_position``/``pdf_position``, which for the proxy samples its mesh
+(``plugins/proxy.py``): approximate, the points off the exact surface, and
+Python cannot override it (DESIGN.md). The integrators of this package
+therefore sample SDF emitters here, exactly, and ask Mitsuba only for the
+others (their lanes masked off Mitsuba's sampling), with Mitsuba's own
+choice of emitter (``scene.sample_emitter``).
 
 Boxes (placed by similarities) are sampled uniformly by area over their six
 faces, as Mitsuba samples its rectangles, with the pdf converted to solid
@@ -35,7 +37,7 @@ from mi_sdf.primitives import Box, Sphere
 from mi_sdf.transforms import Transform
 
 
-def _placed_leaf(root):
+def placed_leaf(root):
     """(leaf, 4x4 matrix, is a similarity): ``root`` or the child of its
     top transform, and the map that places it."""
     node, m = root, np.eye(4)
@@ -49,7 +51,7 @@ def bounding_sphere(root):
     """(centre, radius, tight) of a sphere around ``root``'s surface: the
     sphere itself for a sphere placed by a similarity (``tight``), else the
     sphere around its bounding box."""
-    node, m, similar = _placed_leaf(root)
+    node, m, similar = placed_leaf(root)
     if isinstance(node, Sphere) and similar:
         centre = m[:3, :3] @ np.array(node.p["center"], dtype=float) + m[:3, 3]
         return centre, float(node.p["radius"]) * float(np.linalg.norm(m[:3, 0])), True
@@ -60,7 +62,7 @@ def bounding_sphere(root):
 
 def _method(root):
     """The sampling method of an emitter on a shape with tree ``root``."""
-    node, _, similar = _placed_leaf(root)
+    node, _, similar = placed_leaf(root)
     return _BoxFaces if isinstance(node, Box) and similar else _Cone
 
 
@@ -119,7 +121,7 @@ class _BoxFaces:
         return "uniformly by area over its box's faces that face the point"
 
     def __init__(self, root):
-        node, m, _ = _placed_leaf(root)
+        node, m, _ = placed_leaf(root)
         h = np.array(node.p["half_extents"], dtype=float)
         scale = float(np.linalg.norm(m[:3, 0]))
         inv = np.linalg.inv(m)

@@ -50,15 +50,33 @@
    * - refine
      - boolean
      - Refine hits by bracketing and regula falsi, below eps. (Default: false)
+   * - proxy_resolution
+     - integer
+     - Cells, along the longest side of the bounds, of the mesh that
+       Mitsuba's own integrators see (below); 0: no mesh, the shape is
+       invisible to them. Spheres and boxes (placed by any affine map) get a
+       closed-form mesh instead (a box's is exact). (Default: 32)
 
 Mitsuba 3.9.1 cannot run Python intersection code inside its own ray
-traversal, so the shape hands Mitsuba a *proxy*: a zero-area triangle whose
-bounds are the SDF's bounding box. It is never hit by Embree, but it carries
-the BSDF, the id and the bounds (scene bounding sphere) of the SDF. The
-integrators of this package (``sdf_path``, ``sdf_aov``) find SDF hits by
-sphere tracing (:mod:`.resolve`). Mitsuba's own C++ integrators (``path``,
-``direct``, ...) never see the SDF: it is invisible to them (an emitter on it
-gives them no light), and the ``mi-sdf`` command refuses such scenes.
+traversal, so the shape hands Mitsuba a *proxy* (:mod:`.proxy`): a closed
+mesh of the part carrying its BSDF, area emitter, media and id. Mitsuba's
+own integrators (``path``, ``volpath``, ``aov``, ``direct``, ``prb``,
+``ptracer``, ...) render that mesh: the shape is approximate to them (its
+faces up to about 5e-4 of the part's size off the surface at the default,
+shading normals interpolated across CSG creases), and an area emitter on it
+lights through Mitsuba's sampling of the triangles. The first shape loaded
+in a process logs a warning saying so and naming the exact integrators.
+The integrators of this package (``sdf_path``, ``sdf_volpath``,
+``sdf_prb``, ``sdf_aov``) never see the proxy: their tracer
+(:mod:`.resolve`) asks a scene of the other shapes for mesh hits and finds
+SDF hits by sphere tracing; :mod:`.lights` samples SDF emitters exactly.
+After ``params.update()`` the proxy follows the new surface
+(:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
+moved with its placement or its vertices projected onto the surface; a
+warning when that leaves it more than twice as far off as a fresh mesh,
+:meth:`SDFShape.remesh_proxy` meshes anew). While the parameters carry
+gradients (an optimisation loop) it is left as it was: Mitsuba would
+rebuild its BVH every step for integrators that cannot use them.
 """
 
 import drjit as dr
@@ -67,6 +85,8 @@ import numpy as np
 
 from mi_sdf import tracing, values
 from mi_sdf.node import TINY, normalize_or, opaque
+from mi_sdf.transforms import Transform
+from . import proxy
 from .nodes import NodePlugin, SceneError
 
 
@@ -80,7 +100,7 @@ class SDFShape(mi.Mesh):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
         settings = dict(tracing.DEFAULTS)  # the defaults trace() has
-        to_world = None
+        to_world, resolution = None, proxy.DEFAULT_RESOLUTION
         for key in props.keys():
             value = props[key]
             if isinstance(value, NodePlugin):
@@ -100,11 +120,13 @@ class SDFShape(mi.Mesh):
                                  f"a BSDF, an area emitter and 'interior'/'exterior' media")
             elif key == "to_world":
                 to_world = value
+            elif key == "proxy_resolution":
+                resolution = value
             elif key in settings:
                 settings[key] = value
             else:
                 raise SceneError(f"{where}: unknown parameter '{key}'; expected "
-                                 f"{sorted(settings) + ['to_world', 'bsdf']}")
+                                 f"{sorted(settings) + ['to_world', 'proxy_resolution', 'bsdf']}")
         if len(roots) != 1:
             raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
                              f"got {len(roots)}")
@@ -129,14 +151,23 @@ class SDFShape(mi.Mesh):
             self.set_method(method, "set in the scene")
         except (TypeError, ValueError) as e:
             raise SceneError(f"{where}: {e}") from None
+        try:
+            #: Cells of the proxy mesh along the longest side (0: no mesh).
+            self.proxy_resolution = proxy.check_resolution(resolution)
+            self.proxy = proxy.build(self.root, self.proxy_resolution)
+            self._proxy_stale = False
+        except ValueError as e:
+            raise SceneError(f"{where}: {e}") from None
 
-        super().__init__(props.id() or "sdf", 3, 1, mesh_props)
+        super().__init__(props.id() or "sdf", dr.width(self.proxy.points),
+                         self.proxy.triangle_count, mesh_props, has_vertex_normals=True)
         self.set_id(props.id())
         # Mitsuba's scene loader merges plain meshes that share a BSDF into one
         # mesh, which would replace the proxies by a single C++ Mesh. Meshes
         # with attributes are never merged: mark the proxy with one.
-        self.add_attribute("face_sdf_proxy", 1, [1.0])
+        self.add_attribute("face_sdf_proxy", 1, [1.0] * self.proxy.triangle_count)
         self._update_proxy()
+        proxy.log_loaded(self)
 
     def set_method(self, method, reason):
         """Use tracing strategy ``method`` (``auto``: the one the tree calls
@@ -150,15 +181,19 @@ class SDFShape(mi.Mesh):
 
     # ---------------------------------------------------------------- proxy
     def _update_proxy(self):
-        """Fill the zero-area proxy triangle spanning the SDF's bounds."""
-        b = self.root.bbox()
-        lo, hi = list(b.min), list(b.max)
+        """Write ``self.proxy`` (:mod:`.proxy`) into the mesh Mitsuba sees."""
         self._own_traversal = False
         params = mi.traverse(self)
-        params["vertex_positions"] = mi.Float(lo + hi + lo)
-        params["faces"] = mi.UInt32([0, 1, 2])
+        params["vertex_positions"] = dr.ravel(self.proxy.points)
+        params["vertex_normals"] = dr.ravel(self.proxy.normals)
+        params["faces"] = dr.ravel(self.proxy.faces)
+        params["face_sdf_proxy"] = dr.full(mi.Float, 1.0, self.proxy.triangle_count)
         params.update()
         self._own_traversal = True
+
+    def proxy_has_area(self):
+        """Do Mitsuba's own integrators see this shape (a proxy mesh)?"""
+        return self.proxy.has_area
 
     # ----------------------------------------------------- scene parameters
     def traverse(self, callback):
@@ -199,7 +234,49 @@ class SDFShape(mi.Mesh):
                     mi.set_property(value, kind.kernel(host[name]))
                 node.set_params(dict(node.v))
             raise
+        changed = [node for node, host in saved if not _same(host, node.p)]
+        if not changed:
+            return  # (a BSDF parameter, or the same values: the surface did not move)
+        # Only the placement of the whole part changed: its proxy moves with it.
+        placed = len(changed) == 1 and changed[0] is self.root and isinstance(self.root, Transform)
+        self._proxy_moved = (self.root.matrix() @ np.linalg.inv(
+            np.array(saved[0][1]["to_world"]).reshape(4, 4))) if placed else None
+        if self.root.requires_grad():
+            # An optimisation loop (params.update(opt)): refreshing the proxy
+            # would cost Mitsuba a BVH rebuild per step (0.1 s at 15 k
+            # triangles), for integrators that cannot use the gradients.
+            if not self._proxy_stale:
+                mi.Log(mi.LogLevel.Info, f"sdf shape '{self.id()}': its parameters carry "
+                       f"gradients: its proxy mesh (what Mitsuba's own integrators see) "
+                       f"follows at the next update without them, or shape.refresh_proxy()")
+            self._proxy_stale, self._proxy_moved = True, None
+        else:
+            self.refresh_proxy()
+
+    def refresh_proxy(self):
+        """Make the proxy follow the parameters (:func:`.proxy.refit`: a
+        sphere's or box's anew, a meshed part's vertices projected onto the
+        new surface); ``params.update()`` calls it unless the parameters
+        carry gradients."""
+        was_drifted = proxy.drifted(self.proxy)
+        self.proxy = proxy.refit(self.proxy, self.root, self.proxy_resolution,
+                                 getattr(self, "_proxy_moved", None))
+        self._proxy_moved = None
         self._update_proxy()
+        self._proxy_stale = False
+        if proxy.drifted(self.proxy) and not was_drifted:
+            mi.Log(mi.LogLevel.Warn, f"sdf shape '{self.id()}': its proxy mesh, refit after "
+                   f"parameter changes, now lies up to {self.proxy.error:.2g} off the surface "
+                   f"({self.proxy.fresh_error:.2g} when meshed): Mitsuba's own integrators "
+                   f"see it so (this package's trace the exact surface); "
+                   f"shape.remesh_proxy() meshes it anew")
+
+    def remesh_proxy(self):
+        """Mesh the proxy anew at ``proxy_resolution`` (parameter changes
+        only refit it: see :func:`.proxy.refit`)."""
+        self.proxy = proxy.build(self.root, self.proxy_resolution)
+        self._update_proxy()
+        self._proxy_stale = False
 
     def _refuse_gradients(self, path, node):
         """A gradient enabled on a parameter that cannot have one (integer
@@ -296,6 +373,13 @@ class SDFShape(mi.Mesh):
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _same(a, b):
+    """Do two nodes' host parameters hold the same values, as the kernels
+    read them? (The first update rounds the host values to float32.)"""
+    return all(np.array_equal(np.asarray(a[k], dtype=np.float32),
+                              np.asarray(b[k], dtype=np.float32)) for k in a)
 
 
 def register():
