@@ -422,6 +422,18 @@ class Node:
         for i, c in enumerate(self.children):
             yield from c.walk(f"{prefix}.{i}" if prefix else str(i))
 
+    def structure(self):
+        """What this subtree's kernel code depends on besides its kernel
+        values (hashable): the node types and the host decisions that
+        choose code paths (:meth:`_structure`). Frozen renders re-trace
+        when it changes (:mod:`mi_sdf.frozen`); no parameters."""
+        return (type(self).__name__, self._structure(),
+                tuple(c.structure() for c in self.children))
+
+    def _structure(self):
+        """Host decisions of this node that choose its code (none here)."""
+        return None
+
     def to_node_dict(self):
         """This subtree in Mitsuba's dict scene format (``{"type": "sdf_…",
         parameters, "child_0": …}``); no parameters.

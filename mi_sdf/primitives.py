@@ -215,6 +215,9 @@ class Capsule(Node):
         g = dr.select(n > TINY, w / n, mi.Vector3f(0, 0, 1))
         return n - self.v["radius"], g
 
+    def _structure(self):
+        return self.p["a"] == self.p["b"]  # a ball: no side
+
     def ray_interval(self, o, d):
         r = self.v["radius"]
         qa, qb = o - self.v["a"], o - self.v["b"]

@@ -14,7 +14,7 @@ def _register_for_current_variant():
         return  # the plugins build Dr.Jit kernels: JIT variants only
     # Imported here: these modules bind variant-specific Mitsuba classes.
     import importlib
-    for name in ("nodes", "shape", "instances", "plan", "resolve", "paths", "sdf_path",
+    for name in ("nodes", "shape", "instances", "plan", "resolve", "prepared", "paths", "sdf_path",
                  "sdf_aov", "sdf_prb", "sdf_volpath"):
         module = importlib.import_module(f"{__name__}.{name}")
         importlib.reload(module)

@@ -76,8 +76,8 @@ class SceneTracer:
         self._eps = mi.Float([p.shape.eps * c for p, c in zip(self.placements, scale)])
         self._diagonal = mi.Float([p.shape.diagonal * c for p, c in zip(self.placements, scale)])
         boxes = [placed_bounds(p.shape.root.bbox(), m) for p, m in zip(self.placements, to_world)]
-        self._box_min = mi.Point3f(*np.array([b[0] for b in boxes], dtype=np.float32).T)
-        self._box_max = mi.Point3f(*np.array([b[1] for b in boxes], dtype=np.float32).T)
+        self._box_min = mi.Point3f(*_columns([b[0] for b in boxes]))
+        self._box_max = mi.Point3f(*_columns([b[1] for b in boxes]))
         self._instances = mi.ShapePtr([p.instance for p in self.placements])
 
     def _trace(self, k, ray, active):
@@ -425,7 +425,15 @@ class SceneTracer:
 def _matrices(ms):
     """4x4 numpy matrices -> one ``mi.Matrix4f`` array, an entry each."""
     a = np.array(ms, dtype=np.float32).reshape(-1, 4, 4)
-    return mi.Matrix4f([[mi.Float(a[:, i, j]) for j in range(4)] for i in range(4)])
+    return mi.Matrix4f([[mi.Float(a[:, i, j].tolist()) for j in range(4)] for i in range(4)])
+
+
+def _columns(rows):
+    """Rows of 3 numbers -> 3 lists of floats (columns). Kernel arrays are
+    copied from lists, not mapped onto numpy memory: a mapped array freed
+    while a frozen function records (a garbage collection) aborts the
+    process (Dr.Jit cannot record the host callback that releases it)."""
+    return np.array(rows, dtype=np.float32).T.tolist()
 
 
 def _affine(m, v, w, transpose=False):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .resolve import SceneTracer
+from .prepared import for_render
 
 #: channel name -> (component names, function of (hit, ray) -> list of Floats)
 CHANNELS = {
@@ -53,7 +53,7 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
         self.channels = names
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        hit = SceneTracer(scene).ray_intersect(mi.Ray3f(ray), active)
+        hit = for_render(scene, self).tracer.ray_intersect(mi.Ray3f(ray), active)
         valid = hit.si.is_valid()
         colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
         if not mi.is_rgb:  # spectral / mono variants: the grey level

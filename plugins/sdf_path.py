@@ -7,8 +7,7 @@ import mitsuba as mi
 
 from .integrator_settings import path_settings, refuse_gradients
 from .paths import Paths
-from .plan import ScenePlan
-from .resolve import SceneTracer
+from .prepared import for_render
 
 
 class SDFPathIntegrator(mi.SamplingIntegrator):
@@ -46,10 +45,12 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Decided per scene before tracing: only the effects it calls for.
-        plan = ScenePlan(scene, self.max_depth)
+        prepared = for_render(scene, self)
+        plan = prepared.plan
         refuse_gradients(plan, "sdf_path")
-        state = self.paths.trace(dr.ADMode.Primal, scene, SceneTracer(scene, plan), plan,
-                                 sampler, ray, mi.Spectrum(0.0), mi.Spectrum(0.0), active)
+        state = self.paths.trace(dr.ADMode.Primal, scene, prepared.tracer, plan, sampler, ray,
+                                 mi.Spectrum(0.0), mi.Spectrum(0.0), active,
+                                 lights=prepared.lights)
         return state.L, state.valid, []
 
     def aov_names(self):

@@ -7,10 +7,8 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
-from .lights import SDFLights
 from .paths import Paths, PathState, RandomStream
-from .plan import ScenePlan
-from .resolve import SceneTracer
+from .prepared import for_render
 
 class SDFPRBIntegrator(RBIntegrator):
     r"""
@@ -86,8 +84,8 @@ class SDFPRBIntegrator(RBIntegrator):
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
-        plan = ScenePlan(scene, self.max_depth)
-        tracer = SceneTracer(scene, plan)
+        prepared = for_render(scene, self)
+        plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
         # Boundary terms where SDF surfaces move (else they are all zero).
         boundaries = not primal and tracer.moving
         if boundaries:
@@ -98,16 +96,16 @@ class SDFPRBIntegrator(RBIntegrator):
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                                  mi.Spectrum(0.0 if primal else state_in),
                                  mi.Spectrum(δL if δL is not None else 0.0), active,
-                                 stream=stream)
+                                 stream=stream, lights=lights)
         if dr.hint(boundaries, mode="scalar"):
             # Silhouettes and creases seen by the camera.
-            self._camera_boundary(mode, scene, tracer, plan, sampler, ray, state, state_in,
-                                  active)
+            self._camera_boundary(mode, scene, tracer, lights, plan, sampler, ray, state,
+                                  state_in, active)
         return (state.L if primal else state.δL), state.valid, [], state.L
 
     # ------------------------------------------------------------- boundary
-    def _camera_boundary(self, mode, scene, tracer, plan, sampler, ray, state, state_in,
-                         active):
+    def _camera_boundary(self, mode, scene, tracer, lights, plan, sampler, ray, state,
+                         state_in, active):
         """The boundary terms of what the camera sees directly: SDF
         silhouettes (rays passing a surface within the band; a path traced
         just inside, :func:`~.paths.silhouette_inside_ray`) and set-operation creases on the
@@ -133,7 +131,6 @@ class SDFPRBIntegrator(RBIntegrator):
         facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
         on_crease = first & ~found & (h > 0) & (h < crease_width) & \
             (facing_other > 0) & (-dr.dot(si0.n, ray.d) >= facing_other)
-        lights = SDFLights(scene, tracer)  # (kernel inputs: made outside the conditional)
 
         def attach(δL, sampler):
             # Only the lanes in a band (a few %) get here: the path across

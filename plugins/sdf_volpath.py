@@ -7,9 +7,8 @@ import mitsuba as mi
 from mitsuba.ad.integrators.common import mis_weight
 from mitsuba.ad.integrators.prbvolpath import index_spectrum
 
-from .lights import SDFLights
-from .plan import ScenePlan
-from .resolve import Hit, SceneTracer
+from .prepared import for_render
+from .resolve import Hit
 from .integrator_settings import path_settings, refuse_gradients
 
 
@@ -80,10 +79,10 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_volpath", props)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        plan = ScenePlan(scene, self.max_depth)
+        prepared = for_render(scene, self)
+        plan = prepared.plan
         refuse_gradients(plan, "sdf_volpath")
-        tracer = SceneTracer(scene, plan)
-        state = self.trace(scene, tracer, SDFLights(scene, tracer), plan, sampler, ray, medium,
+        state = self.trace(scene, prepared.tracer, prepared.lights, plan, sampler, ray, medium,
                            active)
         return state.L, state.valid, []
 

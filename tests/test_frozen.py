@@ -1,0 +1,162 @@
+"""Frozen re-renders (mi_sdf.frozen): the same images as plain renders, no
+Python tracing on later calls, a re-trace on structural changes, and
+parameter updates seen by the replay."""
+
+import gc
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from mi_sdf.frozen import FrozenRender, freeze
+from scenes_util import BSDFS, studio
+
+@pytest.fixture(autouse=True)
+def collected():
+    """Earlier tests' scenes collected first: ``dr.freeze`` traverses every
+    live Mitsuba object (the pointer registry), so one collected between
+    two calls would change the layout and record once more."""
+    gc.collect()
+
+
+PART = mi_sdf.box((0.6, 0.5, 0.5)) - mi_sdf.sphere(0.7, center=(0.1, 0.0, 0.0))
+
+
+def part_scene(**extra):
+    # (studio's film has a box filter: plain renders of one seed are then
+    # equal bit for bit, see mi_sdf.frozen.)
+    return studio({**PART.to_dict(), "bsdf": BSDFS["diffuse"]}, size=12, spp=2,
+                  max_depth=3, extra=extra)
+
+
+def balls_scene():
+    """Two SDF spheres (one dispatch over their bounds), one of them an
+    emitter (sampled by its bounding cone)."""
+    return studio(None, size=12, spp=2, max_depth=3, extra={
+        "a": {**mi_sdf.sphere(0.4, center=(-0.5, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]},
+        "b": {**mi_sdf.sphere(0.3, center=(0.5, 0, 0)).to_dict(),
+              "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [4, 4, 4]}}}})
+
+
+def plain(scene, spp, seed):
+    # (An opaque seed, as the frozen render passes it: a literal one
+    # generates other, equivalent code.)
+    return np.array(mi.render(scene, spp=spp, seed=dr.opaque(mi.UInt32, seed)))
+
+
+def traced_paths(monkeypatch):
+    """A list that grows by one each time Python traces a path."""
+    from mi_sdf.plugins import paths
+    calls, trace = [], paths.Paths.trace
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return trace(self, *args, **kwargs)
+    monkeypatch.setattr(paths.Paths, "trace", counting)
+    return calls
+
+
+@pytest.mark.parametrize("make", [part_scene, balls_scene])
+def test_frozen_renders_equal_plain_renders_bit_for_bit(make):
+    scene = make()
+    render = FrozenRender(scene)
+    for seed in range(4):  # two recordings, then replays
+        assert np.array_equal(np.array(render(2, seed)), plain(scene, 2, seed)), seed
+    assert render.recordings == 2
+
+
+def test_later_calls_trace_no_python(monkeypatch):
+    scene = part_scene()
+    render = FrozenRender(scene)
+    render(2, 0), render(2, 1)  # Mitsuba's film and sampler make their state: 2 recordings
+    traced = traced_paths(monkeypatch)
+    images = [np.array(render(2, seed)) for seed in (2, 3, 4)]
+    assert traced == [] and render.recordings == 2
+    assert not np.array_equal(images[0], images[1])  # new seeds: new samples
+    assert np.array_equal(images[2], plain(scene, 2, 4))
+
+
+def test_structural_changes_retrace_and_stay_correct(monkeypatch):
+    scene = part_scene()
+    render = FrozenRender(scene)
+    render(2, 0), render(2, 1)
+    traced = traced_paths(monkeypatch)
+    # Another spp: another kernel size.
+    assert np.array_equal(np.array(render(3, 0)), plain(scene, 3, 0))
+    assert render.recordings == 3 and traced
+    # Another tracing strategy: other code.
+    del traced[:]
+    shape = [s for s in scene.shapes() if hasattr(s, "root")][0]
+    shape.set_method("hart", "test")
+    assert np.array_equal(np.array(render(2, 0)), plain(scene, 2, 0))
+    assert render.recordings == 4 and traced
+    # Another scene (same description): its own objects.
+    other = part_scene(extra_light={"type": "point", "position": [0, 3, 2]})
+    frozen = freeze(lambda scene, spp, seed: mi.render(scene, spp=spp, seed=seed))
+    seed = dr.opaque(mi.UInt32, 5)
+    for s in (scene, other, other):
+        assert np.array_equal(np.array(frozen(s, 2, seed)), plain(s, 2, 5))
+    assert frozen.recordings == 3  # scene; other twice (its film and sampler state)
+
+
+@pytest.mark.parametrize("make, key, value", [
+    (part_scene, "obj.root.1.radius", 0.55),  # the bounds stay the box's
+    (balls_scene, "a.root.radius", 0.55),     # the dispatch's bounds grow
+    (balls_scene, "b.root.radius", 0.2),      # the emitter's bounding cone shrinks
+])
+def test_a_parameter_update_reaches_the_replay(monkeypatch, make, key, value):
+    scene = make()
+    render = FrozenRender(scene)
+    render(2, 0), render(2, 1)
+    before = np.array(render(2, 2))
+    traced = traced_paths(monkeypatch)
+    params = mi.traverse(scene)
+    params[key] = value
+    params.update()
+    after = np.array(render(2, 2))
+    assert traced == [] and render.recordings == 2  # replayed, not re-traced
+    assert np.array_equal(after, plain(scene, 2, 2))
+    assert not np.array_equal(after, before)
+
+
+def test_a_frozen_optimisation_step_has_the_plain_gradients():
+    """sdf_prb under freeze: the gradient of a loss reaches the parameter
+    as it does without freezing, on every step of an Adam loop."""
+    scene = studio({**PART.to_dict(), "bsdf": BSDFS["diffuse"]}, integrator="sdf_prb",
+                   size=10, spp=2, max_depth=2)
+    key = "obj.root.1.radius"
+    params = mi.traverse(scene)
+    target = mi.render(scene, spp=4, seed=9)
+
+    def step(scene, params, target, seed):
+        img = mi.render(scene, params, spp=2, seed=seed)
+        loss = dr.mean(dr.square(img - target), axis=None)
+        dr.backward(loss)
+        return loss
+
+    frozen = freeze(step)
+
+    def run(step_fn):
+        params[key] = 0.6
+        params.update()
+        opt = mi.ad.Adam(lr=0.02)
+        opt[key] = params[key]
+        params.update(opt)
+        grads = []
+        for k in range(4):
+            step_fn(scene, params, target, dr.opaque(mi.UInt32, k))
+            grads.append(float(dr.grad(opt[key])[0]))
+            opt.step()
+            params.update(opt)
+        return grads, float(params[key][0])
+
+    plain_grads, plain_radius = run(step)
+    frozen_grads, frozen_radius = run(frozen)
+    # One recording: the plain loop made the film's and sampler's state.
+    assert frozen.recordings == 1
+    assert all(g != 0 for g in plain_grads)
+    # (Gradients reach the parameter by atomic adds: equal up to their order.)
+    np.testing.assert_allclose(frozen_grads, plain_grads, rtol=1e-4)
+    assert frozen_radius == pytest.approx(plain_radius, rel=1e-5)
