@@ -512,18 +512,20 @@ def _errors_only():
 
 
 def render_passes(scene, spp, seed, integrator=None, progress=True):
-    """Render ``spp`` samples in passes of at most PASS_SPP, averaging them."""
-    import mitsuba as mi
+    """Render ``spp`` samples in passes of at most PASS_SPP, averaging them.
+    The passes are frozen (:class:`mi_sdf.frozen.FrozenRender`): from the
+    third on, each replays the recorded kernels without tracing Python."""
+    from .frozen import FrozenRender
     bar = progress if isinstance(progress, Progress) else Progress(bool(progress))
     n = math.ceil(spp / PASS_SPP)
     total, start = None, time.time()
     done = 0
+    render = FrozenRender(scene, integrator=integrator)
     try:
         for k in range(n):
             spp_k = min(PASS_SPP, spp - done)
             with _errors_only():
-                img = np.array(mi.render(scene, integrator=integrator, spp=spp_k,
-                                         seed=seed * 65536 + k))
+                img = np.array(render(spp_k, seed * 65536 + k))
             stop_if_interrupted()
             total = img * spp_k if total is None else total + img * spp_k
             done += spp_k

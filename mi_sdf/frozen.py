@@ -46,6 +46,9 @@ import gc
 
 import drjit as dr
 
+#: How dr.freeze's message begins when the function raised while recording.
+_RECORDING_FAILED = "record(): error encountered while recording"
+
 #: dr.freeze warns when a function was recorded more often than this.
 WARN_AFTER = 8
 
@@ -73,8 +76,16 @@ class Frozen:
         integrator = self.integrator or scene.integrator()
         prepared = p.PreparedScene(scene, integrator)
         with p.active(prepared), _no_garbage_collection():
-            return self._frozen(scene, p.kernel_inputs(prepared), _structure(prepared),
-                                args, kwargs)
+            try:
+                return self._frozen(scene, p.kernel_inputs(prepared), _structure(prepared),
+                                    args, kwargs)
+            except RuntimeError as e:
+                # dr.freeze wraps what ``fn`` raised while it recorded: the
+                # caller gets ``fn``'s own exception (a ValueError naming a
+                # parameter, a KeyboardInterrupt), as without freezing.
+                if e.__cause__ is not None and str(e).startswith(_RECORDING_FAILED):
+                    raise e.__cause__ from None
+                raise
 
     @property
     def recordings(self):

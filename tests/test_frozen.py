@@ -160,3 +160,12 @@ def test_a_frozen_optimisation_step_has_the_plain_gradients():
     # (Gradients reach the parameter by atomic adds: equal up to their order.)
     np.testing.assert_allclose(frozen_grads, plain_grads, rtol=1e-4)
     assert frozen_radius == pytest.approx(plain_radius, rel=1e-5)
+
+
+def test_what_the_function_raises_reaches_the_caller():
+    scene = part_scene()
+
+    def refuse(scene):
+        raise ValueError("sdf shape 'obj': parameter 'radius' must be > 0")
+    with pytest.raises(ValueError, match="'radius' must be > 0"):
+        freeze(refuse)(scene)
