@@ -101,6 +101,23 @@ def test_structural_changes_retrace_and_stay_correct(monkeypatch):
     assert frozen.recordings == 3  # scene; other twice (its film and sampler state)
 
 
+def test_a_parameter_that_picks_other_code_retraces():
+    """A capsule whose ends meet is a ball (its code has no side): an update
+    that joins them changes the tree's structure, and so re-traces."""
+    scene = studio({**mi_sdf.capsule(a=(0, 0, 0), b=(0, 0.6, 0), radius=0.5).to_dict(),
+                    "bsdf": BSDFS["diffuse"]}, size=12, spp=2, max_depth=2)
+    render = FrozenRender(scene)
+    render(2, 0), render(2, 1)
+    shape = [s for s in scene.shapes() if hasattr(s, "root")][0]
+    before = shape.root.structure()
+    params = mi.traverse(scene)
+    params["obj.root.b"] = mi.Point3f(0, 0, 0)
+    params.update()
+    assert shape.root.structure() != before  # (part of the recordings' key)
+    assert np.array_equal(np.array(render(2, 2)), plain(scene, 2, 2))
+    assert render.recordings == 3
+
+
 @pytest.mark.parametrize("make, key, value", [
     (part_scene, "obj.root.1.radius", 0.55),  # the bounds stay the box's
     (balls_scene, "a.root.radius", 0.55),     # the dispatch's bounds grow
