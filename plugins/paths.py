@@ -32,7 +32,7 @@ class PathState:
     DRJIT_STRUCT = {
         "ray": mi.Ray3f, "depth": mi.UInt32, "L": mi.Spectrum, "δL": mi.Spectrum,
         "β": mi.Spectrum, "η": mi.Float, "active": mi.Bool, "valid": mi.Bool,
-        "prev_si": mi.SurfaceInteraction3f, "prev_bsdf_pdf": mi.Float,
+        "prev_si": mi.Interaction3f, "prev_bsdf_pdf": mi.Float,
         "prev_bsdf_delta": mi.Bool, "t_first": mi.Float,
         # The ray that found the previous vertex, and its SDF hit (if any),
         # so that a derivative pass can move the vertex it leaves.
@@ -49,7 +49,7 @@ class PathState:
         self.L, self.δL = mi.Spectrum(L), mi.Spectrum(δL)
         self.β, self.η = mi.Spectrum(1.0), mi.Float(1.0)
         self.active, self.valid = mi.Bool(active), mi.Bool(False)
-        self.prev_si = dr.zeros(mi.SurfaceInteraction3f)
+        self.prev_si = dr.zeros(mi.Interaction3f)
         self.prev_bsdf_pdf, self.prev_bsdf_delta = mi.Float(1.0), mi.Bool(True)
         self.t_first = mi.Float(dr.inf)
         self.prev_ray = mi.Ray3f(ray)
@@ -173,7 +173,17 @@ class Paths:
                     ds, em_weight = self._attach_emitter_sample(scene, si, ds, em_weight,
                                                                 active_em)
                 wo = si.to_local(ds.d)
-                bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
+                if primal:
+                    # One BSDF call evaluates the light sample and samples
+                    # the next direction, as Mitsuba's path does (two
+                    # virtual calls cost 1.3 % more instructions per sample
+                    # on a scene without SDFs, benchmarks/no_sdf_overhead.py).
+                    # Derivative passes evaluate attached and sample
+                    # detached: two calls there.
+                    bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
+                        ctx, si, wo, sampler.next_1d(), sampler.next_2d(), active_next)
+                else:
+                    bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
                 mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
                 Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
                 if not primal and tracer.moving:
@@ -196,8 +206,9 @@ class Paths:
                     self._propagate_where(mode, s, band[0], shadow_term,
                                           "sdf_prb_shadow_boundary")
 
-        bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
-                                               sampler.next_2d(), active_next)
+        if not (primal and plan.emitter_sampling):
+            bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
+                                                   sampler.next_2d(), active_next)
         wo_world = dr.detach(si).to_world(bsdf_sample.wo)
 
         s.L = (s.L + Le + Lr_dir) if primal else (s.L - Le - Lr_dir)
@@ -218,7 +229,11 @@ class Paths:
         s.β *= bsdf_weight
         s.valid |= s.active & si.is_valid() & \
             ~mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
-        s.prev_si = dr.detach(si, True)
+        # Only what emission's MIS at the next vertex reads (as Mitsuba's
+        # path keeps): a whole surface interaction in the loop state cost
+        # 1.5 % more instructions per sample (benchmarks/no_sdf_overhead.py).
+        done = dr.detach(si, True)
+        s.prev_si = mi.Interaction3f(done.t, done.time, done.wavelengths, done.p, done.n)
         s.prev_bsdf_pdf = bsdf_sample.pdf
         s.prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
 

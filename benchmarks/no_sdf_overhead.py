@@ -1,0 +1,125 @@
+"""What sdf_path costs over Mitsuba's path on a scene without SDFs
+(effect_costs.py's scene: analytic sphere on a floor, area light and sky,
+max_depth 6), two ways:
+
+- interleaved pairs of renders at 256² (wall and process CPU time per
+  render, medians of the pairs' ratios), for 16, 64 and 256 spp;
+- ``--callgrind``: instructions (valgrind's callgrind, one Dr.Jit thread:
+  noise-free where wall time is not) of one warm render at two sizes, split
+  into a fixed part (tracing the integrator, launching) and a part per
+  sample, from their difference.
+
+    .venv/bin/python benchmarks/no_sdf_overhead.py [--rounds 5] [--spp 16,64,256]
+    .venv/bin/python benchmarks/no_sdf_overhead.py --callgrind    # a few minutes
+"""
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def scenes(res, spp):
+    import effect_costs
+    kw = dict(obj=False, light="area", max_depth=6)
+    return {"sdf_path": effect_costs.scene(res, spp, **kw),
+            "path": effect_costs.scene(res, spp, integrator="path", **kw)}
+
+
+def render(scene, spp, seed):
+    import drjit as dr
+    import mitsuba as mi
+    cpu, wall = time.process_time(), time.perf_counter()
+    dr.eval(mi.render(scene, spp=spp, seed=seed))
+    dr.sync_thread()
+    return time.process_time() - cpu, time.perf_counter() - wall
+
+
+def pairs(res, spp_list, rounds):
+    print(f"{res}², max_depth 6, sdf_path / path, medians of {rounds} interleaved pairs")
+    for spp in spp_list:
+        s = scenes(res, spp)
+        for scene in s.values():
+            render(scene, spp, 0)  # compiled
+        cpu, wall = [], []
+        for k in range(rounds):
+            a, b = render(s["sdf_path"], spp, k + 1), render(s["path"], spp, k + 1)
+            cpu.append(a[0] / b[0])
+            wall.append(a[1] / b[1])
+        print(f"  {spp:4d} spp: wall {statistics.median(wall):.3f} "
+              f"({min(wall):.3f}-{max(wall):.3f}), CPU {statistics.median(cpu):.3f} "
+              f"({min(cpu):.3f}-{max(cpu):.3f})", flush=True)
+
+
+def count_instructions(res, spp):
+    """Inside valgrind: dump callgrind's count of one warm render each."""
+    import drjit as dr
+    dr.set_thread_count(1)  # (idle worker threads spin: their count is noise)
+    pid = str(os.getpid())
+
+    def control(*args):
+        subprocess.run(["callgrind_control", *args, pid], capture_output=True, check=True)
+    for name, scene in scenes(res, spp).items():
+        render(scene, spp, 1)
+        control("-z")
+        control("-i", "on")
+        render(scene, spp, 2)
+        control("-i", "off")
+        control("-d", name)
+        time.sleep(1)  # (the dump is asynchronous)
+
+
+def callgrind(sizes, spp):
+    totals = {}
+    for res in sizes:
+        folder = tempfile.mkdtemp()
+        subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
+                        f"--callgrind-out-file={folder}/cg.%p", sys.executable, __file__,
+                        "--count", str(res), str(spp)], check=True, capture_output=True)
+        for name in os.listdir(folder):
+            text = open(os.path.join(folder, name)).read()
+            trigger = [x for x in text.splitlines() if x.startswith("desc: Trigger: dump ")]
+            if trigger:
+                total = int(next(x for x in text.splitlines()
+                                 if x.startswith("totals:")).split()[1])
+                totals[trigger[0].split()[-1], res] = total
+    small, large = sizes
+    samples = (large * large - small * small) * spp
+    print(f"instructions (callgrind, 1 thread), {spp} spp, {small}² and {large}²:")
+    per = {}
+    for name in ("path", "sdf_path"):
+        per[name] = (totals[name, large] - totals[name, small]) / samples
+        fixed = totals[name, small] - per[name] * small * small * spp
+        print(f"  {name:9s} {per[name]:8.0f} per sample, {fixed / 1e6:6.1f} M fixed")
+    print(f"  sdf_path / path per sample: {per['sdf_path'] / per['path']:.3f}")
+
+
+def main():
+    if sys.argv[1:2] == ["--count"]:
+        sys.path.insert(0, HERE)
+        import mitsuba as mi
+        mi.set_variant("llvm_ad_rgb")
+        count_instructions(int(sys.argv[2]), int(sys.argv[3]))
+        return
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--spp", default="16,64,256")
+    ap.add_argument("--callgrind", action="store_true")
+    args = ap.parse_args()
+    sys.path.insert(0, HERE)
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    if args.callgrind:
+        callgrind((32, 96), 4)
+    else:
+        pairs(args.res, [int(x) for x in args.spp.split(",")], args.rounds)
+
+
+if __name__ == "__main__":
+    main()
