@@ -67,8 +67,10 @@ class Frozen:
     def __init__(self, fn, integrator=None):
         self.fn, self.integrator = fn, integrator
 
-        def inner(scene, inputs, structure, args, kwargs):
-            return fn(scene, *args, **kwargs)  # (inputs: read by the kernels)
+        def inner(scene, tracer_scene, inputs, structure, args, kwargs):
+            # (inputs and the tracer's own scene of the meshes: read by the
+            # kernels)
+            return fn(scene, *args, **kwargs)
         self._frozen = dr.freeze(inner, warn_after=WARN_AFTER)
 
     def __call__(self, scene, *args, **kwargs):
@@ -77,7 +79,8 @@ class Frozen:
         prepared = p.PreparedScene(scene, integrator)
         with p.active(prepared), _no_garbage_collection():
             try:
-                return self._frozen(scene, p.kernel_inputs(prepared), _structure(prepared),
+                return self._frozen(scene, prepared.tracer.mesh_scene,
+                                    p.kernel_inputs(prepared), _structure(prepared),
                                     args, kwargs)
             except RuntimeError as e:
                 # dr.freeze wraps what ``fn`` raised while it recorded: the

@@ -309,13 +309,39 @@ class quiet:
 # --- the scene our tracer queries -------------------------------------------------------
 
 
+def cached_tracer_scene(scene, sdfs, shapes):
+    """:func:`tracer_scene` of ``shapes``, kept on the sdf shapes ``sdfs``
+    and made again only when a shape or a mesh's buffers changed (a
+    parameter update gives a mesh new ones, which its Embree geometry must
+    see). A new scene object per render would also make every frozen render
+    (:mod:`mi_sdf.frozen`) record again: the scene is among its inputs."""
+    def buffers(shape):
+        if isinstance(shape, mi.Mesh):
+            return shape.vertex_positions_buffer().index, shape.faces_buffer().index
+        return None
+    key = tuple((id(shape), buffers(shape)) for shape in shapes)
+    held = _TRACER_SCENES.get(id(sdfs[0]))
+    if held is not None and held[0] == key and held[1] is sdfs[0]:
+        return held[2]
+    made = tracer_scene(scene, shapes)
+    _TRACER_SCENES[id(sdfs[0])] = (key, sdfs[0], made)
+    return made
+
+
+#: id of a scene's first sdf shape -> (key, that shape, its tracer scene).
+#: (Mitsuba points each mesh at the last scene made of it, with a plain
+#: pointer: this keeps that scene alive. Not on the shape itself: a frozen
+#: render traverses the shapes' attributes.)
+_TRACER_SCENES = {}
+
+
 def tracer_scene(scene, shapes):
     """A scene of ``shapes`` (the user's shape objects: the same meshes, so
     that hits report them, their BSDFs and emitters), for the ray queries of
     this package's integrators, which must not hit the proxies. Made
     directly by the plugin manager: the loader would merge meshes that
     share a BSDF into new ones. (Each Embree geometry refers to its mesh's
-    own buffers; the scene is made per render, after any parameter update.)"""
+    own buffers: :func:`cached_tracer_scene` makes it again when they change.)"""
     props = mi.Properties("scene")
     for k, shape in enumerate(shapes):
         props[f"shape_{k}"] = shape

@@ -19,7 +19,7 @@ import numpy as np
 from mi_sdf.node import normalize_or
 from mi_sdf.tracing import closest_approach, prepare_approach, trace
 from .instances import placed_bounds
-from .proxy import tracer_scene
+from .proxy import cached_tracer_scene
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Dispatches over at most this many placed SDFs find each ray's box
@@ -55,11 +55,8 @@ class SceneTracer:
         #: The scene whose Embree answers mesh queries.
         self.mesh_scene = scene
         if self.plan.embree and self.plan.tracer_shapes is not None:
-            self.mesh_scene = tracer_scene(scene, self.plan.tracer_shapes)
-            # (Mitsuba points each mesh at the last scene made of it, with a
-            # plain pointer: the sdf shapes keep that scene alive with theirs.)
-            for shape in self.plan.sdfs:
-                shape.tracer_scene = self.mesh_scene
+            self.mesh_scene = cached_tracer_scene(scene, self.plan.sdfs,
+                                                  self.plan.tracer_shapes)
         self.sdfs = self.plan.sdfs
         self.placements = self.plan.placements
         for shape in self.sdfs:

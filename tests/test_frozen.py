@@ -58,22 +58,37 @@ def traced_paths(monkeypatch):
     return calls
 
 
+def settle(render):
+    """Calls ``render`` until two calls in a row record nothing new, and
+    returns the recordings: the first calls change the inputs' layout
+    (Mitsuba's film and sampler make their state; with a proxy mesh, one
+    more recording, at the fourth call)."""
+    quiet = 0
+    for seed in range(8):
+        before = render.recordings
+        render(2, seed)
+        quiet = quiet + 1 if render.recordings == before else 0
+        if quiet == 2:
+            return before
+    raise AssertionError(f"still recording after 8 calls ({render.recordings})")
+
+
 @pytest.mark.parametrize("make", [part_scene, balls_scene])
 def test_frozen_renders_equal_plain_renders_bit_for_bit(make):
     scene = make()
     render = FrozenRender(scene)
-    for seed in range(4):  # two recordings, then replays
+    for seed in range(6):  # two or three recordings, then replays
         assert np.array_equal(np.array(render(2, seed)), plain(scene, 2, seed)), seed
-    assert render.recordings == 2
+    assert render.recordings <= 3
 
 
 def test_later_calls_trace_no_python(monkeypatch):
     scene = part_scene()
     render = FrozenRender(scene)
-    render(2, 0), render(2, 1)  # Mitsuba's film and sampler make their state: 2 recordings
+    settled = settle(render)
     traced = traced_paths(monkeypatch)
     images = [np.array(render(2, seed)) for seed in (2, 3, 4)]
-    assert traced == [] and render.recordings == 2
+    assert traced == [] and render.recordings == settled
     assert not np.array_equal(images[0], images[1])  # new seeds: new samples
     assert np.array_equal(images[2], plain(scene, 2, 4))
 
@@ -81,24 +96,26 @@ def test_later_calls_trace_no_python(monkeypatch):
 def test_structural_changes_retrace_and_stay_correct(monkeypatch):
     scene = part_scene()
     render = FrozenRender(scene)
-    render(2, 0), render(2, 1)
+    settled = settle(render)
     traced = traced_paths(monkeypatch)
     # Another spp: another kernel size.
     assert np.array_equal(np.array(render(3, 0)), plain(scene, 3, 0))
-    assert render.recordings == 3 and traced
+    assert render.recordings == settled + 1 and traced
     # Another tracing strategy: other code.
     del traced[:]
     shape = [s for s in scene.shapes() if hasattr(s, "root")][0]
     shape.set_method("hart", "test")
     assert np.array_equal(np.array(render(2, 0)), plain(scene, 2, 0))
-    assert render.recordings == 4 and traced
+    assert render.recordings == settled + 2 and traced
     # Another scene (same description): its own objects.
     other = part_scene(extra_light={"type": "point", "position": [0, 3, 2]})
     frozen = freeze(lambda scene, spp, seed: mi.render(scene, spp=spp, seed=seed))
     seed = dr.opaque(mi.UInt32, 5)
-    for s in (scene, other, other):
+    for s in (scene, other, other, other, other):
         assert np.array_equal(np.array(frozen(s, 2, seed)), plain(s, 2, 5))
-    assert frozen.recordings == 3  # scene; other twice (its film and sampler state)
+    # scene once (its state made by the renders above); other two or three
+    # times (its film, sampler and proxy scene state), then replays.
+    assert frozen.recordings <= 4
 
 
 def test_a_parameter_that_picks_other_code_retraces():
@@ -107,7 +124,7 @@ def test_a_parameter_that_picks_other_code_retraces():
     scene = studio({**mi_sdf.capsule(a=(0, 0, 0), b=(0, 0.6, 0), radius=0.5).to_dict(),
                     "bsdf": BSDFS["diffuse"]}, size=12, spp=2, max_depth=2)
     render = FrozenRender(scene)
-    render(2, 0), render(2, 1)
+    settled = settle(render)
     shape = [s for s in scene.shapes() if hasattr(s, "root")][0]
     before = shape.root.structure()
     params = mi.traverse(scene)
@@ -115,7 +132,7 @@ def test_a_parameter_that_picks_other_code_retraces():
     params.update()
     assert shape.root.structure() != before  # (part of the recordings' key)
     assert np.array_equal(np.array(render(2, 2)), plain(scene, 2, 2))
-    assert render.recordings == 3
+    assert render.recordings == settled + 1
 
 
 @pytest.mark.parametrize("make, key, value", [
@@ -126,14 +143,18 @@ def test_a_parameter_that_picks_other_code_retraces():
 def test_a_parameter_update_reaches_the_replay(monkeypatch, make, key, value):
     scene = make()
     render = FrozenRender(scene)
-    render(2, 0), render(2, 1)
+    params = mi.traverse(scene)
+    # (A proxy mesh's first refit changes its arrays' layout once: it
+    # re-records once, later updates replay.)
+    params[key] = params[key] * 1.01
+    params.update()
+    settled = settle(render)
     before = np.array(render(2, 2))
     traced = traced_paths(monkeypatch)
-    params = mi.traverse(scene)
     params[key] = value
     params.update()
     after = np.array(render(2, 2))
-    assert traced == [] and render.recordings == 2  # replayed, not re-traced
+    assert traced == [] and render.recordings == settled  # replayed, not re-traced
     assert np.array_equal(after, plain(scene, 2, 2))
     assert not np.array_equal(after, before)
 
@@ -171,8 +192,9 @@ def test_a_frozen_optimisation_step_has_the_plain_gradients():
 
     plain_grads, plain_radius = run(step)
     frozen_grads, frozen_radius = run(frozen)
-    # One recording: the plain loop made the film's and sampler's state.
-    assert frozen.recordings == 1
+    # One recording (the plain loop made the film's and sampler's state),
+    # and one more for the proxy mesh's arrays, refit by the reset to 0.6.
+    assert frozen.recordings <= 2
     assert all(g != 0 for g in plain_grads)
     # (Gradients reach the parameter by atomic adds: equal up to their order.)
     np.testing.assert_allclose(frozen_grads, plain_grads, rtol=1e-4)
