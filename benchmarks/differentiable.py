@@ -33,6 +33,12 @@ machine, blind to idle waits). The reverse-mode pass alone (``dr.backward``:
 path replay's own primal pass, with ``seed_grad``, and the replay) is timed
 apart from the gradient pass's forward render, which is a primal render.
 
+(e) Frozen (``mi_sdf.frozen``, as an optimisation loop runs them): the
+primal render against a whole gradient step (the forward render, the loss
+and ``dr.backward`` in one frozen function), so that Python tracing no
+longer counts; step / primal - 1 is then the reverse-mode pass's share (the
+forward render being a primal render).
+
 (c) Peak memory, each configuration in a fresh process (one primal render,
 or one primal render and one gradient pass): the process's peak resident
 set (VmHWM: the interpreter, Mitsuba's libraries, LLVM) and Dr.Jit's peak of
@@ -189,6 +195,34 @@ class Setup:
             dr.sync_thread()
         self.reverse = timed(backward)
 
+    # ------------------------------------------- frozen (mi_sdf.frozen)
+    def freeze(self):
+        """Frozen versions of the primal render and of the gradient step
+        (forward render, loss, ``dr.backward``), as an optimisation loop
+        would run them: no Python tracing once recorded."""
+        from mi_sdf.frozen import FrozenRender, freeze
+        self.frozen_render = FrozenRender(self.scene, integrator=self.integrator)
+
+        def step(scene, params, target, seed):
+            img = mi.render(scene, params, integrator=self.integrator, spp=self.spp,
+                            seed=seed, seed_grad=seed + 1000)
+            dr.backward(dr.mean(dr.square(img - target), axis=None))
+        self.frozen_step = freeze(step, integrator=self.integrator)
+
+    def frozen_primal(self):
+        self.seed += 1
+        img = self.frozen_render(spp=self.spp, seed=self.seed)
+        dr.eval(img)
+        dr.sync_thread()
+
+    def frozen_grad(self):
+        self.seed += 1
+        self.frozen_step(self.scene, self.params, self.target,
+                         dr.opaque(mi.UInt32, self.seed))
+        grads = [dr.grad(self.params[k]) for k in self.keys]
+        dr.eval(grads)
+        dr.sync_thread()
+
     def frame(self, i, gradients):
         """Frame ``i``: a new value of one node parameter of the SDF shape
         (the CSG part's sphere radius, or the SDF sphere's radius)."""
@@ -235,6 +269,35 @@ def measure_times(names, size, rounds):
         print(f"  round {r + 1}/{rounds}: " + ", ".join(
             f"{n} {samples[n]['ratio'][-1]:.2f} (CPU {samples[n]['cpu_ratio'][-1]:.2f})"
             for n in samples), flush=True)
+    return samples
+
+
+def measure_frozen(names, size, rounds):
+    """(e) The same, frozen (mi_sdf.frozen): the primal render against a
+    whole gradient step (forward render and reverse pass), interleaved."""
+    setups = [Setup(n, size) for n in names]
+    for s in setups:
+        s.freeze()
+        for _ in range(3):  # (two recordings, then a replay)
+            s.frozen_primal()
+            s.enable()
+            s.frozen_grad()
+    samples = {s.name: {k: [] for k in ("primal", "step", "ratio", "cpu_ratio")}
+               for s in setups}
+    for r in range(rounds):
+        for s in setups:
+            tp, cp = timed(s.frozen_primal)
+            s.enable()
+            tg, cg = timed(s.frozen_grad)
+            d = samples[s.name]
+            d["primal"].append(tp)
+            d["step"].append(tg)
+            d["ratio"].append(tg / tp)
+            d["cpu_ratio"].append(cg / cp)
+        print(f"  frozen round {r + 1}/{rounds}: " + ", ".join(
+            f"{n} {samples[n]['ratio'][-1]:.2f}" for n in samples), flush=True)
+    for s in setups:
+        assert s.frozen_render.recordings <= 2 and s.frozen_step.recordings <= 2, s.name
     return samples
 
 
@@ -335,6 +398,11 @@ def main():
     print("\n(a, b) primal render against a gradient pass, interleaved rounds:", flush=True)
     samples = measure_times(list(CONFIGS), size, rounds)
 
+    print("\n(e) frozen (mi_sdf.frozen): primal render against a whole gradient step ...",
+          flush=True)
+    frozen_names = [n for n in CONFIGS if "sdf_prb" in n]
+    frozen = measure_frozen(frozen_names, size, rounds)
+
     print("\n(c) peak memory (fresh process per configuration and mode) ...", flush=True)
     memory = {(n, m): run_child(["memory", n, m, size_arg]) for n in CONFIGS
               for m in ("primal", "grad")}
@@ -373,6 +441,21 @@ def main():
                               ("jit_peak_primal_mib", mp["jit_peak_mib"]),
                               ("jit_peak_grad_mib", mg["jit_peak_mib"])):
             rows.append(("time_memory", n, metric, f"{value:.4g}"))
+
+    print("\n| configuration (frozen) | primal (s) | gradient step (s) | step / primal "
+          "(median, range) | CPU-time ratio | step / primal - 1 (the reverse pass) |")
+    print("|---|---|---|---|---|---|")
+    for n, d in frozen.items():
+        ratio = statistics.median(d["ratio"])
+        print(f"| {n} | {statistics.median(d['primal']):.3f} | "
+              f"{statistics.median(d['step']):.3f} | **{ratio:.2f}** "
+              f"({min(d['ratio']):.2f}–{max(d['ratio']):.2f}) | "
+              f"{statistics.median(d['cpu_ratio']):.2f} | {ratio - 1:.2f} |")
+        for metric, value in (("primal_s", statistics.median(d["primal"])),
+                              ("step_s", statistics.median(d["step"])),
+                              ("ratio_median", ratio),
+                              ("cpu_ratio_median", statistics.median(d["cpu_ratio"]))):
+            rows.append(("frozen", n, metric, f"{value:.4g}"))
 
     print("\n| configuration | pass | frame | kernels | compiled | from disk | "
           "LLVM compile (ms) | IR codegen (ms) | wall (s) |")
