@@ -42,9 +42,10 @@ Transforms and warps (the child's Lipschitz bound; repeat: at least 1)::
     twist(node, rate)          bend(node, rate)             bounds
     elongate(node, amount)     repeat(node, spacing, count) bounds
 
-Tracing and the node interface::
+Tracing, sweeps and the node interface::
 
     trace(node, ray, ...) -> TraceResult   defaults: those of the sdf shape
+    sweep(scene_file, {key: (start, stop, count)}, folder, ...) -> frame paths
     Node: eval, grad, normal, bbox, exact, lipschitz, to_dict, ...
 
 Importing this package points Dr.Jit at a libLLVM it can use, where one is
@@ -64,11 +65,12 @@ from .operations import (complement, difference, intersection, offset, shell,  #
                          smooth_difference, smooth_intersection, smooth_union, union)
 from .transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
 from .tracing import TraceResult, trace  # noqa: E402
+from .sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.sweep in imports)
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Node", "TraceResult", "trace",
+    "Node", "TraceResult", "trace", "sweep",
     "box", "capped_cone", "capped_cylinder", "capsule", "ellipsoid", "infinite_cylinder",
     "octahedron", "plane", "rounded_box", "sphere", "torus",
     "complement", "difference", "intersection", "offset", "shell", "smooth_difference",

@@ -3,6 +3,8 @@
     mi-sdf render SCENE.xml [SCENE.xml ...] [-o OUT] [-D key=value] [--spp N] [--seed S]
                   [--resolution WxH] [--variant V] [--method M] [--explain] [-q] [--debug]
     mi-sdf aov    SCENE.xml [SCENE.xml ...] [-o OUT] [same options, no --explain]
+    mi-sdf sweep  SCENE.xml --set KEY=START:STOP:COUNT [--set ...] [--zip] -o DIR
+                  [--workers K | --cluster ADDRESS] [render's options but --explain]
     mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N] [--format ply|obj|stl]
                   [--method dual_contouring|marching_cubes]
     mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N]
@@ -13,7 +15,8 @@
 ``--resolution``, ``--spp`` and ``--seed`` apply to any scene: the film and
 sampler of every sensor are set through Mitsuba's scene parser after the
 file is read (no ``$resx`` needed), and the seed goes to each render pass.
-``mesh`` writes one mesh file per ``sdf`` shape into DIR, named by the
+``sweep`` renders one frame per value of ``mi.traverse`` parameters into
+DIR (:mod:`mi_sdf.sweep`). ``mesh`` writes one mesh file per ``sdf`` shape into DIR, named by the
 shape's id; ``bake`` writes a plain Mitsuba scene (no mi_sdf needed to load
 it) with the sdf shapes as meshes or sdfgrids in OUT_files/ beside it.
 ``--variant auto`` (the default) picks the cheapest variant that represents
@@ -58,6 +61,8 @@ EPILOG = """examples:
   mi-sdf render scene.xml -D radius=0.5             sets $radius in the scene
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
+  mi-sdf sweep scenes/default.xml --set csg_part.root.0.1.radius=0.9:1.1:5 -o frames/
+                                                    writes frames/default_0000.exr ... _0004
   mi-sdf mesh scenes/default.xml -o meshes/         writes meshes/csg_part.ply
   mi-sdf bake scenes/default.xml -o baked/default.xml --as sdfgrid
 
@@ -564,6 +569,27 @@ def render_one(args, scene_path, files):
     print(f"wrote {exr} and {png}")
 
 
+def sweep_one(args, scene_path, files):
+    from .sweep import Sweep, SweepError, check_engine
+    try:
+        workers = None
+        if args.workers is not None:
+            try:
+                workers = int(args.workers)
+            except ValueError:
+                workers = args.workers  # refused below, in the sweep's words
+        check_engine(workers, args.cluster)
+        plan = Sweep(scene_path, args.settings, args.output, spp=args.spp, seed=args.seed,
+                     zipped=args.zipped, resolution=args.resolution, variant=args.variant,
+                     method=args.method, defines=args.define)
+        before = sum(frame.done() for frame in plan.frames)
+        plan.run(workers=workers, cluster=args.cluster, progress=not args.quiet)
+    except SweepError as e:
+        raise CLIError(str(e)) from None
+    print(f"wrote {len(plan.frames) - before} frames to {args.output} ({before} already "
+          f"there) and {plan.manifest_path}")
+
+
 def explain(scene):
     from mi_sdf.plugins.plan import ScenePlan
     integrator = scene.integrator()
@@ -657,12 +683,14 @@ def build_parser():
     p.add_argument("--version", action="version", version=_version(),
                    help="print the versions of mi-sdf, Mitsuba and Dr.Jit, and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                         help="render, aov, mesh or bake; mi-sdf COMMAND -h lists its options")
+                         help="render, aov, sweep, mesh or bake; mi-sdf COMMAND -h lists its "
+                              "options")
 
-    def common(sp, output_help, spp_default):
-        sp.add_argument("scenes", nargs="+", metavar="SCENE",
+    def common(sp, output_help, spp_default, scenes="+", output="OUT"):
+        sp.add_argument("scenes", nargs=scenes, metavar="SCENE",
                         help="Mitsuba XML scene file(s)")
-        sp.add_argument("-o", "--output", metavar="OUT", help=output_help)
+        sp.add_argument("-o", "--output", metavar=output, help=output_help,
+                        required=output == "DIR")
         sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
                         metavar="KEY=VALUE",
                         help="set the scene parameter $KEY (repeatable), as Mitsuba's own "
@@ -698,6 +726,31 @@ def build_parser():
     common(a, "the image to write (.png, .pdf, .svg, ...), or a folder; default: "
               "SCENE_iterations.png beside the scene; with several scenes, a folder", "1")
     a.set_defaults(func=aov_one, explain=False)
+
+    w = sub.add_parser("sweep", help="render one frame per value of scene parameters",
+                       description="Render one frame per value of mi.traverse parameters "
+                                   "(DIR/SCENE_0000.exr and .png, ...) and a manifest "
+                                   "DIR/SCENE_sweep.json of each frame's values, seed and "
+                                   "spp. Frames already written are skipped (resume). "
+                                   "Several --set form a grid (the last varies fastest), "
+                                   "or with --zip one frame per index.")
+    common(w, "folder for the frames and the manifest (created if missing)",
+           "the scene's sampler", scenes=1, output="DIR")
+    w.add_argument("--set", dest="settings", action="append", required=True,
+                   metavar="KEY=START:STOP:COUNT",
+                   help="sweep the scene parameter KEY (an mi.traverse key such as "
+                        "ball.root.radius) over COUNT values from START to STOP; vectors "
+                        "and colours take three numbers: 0,0,0:1,0,0:5 (repeatable)")
+    w.add_argument("--zip", dest="zipped", action="store_true",
+                   help="several --set with one COUNT: frame i takes the i-th value of each "
+                        "(default: every combination)")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument("--workers", metavar="K",
+                       help="render on K local worker processes (Dask; mi_sdf[cluster])")
+    where.add_argument("--cluster", metavar="ADDRESS",
+                       help="render on the Dask scheduler at ADDRESS, e.g. tcp://head:8786; "
+                            "-o must be a folder every worker shares")
+    w.set_defaults(func=sweep_one)
 
     def shared(sp):
         sp.add_argument("-D", dest="define", action="append", type=_define, default=[],

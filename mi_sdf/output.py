@@ -14,11 +14,28 @@ import mitsuba as mi
 import numpy as np
 
 
+#: Prefix of the temporary files written before the rename into place.
+PARTIAL = ".partial-"
+
+
+def stale_partials(path):
+    """Temporary files of ``path`` left behind by a process killed while
+    writing it (a SIGKILL runs no clean-up)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    prefix = f"{PARTIAL}{os.path.basename(path)}."
+    with contextlib.suppress(FileNotFoundError):
+        return [os.path.join(folder, f) for f in os.listdir(folder) if f.startswith(prefix)]
+    return []
+
+
 def _temporary_beside(path):
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     suffix = os.path.splitext(path)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".partial-", suffix=suffix, dir=folder)
+    # The target's name in the temporary one: a process killed mid-write
+    # leaves a file that says which output it was (see stale_partials).
+    fd, tmp = tempfile.mkstemp(prefix=f"{PARTIAL}{os.path.basename(path)}.", suffix=suffix,
+                               dir=folder)
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)

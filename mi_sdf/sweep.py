@@ -1,0 +1,576 @@
+"""Parameter sweeps: one frame per value of some scene parameters.
+
+A sweep loads a scene once, sets ``mi.traverse`` keys (``ball.root.radius``)
+to each frame's values and renders each frame through the CLI's render path
+(:func:`mi_sdf.cli.render_passes`), into ``DIR/NAME_0000.exr`` (and its PNG),
+with a manifest ``DIR/NAME_sweep.json`` that maps each frame to its values,
+seed and spp. The values are written as opaque Dr.Jit variables, so the
+kernels compiled for the first frame serve every later one.
+
+Where frames are rendered:
+
+* by default sequentially, in this process;
+* ``workers=K``: on a Dask ``LocalCluster`` of K worker processes;
+* ``cluster=ADDRESS``: on the Dask scheduler at ADDRESS (workers started
+  elsewhere, e.g. by dask-jobqueue on Slurm, sharing the output folder).
+
+Each worker process loads the scene once (:data:`_LOADED`) and renders one
+frame at a time with a one-thread Dr.Jit pool: K workers use K cores, and a
+frame does not depend on how many workers there are (Mitsuba's film splats
+pixels of a filter wider than one pixel with atomic adds, whose order, and
+so the last bit of a pixel, varies between runs with several threads).
+
+Frames already written (both files; writes are atomic) are skipped, so an
+interrupted sweep resumes. Dask re-runs the frame of a worker that died
+(up to its ``distributed.scheduler.allowed-failures``, 3 by default).
+"""
+
+import contextlib
+import dataclasses
+import difflib
+import itertools
+import json
+import logging
+import math
+import os
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+
+#: Seconds to wait for a Dask scheduler to answer before giving up.
+CONNECT_TIMEOUT_S = 5
+MISSING_EXTRA = ("needs Dask distributed, an optional extra of mi_sdf: "
+                 "pip install 'mi_sdf[cluster]'")
+
+
+class SweepError(ValueError):
+    """Bad input to a sweep (a key, a value, an address): one line, raised
+    before anything is rendered or written."""
+
+
+# --- what to render ------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One swept parameter: ``count`` values from ``start`` to ``stop``
+    (inclusive, evenly spaced); ``start`` and ``stop`` are tuples of one
+    number, or of three for vector and colour parameters."""
+    key: str
+    start: tuple
+    stop: tuple
+    count: int
+
+    def __post_init__(self):
+        where = f"--set {self.key}"
+        if not isinstance(self.count, int) or isinstance(self.count, bool) or self.count < 1:
+            raise SweepError(f"{where}: COUNT must be an integer >= 1, got {self.count!r}")
+        if len(self.start) != len(self.stop):
+            raise SweepError(f"{where}: START has {len(self.start)} components and STOP "
+                             f"{len(self.stop)}")
+        for x in self.start + self.stop:
+            if not math.isfinite(x):
+                raise SweepError(f"{where}: values must be finite, got {x}")
+
+    @classmethod
+    def of(cls, key, start, stop, count):
+        return cls(key, _numbers(key, start), _numbers(key, stop), count)
+
+    @classmethod
+    def parse(cls, text):
+        """``KEY=START:STOP:COUNT``; START and STOP are a number or three
+        separated by commas."""
+        key, sep, rest = text.partition("=")
+        parts = rest.split(":")
+        if not sep or not key.strip() or len(parts) != 3:
+            raise SweepError(f"--set {text!r}: expected KEY=START:STOP:COUNT, "
+                             f"e.g. ball.root.radius=0.2:0.6:5")
+        key = key.strip()
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise SweepError(f"--set {key}: COUNT must be an integer >= 1, "
+                             f"got {parts[2]!r}") from None
+        return cls.of(key, *(_split(key, p) for p in parts[:2]), count)
+
+    def values(self):
+        """The ``count`` values, each a tuple (float64, as asked)."""
+        t = np.linspace(0.0, 1.0, self.count) if self.count > 1 else np.zeros(1)
+        a, b = np.array(self.start), np.array(self.stop)
+        return [tuple(float(x) for x in a + (b - a) * ti) for ti in t]
+
+
+def _settings(settings):
+    """Setting objects from {key: (start, stop, count)}, or from a list of
+    Settings and KEY=START:STOP:COUNT strings."""
+    if isinstance(settings, dict):
+        return [Setting.of(key, *value) for key, value in settings.items()]
+    if isinstance(settings, str):
+        settings = [settings]
+    return [s if isinstance(s, Setting) else Setting.parse(s) for s in settings]
+
+
+def _split(key, text):
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise SweepError(f"--set {key}: expected a number or three separated by commas, "
+                         f"got {text!r}") from None
+
+
+def _numbers(key, value):
+    if isinstance(value, str):
+        return _split(key, value)
+    try:
+        items = tuple(float(x) for x in (value if np.ndim(value) else [value]))
+    except (TypeError, ValueError):
+        raise SweepError(f"--set {key}: expected a number or three, got {value!r}") from None
+    return items
+
+
+def combine(settings, zipped=False):
+    """Each frame's values, {key: tuple}: the grid of every combination
+    (the last setting varies fastest), or with ``zipped`` the i-th value
+    of every setting (all counts equal)."""
+    keys = [s.key for s in settings]
+    for key in keys:
+        if keys.count(key) > 1:
+            raise SweepError(f"--set {key}: given twice")
+    if zipped:
+        counts = {s.count for s in settings}
+        if len(counts) > 1:
+            raise SweepError("--zip needs the same COUNT for every --set, got "
+                             + ", ".join(f"{s.key}: {s.count}" for s in settings))
+        rows = zip(*(s.values() for s in settings))
+    else:
+        rows = itertools.product(*(s.values() for s in settings))
+    return [dict(zip(keys, row)) for row in rows]
+
+
+def describe(values):
+    """'key=0.45, other=(1, 0, 0)' as the progress and errors print it."""
+    def one(v):
+        return f"{v[0]:g}" if len(v) == 1 else "(" + ", ".join(f"{x:g}" for x in v) + ")"
+    return ", ".join(f"{k}={one(v)}" for k, v in values.items())
+
+
+# --- the scene side: load once, set values, render -----------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    """Everything that loads the scene: the key of each process's cache."""
+    path: str
+    variant: str
+    resolution: tuple = None
+    spp: int = None
+    method: str = None
+    defines: tuple = ()
+
+    def load(self):
+        from . import cli
+        try:
+            return cli.load_scene(self.path, self.variant, self.resolution, quiet=True,
+                                  method=self.method, spp=self.spp, params=self.defines)
+        except cli.CLIError as e:
+            raise SweepError(str(e)) from None
+
+
+def sweepable(params):
+    """{key: components} of the parameters a sweep can set: Dr.Jit floats
+    and 3-vectors (positions, sizes, colours) of objects with an id. (An
+    object without one has a key made of its address, different in every
+    process.)"""
+    import drjit as dr
+    keys = {}
+    for key in params.keys():
+        if key.startswith("object_"):
+            continue
+        tp = type(params[key])
+        if not (dr.is_jit_v(tp) and dr.type_v(tp) == dr.VarType.Float32) or \
+                dr.width(params[key]) != 1:
+            continue
+        if dr.depth_v(tp) == 1:
+            keys[key] = 1
+        elif dr.depth_v(tp) == 2 and dr.size_v(tp) == 3:
+            keys[key] = 3
+    return keys
+
+
+class LoadedScene:
+    """A scene loaded in this process, and the parameter values it was
+    loaded with (restored for keys a later sweep does not set)."""
+
+    def __init__(self, spec):
+        import mitsuba as mi
+        self.scene = spec.load()
+        self.params = mi.traverse(self.scene)
+        self.keys = sweepable(self.params)
+        self.original = {}
+
+    def check_keys(self, keys, where):
+        for key in keys:
+            if key in self.keys:
+                continue
+            close = difflib.get_close_matches(key, list(self.keys), n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            if key in self.params.keys():
+                why = (f"'{key}' is not a number or a 3-vector a sweep can set "
+                       f"({type(self.params[key]).__name__})")
+            elif key.startswith("object_"):
+                why = f"'{key}' names an object without an id: give it id=\"...\""
+            else:
+                why = f"no parameter '{key}'{hint}"
+            raise SweepError(f"{where}: --set {key}: {why}; parameters that can be swept: "
+                             f"{', '.join(self.keys) or 'none'} (objects without an id "
+                             f"are left out)")
+
+    def _kernel_value(self, key, value):
+        import drjit as dr
+        import mitsuba as mi
+        tp = type(self.params[key])
+        if self.keys[key] == 1:
+            if len(value) != 1:
+                raise SweepError(f"--set {key}: the parameter is one number, got {len(value)}")
+            return dr.opaque(tp, value[0])
+        if len(value) == 1:
+            value = value * 3
+        elif len(value) != 3:
+            raise SweepError(f"--set {key}: the parameter has 3 components, got {len(value)}")
+        # Opaque components: a literal vector would be baked into the kernels.
+        return tp(*(dr.opaque(mi.Float, x) for x in value))
+
+    def apply(self, values):
+        """Set ``values`` ({key: tuple}) and every other key a sweep changed
+        back to its loaded value; update the scene (which validates)."""
+        for key in values:
+            self.original.setdefault(key, tuple(np.ravel(self.params[key]).tolist()))
+        for key, value in {**self.original, **values}.items():
+            self.params[key] = self._kernel_value(key, value)
+        self.params.update()
+
+
+#: One LoadedScene per SceneSpec, per process: a worker loads a scene once
+#: and renders many frames of it.
+_LOADED = {}
+#: One frame at a time per process (a Dask worker with several threads
+#: would otherwise render two frames into one scene at once).
+_LOCK = threading.Lock()
+
+
+def loaded(spec):
+    if spec not in _LOADED:
+        _LOADED[spec] = LoadedScene(spec)
+    return _LOADED[spec]
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    index: int
+    values: dict
+    exr: str
+    png: str
+
+    def done(self):
+        """Both files are there (each complete: they are renamed into place)."""
+        return os.path.isfile(self.exr) and os.path.isfile(self.png)
+
+
+@contextlib.contextmanager
+def _jit_threads(count):
+    """Dr.Jit's thread pool at ``count`` threads inside (None: as it is).
+    Only the render: Mitsuba 3.9.1's Bitmap.write of an EXR never returns
+    while the pool has fewer than 2 threads (measured), so files are
+    written with the process's own pool."""
+    import drjit as dr
+    before = dr.thread_count()
+    if count is None or count == before:
+        yield
+        return
+    dr.set_thread_count(count)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(before)
+
+
+def render_frame(spec, frame, spp, seed, threads=None):
+    """Render ``frame`` of the scene ``spec`` in this process and write its
+    EXR and PNG; return (the EXR's path, seconds). ``threads``: the size of
+    Dr.Jit's thread pool (a worker's one thread)."""
+    from . import cli, output
+    with _LOCK:
+        start = time.perf_counter()
+        scene = loaded(spec)
+        try:
+            scene.apply(frame.values)
+        except ValueError as e:  # validated before the sweep: a changed scene file
+            raise SweepError(f"frame {frame.index} ({describe(frame.values)}): {e}") from None
+        with _jit_threads(threads):
+            image = cli.render_passes(scene.scene, spp, seed, progress=False)
+        if not np.all(np.isfinite(image)):
+            raise RuntimeError(f"frame {frame.index} ({describe(frame.values)}): the render "
+                               f"produced non-finite pixels; nothing was written for it")
+        output.write_render(image, frame.exr, frame.png)
+        return frame.exr, time.perf_counter() - start
+
+
+# --- a sweep: plan, manifest, run ----------------------------------------------------
+
+
+class Sweep:
+    """A planned sweep: the scene loaded and every frame's values checked
+    (in this process) before anything is rendered or written."""
+
+    def __init__(self, scene, settings, output, *, spp=None, seed=0, zipped=False,
+                 resolution=None, variant="auto", method=None, defines=()):
+        from . import cli
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise SweepError(f"seed must be an integer >= 0, got {seed!r}")
+        settings = _settings(settings)
+        if not settings:
+            raise SweepError("nothing to sweep: give at least one --set KEY=START:STOP:COUNT")
+        path = os.path.abspath(scene)
+        if variant == "auto" and os.path.isfile(path):
+            from .variant import choose_variant
+            try:
+                variant, _ = choose_variant(path)  # (the workers get the variant it chose)
+            except ValueError as e:
+                raise SweepError(str(e)) from None
+        self.spec = SceneSpec(path, variant, tuple(resolution) if resolution else None,
+                              spp, method, tuple(defines))
+        self.settings, self.zipped, self.seed = settings, zipped, seed
+        self.name = os.path.splitext(os.path.basename(path))[0]
+        self.folder = output
+        rows = combine(settings, zipped)
+        digits = max(4, len(str(len(rows) - 1)))
+        self.frames = [Frame(i, values,
+                             os.path.join(output, f"{self.name}_{i:0{digits}d}.exr"),
+                             os.path.join(output, f"{self.name}_{i:0{digits}d}.png"))
+                       for i, values in enumerate(rows)]
+        self.manifest_path = os.path.join(output, f"{self.name}_sweep.json")
+        scene_here = loaded(self.spec)
+        if not scene_here.scene.sensors():
+            raise SweepError(f"{path}: the scene has no <sensor> to render from")
+        try:
+            cli.check_integrator(scene_here.scene)
+        except cli.CLIError as e:
+            raise SweepError(f"{path}: {e}") from None
+        self.spp = spp or scene_here.scene.sensors()[0].sampler().sample_count()
+        scene_here.check_keys([s.key for s in settings], path)
+        self._check_values(scene_here)
+
+    def _check_values(self, scene):
+        """Every frame's values through the scene's own checks, then the
+        scene as it was loaded."""
+        try:
+            for frame in self.frames:
+                try:
+                    scene.apply(frame.values)
+                except SweepError:
+                    raise
+                except ValueError as e:
+                    raise SweepError(f"frame {frame.index} ({describe(frame.values)}): "
+                                     f"{e}") from None
+        finally:
+            with contextlib.suppress(ValueError):
+                scene.apply({})
+
+    def manifest(self):
+        return {
+            "scene": self.spec.path, "variant": self.spec.variant,
+            "resolution": list(self.spec.resolution) if self.spec.resolution else None,
+            "method": self.spec.method, "defines": dict(self.spec.defines),
+            "mode": "zip" if self.zipped else "grid",
+            "settings": [{"key": s.key, "start": list(s.start), "stop": list(s.stop),
+                          "count": s.count} for s in self.settings],
+            "frames": [{"index": f.index, "exr": os.path.basename(f.exr),
+                        "png": os.path.basename(f.png),
+                        "values": {k: (v[0] if len(v) == 1 else list(v))
+                                   for k, v in f.values.items()},
+                        "seed": self.seed, "spp": self.spp} for f in self.frames],
+        }
+
+    def write_manifest(self):
+        """Write the manifest, or check that the one already there (a sweep
+        being resumed) describes this sweep."""
+        from . import output
+        mine = self.manifest()
+        if os.path.isfile(self.manifest_path):
+            with open(self.manifest_path, encoding="utf-8") as f:
+                try:
+                    theirs = json.load(f)
+                except ValueError:
+                    theirs = {}
+            differ = [k for k in mine if theirs.get(k) != mine[k]]
+            if differ:
+                raise SweepError(f"{self.manifest_path} describes another sweep (its "
+                                 f"{', '.join(differ)} differ); write to another -o folder, "
+                                 f"or remove the old frames")
+            return
+        with output.atomic_path(self.manifest_path) as tmp:
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump(mine, f, indent=1)
+                f.write("\n")
+
+    def remove_stale_partials(self):
+        """Temporary files of killed writers (the atomic writes' only leftovers)."""
+        from . import output
+        for frame in self.frames:
+            for path in (frame.exr, frame.png):
+                for stale in output.stale_partials(path):
+                    with contextlib.suppress(FileNotFoundError):
+                        os.remove(stale)
+
+    def run(self, workers=None, cluster=None, progress=True):
+        """Render the frames not yet written; return every frame's EXR path."""
+        check_engine(workers, cluster)
+        log = FrameLog(len(self.frames), progress)
+        engine = None
+        if workers is not None or cluster is not None:
+            engine = _connect(workers, cluster)  # fails before anything is written
+        with engine or contextlib.nullcontext():
+            os.makedirs(self.folder, exist_ok=True)
+            self.write_manifest()
+            self.remove_stale_partials()
+            todo = []
+            for frame in self.frames:
+                if frame.done():
+                    log.skipped(frame)
+                else:
+                    todo.append(frame)
+            try:
+                if engine is None:
+                    for frame in todo:
+                        log.rendered(frame, *render_frame(self.spec, frame, self.spp,
+                                                          self.seed)[1:], where=None)
+                else:
+                    _run_on_dask(engine.client, self, todo, log)
+            finally:
+                self.remove_stale_partials()
+        log.finish()
+        return [f.exr for f in self.frames]
+
+
+class FrameLog:
+    """One line per frame on stderr: rendered (in how long, where) or skipped."""
+
+    def __init__(self, total, enabled=True, stream=None):
+        self.total, self.enabled = total, enabled
+        self.stream = stream or sys.stderr
+        self.count = self.skips = 0
+        self.start = time.perf_counter()
+
+    def _line(self, text):
+        self.count += 1
+        if self.enabled:
+            self.stream.write(f"sweep: {self.count}/{self.total} {text}\n")
+            self.stream.flush()
+
+    def skipped(self, frame):
+        self.skips += 1
+        self._line(f"{os.path.basename(frame.exr)} already written, skipped")
+
+    def rendered(self, frame, seconds, where):
+        on = f" on {where}" if where else ""
+        self._line(f"{os.path.basename(frame.exr)} ({describe(frame.values)}) "
+                   f"{seconds:.2f} s{on}")
+
+    def finish(self):
+        if self.enabled:
+            self.stream.write(f"sweep: {self.total} frames ({self.skips} already written) "
+                              f"in {time.perf_counter() - self.start:.1f} s\n")
+            self.stream.flush()
+
+
+# --- Dask ----------------------------------------------------------------------------
+
+
+def check_engine(workers, cluster):
+    if workers is not None and cluster is not None:
+        raise SweepError("give --workers or --cluster, not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise SweepError(f"--workers must be an integer >= 1, got {workers!r}")
+
+
+class _Engine:
+    """A Dask client, and the LocalCluster it started (if any), closed together."""
+
+    def __init__(self, client, cluster=None):
+        self.client, self.cluster = client, cluster
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _connect(workers, address):
+    try:
+        import distributed
+    except ImportError:
+        flag = "--workers" if workers is not None else "--cluster"
+        raise SweepError(f"{flag} {MISSING_EXTRA}") from None
+    if address is not None:
+        try:
+            return _Engine(distributed.Client(address, timeout=CONNECT_TIMEOUT_S))
+        except (OSError, TimeoutError, ValueError, TypeError) as e:
+            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise SweepError(f"--cluster {address}: no Dask scheduler answered within "
+                             f"{CONNECT_TIMEOUT_S} s ({reason})") from None
+    # Processes, not threads: each worker its own Mitsuba variant, scenes and
+    # Dr.Jit state; one task thread each (frames render one at a time).
+    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=None,
+                                       silence_logs=logging.ERROR)
+    return _Engine(distributed.Client(cluster), cluster)
+
+
+def _run_on_dask(client, sweep, frames, log):
+    import distributed
+    token = uuid.uuid4().hex[:8]
+    futures = {client.submit(render_frame, sweep.spec, frame, sweep.spp, sweep.seed, 1,
+                             key=f"mi-sdf-{sweep.name}-{frame.index}-{token}", pure=False):
+               frame for frame in frames}
+    try:
+        for future in distributed.as_completed(futures):
+            frame = futures[future]
+            try:
+                _, seconds = future.result()
+            except distributed.KilledWorker as e:
+                raise RuntimeError(f"frame {frame.index}: the workers rendering it died "
+                                   f"too often ({e})") from None
+            where = client.who_has(future).get(future.key)
+            log.rendered(frame, seconds, where[0] if where else None)
+    finally:
+        client.cancel(list(futures))
+
+
+def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,
+          cluster=None, resolution=None, variant="auto", method=None, defines=(),
+          progress=False):
+    """Render one frame per value of scene parameters; return the EXR paths
+    in frame order (each with its PNG beside it).
+
+    ``settings``: {key: (start, stop, count)} of ``mi.traverse`` keys
+    (``"ball.root.radius": (0.2, 0.6, 5)``; start and stop are numbers, or
+    three for vectors and colours), or ``KEY=START:STOP:COUNT`` strings.
+    Several settings form a grid (the last varies fastest), or with
+    ``zipped`` one frame per index. Frames are ``output/NAME_0000.exr``
+    (NAME: the scene file's), listed in ``output/NAME_sweep.json`` with
+    their values, seed and spp; frames already there are skipped.
+    ``workers``: render on a local Dask cluster of that many processes;
+    ``cluster``: on the Dask scheduler at that address (mi_sdf[cluster]).
+    ``progress``: one line per frame on stderr. Bad input raises
+    :class:`SweepError` (a ValueError) before anything is written."""
+    check_engine(workers, cluster)
+    plan = Sweep(scene, settings, output, spp=spp, seed=seed, zipped=zipped,
+                 resolution=resolution, variant=variant, method=method, defines=defines)
+    return plan.run(workers=workers, cluster=cluster, progress=progress)
