@@ -46,6 +46,11 @@ MISSING_EXTRA = ("needs Dask distributed, an optional extra of mi_sdf: "
                  "pip install 'mi_sdf[cluster]'")
 
 
+#: LocalCluster options for no dashboard (the scheduler's HTTP server, which
+#: it starts anyway, on any free port instead of a warning about 8787).
+NO_DASHBOARD = {"dashboard_address": None, "scheduler_kwargs": {"dashboard_address": ":0"}}
+
+
 class SweepError(ValueError):
     """Bad input to a sweep (a key, a value, an address): one line, raised
     before anything is rendered or written."""
@@ -69,8 +74,14 @@ class Setting:
         if not isinstance(self.count, int) or isinstance(self.count, bool) or self.count < 1:
             raise SweepError(f"{where}: COUNT must be an integer >= 1, got {self.count!r}")
         if len(self.start) != len(self.stop):
-            raise SweepError(f"{where}: START has {len(self.start)} components and STOP "
-                             f"{len(self.stop)}")
+            if 1 not in (len(self.start), len(self.stop)):
+                raise SweepError(f"{where}: START has {len(self.start)} components and "
+                                 f"STOP {len(self.stop)}")
+            # One number for every component: 0.2:0.9,0.9,0.5:3.
+            n = max(len(self.start), len(self.stop))
+            for name in ("start", "stop"):
+                if len(getattr(self, name)) == 1:
+                    object.__setattr__(self, name, getattr(self, name) * n)
         for x in self.start + self.stop:
             if not math.isfinite(x):
                 raise SweepError(f"{where}: values must be finite, got {x}")
@@ -98,9 +109,8 @@ class Setting:
 
     def values(self):
         """The ``count`` values, each a tuple (float64, as asked)."""
-        t = np.linspace(0.0, 1.0, self.count) if self.count > 1 else np.zeros(1)
-        a, b = np.array(self.start), np.array(self.stop)
-        return [tuple(float(x) for x in a + (b - a) * ti) for ti in t]
+        rows = np.linspace(self.start, self.stop, self.count)  # STOP exactly, COUNT 1: START
+        return [tuple(float(x) for x in row) for row in rows]
 
 
 def _settings(settings):
@@ -528,8 +538,8 @@ def _connect(workers, address):
     # Processes, not threads: each worker its own Mitsuba variant, scenes and
     # Dr.Jit state; one task thread each (frames render one at a time).
     cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=None,
-                                       silence_logs=logging.ERROR)
+                                       processes=True, silence_logs=logging.ERROR,
+                                       **NO_DASHBOARD)
     return _Engine(distributed.Client(cluster), cluster)
 
 

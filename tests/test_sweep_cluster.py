@@ -1,0 +1,133 @@
+"""Sweeps on Dask distributed (the mi_sdf[cluster] extra), against a real
+local cluster of two worker processes: frames independent of the number
+of workers, a worker killed in the middle of a sweep, an unreachable
+scheduler, and the message when the extra is missing."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+import mi_sdf  # noqa: E402
+from mi_sdf.sweep import NO_DASHBOARD, Sweep, render_frame  # noqa: E402
+from sweep_scene import tree, write_scene  # noqa: E402
+
+RADIUS = "ball.root.radius"
+MI_SDF = os.path.join(os.path.dirname(sys.executable), "mi-sdf")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """Two worker processes (one thread each), as --workers 2 starts them."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  **NO_DASHBOARD) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """One scene file for every test here, each rendered as ``SIZE`` at
+    ``SPP`` spp: the cluster's workers load it once and keep it."""
+    return write_scene(tmp_path_factory.mktemp("scene"))
+
+
+# 48x48 pixels at 32 spp: several Dr.Jit blocks per pass, where a
+# multi-threaded pool splats the film's Gaussian filter in varying order.
+SIZE, SPP = (48, 48), 32
+
+
+def _bytes(paths):
+    return [open(p, "rb").read() for p in paths]
+
+
+def test_frames_are_the_same_bits_on_one_worker_or_two(tmp_path, cluster, scene):
+    two = tmp_path / "two"
+    run = subprocess.run([MI_SDF, "sweep", str(scene), "--set", f"{RADIUS}=0.4:0.8:4",
+                          "-o", str(two), "--spp", str(SPP), "--resolution", "48x48",
+                          "--cluster", cluster.scheduler_address],
+                         capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    workers = {line.rsplit(" on ", 1)[1] for line in run.stderr.splitlines() if " on " in line}
+    assert workers == set(cluster.scheduler_info["workers"])  # both rendered frames
+    one = mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 4)}, tmp_path / "one", spp=SPP,
+                       resolution=SIZE, workers=1)
+    assert _bytes(one) == _bytes(sorted(str(p) for p in two.glob("*.exr")))
+    assert (two / "ball_sweep.json").read_text() == (tmp_path / "one" / "ball_sweep.json"
+                                                     ).read_text()
+
+
+def test_a_worker_killed_in_the_middle_of_a_sweep_costs_nothing_but_time(tmp_path, cluster,
+                                                                        scene):
+    out = tmp_path / "frames"
+    settings = {RADIUS: (0.3, 0.9, 8)}
+    sweep = {}
+    runner = threading.Thread(target=lambda: sweep.update(paths=mi_sdf.sweep(
+        scene, settings, out, spp=SPP, resolution=SIZE, cluster=cluster.scheduler_address)))
+    runner.start()
+    victim = None
+    with distributed.Client(cluster.scheduler_address) as client:
+        deadline = time.time() + 120
+        while victim is None and time.time() < deadline and runner.is_alive():
+            if list(out.glob("*.exr")):  # the sweep is under way: kill a busy worker
+                busy = client.run(lambda dask_worker: [
+                    str(ts.key) for ts in dask_worker.state.executing])
+                for address, keys in busy.items():
+                    if keys:
+                        victim = address, keys[0], client.run(os.getpid,
+                                                              workers=[address])[address]
+                        os.kill(victim[2], signal.SIGKILL)
+                        break
+            time.sleep(0.02)
+        runner.join(180)
+        assert victim is not None, "no worker was busy with a frame while the sweep ran"
+        assert victim[1].startswith("mi-sdf-ball-")  # it was rendering a frame
+        with pytest.raises(ProcessLookupError):
+            os.kill(victim[2], 0)
+        client.wait_for_workers(2, timeout=60)  # the nanny started another one
+    assert not runner.is_alive() and len(sweep["paths"]) == 8
+    # Every frame is complete and the one a single worker renders; nothing partial.
+    plan = Sweep(scene, settings, str(tmp_path / "reference"), spp=SPP, resolution=SIZE)
+    for frame in plan.frames:
+        render_frame(plan.spec, frame, plan.spp, plan.seed, threads=1)
+    assert _bytes(sweep["paths"]) == _bytes(f.exr for f in plan.frames)
+    assert tree(out) == sorted([os.path.basename(p) for p in sweep["paths"]]
+                               + [os.path.basename(f.png) for f in plan.frames]
+                               + ["ball_sweep.json"])
+
+
+def test_an_unreachable_scheduler_fails_within_seconds_and_writes_nothing(tmp_path, scene):
+    import socket
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    start = time.time()
+    run = subprocess.run([MI_SDF, "sweep", str(scene), "--set", f"{RADIUS}=0.4:0.8:2",
+                          "-o", str(tmp_path / "frames"),
+                          "--cluster", f"tcp://127.0.0.1:{port}"],
+                         capture_output=True, text=True, timeout=120)
+    assert time.time() - start < 30
+    assert run.returncode == 2
+    assert len(run.stderr.splitlines()) == 1, run.stderr
+    assert run.stderr.startswith(f"mi-sdf: error: {scene}: --cluster tcp://127.0.0.1:{port}: "
+                                 f"no Dask scheduler answered within 5 s")
+    assert not (tmp_path / "frames").exists()
+
+
+def test_without_the_extra_the_command_names_it(tmp_path, scene):
+    blocker = tmp_path / "no_dask" / "distributed"
+    blocker.mkdir(parents=True)
+    (blocker / "__init__.py").write_text("raise ImportError('no module named distributed')\n")
+    env = dict(os.environ, PYTHONPATH=str(blocker.parent))
+    run = subprocess.run([MI_SDF, "sweep", str(scene), "--set", f"{RADIUS}=0.4:0.8:2",
+                          "-o", str(tmp_path / "frames"), "--workers", "2"],
+                         capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 2
+    assert run.stderr == (f"mi-sdf: error: {scene}: --workers needs Dask distributed, an "
+                          f"optional extra of mi_sdf: pip install 'mi_sdf[cluster]'\n")
+    assert not (tmp_path / "frames").exists()
