@@ -4,8 +4,9 @@ A sweep loads a scene once, sets ``mi.traverse`` keys (``ball.root.radius``)
 to each frame's values and renders each frame through the CLI's render path
 (:func:`mi_sdf.cli.render_passes`), into ``DIR/NAME_0000.exr`` (and its PNG),
 with a manifest ``DIR/NAME_sweep.json`` that maps each frame to its values,
-seed and spp. The values are written as opaque Dr.Jit variables, so the
-kernels compiled for the first frame serve every later one.
+seed and spp. ``SceneParameters.update()`` evaluates the values it is given,
+so they are kernel inputs and the kernels compiled for the first frame
+serve every later one.
 
 Where frames are rendered:
 
@@ -239,23 +240,22 @@ class LoadedScene:
                              f"are left out)")
 
     def _kernel_value(self, key, value):
-        import drjit as dr
-        import mitsuba as mi
         tp = type(self.params[key])
         if self.keys[key] == 1:
             if len(value) != 1:
                 raise SweepError(f"--set {key}: the parameter is one number, got {len(value)}")
-            return dr.opaque(tp, value[0])
+            return tp(value[0])
         if len(value) == 1:
             value = value * 3
         elif len(value) != 3:
             raise SweepError(f"--set {key}: the parameter has 3 components, got {len(value)}")
-        # Opaque components: a literal vector would be baked into the kernels.
-        return tp(*(dr.opaque(mi.Float, x) for x in value))
+        return tp(*value)
 
     def apply(self, values):
         """Set ``values`` ({key: tuple}) and every other key a sweep changed
-        back to its loaded value; update the scene (which validates)."""
+        back to its loaded value; update the scene (which validates).
+        (``update()`` evaluates every parameter: each value reaches the
+        kernels as an input, never as a literal, so nothing recompiles.)"""
         for key in values:
             self.original.setdefault(key, tuple(np.ravel(self.params[key]).tolist()))
         for key, value in {**self.original, **values}.items():
@@ -480,6 +480,11 @@ class FrameLog:
             self.stream.write(f"sweep: {self.count}/{self.total} {text}\n")
             self.stream.flush()
 
+    def note(self, text):
+        if self.enabled:
+            self.stream.write(f"sweep: {text}\n")
+            self.stream.flush()
+
     def skipped(self, frame):
         self.skips += 1
         self._line(f"{os.path.basename(frame.exr)} already written, skipped")
@@ -545,6 +550,9 @@ def _connect(workers, address):
 
 def _run_on_dask(client, sweep, frames, log):
     import distributed
+    if not client.scheduler_info().get("workers"):
+        log.note(f"the scheduler at {client.scheduler.address} has no workers yet; waiting "
+                 f"for one")
     token = uuid.uuid4().hex[:8]
     futures = {client.submit(render_frame, sweep.spec, frame, sweep.spp, sweep.seed, 1,
                              key=f"mi-sdf-{sweep.name}-{frame.index}-{token}", pure=False):

@@ -1,5 +1,5 @@
 """The small scene the sweep tests render: an sdf ball with ids on every
-object a sweep sets (ball, its BSDF, the sky)."""
+object a sweep sets (camera, ball, its BSDF, the sky)."""
 
 import OpenEXR
 
@@ -8,7 +8,7 @@ SCENE = '''<scene version="3.0.0">
   <default name="colour" value="0.7, 0.4, 0.2"/>
   <default name="res" value="8"/>
   <integrator type="sdf_path"><integer name="max_depth" value="3"/></integrator>
-  <sensor type="perspective">
+  <sensor type="perspective" id="camera">
     <float name="fov" value="40"/>
     <transform name="to_world"><lookat origin="0, 0.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
     <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/></film>

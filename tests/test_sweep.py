@@ -70,9 +70,11 @@ def test_zipped_settings_take_the_ith_value_of_each(tmp_path):
 
 def test_every_frame_after_the_first_reuses_the_first_frames_kernels(tmp_path):
     """The swept values are kernel inputs (opaque), not literals: changing
-    them compiles nothing (compared by hash, as in test_parameters.py)."""
+    them compiles nothing (compared by hash, as in test_parameters.py).
+    Numbers and 3-vectors, of an sdf node and of Mitsuba's own plugins."""
     scene = write_scene(tmp_path)
-    plan = Sweep(scene, {RADIUS: (0.4, 0.8, 5), COLOUR: (0.3, 0.9, 5)},
+    plan = Sweep(scene, {RADIUS: (0.4, 0.8, 5), COLOUR: (0.3, 0.9, 5),
+                         "camera.x_fov": (30, 50, 5), "sky.radiance.value": (0.5, 2, 5)},
                  str(tmp_path / "k"), spp=20, zipped=True)  # 20 spp: two passes
 
     def frame(k):
