@@ -16,8 +16,8 @@
 sampler of every sensor are set through Mitsuba's scene parser after the
 file is read (no ``$resx`` needed), and the seed goes to each render pass.
 ``sweep`` renders one frame per value of ``mi.traverse`` parameters into
-DIR (:mod:`mi_sdf.sweep`). ``mesh`` writes one mesh file per ``sdf`` shape into DIR, named by the
-shape's id; ``bake`` writes a plain Mitsuba scene (no mi_sdf needed to load
+DIR (:mod:`mi_sdf.sweep`). ``mesh`` writes one mesh file per ``sdf`` shape
+into DIR, named by the shape's id; ``bake`` writes a plain Mitsuba scene (no mi_sdf needed to load
 it) with the sdf shapes as meshes or sdfgrids in OUT_files/ beside it.
 ``--variant auto`` (the default) picks the cheapest variant that represents
 the scene faithfully and says why; ``--explain`` is a dry run: it
@@ -686,11 +686,11 @@ def build_parser():
                          help="render, aov, sweep, mesh or bake; mi-sdf COMMAND -h lists its "
                               "options")
 
-    def common(sp, output_help, spp_default, scenes="+", output="OUT"):
+    def common(sp, output_help, spp_default, scenes="+", output="OUT", required=False):
         sp.add_argument("scenes", nargs=scenes, metavar="SCENE",
                         help="Mitsuba XML scene file(s)")
         sp.add_argument("-o", "--output", metavar=output, help=output_help,
-                        required=output == "DIR")
+                        required=required)
         sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
                         metavar="KEY=VALUE",
                         help="set the scene parameter $KEY (repeatable), as Mitsuba's own "
@@ -735,7 +735,7 @@ def build_parser():
                                    "Several --set form a grid (the last varies fastest), "
                                    "or with --zip one frame per index.")
     common(w, "folder for the frames and the manifest (created if missing)",
-           "the scene's sampler", scenes=1, output="DIR")
+           "the scene's sampler", scenes=1, output="DIR", required=True)
     w.add_argument("--set", dest="settings", action="append", required=True,
                    metavar="KEY=START:STOP:COUNT",
                    help="sweep the scene parameter KEY (an mi.traverse key such as "

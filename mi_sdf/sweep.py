@@ -372,6 +372,7 @@ class Sweep:
         self.spp = spp or scene_here.scene.sensors()[0].sampler().sample_count()
         scene_here.check_keys([s.key for s in settings], path)
         self._check_values(scene_here)
+        self.check_manifest()
 
     def _check_values(self, scene):
         """Every frame's values through the scene's own checks, then the
@@ -404,23 +405,29 @@ class Sweep:
                         "seed": self.seed, "spp": self.spp} for f in self.frames],
         }
 
-    def write_manifest(self):
-        """Write the manifest, or check that the one already there (a sweep
-        being resumed) describes this sweep."""
-        from . import output
-        mine = self.manifest()
-        if os.path.isfile(self.manifest_path):
-            with open(self.manifest_path, encoding="utf-8") as f:
-                try:
-                    theirs = json.load(f)
-                except ValueError:
-                    theirs = {}
-            differ = [k for k in mine if theirs.get(k) != mine[k]]
-            if differ:
-                raise SweepError(f"{self.manifest_path} describes another sweep (its "
-                                 f"{', '.join(differ)} differ); write to another -o folder, "
-                                 f"or remove the old frames")
+    def check_manifest(self):
+        """A manifest already there (a sweep being resumed) must describe
+        this sweep: its frames would be taken for this one's."""
+        if not os.path.isfile(self.manifest_path):
             return
+        mine = self.manifest()
+        with open(self.manifest_path, encoding="utf-8") as f:
+            try:
+                theirs = json.load(f)
+            except ValueError:
+                theirs = {}
+        differ = [k for k in mine if theirs.get(k) != mine[k]]
+        if differ:
+            raise SweepError(f"{self.manifest_path} describes another sweep (its "
+                             f"{', '.join(differ)} differ); write to another -o folder, "
+                             f"or remove the old frames")
+
+    def write_manifest(self):
+        from . import output
+        self.check_manifest()
+        if os.path.isfile(self.manifest_path):
+            return
+        mine = self.manifest()
         with output.atomic_path(self.manifest_path) as tmp:
             with open(tmp, "w", encoding="utf-8") as f:
                 json.dump(mine, f, indent=1)
