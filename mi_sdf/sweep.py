@@ -593,7 +593,11 @@ def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=No
     their values, seed and spp; frames already there are skipped.
     ``workers``: render on a local Dask cluster of that many processes;
     ``cluster``: on the Dask scheduler at that address (mi_sdf[cluster]).
-    ``progress``: one line per frame on stderr. Bad input raises
+    ``spp`` (default: the scene's sampler), ``seed`` (every frame's),
+    ``resolution`` (width, height), ``variant`` ("auto": as ``mi-sdf
+    render`` picks it), ``method`` (tracing strategy) and ``defines``
+    ((key, value) pairs for the file's ``$key``) are ``mi-sdf sweep``'s
+    options. ``progress``: one line per frame on stderr. Bad input raises
     :class:`SweepError` (a ValueError) before anything is written."""
     check_engine(workers, cluster)
     plan = Sweep(scene, settings, output, spp=spp, seed=seed, zipped=zipped,
