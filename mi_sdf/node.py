@@ -184,7 +184,7 @@ class Node:
         self.v  # (resets the cache on a variant change)
         # A change below this node (a child's set_params) makes its
         # constants stale too: they are kept for one state of the subtree.
-        stamp = max(n._stamp for _, n in self.walk())
+        stamp = self.stamp()
         if self._derived.get(None) != stamp:
             self._derived = {None: stamp}
         if key not in self._derived:
@@ -194,6 +194,14 @@ class Node:
                 return value  # literals, not kept
             self._derived[key] = value
         return self._derived[key]
+
+    def stamp(self):
+        """A number that changes whenever a parameter of this subtree is set
+        (:meth:`set_params`): what caches of values derived from it compare.
+        No parameters.
+
+        Example: ``s = mi_sdf.sphere(); a = s.stamp(); s.set_params({}); s.stamp() != a``"""
+        return max(n._stamp for _, n in self.walk())
 
     def requires_grad(self):
         """Does any parameter of this subtree carry a gradient? (Whether or

@@ -40,6 +40,11 @@ class Placement:
         return np.eye(4) if self.to_world is None else _matrix(self.to_world)
 
 
+def distinct_shapes(placements):
+    """The distinct shapes that ``placements`` place, in order."""
+    return list({id(p.shape): p.shape for p in placements}.values())
+
+
 def _matrix(transform):
     return np.array(transform.matrix, dtype=float).reshape(4, 4)
 

@@ -19,7 +19,8 @@ changing the two constants.)
 
 import mitsuba as mi
 
-from .instances import sdf_placements
+from .instances import distinct_shapes, sdf_placements
+from .placements import PlacementTable
 from .lights import sampling_method
 from .shape import SDFShape
 
@@ -34,11 +35,7 @@ DISPATCH_MIN_SHAPES = 2
 def sdf_shapes(scene):
     """The distinct ``sdf`` shapes of ``scene``: top-level ones and those in
     shapegroups that instances place."""
-    return _distinct(sdf_placements(scene))
-
-
-def _distinct(placements):
-    return list({id(p.shape): p.shape for p in placements}.values())
+    return distinct_shapes(sdf_placements(scene))
 
 
 def _has(flags, flag):
@@ -46,13 +43,18 @@ def _has(flags, flag):
 
 
 class ScenePlan:
-    def __init__(self, scene, max_depth=None):
+    def __init__(self, scene, max_depth=None, tables=None):
+        """``tables``: the integrator's :class:`~.placements.TableCache`
+        (None: the placements are found anew)."""
         shapes = scene.shapes()
+        #: The placed SDFs and their kernel arrays (kept between renders).
+        self.table = (tables.table(scene) if tables is not None else
+                      PlacementTable(sdf_placements(scene)))
         #: Every placed SDF (:class:`~.instances.Placement`): the top-level
         #: shapes first, then the copies that ``instance`` shapes place.
-        self.placements = sdf_placements(scene)
+        self.placements = self.table.placements
         #: The distinct SDF shapes they place (each traced by one kernel).
-        self.sdfs = _distinct(self.placements)
+        self.sdfs = self.table.sdfs
         self.instanced = any(p.instance is not None for p in self.placements)
         self.meshes = [s for s in shapes if not isinstance(s, SDFShape)]
         self.emitters = list(scene.emitters())

@@ -13,17 +13,10 @@ import functools
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from mi_sdf.node import normalize_or
 from mi_sdf.tracing import closest_approach, prepare_approach, trace
-from .instances import placed_bounds
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
-
-#: Dispatches over at most this many placed SDFs find each ray's box
-#: entries once, unrolled; over more, they loop over the boxes at each step
-#: (benchmarks/many_sdfs.py times both by changing it).
-SCAN_UNROLL_MAX = 64
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
 #: they start outside the eps-shell where the tracer would report a hit again,
@@ -63,22 +56,12 @@ class SceneTracer:
             self._placement_arrays()
 
     def _placement_arrays(self):
-        shape_index = {id(s): k for k, s in enumerate(self.sdfs)}
-        # Per placement (the records the dispatch iterates over): its shape,
-        # its frame, its world bounds, and its eps and size in world units.
-        # A copy scaled by s is traced in its own frame, where its distances
-        # are exact: its hits are eps·s accurate in the world.
-        self._shape_of = mi.UInt32([shape_index[id(p.shape)] for p in self.placements])
-        to_world = [p.matrix() for p in self.placements]
-        self._to_world = _matrices(to_world)
-        self._to_local = _matrices([np.linalg.inv(m) for m in to_world])
-        scale = [np.linalg.norm(m[:3, :3], 2) for m in to_world]
-        self._eps = mi.Float([p.shape.eps * c for p, c in zip(self.placements, scale)])
-        self._diagonal = mi.Float([p.shape.diagonal * c for p, c in zip(self.placements, scale)])
-        boxes = [placed_bounds(p.shape.root.bbox(), m) for p, m in zip(self.placements, to_world)]
-        self._box_min = mi.Point3f(*np.array([b[0] for b in boxes], dtype=np.float32).T)
-        self._box_max = mi.Point3f(*np.array([b[1] for b in boxes], dtype=np.float32).T)
-        self._instances = mi.ShapePtr([p.instance for p in self.placements])
+        table = self.plan.table
+        self._shape_of, self._to_world, self._to_local = (table.shape_of, table.to_world,
+                                                          table.to_local)
+        self._eps, self._diagonal = table.eps, table.diagonal
+        self._box_min, self._box_max = table.box_min, table.box_max
+        self._instances, self._bvh = table.instances, table.bvh
 
     def _trace(self, k, ray, active):
         """Trace SDF shape ``k`` (of ``sdfs``) along ``ray``, in its frame."""
@@ -233,68 +216,72 @@ class SceneTracer:
         return dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf)
 
     def _placement_scan(self, ray, active):
-        """``next(t_last, k_last, live)``: the placement whose bounds ``ray``
+        """``next(t_last, k_last)``: the placement whose bounds ``ray``
         enters nearest after entry ``t_last`` of placement ``k_last`` (ties
-        broken by index: each is visited once, in order, for any number of
-        them), and its entry; (0, inf) when none is left.
-
-        Up to SCAN_UNROLL_MAX placements, every entry is found once per ray
-        and each step compares them (unrolled); beyond, each step loops over
-        the placements' bounds (arrays): more work per step, but a kernel
-        that does not grow with their number."""
+        broken by index: each is visited once, in order), and its entry;
+        (0, inf) when none is left. Every entry is found once per ray and
+        each step compares them all (unrolled): for a few placements
+        (below :data:`.placements.BVH_MIN_PLACEMENTS`) that is cheaper than walking a tree."""
         n = len(self.placements)
+        entries = [self._entry(ray, mi.UInt32(j), active) for j in range(n)]
 
-        def nearer_after(j, entry, t_last, k_last, k, t_k):
-            after = (entry > t_last) | ((entry == t_last) & (j > k_last))
-            nearer = after & (entry < t_k)
-            return dr.select(nearer, j, k), dr.select(nearer, entry, t_k)
-
-        if n <= SCAN_UNROLL_MAX:
-            entries = [self._entry(ray, mi.UInt32(j), active) for j in range(n)]
-
-            def next_unrolled(t_last, k_last, live):
-                k, t_k = mi.UInt32(0), mi.Float(dr.inf)
-                for j in range(n):
-                    k, t_k = nearer_after(j, entries[j], t_last, k_last, k, t_k)
-                return k, t_k
-            return next_unrolled
-
-        def next_looped(t_last, k_last, live):
-            def body(j, k, t_k):
-                return (j + 1, *nearer_after(j, self._entry(ray, j, live), t_last, k_last,
-                                             k, t_k))
-            _, k, t_k = dr.while_loop((mi.UInt32(0), mi.UInt32(0), mi.Float(dr.inf)),
-                                      lambda j, k, t_k: live & (j < n), body,
-                                      label="sdf_next_placement")
+        def next_unrolled(t_last, k_last):
+            k, t_k = mi.UInt32(0), mi.Float(dr.inf)
+            for j in range(n):
+                after = (entries[j] > t_last) | ((entries[j] == t_last) & (j > k_last))
+                nearer = after & (entries[j] < t_k)
+                k, t_k = dr.select(nearer, j, k), dr.select(nearer, entries[j], t_k)
             return k, t_k
-        return next_looped
+        return next_unrolled
+
+    def _placement_walk(self, ray, active):
+        """``(first, advance)``: how the dispatch meets the placements along
+        ``ray``. ``advance(k, t_k, cursor, t_best, live)`` -> the next
+        placement, its box entry (inf: none left before ``t_best``) and
+        the walk's own state (``cursor``); ``first`` is the first triple.
+        Through the hierarchy (:mod:`.bvh`) from BVH_MIN_PLACEMENTS
+        placements on, about front to back; else by the unrolled scan, in
+        order of entry."""
+        if self._bvh is not None:
+            cursor, end = self._bvh.start(ray)
+
+            def advance(k, t_k, cursor, t_best, live):
+                cursor, k, t_k = self._bvh.next_leaf(ray, cursor, end, t_best, live)
+                return k, t_k, cursor
+            return advance(mi.UInt32(0), mi.Float(0.0), cursor, ray.maxt, active), advance
+
+        scan = self._placement_scan(ray, active)
+
+        def advance(k, t_k, cursor, t_best, live):
+            return (*scan(t_k, k), cursor)
+        return advance(mi.UInt32(0), mi.Float(-dr.inf), mi.UInt32(0), ray.maxt, active), advance
 
     def _nearest_by_dispatch(self, ray, t_best, active, any_hit=False):
-        """Front to back over the placements whose bounds the ray enters
-        before its nearest hit so far, one ``dr.switch`` over the shapes per
-        step: each lane traces only the placement it reaches next, and
-        stops at the first box behind its hit (at its first hit when
-        ``any_hit``: shadow rays)."""
+        """The placements whose bounds the ray enters before its nearest hit
+        so far, one ``dr.switch`` over the shapes per step: each lane
+        traces only the placement it reaches next, and stops when no box is
+        left before its hit (at its first hit when ``any_hit``: shadow
+        rays)."""
         # The loop carries the next placement and its entry, so that the
-        # scan over the boxes runs once per step.
-        def cond(t_best, found, index, iterations, residual, k, t_k):
+        # walk to it runs once per step.
+        def cond(t_best, found, index, iterations, residual, k, t_k, cursor):
             more = active & (t_k < t_best)
             return more & ~found if any_hit else more
 
-        def body(t_best, found, index, iterations, residual, k, t_k):
+        def body(t_best, found, index, iterations, residual, k, t_k, cursor):
             live = active & (t_k < t_best)
             t, hit, it, res = self.trace_placement(self.clipped(ray, t_best), k, live)
             hit &= live
-            k_next, t_next = next_placement(t_k, k, live)
-            return (dr.select(hit, t, t_best), found | hit, dr.select(hit, k, index),
+            t_best = dr.select(hit, t, t_best)
+            k_next, t_next, cursor = advance(k, t_k, cursor, t_best, live)
+            return (t_best, found | hit, dr.select(hit, k, index),
                     iterations + dr.select(live, it, 0.0), dr.select(hit, res, residual),
-                    k_next, t_next)
+                    k_next, t_next, cursor)
 
-        next_placement = self._placement_scan(ray, active)
-        k0, t0 = next_placement(mi.Float(-dr.inf), mi.UInt32(0), active)
+        first, advance = self._placement_walk(self.clipped(ray, t_best), active)
         state = (mi.Float(t_best), mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(0.0),
-                 k0, t0)
-        t_best, found, index, iterations, residual, _, _ = dr.while_loop(
+                 *first)
+        t_best, found, index, iterations, residual, _, _, _ = dr.while_loop(
             state, cond, body, label="sdf_dispatch")
         return t_best, found, index, iterations, residual
 
@@ -420,12 +407,6 @@ class SceneTracer:
             return field(self.sdfs[0], ray, t, width)
         return dr.switch(index, [functools.partial(field, s) for s in self.sdfs],
                          ray, t, width, found)
-
-
-def _matrices(ms):
-    """4x4 numpy matrices -> one ``mi.Matrix4f`` array, an entry each."""
-    a = np.array(ms, dtype=np.float32).reshape(-1, 4, 4)
-    return mi.Matrix4f([[mi.Float(a[:, i, j]) for j in range(4)] for i in range(4)])
 
 
 def _affine(m, v, w, transpose=False):

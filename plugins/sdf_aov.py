@@ -5,6 +5,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from .placements import TableCache
+from .plan import ScenePlan
 from .resolve import SceneTracer
 
 #: channel name -> (component names, function of (hit, ray) -> list of Floats)
@@ -51,9 +53,10 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"sdf_aov: parameter 'aovs' has unknown channel(s) {unknown}; "
                              f"choose among {list(CHANNELS)}")
         self.channels = names
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        hit = SceneTracer(scene).ray_intersect(mi.Ray3f(ray), active)
+        hit = SceneTracer(scene, ScenePlan(scene, tables=self.tables)).ray_intersect(mi.Ray3f(ray), active)
         valid = hit.si.is_valid()
         colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
         if not mi.is_rgb:  # spectral / mono variants: the grey level

@@ -8,6 +8,7 @@ import mitsuba as mi
 from .integrator_settings import path_settings, refuse_gradients
 from .paths import Paths
 from .plan import ScenePlan
+from .placements import TableCache
 from .resolve import SceneTracer
 
 
@@ -43,10 +44,11 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
         super().__init__(props)
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_path", props)
         self.paths = Paths("sdf_path", self.max_depth, self.rr_depth, self.hide_emitters)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Decided per scene before tracing: only the effects it calls for.
-        plan = ScenePlan(scene, self.max_depth)
+        plan = ScenePlan(scene, self.max_depth, self.tables)
         refuse_gradients(plan, "sdf_path")
         state = self.paths.trace(dr.ADMode.Primal, scene, SceneTracer(scene, plan), plan,
                                  sampler, ray, mi.Spectrum(0.0), mi.Spectrum(0.0), active)

@@ -10,6 +10,7 @@ from mi_sdf.node import normalize_or
 from .lights import SDFLights
 from .paths import Paths, PathState, RandomStream
 from .plan import ScenePlan
+from .placements import TableCache
 from .resolve import SceneTracer
 
 class SDFPRBIntegrator(RBIntegrator):
@@ -72,6 +73,7 @@ class SDFPRBIntegrator(RBIntegrator):
 
     def __init__(self, props):
         super().__init__(props)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
         self.band = props.get("band", 0.005)
         if not isinstance(self.band, (int, float)) or not 0 < self.band < 1:
             raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
@@ -86,7 +88,7 @@ class SDFPRBIntegrator(RBIntegrator):
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
-        plan = ScenePlan(scene, self.max_depth)
+        plan = ScenePlan(scene, self.max_depth, self.tables)
         tracer = SceneTracer(scene, plan)
         # Boundary terms where SDF surfaces move (else they are all zero).
         boundaries = not primal and tracer.moving

@@ -9,6 +9,7 @@ from mitsuba.ad.integrators.prbvolpath import index_spectrum
 
 from .lights import SDFLights
 from .plan import ScenePlan
+from .placements import TableCache
 from .resolve import Hit, SceneTracer
 from .integrator_settings import path_settings, refuse_gradients
 
@@ -78,9 +79,10 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_volpath", props)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        plan = ScenePlan(scene, self.max_depth)
+        plan = ScenePlan(scene, self.max_depth, self.tables)
         refuse_gradients(plan, "sdf_volpath")
         tracer = SceneTracer(scene, plan)
         state = self.trace(scene, tracer, SDFLights(scene, tracer), plan, sampler, ray, medium,

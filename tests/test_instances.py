@@ -110,16 +110,17 @@ def test_instances_of_shapegroups_that_cannot_be_told_apart_are_refused():
         ScenePlan(studio(None, extra=extra))
 
 
-def test_the_looped_scan_over_many_placements_renders_as_the_unrolled_one(monkeypatch):
-    """Past SCAN_UNROLL_MAX placements the dispatch loops over their bounds
-    at each step instead of finding every entry once: the same image."""
-    import sys
-    from mi_sdf.plugins.resolve import SceneTracer
-    resolve = sys.modules[SceneTracer.__module__]
+def test_the_hierarchy_renders_as_the_scan_over_the_placements(monkeypatch):
+    """From BVH_MIN_PLACEMENTS placements on, the dispatch walks a hierarchy
+    over their bounds instead of comparing every box entry: the same image
+    for instanced copies (each box placed by its instance)."""
+    from mi_sdf.plugins import placements
     scene = studio(None, extra=_instanced())
-    unrolled = render(scene, seed=4)
     with monkeypatch.context() as m:
-        m.setattr(resolve, "SCAN_UNROLL_MAX", 0)
-        looped = render(scene, seed=4)
-    assert unrolled.max() > 0
-    np.testing.assert_allclose(looped, unrolled, rtol=1e-4, atol=1e-5)
+        m.setattr(placements, "BVH_MIN_PLACEMENTS", 10 ** 9)
+        scanned = render(scene, seed=4)
+    with monkeypatch.context() as m:
+        m.setattr(placements, "BVH_MIN_PLACEMENTS", 2)
+        walked = render(scene, seed=4)
+    assert scanned.max() > 0
+    np.testing.assert_allclose(walked, scanned, rtol=1e-4, atol=1e-5)

@@ -1,0 +1,174 @@
+"""The hierarchy over the placed SDFs' bounds (plugins/bvh.py): the same hits
+as comparing every box, nearest placements first, and the scene's
+placements kept between renders until the scene changes."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from scenes_util import kernel_ir, loops, noise_ratio, render, studio
+
+T = mi.ScalarTransform4f
+RNG = np.random.default_rng(7)
+
+
+def _cluster():
+    """Spheres whose boxes overlap, a small one nested in the box of a
+    large shell, and a large ring whose box holds the others' centre: rays
+    start inside boxes, enter several at once, and end in nested ones."""
+    shapes = {}
+    for k, (c, r) in enumerate(zip(RNG.uniform(-0.8, 0.8, (9, 3)), RNG.uniform(0.1, 0.4, 9))):
+        shapes[f"s{k}"] = mi_sdf.sphere(radius=float(r), center=tuple(map(float, c))).to_dict()
+    shapes["shell"] = mi_sdf.sphere(radius=0.5, center=(1.5, 0.0, 0.0)).shell(0.05).to_dict()
+    shapes["inner"] = mi_sdf.sphere(radius=0.1, center=(1.5, 0.1, 0.0)).to_dict()
+    shapes["ring"] = mi_sdf.torus(major_radius=1.6, minor_radius=0.08).to_dict()
+    return shapes
+
+
+def _tracer(scene, bvh_min, monkeypatch):
+    from mi_sdf.plugins import placements
+    from mi_sdf.plugins.resolve import SceneTracer
+    monkeypatch.setattr(placements, "BVH_MIN_PLACEMENTS", bvh_min)
+    tracer = SceneTracer(scene)
+    assert (tracer._bvh is not None) == (len(tracer.placements) >= bvh_min)
+    return tracer
+
+
+def _rays(n=4000):
+    """Rays from inside and around the cluster towards it (the shell too),
+    every direction octant."""
+    o = RNG.uniform(-2.2, 2.2, (n, 3)).astype(np.float32)
+    target = RNG.uniform(-0.8, 0.8, (n, 3))
+    target[: n // 4] += [1.5, 0.0, 0.0]
+    d = target - o
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    maxt = RNG.uniform(0.2, 6.0, n).astype(np.float32)
+    return mi.Ray3f(mi.Point3f(*o.T), mi.Vector3f(*d.T), mi.Float(maxt)), mi.Ray3f(
+        mi.Point3f(*o.T), mi.Vector3f(*d.T))
+
+
+@pytest.mark.parametrize("instanced", [False, True])
+def test_walked_hits_are_the_scanned_hits(monkeypatch, instanced):
+    """Nearest hits and shadow-ray tests through the hierarchy equal those
+    of the scan over every box, for rays starting inside boxes too;
+    instanced copies share the hierarchy with the top-level shapes."""
+    extra = _cluster()
+    if instanced:
+        extra["group"] = {"type": "shapegroup", "part": extra.pop("s0")}
+        for k, x in enumerate((-1.2, 0.0, 1.2)):
+            extra[f"copy{k}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                                 "to_world": T().translate([x, 0.7, -0.3]).scale(0.6)}
+    scene = mi.load_dict({"type": "scene", **extra})
+    walked, scanned = _tracer(scene, 2, monkeypatch), _tracer(scene, 10 ** 9, monkeypatch)
+    shadow, ray = _rays()
+    a, b = walked.ray_intersect(ray), scanned.ray_intersect(ray)
+    assert 0.2 < np.mean(b.sdf_found) < 0.95  # (hits and misses both tested)
+    assert np.array_equal(a.sdf_found, b.sdf_found)
+    # (Rays starting inside two overlapping solids hit both at t = 0, a tie
+    # either may win.)
+    ahead = np.array(b.sdf_found) & (np.array(b.si.t) > 0)
+    assert np.array_equal(np.array(a.sdf_index)[ahead], np.array(b.sdf_index)[ahead])
+    np.testing.assert_allclose(np.array(a.si.t)[b.sdf_found], np.array(b.si.t)[b.sdf_found],
+                               rtol=1e-6, atol=1e-6)
+    blocked = walked.ray_test(shadow)
+    assert 0.1 < np.mean(blocked) < 0.9
+    assert np.array_equal(blocked, scanned.ray_test(shadow))
+    # (and the shadow rays are right, not merely consistent: blocked exactly
+    # when the nearest hit lies before maxt)
+    nearest = walked.ray_intersect(ray)
+    assert np.array_equal(blocked, nearest.sdf_found & (nearest.si.t < shadow.maxt))
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_the_nearest_placement_is_traced_first_and_the_rest_skipped(monkeypatch, direction):
+    """A ray along a row of 16 marched spheres, from either end: walked front
+    to back, the sphere it meets first is traced first, and its hit ends
+    the walk: the ray's evaluations are that one sphere's (a sphere behind
+    it traced before it would add its own march)."""
+    row = {f"s{k}": mi_sdf.sphere(radius=0.3, center=(k - 7.5, 0.0, 0.0)).to_dict(method="hart")
+           for k in RNG.permutation(16)}
+    tracer = _tracer(mi.load_dict({"type": "scene", **row}), 2, monkeypatch)
+    one = _tracer(mi.load_dict({"type": "scene", "s": row["s0" if direction > 0 else "s15"],
+                                "far": mi_sdf.sphere(radius=0.3, center=(0, 9, 0)).to_dict(
+                                    method="hart")}), 2, monkeypatch)
+    ray = mi.Ray3f(mi.Point3f(-12.0 * direction, 0.05, 0.02), mi.Vector3f(direction, 0, 0))
+    hit, ref = tracer.ray_intersect(ray), one.ray_intersect(ray)
+    assert hit.sdf_found[0] and abs(hit.si.t[0] - ref.si.t[0]) < 1e-5
+    assert ref.iterations[0] >= 2 and hit.iterations[0] == ref.iterations[0]
+
+
+def _ir_loops(n):
+    spheres = {f"s{k}": mi_sdf.sphere(radius=0.1, center=(0.3 * k - 1.0, 0.0, 0.0)).to_dict()
+               for k in range(n)}
+    return loops(kernel_ir(studio(None, size=8, spp=1, max_depth=2, extra=spheres)))
+
+
+def test_the_hierarchy_is_walked_from_bvh_min_placements_on():
+    from mi_sdf.plugins.placements import BVH_MIN_PLACEMENTS
+    assert "sdf_bvh" in _ir_loops(BVH_MIN_PLACEMENTS)
+    assert "sdf_bvh" not in _ir_loops(BVH_MIN_PLACEMENTS - 1)
+    assert "sdf_dispatch" in _ir_loops(BVH_MIN_PLACEMENTS - 1)
+
+
+def _grid(n_side, analytic):
+    spacing = 2.4 / n_side
+    shapes = {}
+    for i in range(n_side):
+        for j in range(n_side):
+            c = [(i + 0.5) * spacing - 1.2, -0.6 + 0.1 * ((i + j) % 3), (j + 0.5) * spacing - 1.2]
+            shapes[f"s{i}_{j}"] = ({"type": "sphere", "center": c, "radius": 0.4 * spacing}
+                                   if analytic else
+                                   mi_sdf.sphere(radius=0.4 * spacing, center=tuple(c)).to_dict())
+    return shapes
+
+
+def test_many_sdf_spheres_render_as_mitsubas_spheres():
+    """16 SDF spheres through the hierarchy against Mitsuba's own spheres
+    with its `path` integrator, within noise."""
+    test = render(studio(None, size=32, spp=16, max_depth=3, extra=_grid(4, False)), seed=1)
+    ref = [render(studio(None, integrator="path", size=32, spp=16, max_depth=3,
+                         extra=_grid(4, True)), seed=s) for s in (2, 3)]
+    assert noise_ratio(test, *ref) < 1.3
+
+
+def test_placements_are_kept_between_renders_until_the_scene_changes(monkeypatch):
+    """The second render finds no placements (they are kept); writing a
+    radius, which moves the boxes, makes new ones, and the image is that of
+    a scene loaded with the new radius."""
+    from mi_sdf.plugins import placements
+    scene = studio(None, size=16, spp=4, max_depth=2, extra=_grid(3, False))
+    render(scene, seed=0)
+    found = []
+    real = placements.sdf_placements
+    monkeypatch.setattr(placements, "sdf_placements", lambda s: found.append(1) or real(s))
+    render(scene, seed=0)
+    assert found == []
+    params = mi.traverse(scene)
+    params["s1_1.root.radius"] = 0.55  # (well outside its old box)
+    params.update()
+    changed = render(scene, seed=0)
+    assert found == [1]
+    grid = _grid(3, False)
+    grid["s1_1"] = mi_sdf.sphere(radius=0.55, center=grid["s1_1"]["root"]["center"]).to_dict()
+    np.testing.assert_allclose(changed, render(studio(None, size=16, spp=4, max_depth=2,
+                                                      extra=grid), seed=0), atol=1e-5)
+
+
+def test_a_moved_instance_is_seen_at_its_new_place():
+    part = mi_sdf.sphere(radius=0.3).to_dict()
+    extra = {"group": {"type": "shapegroup", "part": part}}
+    for k in range(8):
+        extra[f"copy{k}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                             "to_world": T().translate([0.7 * k - 2.5, 0.0, 0.0])}
+    scene = studio(None, size=16, spp=4, max_depth=2, extra=extra)
+    before = render(scene, seed=0)
+    params = mi.traverse(scene)
+    params["copy3.to_world"] = mi.Transform4f().translate([0.0, 1.0, 0.0])
+    params.update()
+    after = render(scene, seed=0)
+    extra["copy3"]["to_world"] = T().translate([0.0, 1.0, 0.0])
+    ref = render(studio(None, size=16, spp=4, max_depth=2, extra=extra), seed=0)
+    assert np.abs(after - before).max() > 0.1
+    np.testing.assert_allclose(after, ref, atol=1e-5)
