@@ -1,26 +1,49 @@
-"""How the cost grows with the number of SDF shapes: N = 1, 4, 16, 64 spheres in a grid as
-N separate `sdf` shapes (sdf_path traces them one after another, each
-clipped by the nearest hit so far, then builds one surface interaction for
-the winner through a single dispatch), the same shapes marched by Hart's
-method instead of the default closed form, one `sdf` shape holding their
-union, and N analytic spheres rendered by Mitsuba's path. Side by side, one
-run.
+"""How the cost grows with the number of SDF shapes: N = 1 ... 4096 spheres
+in a grid (each its own radius), against N analytic spheres rendered by
+Mitsuba's `path`, at a full setting and a low-spp preview.
 
-    .venv/bin/python benchmarks/many_sdfs.py [--res 192] [--spp 32]
+Cases:
+- ``analytic``: N Mitsuba ``sphere`` shapes, Mitsuba's ``path``;
+- ``bvh``: N ``sdf`` shapes with ``sdf_path``, the default: the dispatch
+  walks the hierarchy over their boxes (plugins/bvh.py) from 8 on;
+- ``scan``: the same, comparing every box at each step (the hierarchy off);
+- ``embree``: the same, the next box found by Embree instead, in a scene of
+  box meshes only the tracer queries (the prototype below, which the
+  hierarchy was chosen over);
+- ``instances``: one ``sdf`` sphere placed N times by ``instance`` shapes
+  (scaled: each its own radius): one traced tracer instead of N.
+
+Each scene is loaded, rendered once (compiling), timed over --repeats
+renders and released before the next is loaded (a scene alive beside
+another makes every virtual call of its renders dispatch over both
+scenes' shapes). The sequence of cases runs --rounds times; a case's time is
+the median over rounds of its medians, the ratio to ``analytic`` the
+median of the rounds' ratios.
+
+    .venv/bin/python benchmarks/many_sdfs.py [--n 1 16 64 256 1024 4096] [--res 128]
+        [--spp 8 1] [--depth 3] [--rounds 2] [--repeats 3] [--cases ...]
 """
 
 import argparse
+import functools
+import gc
+import statistics
+import time
 
+import drjit as dr
 import mitsuba as mi
 
 import mi_sdf
-from common import time_render
+
+CASES = ("analytic", "bvh", "scan", "embree", "instances")
+#: The scan compares every box, unrolled: past this the kernel is too large to compile.
+SCAN_MAX = 256
 
 
-def scene(kind, n_side, res, spp):
+def scene(case, n, res, spp, depth):
     T = mi.ScalarTransform4f
-    d = {"type": "scene", "integrator": {"type": "path" if kind == "analytic" else "sdf_path",
-                                         "max_depth": 4},
+    d = {"type": "scene", "integrator": {"type": "path" if case == "analytic" else "sdf_path",
+                                         "max_depth": depth},
          "sensor": {"type": "perspective", "fov": 40,
                     "to_world": T().look_at(origin=[0, 4, 6], target=[0, 0, 0], up=[0, 1, 0]),
                     "film": {"type": "hdrfilm", "width": res, "height": res},
@@ -28,45 +51,151 @@ def scene(kind, n_side, res, spp):
          "sky": {"type": "constant"},
          "floor": {"type": "rectangle", "to_world": T().translate([0, -0.5, 0]).rotate(
              [1, 0, 0], -90).scale(6)}}
-    spacing = 3.0 / n_side
-    centres = [((i + 0.5) * spacing - 1.5, 0.0, (j + 0.5) * spacing - 1.5)
-               for i in range(n_side) for j in range(n_side)]
-    r = 0.35 * spacing
-    if kind == "analytic":
-        for k, c in enumerate(centres):
-            d[f"s{k}"] = {"type": "sphere", "center": list(c), "radius": r}
-    elif kind in ("separate", "marched", "chain", "marched chain"):
-        method = "hart" if kind.startswith("marched") else "auto"
-        for k, c in enumerate(centres):
-            d[f"s{k}"] = mi_sdf.sphere(radius=r, center=c).to_dict(method=method)
-    else:
-        spheres = [mi_sdf.sphere(radius=r, center=c) for c in centres]
-        d["u"] = (mi_sdf.union(*spheres) if len(spheres) > 1 else spheres[0]).to_dict()
+    side = int(round(n ** 0.5))
+    spacing = 3.0 / side
+    for k in range(side * side):
+        c = [(k % side + 0.5) * spacing - 1.5, 0.0, (k // side + 0.5) * spacing - 1.5]
+        r = (0.25 + 0.1 * (k % 3)) * spacing
+        if case == "analytic":
+            d[f"s{k}"] = {"type": "sphere", "center": c, "radius": r}
+        elif case == "instances":
+            d[f"s{k}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "ball"},
+                          "to_world": T().translate(c).scale(r)}
+        else:
+            d[f"s{k}"] = mi_sdf.sphere(radius=r, center=tuple(c)).to_dict()
+    if case == "instances":
+        d["ball"] = {"type": "shapegroup", "s": mi_sdf.sphere(radius=1.0).to_dict()}
     return mi.load_dict(d)
+
+
+# ------------------------------------------------ the Embree prototype
+class EmbreeCandidates:
+    """The placements' boxes as one triangle mesh (12 triangles a box) in a
+    scene of its own, which only the tracer queries: the next box along a
+    ray is the next face Embree hits. A face hit is taken once per box: at
+    its entry face, or at its exit face for a box the ray starts in. Boxes
+    the ray starts in are found only by their exit faces, which may lie
+    beyond the nearest hit, so the walk goes on past ``t_best`` until it
+    is farther than the largest box diagonal (no box holding the origin
+    can end beyond that)."""
+
+    def __init__(self, table):
+        import numpy as np
+        lo, hi = np.array(table.box_min), np.array(table.box_max)  # 3 x N
+        n = lo.shape[1]
+        corners = np.array([[(lo, hi)[(i >> a) & 1][a] for a in range(3)] for i in range(8)])
+        vertices = corners.transpose(2, 0, 1).reshape(-1, 3)  # 8 per box
+        quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2),
+                 (1, 3, 7, 5)]
+        tris = np.array([t for a, b, c, e in quads for t in ((a, b, c), (a, c, e))])
+        faces = (tris[None] + 8 * np.arange(n)[:, None, None]).reshape(-1, 3)
+        mesh = mi.Mesh("sdf_boxes", len(vertices), len(faces))
+        params = mi.traverse(mesh)
+        params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
+        params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+        params.update()
+        self.scene = mi.load_dict({"type": "scene", "boxes": mesh})
+        self.reach = float(np.max(np.linalg.norm(hi - lo, axis=0)))
+
+    def walk(self, tracer, ray, active):
+        reach = self.reach
+
+        def advance(k, t_k, t_face, t_best, live):
+            def cond(t_face, k, t_k, found):
+                return live & ~found & (t_face < dr.inf) & ((t_face < t_best) | (t_face < reach))
+
+            def body(t_face, k, t_k, found):
+                go = live & ~found & (t_face < dr.inf)
+                start = t_face + 1e-4 * (1.0 + t_face)  # (past the face just taken)
+                probe = mi.Ray3f(ray(start), ray.d)
+                pi = self.scene.ray_intersect_preliminary(probe, active=go)
+                t_hit = dr.select(go & pi.is_valid(), start + pi.t, dr.inf)
+                box = pi.prim_index // 12
+                t0 = tracer._entry(ray, box, go)  # (0 when the ray starts inside)
+                entering = (t0 > 0) & (dr.abs(t_hit - t0) <= 2e-4 * (1.0 + t_hit))
+                take = go & (t_hit < dr.inf) & ((entering & (t0 < t_best)) | (t0 == 0))
+                return t_hit, dr.select(take, box, k), dr.select(take, t0, t_k), found | take
+
+            state = (mi.Float(t_face), mi.UInt32(0), mi.Float(dr.inf), mi.Bool(False))
+            t_face, k, t_k, _ = dr.while_loop(state, cond, body, label="sdf_embree_boxes")
+            return k, t_k, t_face
+
+        # (The first probe starts at -1e-4: rays starting on a face see it.)
+        return advance(mi.UInt32(0), mi.Float(0.0), mi.Float(-1e-4), ray.maxt, active), advance
+
+
+def use_embree_candidates():
+    """Make every SceneTracer find the next box with :class:`EmbreeCandidates`."""
+    from mi_sdf.plugins import resolve
+    tracer_init = resolve.SceneTracer.__init__
+
+    def init(self, scene, plan=None):
+        tracer_init(self, scene, plan)
+        if len(self.placements) >= 2:
+            table = self.plan.table  # (kept between renders, as the hierarchy is)
+            if not hasattr(table, "embree"):
+                table.embree = EmbreeCandidates(table)
+            self._placement_walk = functools.partial(table.embree.walk, self)
+    resolve.SceneTracer.__init__ = init
+    return lambda: setattr(resolve.SceneTracer, "__init__", tracer_init)
+
+
+# ---------------------------------------------------------- timing
+def time_case(case, n, res, spp, depth, repeats):
+    """Median seconds of ``repeats`` warm renders of one case (None: skipped)."""
+    from mi_sdf.plugins import placements
+    if case == "scan" and n > SCAN_MAX:
+        return None
+    saved = placements.BVH_MIN_PLACEMENTS
+    restore = use_embree_candidates() if case == "embree" else None
+    placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved
+    try:
+        sc = scene(case, n, res, spp, depth)
+
+        def once(seed):
+            start = time.perf_counter()
+            dr.eval(mi.render(sc, spp=spp, seed=seed))
+            dr.sync_thread()
+            return time.perf_counter() - start
+        once(0)
+        result = statistics.median(once(k + 1) for k in range(repeats))
+        del sc
+        gc.collect()
+        return result
+    finally:
+        placements.BVH_MIN_PLACEMENTS = saved
+        if restore:
+            restore()
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--res", type=int, default=192)
-    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 16, 64, 256, 1024, 4096])
+    ap.add_argument("--res", type=int, default=128)
+    ap.add_argument("--spp", type=int, nargs="+", default=[8, 1])
+    ap.add_argument("--depth", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
-    from mi_sdf.plugins import plan  # (after the variant: the plugins load per variant)
-    print(f"{args.res}², {args.spp} spp, depth 4, median of {args.repeats}; ratios to analytic")
-    kinds = ("analytic", "separate", "chain", "marched", "marched chain", "union")
-    print("N sdf shapes: traced front to back through one dispatch (the default); chain: "
-          "one after another; marched: Hart's march instead of the closed form")
-    print(f"{'N':>3s} {'analytic (s)':>12s}" + "".join(f" {k:>16s}" for k in kinds[1:]))
-    for n_side in (1, 2, 4, 8):
-        t = {}
-        for k in kinds:
-            plan.DISPATCH_MIN_SHAPES = 10 ** 9 if k.endswith("chain") else 2
-            t[k] = time_render(scene(k, n_side, args.res, args.spp), args.spp,
-                               args.repeats)["warm"]
-        a = t["analytic"]
-        print(f"{n_side ** 2:3d} {a:12.3f}" + "".join(
-            f" {t[k]:9.3f} ({t[k] / a:4.2f})" for k in kinds[1:]))
+    cases = ["analytic"] + [c for c in args.cases if c != "analytic"]
+    print(f"{args.res}², depth {args.depth}; seconds (median of {args.rounds} rounds of "
+          f"medians of {args.repeats}) and ratio to analytic (median over rounds)", flush=True)
+    for spp in args.spp:
+        print(f"\n{spp} spp\n{'N':>5s}" + "".join(f" {c:>18s}" for c in cases), flush=True)
+        for n in args.n:
+            rounds = [{c: time_case(c, n, args.res, spp, args.depth, args.repeats)
+                       for c in cases} for _ in range(args.rounds)]
+            cells = []
+            for c in cases:
+                ts = [r[c] for r in rounds if r[c] is not None]
+                if not ts:
+                    cells.append(f" {'-':>18s}")
+                    continue
+                ratio = statistics.median(r[c] / r["analytic"] for r in rounds)
+                cells.append(f" {statistics.median(ts):9.3f} ({ratio:5.2f})")
+            print(f"{n:5d}" + "".join(cells), flush=True)
 
 
 if __name__ == "__main__":
