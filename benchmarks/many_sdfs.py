@@ -109,11 +109,12 @@ class EmbreeCandidates:
                 start = t_face + 1e-4 * (1.0 + t_face)  # (past the face just taken)
                 probe = mi.Ray3f(ray(start), ray.d)
                 pi = self.scene.ray_intersect_preliminary(probe, active=go)
-                t_hit = dr.select(go & pi.is_valid(), start + pi.t, dr.inf)
-                box = pi.prim_index // 12
-                t0 = tracer._entry(ray, box, go)  # (0 when the ray starts inside)
+                valid = go & pi.is_valid()
+                t_hit = dr.select(valid, start + pi.t, dr.inf)
+                box = dr.select(valid, pi.prim_index // 12, 0)
+                t0 = tracer._entry(ray, box, valid)  # (0 when the ray starts inside)
                 entering = (t0 > 0) & (dr.abs(t_hit - t0) <= 2e-4 * (1.0 + t_hit))
-                take = go & (t_hit < dr.inf) & ((entering & (t0 < t_best)) | (t0 == 0))
+                take = valid & ((entering & (t0 < t_best)) | (t0 == 0))
                 return t_hit, dr.select(take, box, k), dr.select(take, t0, t_k), found | take
 
             state = (mi.Float(t_face), mi.UInt32(0), mi.Float(dr.inf), mi.Bool(False))
