@@ -177,7 +177,8 @@ def trace(node, ray, eps=DEFAULTS["eps"], max_iter=DEFAULTS["max_iter"],
         eps: convergence threshold on f / L, in world units (default None:
             :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the node's
             bounding box, :func:`default_eps`, rendering-grade at any scale).
-            Never below what float32 resolves at the ray's coordinates.
+            Never below what float32 resolves at the ray's coordinates A Dr.Jit
+            ``Float`` is taken as a kernel input, unchecked.
         max_iter: distance evaluations per ray before the ray is reported
             ``exhausted`` (default 1024).
         method: ``hart``, ``relaxed``, ``local``, ``csg`` (:data:`METHODS`)
@@ -221,11 +222,16 @@ class _Settings:
 
 def _settings(node, eps, max_iter, method, relative, refine, omega, two_sided):
     """Settings: the default eps from the node's size, then validation
-    (errors name ``trace()`` and the parameter)."""
+    (errors name ``trace()`` and the parameter). An eps given as a Dr.Jit
+    value is a kernel input (one kernel for shapes that differ only in
+    their eps, :mod:`mi_sdf.plugins.groups`), validated by its maker."""
     if eps is None:
         eps = default_eps(node)
-    eps, max_iter, method = check_settings("trace", eps, max_iter, method, omega)
-    return _Settings(eps, max_iter, method, relative, refine, omega, two_sided)
+    kernel_eps = eps if dr.is_jit_v(eps) else None
+    eps, max_iter, method = check_settings("trace", 1.0 if kernel_eps is not None else eps,
+                                           max_iter, method, omega)
+    return _Settings(eps if kernel_eps is None else kernel_eps, max_iter, method, relative,
+                     refine, omega, two_sided)
 
 
 def _method(node, frame, method):

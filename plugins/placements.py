@@ -15,6 +15,7 @@ import mitsuba as mi
 import numpy as np
 
 from .bvh import PlacementBVH
+from .groups import shape_groups
 from .instances import distinct_shapes, placed_bounds, sdf_placements
 from .shape import SDFShape
 
@@ -52,8 +53,27 @@ class PlacementTable:
         self.box_min = mi.Point3f(*lo.astype(np.float32).T)
         self.box_max = mi.Point3f(*hi.astype(np.float32).T)
         self.instances = mi.ShapePtr([p.instance for p in placements])
+        self.shapes = mi.ShapePtr([p.shape for p in placements])
         if len(placements) >= BVH_MIN_PLACEMENTS:
             self.bvh = PlacementBVH(lo, hi)
+        self._groups = {}
+
+    def groups(self, two_sided):
+        """The shapes' groups (:func:`.groups.shape_groups`, for the shapes'
+        ``two_sided`` flags) and per placement its group and its index
+        in it (``mi.UInt32``); None when no shapes share a structure. Made
+        on first use, after the shapes are prepared."""
+        key = tuple(two_sided)
+        if key not in self._groups:
+            found = shape_groups(self.sdfs, two_sided)
+            if found is not None:
+                groups, group_of, member_of = found
+                index = {id(s): k for k, s in enumerate(self.sdfs)}
+                shape = [index[id(p.shape)] for p in self.placements]
+                found = (groups, mi.UInt32([group_of[k] for k in shape]),
+                         mi.UInt32([member_of[k] for k in shape]))
+            self._groups[key] = found
+        return self._groups[key]
 
 
 class TableCache:

@@ -52,8 +52,14 @@ class SceneTracer:
         #: has no SDF surface motion to follow: no re-attached hits, no
         #: boundary terms (they would all be zero).
         self.moving = any(shape.requires_grad() for shape in self.sdfs)
+        #: Shapes of one structure traced by one member's code
+        #: (:mod:`.groups`): (groups, group and index in it per placement),
+        #: or None. Not under gradients: a member's own parameters carry them.
+        self._grouped = None
         if self.placements:
             self._placement_arrays()
+            if len(self.sdfs) > 1 and not self.moving:
+                self._grouped = self.plan.table.groups(self.plan.two_sided)
 
     def _placement_arrays(self):
         table = self.plan.table
@@ -86,6 +92,8 @@ class SceneTracer:
         if len(self.sdfs) == 1:
             res = self._trace(0, local, active)
             return res.t, res.hit, mi.Float(res.iterations), res.residual
+        if self._grouped is not None:
+            return self._grouped_call(self._group_tracer, index, active, local)
 
         def tracer(j):
             def run(ray, live):
@@ -94,6 +102,36 @@ class SceneTracer:
             return run
         shape = dr.gather(mi.UInt32, self._shape_of, index, active)
         return dr.switch(shape, [tracer(j) for j in range(len(self.sdfs))], local, active)
+
+    def _grouped_call(self, make, index, active, *args):
+        """``make(group)(*args, member, live)`` for the group of placement
+        ``index``: directly for one group, else one ``dr.switch`` branch
+        per group."""
+        groups, group_of, member_of = self._grouped
+        member = dr.gather(mi.UInt32, member_of, index, active)
+        if len(groups) == 1:
+            return make(groups[0])(*args, member, active)
+        group = dr.gather(mi.UInt32, group_of, index, active)
+        return dr.switch(group, [make(g) for g in groups], *args, member, active)
+
+    def _group_tracer(self, group):
+        k = self.sdfs.index(group.representative)
+
+        def run(ray, member, live):
+            settings = {**group.representative.settings,
+                        "eps": dr.gather(mi.Float, group.eps, member, live)}
+            res = group.run(member, live, lambda: trace(
+                group.representative.root, ray, active=live,
+                two_sided=self.plan.is_two_sided(k), **settings))
+            return res.t, res.hit, mi.Float(res.iterations), res.residual
+        return run
+
+    @staticmethod
+    def _group_interaction(group):
+        def run(ray, t, member, live):
+            return group.run(member, live,
+                             lambda: group.representative.interaction(ray, t, live))
+        return run
 
     def _mesh_intersect(self, ray, active):
         if self.plan.embree:
@@ -148,6 +186,10 @@ class SceneTracer:
         local = self._local_ray(ray, index, found)
         if len(self.sdfs) == 1:
             sdf_si = self.sdfs[0].interaction(local, t)
+        elif self._grouped is not None:
+            sdf_si = self._grouped_call(self._group_interaction, index, found, local, t)
+            # (The representative's interaction names the representative.)
+            sdf_si.shape = dr.gather(mi.ShapePtr, self.plan.table.shapes, index, found)
         else:
             shape = dr.gather(mi.UInt32, self._shape_of, index, found)
             sdf_si = dr.switch(shape, [s.interaction for s in self.sdfs], local, t, found)

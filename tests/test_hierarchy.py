@@ -172,3 +172,69 @@ def test_a_moved_instance_is_seen_at_its_new_place():
     ref = render(studio(None, size=16, spp=4, max_depth=2, extra=extra), seed=0)
     assert np.abs(after - before).max() > 0.1
     np.testing.assert_allclose(after, ref, atol=1e-5)
+
+
+# ------------------------------------------- shapes sharing one tracer
+def _mixed():
+    """Spheres of different radii and centres (one structure), boxes (a
+    second), capsules whose end points coincide or not (the same classes,
+    but a host decision steers the code: they must not share), glass
+    spheres (two-sided tracing: a structure of their own)."""
+    shapes = _grid(3, False)
+    for k in range(3):
+        shapes[f"b{k}"] = mi_sdf.box(half_extents=(0.1 + 0.05 * k,) * 3,
+                                     center=(-0.9 + 0.9 * k, 0.1, 1.3)).to_dict()
+    shapes["c0"] = mi_sdf.capsule(a=(-1.2, 0.3, -1.4), b=(-0.4, 0.5, -1.4), radius=0.12).to_dict()
+    shapes["c1"] = mi_sdf.capsule(a=(0.6, 0.3, -1.4), b=(0.6, 0.3, -1.4), radius=0.2).to_dict()
+    for k in range(2):
+        shapes[f"g{k}"] = mi_sdf.sphere(radius=0.2, center=(1.3, 0.0, 0.6 * k)).to_dict(
+            bsdf={"type": "dielectric"})
+    return shapes
+
+
+def _traced(monkeypatch, scene):
+    """How many tracers a render traces (calls of tracing.trace)."""
+    from mi_sdf.plugins import resolve
+    calls = []
+    real = resolve.trace
+    monkeypatch.setattr(resolve, "trace", lambda *a, **k: calls.append(1) or real(*a, **k))
+    image = render(scene, seed=3)
+    monkeypatch.setattr(resolve, "trace", real)
+    return len(calls), image
+
+
+def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypatch):
+    """The mixed scene's 16 shapes form 5 groups (spheres, boxes, each
+    capsule alone, glass spheres): each call site traces 5 tracers instead
+    of 16, and the image is the one each shape traced by its own code
+    gives."""
+    from mi_sdf.plugins import groups
+    from mi_sdf.plugins.resolve import SceneTracer
+    scene = studio(None, size=24, spp=4, max_depth=3, extra=_mixed())
+    found = SceneTracer(scene)._grouped[0]
+    assert sorted(len(g.members) for g in found) == [1, 1, 2, 3, 9]
+    grouped_calls, grouped = _traced(monkeypatch, scene)
+    monkeypatch.setattr(groups, "GROUP_MIN_SHAPES", 10 ** 9)
+    scene = studio(None, size=24, spp=4, max_depth=3, extra=_mixed())
+    assert SceneTracer(scene)._grouped is None
+    own_calls, own = _traced(monkeypatch, scene)
+    assert grouped_calls * 16 == own_calls * 5
+    assert grouped.max() > 0
+    np.testing.assert_allclose(grouped, own, rtol=1e-4, atol=1e-5)
+
+
+def test_grouped_hits_name_their_own_shape():
+    """A hit on a grouped sphere carries that sphere's shape (its BSDF),
+    not the representative's."""
+    from mi_sdf.plugins.resolve import SceneTracer
+    extra = _grid(3, False)
+    scene = mi.load_dict({"type": "scene", **extra})
+    tracer = SceneTracer(scene)
+    assert len(tracer._grouped[0]) == 1
+    ids = {s.id(): s for s in scene.shapes()}
+    for name, d in extra.items():
+        c = d["root"]["center"]
+        ray = mi.Ray3f(mi.Point3f(c[0], c[1] + 3.0, c[2]), mi.Vector3f(0, -1, 0))
+        hit = tracer.ray_intersect(ray)
+        assert hit.si.shape == mi.ShapePtr(ids[name])
+        assert abs(hit.si.t[0] - (3.0 - d["root"]["radius"])) < 1e-4
