@@ -5,11 +5,15 @@ Mitsuba's `path`, at a full setting and a low-spp preview.
 Cases:
 - ``analytic``: N Mitsuba ``sphere`` shapes, Mitsuba's ``path``;
 - ``bvh``: N ``sdf`` shapes with ``sdf_path``, the default: the dispatch
-  walks the hierarchy over their boxes (plugins/bvh.py) from 8 on;
-- ``scan``: the same, comparing every box at each step (the hierarchy off);
+  walks the hierarchy over their boxes (plugins/bvh.py) from 8 on, and the
+  spheres share one traced tracer (plugins/groups.py);
+- ``ungrouped``: the same with one traced tracer per shape (groups off);
+- ``scan``: the same as ``bvh``, comparing every box at each step (the
+  hierarchy off);
 - ``embree``: the same, the next box found by Embree instead, in a scene of
   box meshes only the tracer queries (the prototype below, which the
-  hierarchy was chosen over);
+  hierarchy was chosen over); ``ungrouped``, ``scan`` and ``embree`` up
+  to N = SCAN_MAX;
 - ``instances``: one ``sdf`` sphere placed N times by ``instance`` shapes
   (scaled: each its own radius): one traced tracer instead of N.
 
@@ -35,8 +39,9 @@ import mitsuba as mi
 
 import mi_sdf
 
-CASES = ("analytic", "bvh", "scan", "embree", "instances")
-#: The scan compares every box, unrolled: past this the kernel is too large to compile.
+CASES = ("analytic", "bvh", "ungrouped", "scan", "embree", "instances")
+#: The scan compares every box, unrolled: past this its kernel is too large
+#: to compile; the Embree prototype is timed up to here too.
 SCAN_MAX = 256
 
 
@@ -142,29 +147,33 @@ def use_embree_candidates():
 
 
 # ---------------------------------------------------------- timing
-def time_case(case, n, res, spp, depth, repeats):
-    """Median seconds of ``repeats`` warm renders of one case (None: skipped)."""
-    from mi_sdf.plugins import placements
-    if case == "scan" and n > SCAN_MAX:
+def time_case(case, n, res, spps, depth, repeats):
+    """{spp: median seconds of ``repeats`` warm renders} of one case, one
+    scene loaded for all ``spps`` (None: skipped)."""
+    from mi_sdf.plugins import groups, placements
+    if case in ("scan", "embree", "ungrouped") and n > SCAN_MAX:
         return None
-    saved = placements.BVH_MIN_PLACEMENTS
+    saved = placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES
     restore = use_embree_candidates() if case == "embree" else None
-    placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved
+    placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved[0]
+    groups.GROUP_MIN_SHAPES = 10 ** 9 if case == "ungrouped" else saved[1]
     try:
-        sc = scene(case, n, res, spp, depth)
+        sc = scene(case, n, res, spps[0], depth)
 
-        def once(seed):
+        def once(spp, seed):
             start = time.perf_counter()
             dr.eval(mi.render(sc, spp=spp, seed=seed))
             dr.sync_thread()
             return time.perf_counter() - start
-        once(0)
-        result = statistics.median(once(k + 1) for k in range(repeats))
+        result = {}
+        for spp in spps:
+            once(spp, 0)
+            result[spp] = statistics.median(once(spp, k + 1) for k in range(repeats))
         del sc
         gc.collect()
         return result
     finally:
-        placements.BVH_MIN_PLACEMENTS = saved
+        placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES = saved
         if restore:
             restore()
 
@@ -183,20 +192,21 @@ def main():
     cases = ["analytic"] + [c for c in args.cases if c != "analytic"]
     print(f"{args.res}², depth {args.depth}; seconds (median of {args.rounds} rounds of "
           f"medians of {args.repeats}) and ratio to analytic (median over rounds)", flush=True)
-    for spp in args.spp:
-        print(f"\n{spp} spp\n{'N':>5s}" + "".join(f" {c:>18s}" for c in cases), flush=True)
-        for n in args.n:
-            rounds = [{c: time_case(c, n, args.res, spp, args.depth, args.repeats)
-                       for c in cases} for _ in range(args.rounds)]
+    print(f"{'N':>5s} {'spp':>4s}" + "".join(f" {c:>18s}" for c in cases), flush=True)
+    rows = {}
+    for n in args.n:
+        rows[n] = [{c: time_case(c, n, args.res, args.spp, args.depth, args.repeats)
+                    for c in cases} for _ in range(args.rounds)]
+        for spp in args.spp:
             cells = []
             for c in cases:
-                ts = [r[c] for r in rounds if r[c] is not None]
-                if not ts:
+                if rows[n][0][c] is None:
                     cells.append(f" {'-':>18s}")
                     continue
-                ratio = statistics.median(r[c] / r["analytic"] for r in rounds)
-                cells.append(f" {statistics.median(ts):9.3f} ({ratio:5.2f})")
-            print(f"{n:5d}" + "".join(cells), flush=True)
+                t = statistics.median(r[c][spp] for r in rows[n])
+                ratio = statistics.median(r[c][spp] / r["analytic"][spp] for r in rows[n])
+                cells.append(f" {t:9.3f} ({ratio:5.2f})")
+            print(f"{n:5d} {spp:4d}" + "".join(cells), flush=True)
 
 
 if __name__ == "__main__":
