@@ -99,7 +99,9 @@ class ScenePlan:
         if len(self.placements) > 1:
             lines.append(f"{len(self.placements)} SDF shapes: " + (
                 "traced front to back through one dispatch" if self.dispatch else
-                "traced one after another"))
+                "traced one after another") + (
+                ", walking a hierarchy over their bounds" if self.dispatch and
+                self.table.bvh is not None else ""))
         copies = len(self.placements) - sum(p.instance is None for p in self.placements)
         if copies:
             lines.append(f"{copies} of the SDF shapes are instanced copies (instance shapes "

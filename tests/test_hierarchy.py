@@ -100,16 +100,22 @@ def test_the_nearest_placement_is_traced_first_and_the_rest_skipped(monkeypatch,
 
 
 def _ir_loops(n):
+    """The kernels' loop labels for a scene of ``n`` spheres, and whether
+    ``--explain`` says it walks a hierarchy."""
+    from mi_sdf.plugins.plan import ScenePlan
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.1, center=(0.3 * k - 1.0, 0.0, 0.0)).to_dict()
                for k in range(n)}
-    return loops(kernel_ir(studio(None, size=8, spp=1, max_depth=2, extra=spheres)))
+    scene = studio(None, size=8, spp=1, max_depth=2, extra=spheres)
+    explained = "walking a hierarchy over their bounds" in "\n".join(ScenePlan(scene).explain())
+    return loops(kernel_ir(scene)), explained
 
 
 def test_the_hierarchy_is_walked_from_bvh_min_placements_on():
     from mi_sdf.plugins.placements import BVH_MIN_PLACEMENTS
-    assert "sdf_bvh" in _ir_loops(BVH_MIN_PLACEMENTS)
-    assert "sdf_bvh" not in _ir_loops(BVH_MIN_PLACEMENTS - 1)
-    assert "sdf_dispatch" in _ir_loops(BVH_MIN_PLACEMENTS - 1)
+    walked, explained = _ir_loops(BVH_MIN_PLACEMENTS)
+    assert "sdf_bvh" in walked and explained
+    scanned, explained = _ir_loops(BVH_MIN_PLACEMENTS - 1)
+    assert "sdf_bvh" not in scanned and "sdf_dispatch" in scanned and not explained
 
 
 def _grid(n_side, analytic):
