@@ -31,7 +31,8 @@ class PreparedScene:
 
     def __init__(self, scene, integrator):
         self.scene, self.integrator = scene, integrator
-        self.plan = ScenePlan(scene, getattr(integrator, "max_depth", None))
+        self.plan = ScenePlan(scene, getattr(integrator, "max_depth", None),
+                              getattr(integrator, "tables", None))
         self.tracer = SceneTracer(scene, self.plan)
         self.lights = SDFLights(scene, self.tracer)
         band = getattr(integrator, "band", None)

@@ -6,6 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .prepared import for_render
+from .placements import TableCache
 
 #: channel name -> (component names, function of (hit, ray) -> list of Floats)
 CHANNELS = {
@@ -51,6 +52,7 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"sdf_aov: parameter 'aovs' has unknown channel(s) {unknown}; "
                              f"choose among {list(CHANNELS)}")
         self.channels = names
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         hit = for_render(scene, self).tracer.ray_intersect(mi.Ray3f(ray), active)

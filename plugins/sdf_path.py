@@ -8,6 +8,7 @@ import mitsuba as mi
 from .integrator_settings import path_settings, refuse_gradients
 from .paths import Paths
 from .prepared import for_render
+from .placements import TableCache
 
 
 class SDFPathIntegrator(mi.SamplingIntegrator):
@@ -42,6 +43,7 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
         super().__init__(props)
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_path", props)
         self.paths = Paths("sdf_path", self.max_depth, self.rr_depth, self.hide_emitters)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # Decided per scene before tracing: only the effects it calls for.

@@ -9,6 +9,7 @@ from mitsuba.ad.integrators.common import RBIntegrator
 from mi_sdf.node import normalize_or
 from .paths import Paths, PathState, RandomStream
 from .prepared import for_render
+from .placements import TableCache
 
 class SDFPRBIntegrator(RBIntegrator):
     r"""
@@ -70,6 +71,7 @@ class SDFPRBIntegrator(RBIntegrator):
 
     def __init__(self, props):
         super().__init__(props)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
         self.band = props.get("band", 0.005)
         if not isinstance(self.band, (int, float)) or not 0 < self.band < 1:
             raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "

@@ -9,6 +9,7 @@ from mitsuba.ad.integrators.prbvolpath import index_spectrum
 
 from .prepared import for_render
 from .resolve import Hit
+from .placements import TableCache
 from .integrator_settings import path_settings, refuse_gradients
 
 
@@ -77,6 +78,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_volpath", props)
+        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         prepared = for_render(scene, self)
