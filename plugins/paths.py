@@ -347,13 +347,6 @@ class Paths:
         with dr.suspend_grad():
             return tracer.silhouette(ray, self.band_fraction, active)
 
-    def silhouette(self, tracer, ray, active):
-        """The band of ``ray`` (:meth:`band`) and the ray from its origin
-        just inside the silhouette it passes (:meth:`inside_ray`):
-        ((found, shape index, t, band width), inside ray)."""
-        band = self.band(tracer, ray, active)
-        return band, self.inside_ray(tracer, ray, band)
-
     @staticmethod
     def inside_ray(tracer, ray, band):
         """The ray just inside the silhouette that ``ray`` passes in

@@ -88,6 +88,9 @@ class TableCache:
 
     def __init__(self):
         self._scene_id, self._state, self._table = None, None, None
+        #: (key, scene): the tracer's own scene of the meshes
+        #: (:func:`~.proxy.cached_tracer_scene`).
+        self.tracer_scene = None
 
     def table(self, scene):
         """The table of ``scene``: the one made before if nothing it was

@@ -21,9 +21,10 @@ changing the two constants.)
 
 import mitsuba as mi
 
-from .instances import distinct_shapes, mesh_shapes, sdf_placements
+from .instances import distinct_shapes, sdf_placements
 from .placements import PlacementTable
 from .lights import sampling_method
+from .proxy import cached_tracer_scene
 from .shape import SDFShape
 
 #: Paths of at most this many vertices (max_depth) are unrolled, without a
@@ -49,6 +50,8 @@ class ScenePlan:
         """``tables``: the integrator's :class:`~.placements.TableCache`
         (None: the placements are found anew)."""
         shapes = scene.shapes()
+        #: Where what is kept between renders lives (None: nowhere).
+        self.tables = tables
         #: The placed SDFs and their kernel arrays (kept between renders).
         self.table = (tables.table(scene) if tables is not None else
                       PlacementTable(sdf_placements(scene)))
@@ -70,8 +73,9 @@ class ScenePlan:
         self.two_sided = [_has(s.bsdf().flags(), mi.BSDFFlags.Transmission) for s in self.sdfs]
         #: The shapes this package's ray queries hand to Embree: None where
         #: the scene itself can be asked (no proxy has area, none is hit).
-        self.tracer_shapes = (mesh_shapes(scene) if any(s.proxy_has_area() for s in self.sdfs)
-                              else None)
+        self.tracer_shapes, self.tracer_scene = (
+            cached_tracer_scene(scene, tables) if any(s.proxy_has_area() for s in self.sdfs)
+            else (None, None))
         self.embree = bool(self.meshes if self.tracer_shapes is None else
                            [s for s in self.tracer_shapes if s.class_name() != "ShapeGroupPlugin"])
         self.unrolled = max_depth is not None and max_depth <= UNROLL_MAX_DEPTH

@@ -309,30 +309,35 @@ class quiet:
 # --- the scene our tracer queries -------------------------------------------------------
 
 
-def cached_tracer_scene(scene, sdfs, shapes):
-    """:func:`tracer_scene` of ``shapes``, kept on the sdf shapes ``sdfs``
-    and made again only when a shape or a mesh's buffers changed (a
-    parameter update gives a mesh new ones, which its Embree geometry must
-    see). A new scene object per render would also make every frozen render
-    (:mod:`mi_sdf.frozen`) record again: the scene is among its inputs."""
+def cached_tracer_scene(scene, holder=None):
+    """The shapes this package's ray queries hand to Embree
+    (:func:`~.instances.mesh_shapes`: the user's meshes, shapegroups
+    rebuilt without sdf shapes) and :func:`tracer_scene` of them, kept on
+    ``holder`` (the integrator's :class:`~.placements.TableCache`: it goes
+    with the integrator, and so with the scene) and made again only when
+    ``scene``'s shapes or a mesh's buffers changed (a parameter update gives
+    a mesh new ones, which its Embree geometry must see). Made anew per
+    render, the scene and the shapegroups and instances made for it made
+    every frozen render (:mod:`mi_sdf.frozen`) record again: Mitsuba
+    objects are among its inputs. Without a holder (a plan made outside an
+    integrator), made anew."""
+    from .instances import mesh_shapes
+
     def buffers(shape):
-        if isinstance(shape, mi.Mesh):
+        # (Not an sdf shape's: its proxy, refit on updates, is not in there.)
+        if isinstance(shape, mi.Mesh) and not hasattr(shape, "root"):
             return shape.vertex_positions_buffer().index, shape.faces_buffer().index
         return None
-    key = tuple((id(shape), buffers(shape)) for shape in shapes)
-    held = _TRACER_SCENES.get(id(sdfs[0]))
-    if held is not None and held[0] == key and held[1] is sdfs[0]:
-        return held[2]
-    made = tracer_scene(scene, shapes)
-    _TRACER_SCENES[id(sdfs[0])] = (key, sdfs[0], made)
+    # (What is kept holds the shapes: their ids stay theirs while it lives.)
+    key = (id(scene), tuple((id(shape), buffers(shape)) for shape in scene.shapes()))
+    held = getattr(holder, "tracer_scene", None)
+    if held is not None and held[0] == key:
+        return held[1]
+    shapes = mesh_shapes(scene)
+    made = (shapes, tracer_scene(scene, shapes))
+    if holder is not None:
+        holder.tracer_scene = (key, made)
     return made
-
-
-#: id of a scene's first sdf shape -> (key, that shape, its tracer scene).
-#: (Mitsuba points each mesh at the last scene made of it, with a plain
-#: pointer: this keeps that scene alive. Not on the shape itself: a frozen
-#: render traverses the shapes' attributes.)
-_TRACER_SCENES = {}
 
 
 def tracer_scene(scene, shapes):

@@ -17,7 +17,6 @@ import mitsuba as mi
 
 from mi_sdf.node import normalize_or
 from mi_sdf.tracing import closest_approach, prepare_approach, trace
-from .proxy import cached_tracer_scene
 from .plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
@@ -48,8 +47,7 @@ class SceneTracer:
         #: The scene whose Embree answers mesh queries.
         self.mesh_scene = scene
         if self.plan.embree and self.plan.tracer_shapes is not None:
-            self.mesh_scene = cached_tracer_scene(scene, self.plan.sdfs,
-                                                  self.plan.tracer_shapes)
+            self.mesh_scene = self.plan.tracer_scene
         self.sdfs = self.plan.sdfs
         self.placements = self.plan.placements
         for shape in self.sdfs:

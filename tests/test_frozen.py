@@ -208,3 +208,21 @@ def test_what_the_function_raises_reaches_the_caller():
         raise ValueError("sdf shape 'obj': parameter 'radius' must be > 0")
     with pytest.raises(ValueError, match="'radius' must be > 0"):
         freeze(refuse)(scene)
+
+
+def test_a_shapegroup_of_sdf_and_mesh_shapes_replays():
+    """A shapegroup holding an sdf shape (its proxy mesh has area) and one
+    of Mitsuba's: the tracer's own scene of the meshes rebuilds the group
+    without the proxy. Made anew each render, it made every frozen render
+    record again; kept per scene, the renders settle and replay."""
+    group = {"type": "shapegroup",
+             "part": {**mi_sdf.sphere(0.3).to_dict(), "bsdf": BSDFS["diffuse"]},
+             "ball": {"type": "sphere", "radius": 0.2, "center": [0.5, 0, 0],
+                      "bsdf": BSDFS["diffuse"]}}
+    scene = studio(None, size=12, spp=2, max_depth=2, extra={
+        "group": group,
+        "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
+    render = FrozenRender(scene)
+    settled = settle(render)
+    assert np.array_equal(np.array(render(2, 7)), plain(scene, 2, 7))
+    assert render.recordings == settled

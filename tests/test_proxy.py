@@ -301,3 +301,24 @@ def test_the_plan_explains_the_tracers_scene():
     lines = ScenePlan(scene).explain()
     assert any("without the sdf shapes' proxy meshes" in line for line in lines)
     assert ScenePlan(studio(sdf(CSG, 0), spp=1)).tracer_shapes is None
+
+
+def test_a_moved_mesh_is_seen_by_the_sdf_integrators():
+    """Our integrators query their own scene of the meshes (kept between
+    renders): a mesh moved through params.update() must move there too."""
+    T = mi.ScalarTransform4f
+
+    def make(x):
+        return studio({**mi_sdf.sphere(0.4).to_dict(), "bsdf": BSDFS["diffuse"]}, size=16,
+                      spp=4, max_depth=2, extra={
+                          "box": {"type": "cube", "to_world": T().translate([x, 0.2, 0.6])
+                                  .scale(0.25), "bsdf": BSDFS["diffuse"]}})
+    scene = make(-0.6)
+    mi.render(scene, spp=4, seed=0)  # (the tracer's scene is made and kept)
+    params = mi.traverse(scene)
+    positions = dr.unravel(mi.Point3f, params["box.vertex_positions"])
+    params["box.vertex_positions"] = dr.ravel(positions + mi.Vector3f(1.2, 0, 0))
+    params.update()
+    moved = np.array(mi.render(scene, spp=4, seed=1))
+    fresh = np.array(mi.render(make(0.6), spp=4, seed=1))
+    assert np.allclose(moved, fresh, atol=1e-5)
