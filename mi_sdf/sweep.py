@@ -340,6 +340,8 @@ class Sweep:
         from . import cli
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise SweepError(f"seed must be an integer >= 0, got {seed!r}")
+        if spp is not None and (not isinstance(spp, int) or isinstance(spp, bool) or spp < 1):
+            raise SweepError(f"spp must be an integer >= 1, got {spp!r}")
         settings = _settings(settings)
         if not settings:
             raise SweepError("nothing to sweep: give at least one --set KEY=START:STOP:COUNT")

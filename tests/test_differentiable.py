@@ -332,3 +332,32 @@ def test_indirect_boundary_must_be_a_boolean():
 def test_band_must_be_a_fraction():
     with pytest.raises(Exception, match="sdf_prb: parameter .band. must be a number in"):
         mi.load_dict({"type": "sdf_prb", "band": 0.0})
+
+
+def test_gradients_with_instanced_sdf_shapes_are_refused():
+    """The boundary terms trace each shape in the world frame, and an
+    instance's to_world with a gradient moves SDF surfaces that the
+    integrator would not follow: refused, naming what to do instead."""
+    sc = mi.load_dict({
+        "type": "scene", "integrator": {"type": "sdf_prb", "max_depth": 2},
+        "sensor": {"type": "perspective",
+                   "to_world": T().look_at(origin=[0, 0, 4], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+        "sky": {"type": "constant"},
+        "group": {"type": "shapegroup", "part": {**mi_sdf.sphere(0.5).to_dict(),
+                                                 "bsdf": {"type": "diffuse"}}},
+        "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                 "to_world": T().translate([0.2, 0, 0])}})
+    params = mi.traverse(sc)
+    t = mi.Vector3f(0.2, 0, 0)
+    dr.enable_grad(t)
+    params["copy.to_world"] = mi.Transform4f().translate(t)
+    params.update()
+    with pytest.raises(Exception) as raised:
+        dr.backward(dr.mean(mi.render(sc, params, spp=1), axis=None))
+    # (Raised inside Mitsuba's reverse pass, which Dr.Jit wraps: the
+    # ValueError is the cause.)
+    error = raised.value
+    while not isinstance(error, ValueError) and error.__cause__ is not None:
+        error = error.__cause__
+    assert isinstance(error, ValueError) and "instanced sdf shapes" in str(error)

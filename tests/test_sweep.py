@@ -202,3 +202,12 @@ def test_the_command_as_a_process_prints_a_line_per_frame(tmp_path):
     assert bad.returncode == 2 and len(bad.stderr.splitlines()) == 1, bad.stderr
     assert "Traceback" not in bad.stderr and "ball.root.radius" in bad.stderr
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("spp", [0, -4, 2.5, True])
+def test_the_python_api_refuses_a_bad_spp_before_anything_is_written(tmp_path, spp):
+    scene = write_scene(tmp_path)
+    out = tmp_path / "frames"
+    with pytest.raises(SweepError, match=r"spp must be an integer >= 1"):
+        mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, out, spp=spp)
+    assert not out.exists()
