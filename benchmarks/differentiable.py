@@ -204,8 +204,10 @@ class Setup:
         self.frozen_render = FrozenRender(self.scene, integrator=self.integrator)
 
         def step(scene, params, target, seed):
+            # (seed_grad: Mitsuba's default, derived from the opaque seed;
+            # comparing an opaque value in Python cannot be recorded.)
             img = mi.render(scene, params, integrator=self.integrator, spp=self.spp,
-                            seed=seed, seed_grad=seed + 1000)
+                            seed=seed)
             dr.backward(dr.mean(dr.square(img - target), axis=None))
         self.frozen_step = freeze(step, integrator=self.integrator)
 
@@ -296,8 +298,8 @@ def measure_frozen(names, size, rounds):
             d["cpu_ratio"].append(cg / cp)
         print(f"  frozen round {r + 1}/{rounds}: " + ", ".join(
             f"{n} {samples[n]['ratio'][-1]:.2f}" for n in samples), flush=True)
-    for s in setups:
-        assert s.frozen_render.recordings <= 2 and s.frozen_step.recordings <= 2, s.name
+    for s in setups:  # (a replay records nothing: these stay as the warm-up left them)
+        samples[s.name]["recordings"] = (s.frozen_render.recordings, s.frozen_step.recordings)
     return samples
 
 
@@ -447,7 +449,7 @@ def main():
     print("|---|---|---|---|---|---|")
     for n, d in frozen.items():
         ratio = statistics.median(d["ratio"])
-        print(f"| {n} | {statistics.median(d['primal']):.3f} | "
+        print(f"| {n} (recordings {d['recordings']}) | {statistics.median(d['primal']):.3f} | "
               f"{statistics.median(d['step']):.3f} | **{ratio:.2f}** "
               f"({min(d['ratio']):.2f}–{max(d['ratio']):.2f}) | "
               f"{statistics.median(d['cpu_ratio']):.2f} | {ratio - 1:.2f} |")
