@@ -37,7 +37,8 @@ DEFAULTS = {"sdf_path": {"max_depth": 6}, "sdf_volpath": {"max_depth": 6}}
 #: node is a <texture>, the shape's own settings are properties).
 SHAPE_CHILDREN = ("bsdf", "emitter", "medium", "sensor")
 #: sdf_aov channel -> Mitsuba aov's "name:type" (iterations and residual have none).
-AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal"}
+AOV_TYPES = {"depth": "depth", "position": "position", "normal": "sh_normal", "uv": "uv",
+             "duv_dx": "duv_dx", "duv_dy": "duv_dy"}
 #: Grid samples of padding around the bounds of an sdfgrid.
 GRID_PAD = 2
 #: The samples sit this many sample spacings off the bounds' corner, so that

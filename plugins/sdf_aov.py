@@ -16,9 +16,23 @@ CHANNELS = {
     "normal": (("normal.X", "normal.Y", "normal.Z"),
                lambda h, r: [dr.select(h.si.is_valid(), h.si.sh_frame.n[i], 0.0)
                              for i in range(3)]),
+    "uv": (("uv.U", "uv.V"),
+           lambda h, r: [dr.select(h.si.is_valid(), h.si.uv[i], 0.0) for i in range(2)]),
+    # UV partials with respect to screen space, from the camera ray's
+    # differentials, as Mitsuba's ``aov`` computes them (its only users in
+    # Mitsuba 3: its textures filter without them).
+    "duv_dx": (("duv_dx.U", "duv_dx.V"), lambda h, r: _uv_partials(h, r, 0)),
+    "duv_dy": (("duv_dy.U", "duv_dy.V"), lambda h, r: _uv_partials(h, r, 1)),
     "iterations": (("iterations.Y",), lambda h, r: [mi.Float(h.iterations)]),
     "residual": (("residual.Y",), lambda h, r: [h.residual]),
 }
+
+
+def _uv_partials(hit, ray, axis):
+    si = mi.SurfaceInteraction3f(hit.si)
+    si.compute_uv_partials(ray)  # (zero without differentials, or off the surface)
+    duv = si.duv_dx if axis == 0 else si.duv_dy
+    return [dr.select(si.is_valid(), duv[i], 0.0) for i in range(2)]
 
 
 class SDFAOVIntegrator(mi.SamplingIntegrator):
@@ -33,6 +47,7 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
      * - aovs
        - |string|
        - Comma-separated channels among ``depth``, ``position``, ``normal``,
+         ``uv``, ``duv_dx``, ``duv_dy`` (as Mitsuba's ``aov`` names them),
          ``iterations`` and ``residual``. (Default: all of them)
 
     Primary-ray quantities of scenes with ``sdf`` shapes. ``iterations`` is

@@ -191,3 +191,30 @@ def test_textured_render_matches_mitsubas_shape(name):
     # fireflies; wrong uv or tangents scored 2-9).
     assert relative_rmse(t) < 1.5 * relative_rmse(b)
     assert noise_ratio(t, a, b) < MAX_RATIO
+
+
+def test_uv_partials_of_camera_rays_match_mitsubas_aov():
+    """``sdf_aov``'s duv_dx/duv_dy (from the camera rays' differentials, as
+    Mitsuba's ``aov`` computes them) and uv on an SDF sphere against
+    Mitsuba's ``aov`` on its sphere, pixel by pixel (the same camera rays:
+    one sample per pixel, one seed)."""
+    T = mi.ScalarTransform4f
+
+    def render(obj, integrator):
+        return np.array(mi.render(mi.load_dict({
+            "type": "scene", "integrator": integrator,
+            "sensor": {"type": "perspective", "fov": 30,
+                       "to_world": T().look_at(origin=[0.3, 0.5, 4], target=[0, 0, 0],
+                                               up=[0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": 24, "height": 24,
+                                "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+            "obj": obj}), seed=3))
+    ours = render(mi_sdf.sphere(0.8).to_dict(),
+                  {"type": "sdf_aov", "aovs": "depth,uv,duv_dx,duv_dy"})[..., -7:]
+    ref = render({"type": "sphere", "radius": 0.8},
+                 {"type": "aov", "aovs": "d:depth,uv:uv,dx:duv_dx,dy:duv_dy"})
+    hit = (ours[..., 0] > 0) & (ref[..., 0] > 0)
+    assert hit.sum() > 100
+    assert np.abs(ref[..., 3:][hit]).max() > 0.01  # (the partials are there to compare)
+    np.testing.assert_allclose(ours[..., 1:][hit], ref[..., 1:][hit], atol=2e-5)
