@@ -41,7 +41,9 @@ class PlacementTable:
         if not placements:
             return
         shape_index = {id(s): k for k, s in enumerate(self.sdfs)}
-        self.shape_of = mi.UInt32([shape_index[id(p.shape)] for p in placements])
+        #: Per placement, the index of its shape in ``sdfs`` (host list).
+        self._shape_indices = [shape_index[id(p.shape)] for p in placements]
+        self.shape_of = mi.UInt32(self._shape_indices)
         to_world = [p.matrix() for p in placements]
         self.to_world = _matrices(to_world)
         self.to_local = _matrices([np.linalg.inv(m) for m in to_world])
@@ -70,8 +72,7 @@ class PlacementTable:
             found = shape_groups(self.sdfs, two_sided)
             if found is not None:
                 groups, group_of, member_of = found
-                index = {id(s): k for k, s in enumerate(self.sdfs)}
-                shape = [index[id(p.shape)] for p in self.placements]
+                shape = self._shape_indices
                 found = (groups, mi.UInt32([group_of[k] for k in shape]),
                          mi.UInt32([member_of[k] for k in shape]))
             self._groups[key] = found
