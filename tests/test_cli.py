@@ -209,10 +209,13 @@ def test_interrupt_wrapped_by_drjit_is_still_an_interrupt(tmp_path, monkeypatch,
             raise RuntimeError("drjit.custom(): error while evaluating the operation")
         raise AssertionError("SIGINT did not arrive")
     monkeypatch.setattr(mi, "render", interrupted)
+    # (What the CLI must restore: Python's default, or SIG_IGN where the
+    # suite runs as a background job of a shell without job control.)
+    before = signal.getsignal(signal.SIGINT)
     assert cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "-q"]) == 130
     assert capsys.readouterr().err == "mi-sdf: interrupted\n"
     assert _files(tmp_path) == []
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
 
 
 def test_interrupted_renames_leave_neither_file(tmp_path, monkeypatch):
