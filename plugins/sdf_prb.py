@@ -90,8 +90,9 @@ class SDFPRBIntegrator(RBIntegrator):
         plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
         # Boundary terms where SDF surfaces move (else they are all zero).
         boundaries = not primal and tracer.moving
-        if boundaries or (not primal and plan.instanced):
-            # (It refuses instanced scenes: an instance's to_world with a
+        if not primal:
+            # (Made already by the prepared scene, except for instanced
+            # scenes, which this refuses: an instance's to_world with a
             # gradient moves SDF surfaces that ``moving`` does not see.)
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
