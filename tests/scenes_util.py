@@ -81,7 +81,9 @@ def kernel_ir(scene, integrator=None):
     return "\n".join(k["ir"].getvalue() for k in history)
 
 
-def loops(ir):
-    """The labels of the symbolic loops in kernel ``ir``: exact names, so that
+def loops(ir, conditionals=False):
+    """The labels of the symbolic loops (and with ``conditionals``, of the
+    symbolic conditionals) in kernel ``ir``: exact names, so that
     ``sphere_trace_hart`` is not mistaken for ``sphere_trace_hart_two_sided``."""
-    return set(re.findall(r"Symbolic loop: (.+?)\s*$", ir, flags=re.MULTILINE))
+    kinds = "loop|conditional" if conditionals else "loop"
+    return set(re.findall(rf"Symbolic (?:{kinds}): (.+?)\s*$", ir, flags=re.MULTILINE))

@@ -205,8 +205,8 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
     """One reverse-mode pass (``dr.backward``) of a render of ``sc`` with a
     gradient on ``key``: (the labels of the symbolic loops and conditionals
     in the kernels it launches, how often it traced a silhouette band)."""
-    import re
     from mi_sdf.plugins import resolve
+    from scenes_util import loops
     traced = []
 
     def counted(*args, **kwargs):
@@ -234,8 +234,7 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
         params[key] = make(x0)
         params.update()
-    labels = set(re.findall(r"Symbolic (?:loop|conditional): (.+?)\s*$", ir, flags=re.M))
-    return labels, len(traced)
+    return loops(ir, conditionals=True), len(traced)
 
 
 def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
