@@ -141,7 +141,7 @@ class Paths:
         primal = mode == dr.ADMode.Primal
         hit = tracer.ray_intersect(s.ray, s.active)
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
-        if not primal and hit.sdf_found is not None:
+        if not primal and tracer.moving:  # (what the boundary terms read)
             first = s.active & (s.depth == 0)
             s.first_sdf_t = dr.select(first, hit.sdf_t, s.first_sdf_t)
             s.first_sdf_index = dr.select(first, hit.sdf_index, s.first_sdf_index)
@@ -150,7 +150,7 @@ class Paths:
         with dr.resume_grad(when=not primal):
             if not primal:
                 si = tracer.reattach(hit, s.ray)
-        if not primal and plan.sdfs and stream is not None:
+        if stream is not None:  # (derivative passes where SDFs move)
             # (After the hit is re-attached: what the node parameters derive
             # lazily for it must not first be made inside a conditional.)
             self._incoming_boundary(mode, scene, tracer, lights, plan, stream, s, hit)
@@ -236,7 +236,7 @@ class Paths:
                 Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
                 self.backpropagate(mode, s, Le + Lr_dir + Lr_ind)
 
-        if not primal and hit.sdf_found is not None:
+        if not primal and tracer.moving:  # (what the boundary terms read)
             s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), hit.sdf_t
             s.prev_sdf_index, s.prev_sdf_found = hit.sdf_index, hit.sdf_found
         s.ray = tracer.spawn_ray(hit, wo_world)
