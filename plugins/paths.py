@@ -17,7 +17,6 @@ from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobi
 
 from mi_sdf.node import normalize_or
 
-from .lights import SDFLights
 
 #: The inside ray of a silhouette enters the solid this many tracing eps.
 INSIDE_EPS_FACTOR = 8.0
@@ -92,7 +91,7 @@ class Paths:
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              stream=None, after=None, lights=None):
+              stream=None, after=None, *, lights):
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
         pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
@@ -100,9 +99,9 @@ class Paths:
         state of a path whose vertex ``ray`` leaves, whose BSDF sample
         weighs emission at the first hit (MIS) as it does for ``after``'s
         own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
-        (made here when None: outside any loop, as its kernel inputs must be)."""
+        (the prepared scene's: made outside any loop, as its kernel inputs
+        must be)."""
         state = PathState(ray, L, δL, active, depth)
-        lights = lights or SDFLights(scene, tracer)
         if after is not None:
             state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
             state.prev_bsdf_delta = after.prev_bsdf_delta
