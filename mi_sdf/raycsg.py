@@ -171,7 +171,11 @@ class _Combine:
             done = ~exact | _pick(conj, agree, mi.Bool(True)) | (t > ctx.t_end)
             return t, exact, done, evals + n, k + 1
 
-        state = (mi.Float(t), mi.Bool(True), mi.Bool(False), mi.Float(0.0), mi.UInt32(0))
+        # (All as wide as the rays: a single value the body leaves as it is
+        # would have the loop recorded a second time to drop it.)
+        n = max(dr.width(t), dr.width(active))
+        state = (dr.full(mi.Float, 0.0, n) + t, dr.full(mi.Bool, True, n),
+                 dr.full(mi.Bool, False, n), dr.full(mi.Float, 0.0, n), dr.full(mi.UInt32, 0, n))
         t, exact, done, evals, _ = dr.while_loop(state, cond, body, label="ray_csg_combine")
         exact = exact & done
         return dr.select(exact & (t > ctx.t_end), INF, t), exact, evals

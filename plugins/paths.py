@@ -44,18 +44,27 @@ class PathState:
     def __init__(self, ray=None, L=None, δL=None, active=None, depth=0):
         if ray is None:
             return  # (Dr.Jit builds empty instances)
-        self.ray, self.depth = mi.Ray3f(ray), mi.UInt32(depth)
-        self.L, self.δL = mi.Spectrum(L), mi.Spectrum(δL)
-        self.β, self.η = mi.Spectrum(1.0), mi.Float(1.0)
-        self.active, self.valid = mi.Bool(active), mi.Bool(False)
-        self.prev_si = dr.zeros(mi.Interaction3f)
-        self.prev_bsdf_pdf, self.prev_bsdf_delta = mi.Float(1.0), mi.Bool(True)
-        self.t_first = mi.Float(dr.inf)
-        self.prev_ray = mi.Ray3f(ray)
-        self.prev_sdf_t, self.prev_sdf_index = mi.Float(0.0), mi.UInt32(0)
-        self.prev_sdf_found = mi.Bool(False)
-        self.first_sdf_t, self.first_sdf_index = mi.Float(0.0), mi.UInt32(0)
-        self.first_sdf_found = mi.Bool(False)
+        # Every field as wide as the paths: a loop whose state holds a
+        # single value that the body leaves as it is (here the SDF records
+        # of a pass that does not write them, a primal pass's δL) is
+        # recorded a second time to drop it, and every loop nested in it.
+        n = dr.width(ray)
+
+        def full(cls, value):
+            return dr.full(cls, value, n)
+        self.ray, self.depth = mi.Ray3f(ray), full(mi.UInt32, 0) + depth
+        self.ray.time = full(mi.Float, 0.0) + ray.time
+        self.L, self.δL = full(mi.Spectrum, 0.0) + L, full(mi.Spectrum, 0.0) + δL
+        self.β, self.η = full(mi.Spectrum, 1.0), full(mi.Float, 1.0)
+        self.active, self.valid = full(mi.Bool, True) & active, full(mi.Bool, False)
+        self.prev_si = dr.zeros(mi.Interaction3f, n)
+        self.prev_bsdf_pdf, self.prev_bsdf_delta = full(mi.Float, 1.0), full(mi.Bool, True)
+        self.t_first = full(mi.Float, dr.inf)
+        self.prev_ray = mi.Ray3f(self.ray)
+        self.prev_sdf_t, self.prev_sdf_index = full(mi.Float, 0.0), full(mi.UInt32, 0)
+        self.prev_sdf_found = full(mi.Bool, False)
+        self.first_sdf_t, self.first_sdf_index = full(mi.Float, 0.0), full(mi.UInt32, 0)
+        self.first_sdf_found = full(mi.Bool, False)
 
 
 class RandomStream:
@@ -91,7 +100,7 @@ class Paths:
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              stream=None, after=None, *, lights):
+              stream=None, after=None, record=None, *, lights):
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
         pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
@@ -100,7 +109,9 @@ class Paths:
         weighs emission at the first hit (MIS) as it does for ``after``'s
         own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
         (the prepared scene's: made outside any loop, as its kernel inputs
-        must be)."""
+        must be). ``record`` (a :class:`~.hit_record.HitRecord`): the
+        primal pass of a derivative pass writes each vertex's hit into it,
+        and that pass's replay reads them back instead of tracing."""
         state = PathState(ray, L, δL, active, depth)
         if after is not None:
             state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
@@ -112,7 +123,8 @@ class Paths:
             # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
                 state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                     last=k == self.max_depth - 1, stream=stream)
+                                     last=k == self.max_depth - 1, stream=stream,
+                                     record=record)
         else:
             # Dr.Jit's loop optimisation records a loop body a second time
             # when a state variable comes out unchanged (here the rays'
@@ -128,26 +140,35 @@ class Paths:
                               label=self.name if mode == dr.ADMode.Primal else
                               f"{self.name} ({mode.name})"):
                     state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                         last=False, stream=stream)
+                                         last=False, stream=stream, record=record)
         return state
 
-    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, stream=None):
+    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, stream=None,
+                record=None):
         """One path vertex, as in Mitsuba's ``prb``: emission, emitter
         sampling with a shadow ray that sees SDFs (SDF emitters sampled by
         ``lights``, :class:`~.lights.SDFLights`), BSDF sampling, Russian
         roulette; in a derivative pass, the adjoint of this vertex's
         contribution, and the shadow ray's boundary term."""
         primal = mode == dr.ADMode.Primal
-        hit = tracer.ray_intersect(s.ray, s.active)
+        replay = record is not None and not primal
+        if replay:
+            found, index, t, blocked_before = record.read(s.depth, s.active)
+            with dr.resume_grad():
+                hit = tracer.recorded_hit(s.ray, t, index, found, s.active)
+            si, hit.si = hit.si, dr.detach(hit.si)
+            hit.spawn_offset = dr.detach(hit.spawn_offset)
+        else:
+            hit = tracer.ray_intersect(s.ray, s.active)
+            si = hit.si
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
         if not primal and tracer.moving:  # (what the boundary terms read)
             first = s.active & (s.depth == 0)
             s.first_sdf_t = dr.select(first, hit.sdf_t, s.first_sdf_t)
             s.first_sdf_index = dr.select(first, hit.sdf_index, s.first_sdf_index)
             s.first_sdf_found = dr.select(first, hit.sdf_found, s.first_sdf_found)
-        si = hit.si
-        with dr.resume_grad(when=not primal):
-            if not primal:
+        if not primal and not replay:
+            with dr.resume_grad():
                 si = tracer.reattach(hit, s.ray)
         if stream is not None:  # (derivative passes where SDFs move)
             # (After the hit is re-attached: what the node parameters derive
@@ -165,6 +186,8 @@ class Paths:
                 si, active_em_hit & (s.prev_bsdf_pdf > 0)), 0.0)
 
         if last:
+            if record is not None and primal:
+                record.write(s.depth, hit, mi.Bool(False), s.active)
             s.valid |= s.active & si.is_valid()
             s.L = (s.L + Le) if primal else (s.L - Le)
             self.backpropagate(mode, s, Le)
@@ -176,12 +199,14 @@ class Paths:
         ctx = mi.BSDFContext()
 
         Lr_dir = mi.Spectrum(0.0)
+        blocked = mi.Bool(False)
         if plan.emitter_sampling:
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
             ds, em_weight, target = lights.sample_direction(hit, sampler.next_2d(), active_em)
             active_em &= ds.pdf != 0.0
             shadow = tracer.spawn_ray_to(hit, target)
-            active_em &= ~tracer.ray_test(shadow, active_em)
+            blocked = blocked_before if replay else tracer.ray_test(shadow, active_em)
+            active_em &= ~blocked
             with dr.resume_grad(when=not primal):
                 if not primal:
                     ds, em_weight = self._attach_emitter_sample(scene, si, ds, em_weight,
@@ -219,6 +244,9 @@ class Paths:
                                                   -delivered, *band)
                     self._propagate_where(mode, s, band[0], shadow_term,
                                           "sdf_prb_shadow_boundary")
+
+        if record is not None and primal:
+            record.write(s.depth, hit, blocked, s.active)
 
         if not (primal and plan.emitter_sampling):
             bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),

@@ -160,10 +160,30 @@ class SceneTracer:
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active)
         if not self.sdfs:
-            return Hit(si, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
+            return self._hit(ray, si)
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
+        return self._hit(ray, si, t, index, found, iterations, residual)
+
+    def recorded_hit(self, ray, t, index, found, active=True):
+        """The hit that :meth:`ray_intersect` found for ``ray`` before, from
+        its record (:class:`~.hit_record.HitRecord`: the SDF placement
+        ``index`` at ``t`` where ``found``): no SDF is traced, and only the
+        other lanes ask the meshes again. Built under gradient tracking
+        where the caller tracks them (the replay of a derivative pass), its
+        SDF lanes' interaction is then already re-attached
+        (:meth:`reattach`)."""
+        with dr.suspend_grad():  # (mesh hits stay detached, as in ray_intersect)
+            si = self._mesh_intersect(ray, mi.Bool(active) & ~found)
+        zero = mi.Float(0.0)
+        return self._hit(ray, si, t, index, found, zero, zero)
+
+    def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None):
+        """The :class:`Hit` of SDF placement ``index`` at ``t`` where
+        ``found``, else of the mesh interaction ``si``."""
+        if not self.sdfs:
+            return Hit(si, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
         sdf_si = self.placement_interaction(ray, t, index, found)
         offset = self.spawn_offset(sdf_si.p, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,

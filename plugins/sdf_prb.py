@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
 from mi_sdf.node import normalize_or
+from .hit_record import HitRecord
 from .paths import Paths, PathState, RandomStream
 from .prepared import for_render
 from .placements import TableCache
@@ -33,6 +36,14 @@ class SDFPRBIntegrator(RBIntegrator):
        - |float|
        - Width of the silhouette band, as a fraction of each SDF's
          bounding-box diagonal. (Default: 0.005)
+     * - record_hits
+       - |bool|
+       - The primal pass of a derivative pass records each path vertex's
+         hit (8 bytes per vertex and sample, up to max_depth 64), so that
+         its replay neither marches SDFs nor traces shadow rays again
+         (:mod:`~mi_sdf.plugins.hit_record`); without it the replay traces
+         everything again, as Mitsuba's ``prb`` does, in memory independent
+         of the path length. (Default: |true|)
      * - indirect_boundary
        - |bool|
        - Boundary terms also for SDF silhouettes seen along bounce rays
@@ -80,12 +91,49 @@ class SDFPRBIntegrator(RBIntegrator):
         if not isinstance(self.indirect_boundary, bool):
             raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
                              f"got {self.indirect_boundary!r}")
+        self.record_hits = props.get("record_hits", True)
+        if not isinstance(self.record_hits, bool):
+            raise ValueError(f"sdf_prb: parameter 'record_hits' must be true or false, "
+                             f"got {self.record_hits!r}")
+        #: Set while a derivative pass runs its primal pass (whose hits the
+        #: replay then reads back: see ``render_backward``).
+        self._recording = False
         self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters,
                            self.band)
+
+    # Mitsuba's derivative passes run sample() twice: a primal pass, whose
+    # last output reaches the replay as its ``state_in``, then the replay.
+    # Only then is a primal pass's record of its hits read.
+    def render_backward(self, *args, **kwargs):
+        with self._recording_hits():
+            return super().render_backward(*args, **kwargs)
+
+    def render_forward(self, *args, **kwargs):
+        with self._recording_hits():
+            return super().render_forward(*args, **kwargs)
+
+    @contextlib.contextmanager
+    def _recording_hits(self):
+        self._recording = self.record_hits
+        try:
+            yield
+        finally:
+            self._recording = False
+
+    def _hit_record(self, primal, ray, state_in):
+        """(``state_in``, the :class:`HitRecord` this pass writes or reads,
+        or None)."""
+        if isinstance(state_in, tuple):  # (the radiance and record of the primal pass)
+            return state_in
+        vertices = HitRecord.vertices_of(self.max_depth)
+        if primal and self._recording and vertices:
+            return state_in, HitRecord(dr.width(ray.o), vertices)
+        return state_in, None
 
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
+        state_in, record = self._hit_record(primal, ray, state_in)
         prepared = for_render(scene, self)
         plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
         # Boundary terms where SDF surfaces move (else they are all zero).
@@ -101,12 +149,13 @@ class SDFPRBIntegrator(RBIntegrator):
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                                  mi.Spectrum(0.0 if primal else state_in),
                                  mi.Spectrum(δL if δL is not None else 0.0), active,
-                                 stream=stream, lights=lights)
+                                 stream=stream, lights=lights, record=record)
         if dr.hint(boundaries, mode="scalar"):
             # Silhouettes and creases seen by the camera.
             self._camera_boundary(mode, scene, tracer, lights, plan, sampler, ray, state,
                                   state_in, active)
-        return (state.L if primal else state.δL), state.valid, [], state.L
+        state_out = (state.L, record) if primal and record is not None else state.L
+        return (state.L if primal else state.δL), state.valid, [], state_out
 
     # ------------------------------------------------------------- boundary
     def _camera_boundary(self, mode, scene, tracer, lights, plan, sampler, ray, state,

@@ -255,6 +255,84 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     assert band_code <= labels, band_code - labels
 
 
+def gradients_with_and_without_the_hit_record(sc, keys, mode):
+    """{record_hits: the gradients of ``keys`` (reverse mode) or the
+    gradient image's weighted sum per key (forward mode)}."""
+    params = mi.traverse(sc)
+    out = {}
+    for record in (True, False):
+        integrator = mi.load_dict({"type": "sdf_prb", "max_depth": sc.integrator().max_depth,
+                                   "record_hits": record})
+        grads = []
+        for key in keys:
+            dr.enable_grad(params[key])
+            params.update()
+            img = mi.render(sc, params, integrator=integrator, spp=16, seed=5, seed_grad=6)
+            if mode == "reverse":
+                dr.backward(loss(img))
+                grads.append(dr.grad(params[key]).numpy().ravel().copy())
+            else:
+                dr.forward(params[key])
+                grads.append(np.array([dr.sum(dr.grad(img) * weights(), axis=None).array[0]]))
+            dr.disable_grad(params[key])
+            params.update()
+        out[record] = np.concatenate(grads)
+    return out
+
+
+@pytest.mark.parametrize("max_depth", [2, 4])
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_traces(
+        max_depth, mode):
+    """The replay rebuilds each vertex from its primal pass's record
+    (plugins/hit_record.py) instead of tracing it again: the gradients of a
+    node parameter (interior and boundary terms) and of a BSDF are those of
+    a replay that traces everything again. (max_depth 2: the primal pass is
+    unrolled, without a loop; 4: a loop.)"""
+    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=max_depth)
+    out = gradients_with_and_without_the_hit_record(
+        sc, ["obj.root.1.radius", "obj.bsdf.reflectance.value"], mode)
+    assert np.all(np.abs(out[False]) > 1e-4), out
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+
+
+def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
+    """A reverse pass (BSDF gradient: no boundary terms, whose paths are
+    traced) asks the tracer for hits and shadow rays once, in its primal
+    pass; without the record its replay asks again."""
+    from mi_sdf.plugins import resolve
+    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
+    params = mi.traverse(sc)
+    key = "obj.bsdf.reflectance.value"
+    calls = []
+    for name in ("ray_intersect", "ray_test"):
+        original = getattr(resolve.SceneTracer, name)
+
+        def counted(self, *args, _original=original, _name=name, **kwargs):
+            calls.append(_name)
+            return _original(self, *args, **kwargs)
+        monkeypatch.setattr(resolve.SceneTracer, name, counted)
+    traced = {}
+    for record in (True, False):
+        integrator = mi.load_dict({"type": "sdf_prb", "max_depth": 3, "record_hits": record})
+        dr.enable_grad(params[key])
+        params.update()
+        img = mi.render(sc, params, integrator=integrator, spp=1, seed=0)
+        dr.eval(img)
+        calls.clear()
+        dr.backward(loss(img))
+        traced[record] = sorted(calls)
+        dr.disable_grad(params[key])
+        params.update()
+    assert traced[True] == ["ray_intersect", "ray_test"]
+    assert traced[False] == ["ray_intersect", "ray_intersect", "ray_test", "ray_test"]
+
+
+def test_record_hits_must_be_a_boolean():
+    with pytest.raises(Exception, match="sdf_prb: parameter .record_hits. must be true or false"):
+        mi.load_dict({"type": "sdf_prb", "record_hits": 2})
+
+
 @pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
 def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin):
     """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
