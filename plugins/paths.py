@@ -154,15 +154,9 @@ class Paths:
             # lazily for it must not first be made inside a conditional.)
             self._incoming_boundary(mode, scene, tracer, lights, plan, stream, s, hit)
         with dr.resume_grad(when=not primal):
-            emitter = si.emitter(scene)
-            # Masks keep the emitter's virtual calls off lanes that hit none.
-            active_em_hit = s.active & (emitter != None) & \
-                ~(self.hide_emitters & (s.depth == 0))  # noqa: E711
-            ds = mi.DirectionSample3f(scene, si, s.prev_si)
-            em_pdf = lights.pdf_direction(s.prev_si, ds, active_em_hit & ~s.prev_bsdf_delta)
-            mis = dr.select(s.prev_bsdf_delta, 1.0, mis_weight(s.prev_bsdf_pdf, em_pdf))
-            Le = dr.select(active_em_hit, s.β * mis * emitter.eval(
-                si, active_em_hit & (s.prev_bsdf_pdf > 0)), 0.0)
+            Le, mis = self.emission(scene, lights, si, s,
+                                    s.active & ~(self.hide_emitters & (s.depth == 0)))
+            Le = s.β * mis * Le
 
         if last:
             s.valid |= s.active & si.is_valid()
@@ -269,14 +263,26 @@ class Paths:
         leaves the previous vertex as it moves (its direction held, as path
         replay holds sampled directions): a dent that grows like itself
         keeps the sky its points see. Propagated where the ray is in a
-        band only (about 1 % of bounce rays)."""
+        band only (about 1 % of bounce rays).
+
+        Emission on the silhouette's own surface, just inside, is weighted
+        by MIS against emitter sampling at the previous vertex. For the
+        ray's origin moving that is right: emitter sampling holds its
+        points fixed on the light (in area measure, where the light's limb
+        needs no term) and carries the rest. For the silhouette itself
+        moving (an emitting SDF's own radius or place) it is not: emitter
+        sampling never sees its light move, so that part of the miss
+        distance's change weighs the emission 1 (weighting it by MIS, an
+        emitting sphere's radius lost 24 % of its gradient on the floor it
+        lit; weighting all of it 1, a ball lit by an SDF light got +0.0075
+        against a finite difference of -0.033)."""
         near = tracer.clipped(s.ray, hit.si.t)
         band = self.band(tracer, near, s.active & (s.depth > 0))
         found, index, t, width = band
 
         def term(stream):
             with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
-                inside_ray = self.inside_ray(tracer, near, band)
+                inside_ray, t_own = self.inside_ray(tracer, near, band)
                 inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
                                     mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth,
                                     after=s, lights=lights)
@@ -286,7 +292,21 @@ class Paths:
                                         found & s.prev_sdf_found)
                 moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
                                   near.wavelengths)
-                return self.band_term(tracer, moving, delta, *band)
+                result = self.band_term(tracer, moving, delta, *band)
+            if lights.lights:  # (SDF emitters: else nothing emits on an SDF)
+                with dr.suspend_grad():
+                    # The share of the silhouette's own emission that MIS
+                    # gave emitter sampling, which never sees it move.
+                    own = found & (t_own < dr.inf)
+                    si_own = tracer.placement_interaction(
+                        inside_ray, dr.select(own, t_own, 0.0), index, own)
+                    Le_own, mis_own = self.emission(scene, lights, si_own, s, own)
+                with dr.resume_grad():
+                    # (band_term is linear in the change of the miss
+                    # distance: along the fixed ray, the silhouette's own.)
+                    result += self.band_term(tracer, near, s.β * (1.0 - mis_own) * Le_own,
+                                             *band)
+            return result
         self._propagate_where(mode, s, found, term, "sdf_prb_bounce_boundary", stream)
 
     def _propagate_where(self, mode, s, where, term, label, stream=None):
@@ -303,6 +323,19 @@ class Paths:
                                  mode="symbolic", label=label)
         if stream is not None:
             stream.rng = drawn.rng  # (the enclosing loop's state is this object)
+
+    @staticmethod
+    def emission(scene, lights, si, s, active):
+        """The radiance emitted at ``si``, reached by the BSDF sample of the
+        vertex that path state ``s`` leaves, and its MIS weight against
+        emitter sampling there (1 after a delta BSDF)."""
+        emitter = si.emitter(scene)
+        # Masks keep the emitter's virtual calls off lanes that hit none.
+        active = active & (emitter != None)  # noqa: E711
+        ds = mi.DirectionSample3f(scene, si, s.prev_si)
+        em_pdf = lights.pdf_direction(s.prev_si, ds, active & ~s.prev_bsdf_delta)
+        mis = dr.select(s.prev_bsdf_delta, 1.0, mis_weight(s.prev_bsdf_pdf, em_pdf))
+        return dr.select(active, emitter.eval(si, active & (s.prev_bsdf_pdf > 0)), 0.0), mis
 
     @staticmethod
     def backpropagate(mode, s, Lo):
@@ -349,7 +382,8 @@ class Paths:
     @staticmethod
     def inside_ray(tracer, ray, band):
         """The ray just inside the silhouette that ``ray`` passes in
-        ``band`` (:func:`silhouette_inside_ray`)."""
+        ``band``, and its distance to the silhouette's own surface
+        (:func:`silhouette_inside_ray`)."""
         found, index, t, width = band
         with dr.suspend_grad():
             g, n = tracer.silhouette_field(ray, t, index, found, width)
@@ -382,7 +416,8 @@ def _moving(shadow, si, ds):
 def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
     """A ray from the camera just across the silhouette that ``ray``
     passes at ray(t), by g: one that meets the silhouette's own surface,
-    near ray(t), rather than what lies behind it.
+    near ray(t), rather than what lies behind it; and its distance to that
+    surface (SDF ``index``), infinite where it meets another first.
 
     Its aim point moves from ray(t) perpendicular to the ray, down the
     field's gradient, by δ = (g + INSIDE_EPS_FACTOR·eps)·2^k, k = 0, 1,
@@ -407,15 +442,16 @@ def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
         return mi.Ray3f(ray.o, dr.normalize(to), dr.largest(mi.Float), ray.time,
                         ray.wavelengths)
 
-    def cond(k, done):
+    def cond(k, done, t_own):
         return active & ~done & (k < INSIDE_DOUBLINGS)
 
-    def body(k, done):
+    def body(k, done, t_own):
         hit = tracer.ray_intersect(aimed(k), active & ~done)
         window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
         done = hit.si.is_valid() & (hit.si.t < t + window)
-        return dr.select(done, k, k + 1), done
+        own = done & hit.sdf_found & (hit.sdf_index == index)
+        return dr.select(done, k, k + 1), done, dr.select(own, hit.sdf_t, t_own)
 
-    k, _ = dr.while_loop((mi.UInt32(0), mi.Bool(False)), cond, body,
-                         label="sdf_prb_inside_ray")
-    return aimed(dr.minimum(k, INSIDE_DOUBLINGS - 1))
+    k, _, t_own = dr.while_loop((mi.UInt32(0), mi.Bool(False), mi.Float(dr.inf)), cond, body,
+                                label="sdf_prb_inside_ray")
+    return aimed(dr.minimum(k, INSIDE_DOUBLINGS - 1)), t_own

@@ -141,7 +141,7 @@ class SDFPRBIntegrator(RBIntegrator):
             # Only the lanes in a band (a few %) get here: the path across
             # the silhouette or crease is traced in the SIMD packets that
             # hold one.
-            inside_ray = self.paths.inside_ray(tracer, near, silhouette)
+            inside_ray, _ = self.paths.inside_ray(tracer, near, silhouette)
             across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
                                   ray.wavelengths)
             inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
