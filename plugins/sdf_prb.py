@@ -65,7 +65,9 @@ class SDFPRBIntegrator(RBIntegrator):
     light it delivers (weighted by its MIS weight: bounce rays carry the
     rest); for a bounce ray, a second path from just inside, traced with
     random numbers of its own, against the rest of the replayed path, the
-    ray leaving its moving vertex. The estimate is biased by O(band) and
+    ray leaving its moving vertex (emission on the silhouette's own surface
+    weighs 1 for the silhouette's own motion, which emitter sampling never
+    sees, and its MIS weight for the vertex's). The estimate is biased by O(band) and
     its variance grows as 1/band.
     """
 

@@ -322,6 +322,69 @@ def test_gradient_through_interreflection(indirect_boundary):
         assert ad < 0.6 * fd, (ad, fd)  # what the bounce rays' terms bring
 
 
+def emitting_sphere_above_a_floor(node):
+    """A black SDF ``node`` with an area emitter, above a floor it lights
+    (max_depth 2), under a faint sky."""
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "sdf_prb", "max_depth": 2},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
+                                           up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent"}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.02}},
+        "obj": {**node.to_dict(),
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}},
+        "floor": FLOOR})
+
+
+EMITTING = {
+    # name: (part, key, parameter -> scene value, value, seeds of the AD estimate)
+    "radius": (mi_sdf.sphere(0.5), "obj.root.radius", same, 0.5, 4),
+    # (A gradient 5x smaller, as noisy: 8 seeds, AD/FD 1.013 ± 0.037.)
+    "translation": (mi_sdf.sphere(0.5).translate((0, 0, 0)), "obj.root.to_world",
+                    lambda x: mi.Transform4f().translate(mi.Vector3f(x, 0.0, 0.0)), 0.0, 8),
+}
+
+
+@pytest.mark.parametrize("case", EMITTING)
+def test_gradient_of_an_emitting_sdf_on_the_floor_it_lights(case):
+    """As the light grows or moves, the floor's light changes mostly
+    through the light's silhouette as the floor sees it. Emitter sampling
+    never sees its light move, so the bounce rays' boundary terms carry
+    that change whole, not by their MIS weight: with it, AD/FD was
+    0.758 ± 0.010 for the radius, 0.84 ± 0.04 for the translation."""
+    part, key, make, x0, seeds = EMITTING[case]
+    sc = emitting_sphere_above_a_floor(part)
+    fd = finite_difference(sc, key, make, x0, 0.01)
+    ad = reverse_mode(sc, key, make, x0, seeds=range(seeds))
+    assert fd > 0.1
+    assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
+
+
+def test_forward_and_reverse_mode_agree_on_an_emitting_sdf():
+    sc = emitting_sphere_above_a_floor(mi_sdf.sphere(0.5))
+    params = mi.traverse(sc)
+    grads = []
+    for mode in ("reverse", "forward"):
+        x = mi.Float(0.5)
+        dr.enable_grad(x)
+        params["obj.root.radius"] = x
+        params.update()
+        img = mi.render(sc, params, spp=32, seed=3, seed_grad=4)
+        if mode == "reverse":
+            dr.backward(loss(img))
+            grads.append(dr.grad(x)[0])
+        else:
+            dr.forward(x)
+            grads.append(dr.sum(dr.grad(img) * weights(), axis=None).array[0] /
+                         dr.prod(img.shape))
+    assert grads[0] > 0.1
+    assert grads[1] == pytest.approx(grads[0], rel=1e-3)
+
+
 def test_indirect_boundary_must_be_a_boolean():
     with pytest.raises(Exception, match="sdf_prb: parameter .indirect_boundary. must be true "
                                         "or false"):
