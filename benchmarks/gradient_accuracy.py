@@ -6,9 +6,11 @@ gradients (mean of `--seeds` renders at 256 spp) against central
 differences of primal renders with the same seeds (1024 spp). Beyond the
 test's cases, it measures the cases that are known to be hard: the rims of
 concave cuts under a directional light, interreflection (max_depth 4), and
-how the bias shrinks with the band.
+how the bias shrinks with the band; and an emitting SDF's own parameters on
+the floor it lights (the test's cases, and a tree sampled through its
+bounding sphere).
 
-    .venv/bin/python benchmarks/gradient_accuracy.py [--seeds 8]
+    .venv/bin/python benchmarks/gradient_accuracy.py [--seeds 8] [--only emitting]
 """
 
 import argparse
@@ -43,6 +45,13 @@ HARD = {
                                                 "max_depth": 4}),
 }
 
+#: An emitting SDF on the floor it lights: the test's cases and a tree
+#: (a sphere cut by a box: emitter sampling through its bounding sphere).
+EMITTING = {**{f"emitting sphere, {name}": case for name, case in td.EMITTING.items()},
+            "emitting sphere cut by a box, radius": (
+                mi_sdf.sphere(0.5) & mi_sdf.box((0.6, 0.6, 0.6)), "obj.root.0.radius", td.same,
+                0.5, None)}
+
 
 def measure(part, key, make, x0, h, seeds, band=None, **scene_args):
     sc = td.scene(part, **scene_args)
@@ -57,8 +66,16 @@ def measure(part, key, make, x0, h, seeds, band=None, **scene_args):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=8, help="reverse-mode renders to average")
+    parser.add_argument("--only", choices=["emitting"], help="only these cases")
     args = parser.parse_args()
     print(f"{'case':66} {'FD':>9} {'AD':>9} {'AD/FD':>6}")
+    for name, (part, key, make, x0, _) in EMITTING.items():
+        sc = td.emitting_sphere_above_a_floor(part)
+        fd = td.finite_difference(sc, key, make, x0, 0.01)
+        ad = td.reverse_mode(sc, key, make, x0, seeds=range(args.seeds))
+        print(f"{name:66} {fd:9.4f} {ad:9.4f} {ad / fd:6.3f}")
+    if args.only:
+        return
     for name, (part, key, make, x0, h, sun, *camera) in td.CASES.items():
         fd, ad = measure(part, key, make, x0, h, args.seeds, sun=sun,
                          **({"origin": camera[0]} if camera else {}))

@@ -255,12 +255,17 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     assert band_code <= labels, band_code - labels
 
 
+@pytest.mark.parametrize("emitting", [False, True])
 @pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
-def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin):
+def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin, emitting):
     """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
-    image of a box minus a sphere seen edge-on, every pixel finite."""
+    image of a box minus a sphere seen edge-on, every pixel finite; also
+    with the part emitting over a floor (the bounce rays' terms weigh its
+    own emission apart)."""
     part = mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.8)
-    sc = scene(part, extra={"sensor": {
+    lamp = {"obj": {**part.to_dict(), "emitter": {"type": "area", "radiance": {
+        "type": "rgb", "value": 2.0}}}, "floor": FLOOR} if emitting else {}
+    sc = scene(part, extra={**lamp, "sensor": {
         "type": "perspective", "fov": 35,
         "to_world": T().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0]),
         "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE}}})
