@@ -263,8 +263,7 @@ def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin, emitt
     with the part emitting over a floor (the bounce rays' terms weigh its
     own emission apart)."""
     part = mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.8)
-    lamp = {"obj": {**part.to_dict(), "emitter": {"type": "area", "radiance": {
-        "type": "rgb", "value": 2.0}}}, "floor": FLOOR} if emitting else {}
+    lamp = {"obj": {**part.to_dict(), "emitter": EMITTER}, "floor": FLOOR} if emitting else {}
     sc = scene(part, extra={**lamp, "sensor": {
         "type": "perspective", "fov": 35,
         "to_world": T().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0]),
@@ -327,22 +326,16 @@ def test_gradient_through_interreflection(indirect_boundary):
         assert ad < 0.6 * fd, (ad, fd)  # what the bounce rays' terms bring
 
 
+EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}
+
+
 def emitting_sphere_above_a_floor(node):
     """A black SDF ``node`` with an area emitter, above a floor it lights
     (max_depth 2), under a faint sky."""
-    return mi.load_dict({
-        "type": "scene", "integrator": {"type": "sdf_prb", "max_depth": 2},
-        "sensor": {"type": "perspective", "fov": 35,
-                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
-                                           up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
-                            "rfilter": {"type": "box"}},
-                   "sampler": {"type": "independent"}},
-        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.02}},
-        "obj": {**node.to_dict(),
-                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
-                "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}},
-        "floor": FLOOR})
+    return scene(node, sun=False, sky=0.02, extra={"floor": FLOOR, "obj": {
+        **node.to_dict(),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+        "emitter": EMITTER}})
 
 
 EMITTING = {
