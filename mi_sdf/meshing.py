@@ -49,15 +49,20 @@ PAD = 1
 #: Ju et al.'s 0.1. (Eigenvalues of A^T A are the squares: a crease of 146
 #: degrees, a cylinder cutting a box face, has a ratio of 0.3.)
 QEF_CUTOFF = 0.1
-#: How far (in cells) a crease vertex (two singular values kept) may leave
-#: its cell. A rotated crease that passes beside a cell whose crossings see
-#: both of its planes has its QEF minimum outside the cell: clipped to the
-#: cell, the vertex fell onto one face and the triangles across the crease
-#: cut it (rotated boxes: face centres p99.9 0.10 -> 0.01 cells at 32
-#: cells). Corners (three kept) stay in their cell: near a curved surface
-#: their tangent planes meet off the true corner, and the cell snaps them
-#: back onto it.
+#: How far (in cells) a vertex may leave its cell. A crease that runs off
+#: the grid axes passes beside cells whose crossings see both of its
+#: planes, and a corner of a rotated box pokes into cells with no grid
+#: point inside (no vertex of their own): their QEF minimum lies outside
+#: the cell, and clipped into it the vertex fell onto one face, so that the
+#: triangles across the crease cut it (rotated boxes: face centres p99.9
+#: 0.10 cells at 32 cells, a corner 0.155 at 24; 0.000 now). A crease
+#: vertex (two singular values kept) always may; a corner (three) only
+#: where that brings it closer to the surface than the clipped point by
+#: more than CORNER_GAIN cells: near a curved surface the tangent planes
+#: meet off the true corner, along its crease (as near as the clipped point
+#: to the surface), and there the cell snaps it back onto the corner.
 CLIP_MARGIN = 1.0
+CORNER_GAIN = 1e-3
 #: Cyclic Jacobi sweeps for the QEF's 3x3 eigenproblem (quadratic
 #: convergence: float32 precision after four).
 JACOBI_SWEEPS = 5
@@ -463,8 +468,8 @@ def _place_vertices(node, grid, index, cells, config, first_vertex, cell_of_vert
                     first_edge, t, normal):
     """Per vertex (one kernel): the sums of the QEF over its patch's crossing
     edges, gathered from their owners (no atomics: deterministic), the QEF
-    minimum, kept within CLIP_MARGIN cells of its cell, projected onto the
-    surface. Returns (positions, whether an owner was missing)."""
+    minimum, kept in its cell or within CLIP_MARGIN cells of it (see there),
+    projected onto the surface. Returns (positions, whether an owner was missing)."""
     cell = cell_of_vertex
     patch = mi.Int32(dr.arange(mi.UInt32, len(cell)) - dr.gather(mi.UInt32, first_vertex, cell))
     cfg = dr.gather(mi.UInt32, config, cell)
@@ -495,9 +500,13 @@ def _place_vertices(node, grid, index, cells, config, first_vertex, cell_of_vert
             for j in range(3):
                 ata[i][j] = ata[i][j] + n[i] * n[j]
     x, rank = qef_minimum(count, point_sum, ata, atb, normal_sum)
-    margin = dr.select(rank == 2, CLIP_MARGIN, 0.0)
-    x = dr.clip(x, -margin, 1 + margin)
-    p = _project(node, grid.jit_point([mi.Float(c[k]) + x[k] for k in range(3)]), grid.kernel_h())
+    def position(x):
+        return grid.jit_point([mi.Float(c[k]) + x[k] for k in range(3)])
+    inside, reach = dr.clip(x, 0.0, 1.0), dr.clip(x, -CLIP_MARGIN, 1 + CLIP_MARGIN)
+    closer = dr.abs(node.eval(position(reach))) + _opaque(CORNER_GAIN * grid.h) \
+        < dr.abs(node.eval(position(inside)))
+    x = dr.select((rank == 2) | ((rank == 3) & closer), reach, inside)
+    p = _project(node, position(x), grid.kernel_h())
     dr.eval(p, missing)
     return p, dr.any(missing)
 

@@ -92,8 +92,11 @@ def test_volume_matches_the_analytic_one(node, volume, tolerance):
     assert signed_volume(vertices, triangles) == pytest.approx(volume, rel=tolerance)
 
 
-def test_error_targets_on_a_csg_part():
-    node, resolution = default_part(), 32
+@pytest.mark.parametrize("resolution", [16, 24, 32])
+def test_error_targets_on_a_csg_part(resolution):
+    """From 16 cells; at 12 and below the strips of sphere along the box's
+    edges (0.09 wide at their middle) are narrower than a cell."""
+    node = default_part()
     h = cell(node, resolution)
     vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
     at_vertices = np.abs(meshing.evaluate(node, vertices)) / h
@@ -101,7 +104,7 @@ def test_error_targets_on_a_csg_part():
     assert at_vertices.max() <= 0.05
     assert at_faces.max() <= 0.2
     assert np.quantile(at_faces, 0.999) <= 0.05
-    # Measured 0.020 (crease vertices may leave their cell; before, 0.028).
+    # Measured 0.027, 0.018, 0.020 (crease vertices may leave their cell; before, 0.028 at 32).
     assert at_faces.max() <= 0.05
     # Marching cubes at the same resolution misses the targets (the chamfers).
     pytest.importorskip("skimage")
@@ -110,16 +113,28 @@ def test_error_targets_on_a_csg_part():
     assert meshing.face_error(node, mc_vertices, mc_triangles).max() / h > 0.2
 
 
-@pytest.mark.parametrize("node", [
-    mi_sdf.box(half_extents=(1.0, 0.6, 0.4)).rotate((1, 2, 3), 37),
-    mi_sdf.box().rotate((1, 1, 0), 45),
-    default_part().rotate((1, 2, 3), 37),
-], ids=["box", "cube", "default_part"])
-def test_error_targets_off_the_grid_axes(node):
-    """Rotated parts: creases that cross cells at every angle. A crease
-    vertex whose QEF minimum lies just outside its cell stays on the crease
-    (clipped into the cell it fell onto one face: p99.9 0.10 cells)."""
-    resolution = 32
+ROTATED = {
+    "box": lambda: mi_sdf.box(half_extents=(1.0, 0.6, 0.4)).rotate((1, 2, 3), 37),
+    "cube": lambda: mi_sdf.box().rotate((1, 1, 0), 45),
+    "cube_oblique": lambda: mi_sdf.box().rotate((1, 2, 3), 37),
+    "default_part": lambda: default_part().rotate((1, 2, 3), 37),
+}
+
+
+@pytest.mark.parametrize("name, resolution", [
+    *[(name, r) for name in ("box", "cube", "cube_oblique") for r in (4, 8, 12, 16, 24, 32)],
+    ("default_part", 24), ("default_part", 32),
+])
+def test_error_targets_off_the_grid_axes(name, resolution):
+    """Rotated parts: creases and corners that cross cells at every angle,
+    down to the coarsest grids. A crease vertex whose QEF minimum lies just
+    outside its cell stays on the crease (clipped into the cell it fell
+    onto one face: p99.9 0.10 cells at 32 cells), and so does a corner that
+    pokes into a cell without a vertex (clipped: the cube at 24 cells 0.155,
+    the oblique one at 12 cells 0.073, the box at 8 cells 0.063). The boxes'
+    planar faces are then exact; the default part's curved ones are not,
+    and below 24 cells it has strips narrower than a cell."""
+    node = ROTATED[name]()
     h = cell(node, resolution)
     vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
     at_faces = meshing.face_error(node, vertices, triangles) / h
