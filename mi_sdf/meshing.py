@@ -18,8 +18,9 @@ coarse to fine, and a block whose centre has |f| > L * half its diagonal (L:
 the node's Lipschitz bound) cannot contain surface, so it is dropped. All of
 it runs in Dr.Jit kernels on integer cell coordinates (grid points computed
 in the kernels): a refinement level is one kernel and a stream compaction;
-the active cells are ranked by a bitmap of the grid (CellIndex: a neighbour
-is two gathers and a bit count, no sort or search); each crossing edge is
+the active cells are ranked by a two-level bitmap (CellIndex: the blocks of
+16^3 cells that hold one, then a bitmap per such block; a neighbour is three
+gathers and a bit count, no sort or search); each crossing edge is
 owned by the cell at its lower end; each vertex gathers its crossings from
 their owners and solves its QEF (Jacobi on the 3x3 normal matrix) and its
 projection in one kernel; each crossing edge finds its four cells and splits
@@ -67,6 +68,12 @@ CORNER_GAIN = 1e-3
 #: convergence: float32 precision after four).
 JACOBI_SWEEPS = 5
 BISECTIONS = 8
+#: Cells along each side of a block of the cell index (a power of two: the
+#: index's dense table has one entry per BLOCK^3 cells, each block that
+#: touches the surface a bitmap of BLOCK^3 bits).
+BLOCK_BITS = 4
+BLOCK = 1 << BLOCK_BITS
+WORDS_PER_BLOCK = BLOCK ** 3 // 32
 PROJECTIONS = 3
 
 # Cell corners: index k = x + 2y + 4z.
@@ -274,29 +281,50 @@ def band_cells(node, grid):
 
 
 class CellIndex:
-    """The rank of a cell among a set of cells, by a bitmap of the grid (one
-    bit per cell, rows along z padded to 32-bit words) and the prefix sum of
-    its words' bit counts: a lookup is two gathers and a bit count, and the
-    ranks number the cells in grid order (no sort, no hash). Memory: 8 bytes
-    per 32 grid cells (36 MB at 512 cells)."""
+    """The rank of a cell among a set of cells, in two levels so that its
+    memory follows the surface, not the grid's volume: the grid is cut into
+    blocks of BLOCK^3 cells; a dense table over the blocks numbers those
+    that hold a cell (a flag and its prefix sum: 8 bytes per block, 67 MB
+    at 4096 cells), and each of those gets a bitmap of its cells (BLOCK^3
+    bits) with the prefix sum of its words' bit counts. A lookup is three
+    gathers and a bit count (no sort, no hash), and the ranks number the
+    cells block by block (blocks in grid order, cells in grid order inside
+    their block). A flat bitmap of the grid took 8 bytes per 32 cells:
+    2.2 GB at 2048 cells, 17 GB at 4096."""
 
     def __init__(self, grid, cells):
-        self.dims = [int(d) for d in grid.dims]
-        self.words_per_row = (self.dims[2] + 31) // 32
-        word, bit = self._word_bit(cells)
-        self.words = dr.zeros(mi.UInt32, self.dims[0] * self.dims[1] * self.words_per_row)
+        blocks = [-(-int(d) // BLOCK) for d in grid.dims]
+        # (Kernel parameters, not literals: the lookups compile once for every grid.)
+        self.dims = [dr.opaque(mi.UInt32, int(d)) for d in grid.dims]
+        self.blocks = [dr.opaque(mi.UInt32, b) for b in blocks]
+        block = self._block(cells)
+        self.used = dr.zeros(mi.UInt32, blocks[0] * blocks[1] * blocks[2])
+        dr.scatter(self.used, mi.UInt32(1), block)
+        self.slot = dr.prefix_sum(self.used)  # (exclusive: the slot of a used block)
+        n_used = int(dr.sum(self.used)[0])
+        word, bit = self._word_bit(dr.gather(mi.UInt32, self.slot, block), cells)
+        self.words = dr.zeros(mi.UInt32, n_used * WORDS_PER_BLOCK)
         dr.scatter_add(self.words, mi.UInt32(1) << bit, word)  # each bit once: add is or
         self.before = dr.prefix_sum(dr.popcnt(self.words))
-        dr.eval(self.words, self.before)
+        dr.eval(self.slot, self.words, self.before)
 
-    def _word_bit(self, c):
-        return (c[0] * self.dims[1] + c[1]) * self.words_per_row + (c[2] >> 5), c[2] & 31
+    def _block(self, c):
+        b = [k >> BLOCK_BITS for k in c]
+        return (b[0] * self.blocks[1] + b[1]) * self.blocks[2] + b[2]
+
+    @staticmethod
+    def _word_bit(slot, c):
+        m = BLOCK - 1
+        local = (((c[0] & m) << BLOCK_BITS | (c[1] & m)) << BLOCK_BITS) | (c[2] & m)
+        return slot * WORDS_PER_BLOCK + (local >> 5), local & 31
 
     def rank(self, c, active=True):
         """(rank, present) of the cells ``c``; cells outside the grid (or
         not ``active``) are not present."""
         active = active & (c[0] < self.dims[0]) & (c[1] < self.dims[1]) & (c[2] < self.dims[2])
-        word, bit = self._word_bit(c)
+        block = self._block(c)
+        active &= dr.gather(mi.UInt32, self.used, block, active) == 1
+        word, bit = self._word_bit(dr.gather(mi.UInt32, self.slot, block, active), c)
         w = dr.gather(mi.UInt32, self.words, word, active)
         below = w & ((mi.UInt32(1) << bit) - 1)
         return dr.gather(mi.UInt32, self.before, word, active) + dr.popcnt(below), \
@@ -413,7 +441,7 @@ def dual_contour(node, grid):
     cells = [dr.gather(mi.UInt32, c, active) for c in cells]
     config = dr.gather(mi.UInt32, config, active)
     dr.eval(cells, config)
-    # Active cells in grid order, so that the index's rank is their position.
+    # Active cells in the index's order, so that its rank is their position.
     index = CellIndex(grid, cells)
     rank, _ = index.rank(cells)
     n = len(config)

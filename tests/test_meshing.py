@@ -159,18 +159,40 @@ def test_rotated_box_volume():
     assert signed_volume(vertices, triangles) == pytest.approx(1.92, rel=0.0005)
 
 
-def test_cell_index_ranks_cells_in_grid_order():
+def test_cell_index_ranks_cells_block_by_block():
+    """Ranks 0..n-1 in the index's order (blocks of 16^3 cells in grid
+    order, cells in grid order inside their block), whatever order the
+    cells come in; other cells, and cells outside the grid, are absent."""
     grid = meshing.Grid(mi.ScalarBoundingBox3f([0, 0, 0], [1.0, 0.5, 2.0]), 40)
     rng = np.random.default_rng(3)
-    cells = np.unique(rng.integers(0, grid.dims, (500, 3)), axis=0)  # lexicographic
+    cells = np.unique(rng.integers(0, grid.dims, (500, 3)), axis=0)
+    assert len(np.unique(cells // meshing.BLOCK, axis=0)) == 6  # (dims 22, 12, 42)
+    order = np.lexsort([*(cells % meshing.BLOCK).T[::-1], *(cells // meshing.BLOCK).T[::-1]])
     chosen = [mi.UInt32(cells[:, a].astype(np.uint32)) for a in range(3)]
     index = meshing.CellIndex(grid, [dr.reverse(c) for c in chosen])  # any order in
     rank, present = index.rank(chosen)
-    assert np.array_equal(rank.numpy(), np.arange(len(cells))) and np.all(present.numpy())
+    assert np.array_equal(rank.numpy(), np.argsort(order)) and np.all(present.numpy())
     others = np.array([c for c in rng.integers(0, grid.dims, (300, 3))
                        if not (cells == c).all(axis=1).any()]
                       + [grid.dims - 1, [int(grid.dims[0]), 0, 0], [2**32 - 1, 0, 0]])
     _, present = index.rank([mi.UInt32(others[:, a].astype(np.uint32)) for a in range(3)])
+    assert not np.any(present.numpy())
+
+
+def test_cell_index_memory_follows_the_cells_not_the_grid():
+    """On a 2048-cell grid, a bitmap only for the blocks that hold a cell
+    (a flat bitmap of the grid would be 2.2 GB)."""
+    grid = meshing.Grid(mi.ScalarBoundingBox3f([0, 0, 0], [1, 1, 1]), 2048)
+    cells = np.array([[0, 0, 0], [5, 9, 15], [16, 0, 0], [2049, 2049, 2049], [1000, 17, 300]])
+    index = meshing.CellIndex(grid, [mi.UInt32(cells[:, a].astype(np.uint32)) for a in range(3)])
+    assert len(index.words) == 4 * meshing.WORDS_PER_BLOCK  # the first two share a block
+    assert len(index.used) == (-(-2050 // meshing.BLOCK)) ** 3
+    rank, present = index.rank([mi.UInt32(cells[:, a].astype(np.uint32)) for a in range(3)])
+    # Blocks (0, 0, 0) twice, (1, 0, 0), (128, 128, 128), (62, 1, 18).
+    assert np.all(present.numpy()) and list(rank.numpy()) == [0, 1, 2, 4, 3]
+    # Unused blocks are absent, also where the next used block has that bit.
+    absent = np.array([[0, 0, 16], [16, 0, 16], [2047, 2047, 2047]])
+    _, present = index.rank([mi.UInt32(absent[:, a].astype(np.uint32)) for a in range(3)])
     assert not np.any(present.numpy())
 
 
