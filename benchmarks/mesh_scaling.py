@@ -60,7 +60,10 @@ def measure(scene, resolution, module):
                          capture_output=True, text=True, cwd=REPO)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-2000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    # (Mitsuba's log shares stdout, and its colour code may end on the
+    # result's line: the result is the last line's text from its brace.)
+    last = out.stdout.strip().splitlines()[-1]
+    return json.loads(last[last.index("{"):])
 
 
 def _seconds(s):

@@ -68,6 +68,14 @@ CORNER_GAIN = 1e-3
 #: convergence: float32 precision after four).
 JACOBI_SWEEPS = 5
 BISECTIONS = 8
+#: The band level (blocks of PREDICT_AT^3 cells) whose blocks predict the
+#: mesh's size (a surface crossing a block of s^3 cells crosses about s^2
+#: of them, each about two triangles; 0.8 of that on the default part at
+#: every level) and the memory it needs, before the finer levels take it.
+PREDICT_AT = 16
+#: Peak memory of dual contouring per triangle (61 measured on the default
+#: part at 512 cells, in the measurements of benchmarks/mesh_scaling.py).
+BYTES_PER_TRIANGLE = 64
 #: Cells along each side of a block of the cell index (a power of two: the
 #: index's dense table has one entry per BLOCK^3 cells, each block that
 #: touches the surface a bitmap of BLOCK^3 bits).
@@ -228,6 +236,7 @@ class Grid:
         self.dims = inner + 2 * PAD
         self.origin = (lo + hi) / 2 - self.dims * self.h / 2
         self.shape = self.dims + 1  # grid points
+        self.resolution = resolution
         self._kernel_origin = self._kernel_h = None
 
     def point(self, ijk):
@@ -250,6 +259,26 @@ class Grid:
         return self._kernel_h
 
 
+def check_memory(grid, surface_cells):
+    """ValueError, before the memory is taken, where the mesh of about
+    ``surface_cells`` cells would not fit in the memory available now
+    (Linux's MemAvailable; no check where it is unknown)."""
+    try:
+        with open("/proc/meminfo") as f:
+            available = next(int(line.split()[1]) * 1024 for line in f
+                             if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):
+        return
+    triangles = 2 * surface_cells
+    needed = triangles * BYTES_PER_TRIANGLE
+    if needed > available:
+        raise ValueError(
+            f"to_mesh(): at resolution {grid.resolution} the mesh would have about "
+            f"{triangles / 1e6:.1f} million triangles and need about {needed / 1e9:.1f} GB, "
+            f"more than the {available / 1e9:.1f} GB of memory available now; give a lower "
+            f"resolution (half of it needs a quarter)")
+
+
 def band_cells(node, grid):
     """Integer coordinates (three ``mi.UInt32``) of every cell that can
     contain surface: blocks refined coarse to fine, dropping those whose
@@ -267,6 +296,8 @@ def band_cells(node, grid):
         centre = grid.jit_point([(mi.Float(b) + 0.5) * _opaque(size) for b in blocks])
         kept = dr.compress(dr.abs(node.eval(centre)) <= _opaque(reach))
         blocks = [dr.gather(mi.UInt32, b, kept) for b in blocks]
+        if size == PREDICT_AT:
+            check_memory(grid, len(blocks[0]) * size ** 2)
         if size == 1:
             return blocks
         size //= 2
@@ -278,6 +309,8 @@ def band_cells(node, grid):
         kept = dr.compress(inside)
         blocks = [dr.gather(mi.UInt32, c, kept) for c in coords]
         dr.eval(blocks)
+        del coords, inside, kept
+        _release()
 
 
 class CellIndex:
@@ -431,22 +464,27 @@ def qef_minimum(count, point_sum, ata, atb, normal_sum):
 
 
 def dual_contour(node, grid):
-    """(vertices (n, 3), triangles (m, 3)) of the node's surface on ``grid``."""
+    """(vertices (n, 3) float64, triangles (m, 3) uint32, as Mitsuba stores
+    them) of the node's surface on ``grid``."""
     cells = band_cells(node, grid)
     config = corner_configs(node, grid, cells)
     dr.eval(config)  # (else the gather below would evaluate the corners again)
     active = dr.compress((config != 0) & (config != 255))
     if len(active) == 0:
-        return np.empty((0, 3)), np.empty((0, 3), dtype=np.int64)
+        return np.empty((0, 3)), np.empty((0, 3), dtype=np.uint32)
     cells = [dr.gather(mi.UInt32, c, active) for c in cells]
     config = dr.gather(mi.UInt32, config, active)
     dr.eval(cells, config)
+    del active
+    _release()
     # Active cells in the index's order, so that its rank is their position.
     index = CellIndex(grid, cells)
     rank, _ = index.rank(cells)
     n = len(config)
     cells = [_scatter_to(c, rank, n) for c in cells]
     config = _scatter_to(config, rank, n)
+    dr.eval(cells, config)
+    _release()
     ids = dr.arange(mi.UInt32, n)
 
     # One vertex per patch of each active cell, numbered cell by cell.
@@ -477,13 +515,25 @@ def dual_contour(node, grid):
 
     x, missing = _place_vertices(node, grid, index, cells, config, first_vertex,
                                  cell_of_vertex, owned, first_edge, t, normal)
+    # (Arrays are freed as soon as no stage needs them: the peak memory.)
+    del cells, ids, rank, count, cell_of_vertex, owned, first_edge, t, normal
+    _release()
     quads, missing_cell = _quads(index, config, first_vertex, low, edge_cell, edge_axis,
                                  lower_inside)
+    del index, config, first_vertex, low, edge_cell, edge_axis, lower_inside
+    _release()
     if dr.any(missing | missing_cell)[0]:
         raise RuntimeError("to_mesh(): a cell around a crossing edge fell outside the "
                            "evaluated band (is the node's Lipschitz bound right?)")
     triangles = _split_quads(node, x, quads)
     return x.numpy().T.astype(np.float64), triangles
+
+
+def _release():
+    """Hands Dr.Jit's cache of freed buffers back to the system: each stage
+    makes arrays of other sizes than the last, so the cache would only add
+    to the peak (at 512 cells 454 MB above the start, 229 MB with this)."""
+    dr.flush_malloc_cache()
 
 
 def _scatter_to(values, position, n):
@@ -579,8 +629,13 @@ def _split_quads(node, x, quads):
     t0 = [q[0], q[1], dr.select(use02, q[2], q[3])]
     t1 = [dr.select(use02, q[0], q[1]), q[2], q[3]]
     dr.eval(t0, t1)
-    return np.concatenate([np.stack([k.numpy() for k in t0], 1),
-                           np.stack([k.numpy() for k in t1], 1)]).astype(np.int64)
+    del v, use02
+    _release()
+    # Filled column by column: no (m, 3) temporaries besides the result.
+    triangles = np.empty((2 * len(q[0]), 3), dtype=np.uint32)
+    for k in range(3):
+        triangles[:len(q[0]), k], triangles[len(q[0]):, k] = t0[k].numpy(), t1[k].numpy()
+    return triangles
 
 
 # --- marching cubes ----------------------------------------------------------------
@@ -602,7 +657,7 @@ def marching_cubes(node, grid):
         ijk = np.concatenate([np.repeat(ii, len(jk))[:, None], np.tile(jk, (len(ii), 1))], 1)
         values[ii] = evaluate(node, grid.point(ijk)).reshape(len(ii), ny, nz)
     verts, faces, _, _ = skimage_marching_cubes(values, 0.0)
-    return grid.point(verts), faces.astype(np.int64)
+    return grid.point(verts), faces.astype(np.uint32)
 
 
 # --- the mesh ----------------------------------------------------------------------
@@ -675,6 +730,6 @@ def make_mesh(node, vertices, triangles, name="sdf"):
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(vertices.astype(np.float32).ravel())
     params["vertex_normals"] = mi.Float(normals.astype(np.float32).ravel())
-    params["faces"] = mi.UInt32(triangles.astype(np.uint32).ravel())
+    params["faces"] = mi.UInt32(triangles.astype(np.uint32, copy=False).ravel())
     params.update()
     return mesh

@@ -332,3 +332,19 @@ def test_bad_arguments_are_refused():
         mi_sdf.sphere().to_mesh(resolution=16, max_error=0.01)
     with pytest.raises(ValueError, match="method"):
         mi_sdf.sphere().to_mesh(resolution=16, method="voxels")
+
+
+def test_a_mesh_too_large_for_the_memory_is_refused_before_it_is_made(monkeypatch):
+    """The band's coarse blocks predict the triangles (within 1.5x of the
+    count on the default part), and a mesh that would not fit in the
+    memory available is refused there, with one clear line."""
+    predicted = []
+    check = meshing.check_memory
+    monkeypatch.setattr(meshing, "check_memory",
+                        lambda grid, cells: predicted.append(2 * cells) or check(grid, cells))
+    _, triangles, _ = meshing.contour(default_part(), resolution=128)
+    assert len(predicted) == 1 and 1.0 <= predicted[0] / len(triangles) <= 1.5
+    monkeypatch.setattr(meshing, "BYTES_PER_TRIANGLE", 10 ** 12)
+    with pytest.raises(ValueError, match=r"at resolution 128 the mesh would have about 0.3 "
+                                         r"million triangles and need about .* GB, more than"):
+        meshing.contour(default_part(), resolution=128)
