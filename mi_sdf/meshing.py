@@ -204,6 +204,14 @@ def _opaque(value):
     return dr.opaque(mi.Float, float(value))
 
 
+def _columns(v):
+    """A Dr.Jit 3-vector as an (n, 3) numpy array, component by component:
+    ``v.numpy()`` interleaves them in a kernel whose array size is a
+    literal, compiled anew for every size."""
+    dr.eval(v)  # (one kernel for the three)
+    return np.stack([v[k].numpy() for k in range(3)], axis=1)
+
+
 def evaluate(node, xyz):
     """f at the points ``xyz`` ((n, 3) numpy), as a float64 numpy array."""
     out = np.empty(len(xyz))
@@ -217,7 +225,8 @@ def evaluate_grad(node, xyz):
     f, g = np.empty(len(xyz)), np.empty((len(xyz), 3))
     for s in range(0, len(xyz), BATCH):
         value, grad = node.eval_grad(_points(xyz[s:s + BATCH]))
-        f[s:s + BATCH], g[s:s + BATCH] = np.array(value), np.array(grad).T
+        dr.eval(value, grad)  # (one kernel for both)
+        f[s:s + BATCH], g[s:s + BATCH] = np.array(value), _columns(grad)
     return f, g
 
 
@@ -288,7 +297,13 @@ def band_cells(node, grid):
     size = 1
     while grid.dims.max() > 16 * size:
         size *= 2
-    blocks = dr.meshgrid(*[dr.arange(mi.UInt32, -(-int(d) // size)) for d in grid.dims], indexing="ij")
+    # (Sizes as kernel parameters, not literals: the kernels of every level
+    # compile once for every grid, not once per level and resolution.)
+    dims = [dr.opaque(mi.UInt32, int(d)) for d in grid.dims]
+    n = [-(-int(d) // size) for d in grid.dims]
+    first = dr.arange(mi.UInt32, n[0] * n[1] * n[2])
+    ny, nz = dr.opaque(mi.UInt32, n[1]), dr.opaque(mi.UInt32, n[2])
+    blocks = [first // (ny * nz), (first // nz) % ny, first % nz]
     # Slack for float32 evaluation and for the exact-distance rounding.
     slack = 1e-5 * grid.h * grid.dims.max()
     while True:
@@ -304,8 +319,9 @@ def band_cells(node, grid):
         # The (up to) eight children of every kept block, inside the grid.
         child = dr.arange(mi.UInt32, 8 * len(blocks[0]))
         coords = [2 * dr.gather(mi.UInt32, b, child >> 3) + ((child >> a) & 1) for a, b in enumerate(blocks)]
-        inside = (coords[0] * size < int(grid.dims[0])) & (coords[1] * size < int(grid.dims[1])) \
-            & (coords[2] * size < int(grid.dims[2]))
+        size_k = dr.opaque(mi.UInt32, size)
+        inside = (coords[0] * size_k < dims[0]) & (coords[1] * size_k < dims[1]) \
+            & (coords[2] * size_k < dims[2])
         kept = dr.compress(inside)
         blocks = [dr.gather(mi.UInt32, c, kept) for c in coords]
         dr.eval(blocks)
@@ -337,7 +353,9 @@ class CellIndex:
         n_used = int(dr.sum(self.used)[0])
         word, bit = self._word_bit(dr.gather(mi.UInt32, self.slot, block), cells)
         self.words = dr.zeros(mi.UInt32, n_used * WORDS_PER_BLOCK)
-        dr.scatter_add(self.words, mi.UInt32(1) << bit, word)  # each bit once: add is or
+        # Each bit once: add is or. (Direct: atomics; Dr.Jit's default here
+        # copies the target per thread, its size a literal of the kernel.)
+        dr.scatter_add(self.words, mi.UInt32(1) << bit, word, mode=dr.ReduceMode.Direct)
         self.before = dr.prefix_sum(dr.popcnt(self.words))
         dr.eval(self.slot, self.words, self.before)
 
@@ -526,7 +544,7 @@ def dual_contour(node, grid):
         raise RuntimeError("to_mesh(): a cell around a crossing edge fell outside the "
                            "evaluated band (is the node's Lipschitz bound right?)")
     triangles = _split_quads(node, x, quads)
-    return x.numpy().T.astype(np.float64), triangles
+    return _columns(x).astype(np.float64), triangles
 
 
 def _release():
