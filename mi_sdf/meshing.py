@@ -57,13 +57,14 @@ QEF_CUTOFF = 0.1
 #: the cell, and clipped into it the vertex fell onto one face, so that the
 #: triangles across the crease cut it (rotated boxes: face centres p99.9
 #: 0.10 cells at 32 cells, a corner 0.155 at 24; 0.000 now). A crease
-#: vertex (two singular values kept) always may; a corner (three) only
-#: where that brings it closer to the surface than the clipped point by
-#: more than CORNER_GAIN cells: near a curved surface the tangent planes
-#: meet off the true corner, along its crease (as near as the clipped point
-#: to the surface), and there the cell snaps it back onto the corner.
+#: vertex (two singular values kept) always may. A corner (three) only where
+#: its QEF minimum lies within the margin, on the surface (|f| <= ON_SURFACE
+#: cells), and the point clipped into the cell does not: near a curved
+#: surface the tangent planes meet off the true corner, along its crease,
+#: and there the cell snaps the vertex back onto the corner; on coarse grids
+#: of curved parts a minimum off the surface is no corner at all.
 CLIP_MARGIN = 1.0
-CORNER_GAIN = 1e-3
+ON_SURFACE = 0.01
 #: Cyclic Jacobi sweeps for the QEF's 3x3 eigenproblem (quadratic
 #: convergence: float32 precision after four).
 JACOBI_SWEEPS = 5
@@ -599,9 +600,10 @@ def _place_vertices(node, grid, index, cells, config, first_vertex, cell_of_vert
     def position(x):
         return grid.jit_point([mi.Float(c[k]) + x[k] for k in range(3)])
     inside, reach = dr.clip(x, 0.0, 1.0), dr.clip(x, -CLIP_MARGIN, 1 + CLIP_MARGIN)
-    closer = dr.abs(node.eval(position(reach))) + _opaque(CORNER_GAIN * grid.h) \
-        < dr.abs(node.eval(position(inside)))
-    x = dr.select((rank == 2) | ((rank == 3) & closer), reach, inside)
+    tolerance = _opaque(ON_SURFACE * grid.h)
+    leaves = dr.all(x == reach) & (dr.abs(node.eval(position(reach))) <= tolerance) \
+        & (dr.abs(node.eval(position(inside))) > tolerance)
+    x = dr.select((rank == 2) | ((rank == 3) & leaves), reach, inside)
     p = _project(node, position(x), grid.kernel_h())
     dr.eval(p, missing)
     return p, dr.any(missing)

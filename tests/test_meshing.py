@@ -143,6 +143,16 @@ def test_error_targets_off_the_grid_axes(name, resolution):
     assert np.quantile(at_faces, 0.999) <= 0.05
 
 
+@pytest.mark.parametrize("resolution", [5, 6, 7, 8])
+def test_coarse_grids_of_a_curved_part_keep_the_largest_face_error(resolution):
+    """Below 16 cells the default part's strips are narrower than a cell and
+    p99.9 is missed, but the max target holds from 5 cells: a corner vertex
+    leaves its cell only for a point on the surface (else at 6 cells 0.21)."""
+    node = default_part()
+    vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
+    assert meshing.face_error(node, vertices, triangles).max() / cell(node, resolution) <= 0.2
+
+
 def test_quads_split_along_the_crease():
     """Each quad is split along the diagonal whose triangles lie closer to
     the surface: on a rotated box p99.9 0.010 cells at 32 cells, 0.031 with
