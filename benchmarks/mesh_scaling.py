@@ -4,6 +4,10 @@ measurement in a fresh process; optionally against another version of
 
     .venv/bin/python benchmarks/mesh_scaling.py [--resolutions 32 64 128 256 512]
         [--repeats 3] [--before OLD_MESHING.py]
+    .venv/bin/python benchmarks/mesh_scaling.py --resolutions 2048 4096 --repeats 1
+
+A resolution whose mesh would not fit in the memory available is refused
+by the mesher (one line, before the memory is taken): its row says so.
 
     git show main:mi_sdf/meshing.py > /tmp/meshing_main.py
     .venv/bin/python benchmarks/mesh_scaling.py --before /tmp/meshing_main.py
@@ -45,7 +49,12 @@ node = sdf_shapes(mi.load_file(scene))[0].root
 meshing.contour(node, resolution=16)  # compile the kernels
 base = hwm_mb()
 start, cpu = time.perf_counter(), time.process_time()
-vertices, triangles, _ = meshing.contour(node, resolution=resolution)
+try:
+    vertices, triangles, _ = meshing.contour(node, resolution=resolution)
+except ValueError as e:  # (too large for the memory available: refused)
+    print(json.dumps(dict(refused=str(e), seconds=time.perf_counter() - start,
+                          above_mb=hwm_mb() - base)))
+    sys.exit()
 seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
 peak = hwm_mb()
 err = meshing.face_error(node, vertices, triangles) / meshing.Grid(node.bbox(), resolution).h
@@ -87,6 +96,10 @@ def main():
         for label, module in versions:
             runs = [measure(args.scene, resolution, module) for _ in range(args.repeats)]
             r = runs[0]
+            if "refused" in r:
+                print(f"| {label} | {resolution} | refused after {_seconds(r['seconds'])}, "
+                      f"{r['above_mb']:.0f} MB above start: {r['refused']} |", flush=True)
+                continue
             print(f"| {label} | {resolution} | {r['triangles']:,} | "
                   f"{_seconds(statistics.median(x['seconds'] for x in runs))} | "
                   f"{_seconds(statistics.median(x['cpu'] for x in runs))} | "
