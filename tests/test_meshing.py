@@ -95,7 +95,8 @@ def test_volume_matches_the_analytic_one(node, volume, tolerance):
 @pytest.mark.parametrize("resolution", [16, 24, 32])
 def test_error_targets_on_a_csg_part(resolution):
     """From 16 cells; at 12 and below the strips of sphere along the box's
-    edges (0.09 wide at their middle) are narrower than a cell."""
+    edges (0.125 wide at their middle: one cell at 12) are too narrow for
+    one vertex per cell."""
     node = default_part()
     h = cell(node, resolution)
     vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
@@ -133,7 +134,8 @@ def test_error_targets_off_the_grid_axes(name, resolution):
     pokes into a cell without a vertex (clipped: the cube at 24 cells 0.155,
     the oblique one at 12 cells 0.073, the box at 8 cells 0.063). The boxes'
     planar faces are then exact; the default part's curved ones are not,
-    and below 24 cells it has strips narrower than a cell."""
+    and below 24 cells its strips (0.125 wide) are too narrow for one
+    vertex per cell."""
     node = ROTATED[name]()
     h = cell(node, resolution)
     vertices, triangles, _ = arrays(node.to_mesh(resolution=resolution))
