@@ -86,7 +86,7 @@ import numpy as np
 from mi_sdf import tracing, values
 from mi_sdf.node import TINY, normalize_or, opaque
 from mi_sdf.transforms import Transform
-from . import proxy
+from . import load_nesting, proxy
 from .nodes import NodePlugin, SceneError
 
 
@@ -383,4 +383,6 @@ def _same(a, b):
 
 
 def register():
-    mi.register_shape("sdf", lambda props: SDFShape(props))
+    # (bounded: Mitsuba's parallel loader would nest the constructors, see
+    # .load_nesting)
+    mi.register_shape("sdf", load_nesting.bounded(SDFShape))
