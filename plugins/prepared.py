@@ -67,8 +67,14 @@ def kernel_inputs(prepared):
     constants, the tracer's arrays), in a stable order: the inputs that
     ``dr.freeze`` cannot see through the scene (Python objects that are no
     Dr.Jit trees). Mitsuba's own objects are left out: freeze traverses
-    them through the scene."""
-    found, seen = [], {}
+    them through the scene. So are the shapes whose values reach the
+    kernels through their group's arrays only
+    (:meth:`~.resolve.SceneTracer.shapes_read`): as inputs they would be
+    read by no kernel, and each costs every frozen call (64 grouped spheres:
+    1708 inputs, 25 ms to find and as much for ``dr.freeze`` to check)."""
+    read = {id(shape) for shape in prepared.tracer.shapes_read()}
+    found = []
+    seen = {id(shape): shape for shape in prepared.tracer.sdfs if id(shape) not in read}
 
     def walk(x):
         if id(x) in seen or x is None or isinstance(x, (bool, int, float, str)):

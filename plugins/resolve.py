@@ -66,6 +66,15 @@ class SceneTracer:
             if len(self.sdfs) > 1 and not self.moving:
                 self._grouped = self.plan.table.groups(self.plan.two_sided)
 
+    def shapes_read(self):
+        """The sdf shapes whose own node values this tracer's kernels read:
+        every one, or, where shapes are grouped, the groups' representatives
+        only (the other members' values reach the kernels through their
+        group's stacked arrays, :mod:`.groups`)."""
+        if self._grouped is None:
+            return self.sdfs
+        return [group.representative for group in self._grouped[0]]
+
     def _placement_arrays(self):
         table = self.plan.table
         self._shape_of, self._to_world, self._to_local = (table.shape_of, table.to_world,

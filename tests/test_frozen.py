@@ -226,3 +226,50 @@ def test_a_shapegroup_of_sdf_and_mesh_shapes_replays():
     settled = settle(render)
     assert np.array_equal(np.array(render(2, 7)), plain(scene, 2, 7))
     assert render.recordings == settled
+
+
+def row_scene(n):
+    """``n`` diffuse SDF spheres of one structure: one group, traced through
+    one member's code (plugins/groups.py)."""
+    return studio(None, size=12, spp=2, max_depth=3, extra={
+        f"s{k}": {**mi_sdf.sphere(0.25, center=(0.6 * k - 0.3 * n, 0.05, 0)).to_dict(),
+                  "bsdf": BSDFS["diffuse"]} for k in range(n)})
+
+
+def test_grouped_shapes_are_inputs_through_their_group_only():
+    """The kernel inputs of a frozen render do not grow with the members of a
+    group: only the representative's own values are passed, the others
+    reach the kernels through the group's stacked arrays."""
+    from mi_sdf.plugins import prepared as p
+    counts = []
+    for n in (3, 6):  # (both below BVH_MIN_PLACEMENTS: no hierarchy arrays)
+        scene = row_scene(n)
+        ready = p.PreparedScene(scene, scene.integrator())
+        assert ready.tracer._grouped is not None and len(ready.tracer.shapes_read()) == 1
+        counts.append(len(p.kernel_inputs(ready)))
+        del scene, ready
+        gc.collect()
+    assert counts[0] == counts[1]
+
+
+def test_a_grouped_members_update_reaches_the_replay(monkeypatch):
+    """A member that is not its group's representative (its own values are
+    no input of the frozen render) changes radius: the replay renders the
+    new radius, as a plain render does."""
+    from mi_sdf.plugins.resolve import SceneTracer
+    scene = row_scene(3)
+    representative = SceneTracer(scene)._grouped[0][0].representative.id()
+    member = next(s.id() for s in scene.shapes()
+                  if hasattr(s, "root") and s.id() != representative)
+    render = FrozenRender(scene)
+    params = mi.traverse(scene)
+    params[f"{member}.root.radius"] = params[f"{member}.root.radius"] * 1.01
+    params.update()
+    settled = settle(render)
+    before = np.array(render(2, 2))
+    params[f"{member}.root.radius"] = 0.1
+    params.update()
+    after = np.array(render(2, 2))
+    assert render.recordings == settled  # replayed, not re-traced
+    assert np.array_equal(after, plain(scene, 2, 2))
+    assert not np.array_equal(after, before)
