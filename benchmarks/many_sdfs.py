@@ -22,10 +22,13 @@ renders and released before the next is loaded (a scene alive beside
 another makes every virtual call of its renders dispatch over both
 scenes' shapes). The sequence of cases runs --rounds times; a case's time is
 the median over rounds of its medians, the ratio to ``analytic`` the
-median of the rounds' ratios.
+median of the rounds' ratios. ``analytic`` and ``bvh`` are also timed
+through a frozen render (``mi_sdf.frozen.FrozenRender``, what the CLI's
+passes use: no Python re-tracing per render), on the same loaded scene,
+and every case's load time (``mi.load_dict``) is reported.
 
     .venv/bin/python benchmarks/many_sdfs.py [--n 1 16 64 256 1024 4096] [--res 128]
-        [--spp 8 1] [--depth 3] [--rounds 2] [--repeats 3] [--cases ...]
+        [--spp 8 1] [--depth 3] [--rounds 2] [--repeats 3] [--cases ...] [--csv FILE]
 """
 
 import argparse
@@ -147,9 +150,16 @@ def use_embree_candidates():
 
 
 # ---------------------------------------------------------- timing
+#: Cases also timed through a frozen render (mi_sdf.frozen.FrozenRender, as
+#: the CLI's passes render): the same scene, no Python re-tracing.
+FROZEN_CASES = ("analytic", "bvh")
+
+
 def time_case(case, n, res, spps, depth, repeats):
-    """{spp: median seconds of ``repeats`` warm renders} of one case, one
-    scene loaded for all ``spps`` (None: skipped)."""
+    """{"load": seconds to load the scene, ("plain", spp) / ("frozen", spp):
+    median seconds of ``repeats`` warm renders} of one case, one scene
+    loaded for all ``spps`` (None: skipped)."""
+    from mi_sdf.frozen import FrozenRender
     from mi_sdf.plugins import groups, placements
     if case in ("scan", "embree", "ungrouped") and n > SCAN_MAX:
         return None
@@ -158,24 +168,60 @@ def time_case(case, n, res, spps, depth, repeats):
     placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved[0]
     groups.GROUP_MIN_SHAPES = 10 ** 9 if case == "ungrouped" else saved[1]
     try:
+        start = time.perf_counter()
         sc = scene(case, n, res, spps[0], depth)
+        result = {"load": time.perf_counter() - start}
+        frozen = FrozenRender(sc) if case in FROZEN_CASES else None
+        seeds = iter(range(10 ** 6))
 
-        def once(spp, seed):
+        def once(kind, spp):
             start = time.perf_counter()
-            dr.eval(mi.render(sc, spp=spp, seed=seed))
+            seed = next(seeds)
+            dr.eval(mi.render(sc, spp=spp, seed=seed) if kind == "plain" else frozen(spp, seed))
             dr.sync_thread()
             return time.perf_counter() - start
-        result = {}
         for spp in spps:
-            once(spp, 0)
-            result[spp] = statistics.median(once(spp, k + 1) for k in range(repeats))
-        del sc
+            for kind in ("plain", "frozen") if frozen else ("plain",):
+                for _ in range(1 if kind == "plain" else 3):  # (compiled; recorded)
+                    once(kind, spp)
+                result[kind, spp] = statistics.median(once(kind, spp) for _ in range(repeats))
+        del sc, frozen
         gc.collect()
         return result
     finally:
         placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES = saved
         if restore:
             restore()
+
+
+def columns(cases):
+    """The table's columns: (case, kind) for every case's plain renders and
+    the frozen ones of FROZEN_CASES."""
+    return [(c, "plain") for c in cases] + [(c, "frozen") for c in cases if c in FROZEN_CASES]
+
+
+def write_csv(path, rows, cases, spps):
+    """One line per (N, spp, case, kind): median seconds, ratio to the plain
+    analytic render, load seconds; written to a temporary file, then renamed."""
+    import csv
+    import os
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["n", "spp", "case", "kind", "median_s", "ratio_to_analytic_plain",
+                      "load_s", "rounds"])
+        for n, rounds in rows.items():
+            for spp in spps:
+                for c, kind in columns(cases):
+                    if rounds[0][c] is None:
+                        continue
+                    t = statistics.median(r[c][kind, spp] for r in rounds)
+                    ratio = statistics.median(r[c][kind, spp] / r["analytic"]["plain", spp]
+                                              for r in rounds)
+                    load = statistics.median(r[c]["load"] for r in rounds)
+                    out.writerow([n, spp, c, kind, f"{t:.4f}", f"{ratio:.3f}", f"{load:.2f}",
+                                  len(rounds)])
+    os.replace(tmp, path)
 
 
 def main():
@@ -187,26 +233,38 @@ def main():
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--csv", default=None, help="also write the table here (CSV)")
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
+    mi.set_log_level(mi.LogLevel.Error)  # (not 4096 lines about proxies)
     cases = ["analytic"] + [c for c in args.cases if c != "analytic"]
+    cols = columns(cases)
     print(f"{args.res}², depth {args.depth}; seconds (median of {args.rounds} rounds of "
-          f"medians of {args.repeats}) and ratio to analytic (median over rounds)", flush=True)
-    print(f"{'N':>5s} {'spp':>4s}" + "".join(f" {c:>18s}" for c in cases), flush=True)
+          f"medians of {args.repeats}) and ratio to plain analytic (median over rounds); "
+          f"load: seconds to load the scene", flush=True)
+    print(f"{'N':>5s} {'spp':>4s}" + "".join(f" {c + ('*' if k == 'frozen' else ''):>18s}"
+                                            for c, k in cols), flush=True)
     rows = {}
     for n in args.n:
         rows[n] = [{c: time_case(c, n, args.res, args.spp, args.depth, args.repeats)
                     for c in cases} for _ in range(args.rounds)]
         for spp in args.spp:
             cells = []
-            for c in cases:
+            for c, kind in cols:
                 if rows[n][0][c] is None:
                     cells.append(f" {'-':>18s}")
                     continue
-                t = statistics.median(r[c][spp] for r in rows[n])
-                ratio = statistics.median(r[c][spp] / r["analytic"][spp] for r in rows[n])
+                t = statistics.median(r[c][kind, spp] for r in rows[n])
+                ratio = statistics.median(r[c][kind, spp] / r["analytic"]["plain", spp]
+                                          for r in rows[n])
                 cells.append(f" {t:9.3f} ({ratio:5.2f})")
             print(f"{n:5d} {spp:4d}" + "".join(cells), flush=True)
+        loads = [f"{c} {statistics.median(r[c]['load'] for r in rows[n]):.2f}"
+                 for c in cases if rows[n][0][c] is not None]
+        print(f"{n:5d} load (s): " + ", ".join(loads), flush=True)
+        if args.csv:
+            write_csv(args.csv, rows, cases, args.spp)
+    print("(* frozen: mi_sdf.frozen.FrozenRender; ratios against the plain analytic render)")
 
 
 if __name__ == "__main__":
