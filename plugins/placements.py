@@ -16,7 +16,7 @@ import numpy as np
 
 from .bvh import PlacementBVH
 from .groups import shape_groups
-from .instances import distinct_shapes, placed_bounds, sdf_placements
+from .instances import distinct_shapes, instance_to_world, placed_bounds, sdf_placements
 from .shape import SDFShape
 
 #: Placements from this many on are walked through the hierarchy
@@ -35,14 +35,12 @@ class PlacementTable:
 
     def __init__(self, placements):
         self.placements = placements
-        #: The distinct SDF shapes they place (each traced by one kernel).
-        self.sdfs = distinct_shapes(placements)
+        #: The distinct SDF shapes they place (each traced by one kernel),
+        #: and per placement the index of its shape in them (host list).
+        self.sdfs, self._shape_indices = distinct_shapes(placements)
         self.bvh = None
         if not placements:
             return
-        shape_index = {id(s): k for k, s in enumerate(self.sdfs)}
-        #: Per placement, the index of its shape in ``sdfs`` (host list).
-        self._shape_indices = [shape_index[id(p.shape)] for p in placements]
         self.shape_of = mi.UInt32(self._shape_indices)
         to_world = [p.matrix() for p in placements]
         self.to_world = _matrices(to_world)
@@ -113,7 +111,7 @@ def _state(shapes, sdfs):
     each SDF's parameter stamps and each instance's transform variables."""
     shape_ids = tuple(id(s) for s in shapes)
     stamps = tuple(s.root.stamp() for s in sdfs)
-    transforms = tuple(tuple(dr.detail.collect_indices(mi.traverse(s)["to_world"]))
+    transforms = tuple(tuple(dr.detail.collect_indices(instance_to_world(s)))
                        for s in shapes if not isinstance(s, SDFShape)
                        and s.class_name() == "Instance")
     return shape_ids, stamps, transforms

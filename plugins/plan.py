@@ -38,7 +38,7 @@ DISPATCH_MIN_SHAPES = 2
 def sdf_shapes(scene):
     """The distinct ``sdf`` shapes of ``scene``: top-level ones and those in
     shapegroups that instances place."""
-    return distinct_shapes(sdf_placements(scene))
+    return distinct_shapes(sdf_placements(scene))[0]
 
 
 def _has(flags, flag):
