@@ -8,8 +8,8 @@ approximately: the proxy is a closed, outward-oriented mesh of the part,
 ``resolution`` cells along the longest side of its bounds,
 
 - a sphere or a box, placed by an affine map, in closed form (no meshing:
-  a box is exact, 12 triangles; a sphere a latitude-longitude mesh with
-  vertices on the sphere and about one cell between them);
+  a box is exact, 12 triangles; a sphere a geodesic mesh with vertices on
+  the sphere, about 2.7 cells between them);
 - any other tree by the project's dual contouring (:mod:`mi_sdf.meshing`:
   CSG edges kept sharp, vertex normals from the analytic gradient).
 
@@ -119,41 +119,70 @@ def _placed(vertices, normals, m):
     return v, n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
+#: The frequency of a sphere's geodesic mesh per cell of ``resolution``:
+#: at 3/8 its faces lie no deeper inside the sphere than those of the
+#: latitude-longitude mesh of ``resolution`` bands it replaced (2.0e-3 of
+#: the radius at 32 against 2.4e-3; within 2.5 / resolution² throughout),
+#: in 27 % fewer triangles (2880 against 3968 at 32): what Embree's build
+#: at load time costs grows with them, and it is most of what loading many
+#: spheres costs (README.md, "Many SDF shapes").
+GEODESIC_PER_CELL = 3 / 8
+
+
+def _icosahedron():
+    """The unit icosahedron: 12 vertices, 20 faces counter-clockwise seen
+    from outside."""
+    t = (1.0 + 5.0 ** 0.5) / 2.0
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+                 dtype=float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                  [8, 6, 7], [9, 8, 1]])
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
 @functools.lru_cache(maxsize=8)
 def _sphere(resolution):
-    """The unit sphere as a latitude-longitude mesh, vertices on it, 2 x
-    ``resolution`` meridians and ``resolution`` bands (poles: fans): its
-    faces lie within 1 - cos(pi / (2 resolution)) of it (1.2e-3 of the
-    radius at 32, 3.5e-4 of the bounding-box diagonal: below the 5e-4 of
-    the CSG part's dual contouring at 32 cells), in 4 k triangles (a third
-    of one cell between vertices would be 10 k: Embree's build time, at
-    load and after each change, grows with them)."""
-    n_lat = max(3, resolution)
-    n_lon = 2 * n_lat
-    theta = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]
-    phi = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
-    th, ph = np.meshgrid(theta, phi, indexing="ij")
-    ring = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)],
-                    axis=-1).reshape(-1, 3)
-    v = np.concatenate([[[0.0, 0.0, 1.0]], ring, [[0.0, 0.0, -1.0]]])
-    top, bottom = 0, len(v) - 1
-    j = np.arange(n_lon)
-    jn = (j + 1) % n_lon
-    i = np.arange(n_lat - 2)[:, None]
-    a, b = 1 + i * n_lon + j, 1 + (i + 1) * n_lon + j  # (ring i, meridian j), ring i + 1
-    c, d = 1 + (i + 1) * n_lon + jn, 1 + i * n_lon + jn
-    last = 1 + (n_lat - 2) * n_lon
-    faces = np.concatenate([
-        np.stack([np.full(n_lon, top), 1 + j, 1 + jn], axis=1),
-        np.stack([np.full(n_lon, bottom), last + jn, last + j], axis=1),
-        np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3)])
+    """The unit sphere as a geodesic mesh: each face of an icosahedron cut
+    into frequency² triangles (frequency: GEODESIC_PER_CELL x
+    ``resolution``, rounded up), their vertices projected onto the sphere:
+    about equal triangles everywhere, none of the slivers a
+    latitude-longitude mesh crowds at its poles. Returns vertices, normals
+    (the same), faces (outward) and the faces' largest depth inside it."""
+    freq = max(2, int(np.ceil(GEODESIC_PER_CELL * resolution)))
+    corners, ico_faces = _icosahedron()
+    # Barycentric lattice points (i, j) of one face, i + j <= freq, and the
+    # triangles between them: "up" ones at every (i, j) with i + j < freq,
+    # "down" ones where i + j < freq - 1.
+    i, j = (a.ravel() for a in np.meshgrid(np.arange(freq + 1), np.arange(freq + 1),
+                                            indexing="ij"))
+    keep = i + j <= freq
+    i, j = i[keep], j[keep]
+    at = -np.ones((freq + 1, freq + 1), dtype=np.int64)
+    at[i, j] = np.arange(len(i))
+    up, down = i + j < freq, i + j < freq - 1
+    local = np.concatenate([
+        np.stack([at[i[up], j[up]], at[i[up] + 1, j[up]], at[i[up], j[up] + 1]], axis=1),
+        np.stack([at[i[down] + 1, j[down]], at[i[down] + 1, j[down] + 1],
+                  at[i[down], j[down] + 1]], axis=1)])
+    a, b = i[:, None] / freq, j[:, None] / freq
+    points = np.concatenate([c0 * (1 - a - b) + c1 * a + c2 * b
+                             for c0, c1, c2 in corners[ico_faces]])
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    faces = np.concatenate([local + k * len(i) for k in range(len(ico_faces))])
+    # Lattice points on the icosahedron's edges and corners come once per
+    # face they bound: one vertex each (a closed mesh).
+    _, first, same = np.unique(np.round(points, 9), axis=0, return_index=True,
+                               return_inverse=True)
+    v, faces = points[first], same.ravel()[faces]
+    # (Counter-clockwise seen from outside, as the icosahedron's faces.)
+    normal = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
     # (Its faces' largest depth inside the unit sphere: where the plane of a
     # face is nearest the centre, the foot of the perpendicular.)
-    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    normal = np.cross(b - a, c - a)
-    plane = np.abs(np.einsum("ij,ij->i", normal, a)) / np.linalg.norm(normal, axis=1)
-    depth = 1.0 - plane.min()
-    return v, v.copy(), faces, depth
+    plane = np.abs(np.einsum("ij,ij->i", normal, v[faces[:, 0]])) / np.linalg.norm(normal, axis=1)
+    return v, v.copy(), faces, 1.0 - plane.min()
 
 
 def _box():

@@ -322,3 +322,25 @@ def test_a_moved_mesh_is_seen_by_the_sdf_integrators():
     moved = np.array(mi.render(scene, spp=4, seed=1))
     fresh = np.array(mi.render(make(0.6), spp=4, seed=1))
     assert np.allclose(moved, fresh, atol=1e-5)
+
+
+@pytest.mark.parametrize("resolution", [8, 16, 32, 64])
+def test_a_spheres_geodesic_mesh_is_close_in_few_triangles(resolution):
+    """The unit sphere's proxy at ``resolution`` cells: vertices on it, its
+    faces' largest depth inside it (what ``error`` states, scaled by the
+    radius) within 2.5 / resolution² (the latitude-longitude mesh it
+    replaced reached 2.4e-3 at 32 cells), in at most 3 resolution²
+    triangles (that mesh used about 4 resolution²; below 8 cells the
+    icosahedron cut twice, 80, is the coarsest)."""
+    v, n, f, depth = proxy._sphere(resolution)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(v, n)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    normal = np.cross(b - a, c - a)
+    plane = np.einsum("ij,ij->i", normal, a) / np.linalg.norm(normal, axis=1)
+    assert plane.min() > 0  # (outward, and no face through the centre)
+    assert depth == pytest.approx(1.0 - plane.min(), abs=1e-12)
+    assert depth <= 2.5 / resolution ** 2
+    assert len(f) <= 3 * resolution ** 2
+    shape = mi.load_dict(sdf(mi_sdf.sphere(radius=0.5), resolution))
+    assert shape.proxy.error == pytest.approx(0.5 * depth, rel=1e-6)
