@@ -208,8 +208,9 @@ class Node:
         not gradient tracking is suspended where it is asked.) No parameters.
 
         Example: ``mi_sdf.sphere().requires_grad()`` is False"""
-        return any(value is not None and _has_gradient(value)
-                   for _, n in self.walk() for value in n._kernel.values())
+        with dr.resume_grad():  # (once for the tree: 64 shapes ask every render)
+            return any(value is not None and dr.grad_enabled(value)
+                       for _, n in self.walk() for value in n._kernel.values())
 
     def _check(self, p):
         """Cross-parameter constraints; raise ValueError naming the parameter."""
