@@ -12,10 +12,11 @@ Cases:
   hierarchy off);
 - ``embree``: the same, the next box found by Embree instead, in a scene of
   box meshes only the tracer queries (the prototype below, which the
-  hierarchy was chosen over); ``ungrouped``, ``scan`` and ``embree`` up
-  to N = SCAN_MAX;
+  hierarchy was chosen over);
 - ``instances``: one ``sdf`` sphere placed N times by ``instance`` shapes
-  (scaled: each its own radius): one traced tracer instead of N.
+  (scaled: each its own radius): one traced tracer instead of N;
+``ungrouped``, ``scan``, ``embree`` and ``instances`` up to N = SCAN_MAX
+(Mitsuba's own instances, past that, take minutes a render).
 
 Each scene is loaded, rendered once (compiling), timed over --repeats
 renders and released before the next is loaded (a scene alive beside
@@ -161,7 +162,7 @@ def time_case(case, n, res, spps, depth, repeats):
     loaded for all ``spps`` (None: skipped)."""
     from mi_sdf.frozen import FrozenRender
     from mi_sdf.plugins import groups, placements
-    if case in ("scan", "embree", "ungrouped") and n > SCAN_MAX:
+    if case in ("scan", "embree", "ungrouped", "instances") and n > SCAN_MAX:
         return None
     saved = placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES
     restore = use_embree_candidates() if case == "embree" else None
@@ -224,6 +225,23 @@ def write_csv(path, rows, cases, spps):
     os.replace(tmp, path)
 
 
+def load_times(args):
+    """Median seconds of ``mi.load_dict`` per N and case (each scene
+    released before the next is loaded)."""
+    for n in args.n:
+        cells = []
+        for c in args.cases:
+            times = []
+            for _ in range(args.rounds):
+                start = time.perf_counter()
+                sc = scene(c, n, args.res, args.spp[0], args.depth)
+                times.append(time.perf_counter() - start)
+                del sc
+                gc.collect()
+            cells.append(f"{c} {statistics.median(times):.2f}")
+        print(f"N={n:5d} load (s): " + ", ".join(cells), flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, nargs="+", default=[1, 16, 64, 256, 1024, 4096])
@@ -234,9 +252,13 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--csv", default=None, help="also write the table here (CSV)")
+    ap.add_argument("--load-only", action="store_true",
+                    help="only load each case's scene --rounds times (median seconds)")
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
     mi.set_log_level(mi.LogLevel.Error)  # (not 4096 lines about proxies)
+    if args.load_only:
+        return load_times(args)
     cases = ["analytic"] + [c for c in args.cases if c != "analytic"]
     cols = columns(cases)
     print(f"{args.res}², depth {args.depth}; seconds (median of {args.rounds} rounds of "
