@@ -1,6 +1,10 @@
 """Shared timing helpers for the benchmarks (medians of repeats, warm JIT)."""
 
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import drjit as dr
@@ -60,3 +64,45 @@ def cornell(obj, integrator, res=256, spp=64, max_depth=6):
     scene["sensor"]["sampler"]["sample_count"] = spp
     scene["obj"] = obj
     return mi.load_dict(scene)
+
+
+# ------------------------------------------------------------ callgrind
+# Instruction counts (valgrind's callgrind, one Dr.Jit thread) are the
+# measure where wall time on the shared 2-core machine is noise: they do not
+# see other jobs. They count instructions, not time (no cache misses, a
+# SIMD instruction counts one), so they rank changes to one kernel well and
+# compare unlike kernels only roughly.
+
+def callgrind_counts(argv):
+    """Run ``argv`` (a Python script and its arguments) under callgrind with
+    counting off; the script counts what it wants with
+    :func:`callgrind_count`. Returns {name: instructions}."""
+    folder = tempfile.mkdtemp()
+    subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
+                    f"--callgrind-out-file={folder}/cg.%p", sys.executable, *argv],
+                   check=True, capture_output=True)
+    totals = {}
+    for name in os.listdir(folder):
+        lines = open(os.path.join(folder, name)).read().splitlines()
+        trigger = [x for x in lines if x.startswith("desc: Trigger: dump ")]
+        if trigger:
+            totals[trigger[0].split()[-1]] = int(
+                next(x for x in lines if x.startswith("totals:")).split()[1])
+    return totals
+
+
+def callgrind_count(name, fn):
+    """Inside :func:`callgrind_counts`: count the instructions of ``fn()``
+    under ``name`` (Dr.Jit on one thread: idle worker threads spin, and
+    their count is noise)."""
+    dr.set_thread_count(1)
+    pid = str(os.getpid())
+
+    def control(*args):
+        subprocess.run(["callgrind_control", *args, pid], capture_output=True, check=True)
+    control("-z")
+    control("-i", "on")
+    fn()
+    control("-i", "off")
+    control("-d", name)
+    time.sleep(1)  # (the dump is asynchronous)

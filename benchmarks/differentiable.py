@@ -52,6 +52,15 @@ Dr.Jit's caches), LLVM compile time (``backend_time``) and the time Dr.Jit
 spends generating and hashing the kernels' IR (``codegen_time``, which a
 cache hit needs as well).
 
+(f) ``--callgrind`` (instead of the above): instructions per sample of the
+primal render and of the reverse-mode pass, counted by valgrind's callgrind
+on one thread at two image sizes (their difference, so that Python tracing,
+a fixed cost, drops out; the fixed part is reported beside it). On a shared
+machine these counts do not move with other jobs as times do. Slow: about
+10 minutes per configuration under valgrind.
+
+    .venv/bin/python benchmarks/differentiable.py --callgrind
+
 Writes benchmarks/results/differentiable.csv (long format: table, config,
 metric, value).
 """
@@ -76,7 +85,7 @@ import mi_sdf  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from common import cornell  # noqa: E402
+from common import callgrind_count, callgrind_counts, cornell  # noqa: E402
 
 REPO = os.path.dirname(HERE)
 DEFAULT_XML = os.path.join(REPO, "scenes", "default.xml")
@@ -371,6 +380,60 @@ def run_child(args, cold_cache=False):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+# --------------------------------------------------------------------- (f)
+#: The configurations counted by callgrind, and its two image sizes
+#: (height; 4 spp).
+CALLGRIND = ["csg sdf_prb, 1 param", "csg sdf_prb, 1 param, no bounce-ray terms",
+             "sphere prb", "sdf sphere sdf_prb, radius"]
+CALLGRIND_SIZES = (12, 36)
+
+
+def callgrind_child(size):
+    """Inside valgrind: count one warm primal render and one warm
+    reverse-mode pass of every configuration."""
+    for i, name in enumerate(CALLGRIND):
+        s = Setup(name, (size, 4))
+        s.primal()
+        s.enable()
+        s.grad()
+        callgrind_count(f"primal{i}", s.primal)
+        s.enable()
+        img = s._render(s.params)
+        loss = dr.mean(dr.square(img - s.target), axis=None)
+        dr.eval(loss)
+        dr.sync_thread()
+
+        def backward():
+            dr.backward(loss)
+            dr.eval([dr.grad(s.params[k]) for k in s.keys])
+            dr.sync_thread()
+        callgrind_count(f"reverse{i}", backward)
+
+
+def measure_callgrind():
+    counts = {size: callgrind_counts([os.path.abspath(__file__), "--callgrind-child",
+                                      str(size)]) for size in CALLGRIND_SIZES}
+    rows = []
+    print("| configuration | primal: instructions per sample (fixed, M) | reverse-mode pass: "
+          "per sample (fixed, M) | reverse / primal per sample |")
+    print("|---|---|---|---|")
+    for i, name in enumerate(CALLGRIND):
+        def samples(h):
+            return (h * 4 // 3 * h if CONFIGS[name][0] == "csg" else h * h) * 4
+        per, fixed = {}, {}
+        for part in ("primal", "reverse"):
+            a, b = (counts[h][f"{part}{i}"] for h in CALLGRIND_SIZES)
+            per[part] = (b - a) / (samples(CALLGRIND_SIZES[1]) - samples(CALLGRIND_SIZES[0]))
+            fixed[part] = a - per[part] * samples(CALLGRIND_SIZES[0])
+            rows += [("callgrind", name, f"{part}_per_sample", per[part]),
+                     ("callgrind", name, f"{part}_fixed", fixed[part])]
+        ratio = per["reverse"] / per["primal"]
+        rows.append(("callgrind", name, "reverse_ratio_per_sample", ratio))
+        print(f"| {name} | {per['primal']:.0f} ({fixed['primal'] / 1e6:.0f}) | "
+              f"{per['reverse']:.0f} ({fixed['reverse'] / 1e6:.0f}) | {ratio:.2f} |", flush=True)
+    return rows
+
+
 # ------------------------------------------------------------------ report
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -379,8 +442,23 @@ def main():
     ap.add_argument("--csv", default=CSV, help="where to write the results ('' for nowhere)")
     ap.add_argument("--child", nargs=4, metavar=("KIND", "CONFIG", "MODE", "SIZE"),
                     help=argparse.SUPPRESS)
+    ap.add_argument("--callgrind", action="store_true",
+                    help="(f) only: instructions per sample, counted by callgrind")
+    ap.add_argument("--callgrind-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     mi.set_log_level(mi.LogLevel.Error)  # (prb_projective's sample_border advice)
+
+    if args.callgrind_child:
+        callgrind_child(args.callgrind_child)
+        return
+    if args.callgrind:
+        rows = measure_callgrind()
+        if args.csv:
+            path = args.csv.replace(".csv", "_callgrind.csv")
+            with open(path, "w", newline="") as fh:
+                csv.writer(fh).writerows([("table", "config", "metric", "value"), *rows])
+            print(f"wrote {os.path.relpath(path)}")
+        return
 
     if args.child:
         kind, name, mode, size = args.child

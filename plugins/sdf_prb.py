@@ -126,6 +126,11 @@ class SDFPRBIntegrator(RBIntegrator):
         """(``state_in``, the :class:`HitRecord` this pass writes or reads,
         or None)."""
         if isinstance(state_in, tuple):  # (the radiance and record of the primal pass)
+            # Evaluated together, in one kernel: left to the replay, the
+            # radiance would be computed a second time there, the whole
+            # primal pass fused into the replay's kernel after the one that
+            # wrote the record (+70 % instructions per sample).
+            dr.eval(state_in)
             return state_in
         vertices = HitRecord.vertices_of(self.max_depth)
         if primal and self._recording and vertices:
