@@ -4,7 +4,8 @@
                   [--resolution WxH] [--variant V] [--method M] [--explain] [-q] [--debug]
     mi-sdf aov    SCENE.xml [SCENE.xml ...] [-o OUT] [same options, no --explain]
     mi-sdf sweep  SCENE.xml --set KEY=START:STOP:COUNT [--set ...] [--zip] -o DIR
-                  [--workers K | --cluster ADDRESS] [render's options but --explain]
+                  [--workers K | --cluster ADDRESS] [--worker-timeout SECONDS]
+                  [render's options but --explain]
     mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N] [--format ply|obj|stl]
                   [--method dual_contouring|marching_cubes]
     mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N]
@@ -50,6 +51,14 @@ DEFAULT_RGB = "llvm_ad_rgb"
 #: Samples per pass: each pass is one kernel launch, and the progress line
 #: advances once per pass.
 PASS_SPP = 16
+#: Pass k of seed S renders with Mitsuba's (32-bit) seed S * PASSES_PER_SEED + k:
+#: seeds run from 0 to MAX_SEED, and a render has at most PASSES_PER_SEED
+#: passes (MAX_SPP samples per pixel), so no two seeds share a pass's samples.
+PASSES_PER_SEED = 2**16
+MAX_SEED = 2**32 // PASSES_PER_SEED - 1
+MAX_SPP = PASS_SPP * PASSES_PER_SEED
+#: Samples one Mitsuba render call can hold (SamplingIntegrator.prepare).
+MAX_WAVEFRONT = 2**32
 
 DESCRIPTION = (
     "Render Mitsuba 3 scenes that hold sdf shapes (CSG signed distance functions),\n"
@@ -132,14 +141,36 @@ def _resolution(text):
     return w, h
 
 
-def _positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
+def check_integer(value, name, low, high=None):
+    """``value`` as an int in [low, high], or ValueError naming ``name``."""
+    span = f"from {low} to {high}" if high is not None else f">= {low}"
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
+            value < low or (high is not None and value > high):
+        raise ValueError(f"{name} must be an integer {span}, got {value!r}")
+    return int(value)
+
+
+def check_seed(seed, name="--seed"):
+    return check_integer(seed, name, 0, MAX_SEED)
+
+
+def check_spp(spp, name="--spp"):
+    return check_integer(spp, name, 1, MAX_SPP)
+
+
+def _integer_option(check):
+    """An argparse type: an integer through ``check`` (its message, minus the
+    option's name, which argparse puts in front)."""
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            value = text
+        try:
+            return check(value, "it")
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e).replace("it must be", "expected")) from None
+    return parse
 
 
 def _cells(text):
@@ -536,16 +567,22 @@ def render_passes(scene, spp, seed, integrator=None, progress=True):
     The passes are frozen (:class:`mi_sdf.frozen.FrozenRender`): from the
     third on, each replays the recorded kernels without tracing Python."""
     from .frozen import FrozenRender
+    check_seed(seed, "seed")
+    check_spp(spp, "spp")
     bar = progress if isinstance(progress, Progress) else Progress(bool(progress))
-    n = math.ceil(spp / PASS_SPP)
+    per_pass = pass_spp(scene)
+    n = math.ceil(spp / per_pass)
+    if n > PASSES_PER_SEED:  # (a film so large that a pass holds less than PASS_SPP)
+        raise CLIError(f"{spp} spp at {per_pass} spp per pass is {n} passes, more than a "
+                       f"seed's {PASSES_PER_SEED}; give fewer --spp")
     total, start = None, time.time()
     done = 0
     render = FrozenRender(scene, integrator=integrator)
     try:
         for k in range(n):
-            spp_k = min(PASS_SPP, spp - done)
+            spp_k = min(per_pass, spp - done)
             with _errors_only():
-                img = np.array(render(spp_k, seed * 65536 + k))
+                img = np.array(render(spp_k, seed * PASSES_PER_SEED + k))
             stop_if_interrupted()
             total = img * spp_k if total is None else total + img * spp_k
             done += spp_k
@@ -554,6 +591,22 @@ def render_passes(scene, spp, seed, integrator=None, progress=True):
         bar.abort()
         raise
     return total / spp
+
+
+def pass_spp(scene):
+    """Samples per pixel of each render pass: PASS_SPP, or fewer where the
+    film (of the first sensor, which render_passes renders) has more pixels
+    than one Mitsuba render call holds at PASS_SPP (2^32 samples)."""
+    film = scene.sensors()[0].film()
+    size = film.crop_size()
+    if film.sample_border():
+        size += 2 * film.rfilter().border_size()
+    pixels = int(size[0]) * int(size[1])
+    if pixels > MAX_WAVEFRONT:
+        raise CLIError(f"the film is {film.crop_size()[0]}x{film.crop_size()[1]} pixels, "
+                       f"more samples at 1 spp ({pixels}) than one Mitsuba render holds "
+                       f"(2^32); give a smaller --resolution")
+    return min(PASS_SPP, MAX_WAVEFRONT // pixels)
 
 
 def _spp(scene, args):
@@ -589,18 +642,19 @@ def render_one(args, scene_path, files):
 def sweep_one(args, scene_path, files):
     from .sweep import Sweep, SweepError, check_engine
     try:
-        workers = None
-        if args.workers is not None:
-            try:
-                workers = int(args.workers)
-            except ValueError:
-                workers = args.workers  # refused below, in the sweep's words
-        check_engine(workers, args.cluster)
+        # (as given where they are no numbers: refused below, in the sweep's words)
+        workers, timeout = args.workers, args.worker_timeout
+        with contextlib.suppress(ValueError, TypeError):
+            workers = int(workers)
+        with contextlib.suppress(ValueError):
+            timeout = float(timeout) if 0 < float(timeout) < math.inf else timeout
+        check_engine(workers, args.cluster, timeout)
         plan = Sweep(scene_path, args.settings, args.output, spp=args.spp, seed=args.seed,
                      zipped=args.zipped, resolution=args.resolution, variant=args.variant,
                      method=args.method, defines=args.define)
         before = sum(frame.done() for frame in plan.frames)
-        plan.run(workers=workers, cluster=args.cluster, progress=not args.quiet)
+        plan.run(workers=workers, cluster=args.cluster, progress=not args.quiet,
+                 worker_timeout=timeout)
     except SweepError as e:
         raise CLIError(str(e)) from None
     print(f"wrote {len(plan.frames) - before} frames to {args.output} ({before} already "
@@ -715,10 +769,10 @@ def build_parser():
                              "command does")
         sp.add_argument("--resolution", type=_resolution, metavar="WxH",
                         help="film size of every sensor (default: the scene's)")
-        sp.add_argument("--spp", type=_positive_int, metavar="N",
+        sp.add_argument("--spp", type=_integer_option(check_spp), metavar="N",
                         help=f"samples per pixel (default: {spp_default})")
-        sp.add_argument("--seed", type=int, default=0, metavar="S",
-                        help="seed of the sample sequence (default 0)")
+        sp.add_argument("--seed", type=_integer_option(check_seed), default=0, metavar="S",
+                        help=f"seed of the sample sequence, 0 to {MAX_SEED} (default 0)")
         sp.add_argument("--variant", default=DEFAULT_VARIANT, metavar="V",
                         help="Mitsuba variant, or 'auto' (default): the cheapest that "
                              "represents the scene")
@@ -762,12 +816,17 @@ def build_parser():
     w.add_argument("--zip", dest="zipped", action="store_true",
                    help="several --set with one COUNT: frame i takes the i-th value of each "
                         "(default: every combination)")
+    from .sweep import WORKER_TIMEOUT_S
     where = w.add_mutually_exclusive_group()
     where.add_argument("--workers", metavar="K",
                        help="render on K local worker processes (Dask; mi_sdf[cluster])")
     where.add_argument("--cluster", metavar="ADDRESS",
                        help="render on the Dask scheduler at ADDRESS, e.g. tcp://head:8786; "
                             "-o must be a folder every worker shares")
+    w.add_argument("--worker-timeout", metavar="SECONDS", default=str(WORKER_TIMEOUT_S),
+                   help="while the scheduler has no workers (at the start, or after all "
+                        "left), wait this long for one, then fail (default "
+                        f"{WORKER_TIMEOUT_S})")
     w.set_defaults(func=sweep_one)
 
     def shared(sp):
@@ -814,8 +873,10 @@ def build_parser():
     return p
 
 
-def _flatten(error):
-    """Any exception as one line: a nested Python traceback's last message."""
+def one_line_error(error):
+    """Any exception as one line: a nested Python traceback's last message,
+    Mitsuba's source tags removed, its lines joined (how the CLI reports an
+    error it did not word itself; the sweep words its wrapped errors so)."""
     text = str(error).strip()
     if _TRACEBACK in text:
         lines = [line for line in text.rsplit(_TRACEBACK, 1)[1].splitlines()
@@ -851,7 +912,7 @@ def _run(args, interrupt):
                 raise KeyboardInterrupt from None
             if args.debug:
                 traceback.print_exc()
-            _report(f"{scene}: {_flatten(e)}"
+            _report(f"{scene}: {one_line_error(e)}"
                     + ("" if args.debug else " (--debug shows the traceback)"))
             status = max(status, 1)
     return status

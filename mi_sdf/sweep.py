@@ -15,7 +15,8 @@ Where frames are rendered:
 * ``cluster=ADDRESS``: on the Dask scheduler at ADDRESS (workers started
   elsewhere, e.g. by dask-jobqueue on Slurm, sharing the output folder).
 
-Each worker process loads the scene once (:data:`_LOADED`) and renders one
+Each worker process loads the scene once (:func:`loaded`: it keeps the
+latest :data:`SCENES_KEPT` scenes, and loads an edited file again) and renders one
 frame at a time with a one-thread Dr.Jit pool: K workers use K cores, and a
 frame does not depend on how many workers there are (Mitsuba's film splats
 pixels of a filter wider than one pixel with atomic adds, whose order, and
@@ -23,9 +24,12 @@ so the last bit of a pixel, varies between runs with several threads).
 
 Frames already written (both files; writes are atomic) are skipped, so an
 interrupted sweep resumes. Dask re-runs the frame of a worker that died
-(up to its ``distributed.scheduler.allowed-failures``, 3 by default).
+(up to its ``distributed.scheduler.allowed-failures``, 3 by default). A
+scheduler without workers is waited on for ``worker_timeout`` seconds (at
+the start, and whenever every worker has left), then the sweep fails.
 """
 
+import collections
 import contextlib
 import dataclasses
 import difflib
@@ -43,6 +47,12 @@ import numpy as np
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT_S = 5
+#: Seconds to wait for a worker when the scheduler has none (default of
+#: ``--worker-timeout``): long enough for ``dask worker`` processes being
+#: started, short enough that a forgotten one is noticed.
+WORKER_TIMEOUT_S = 60
+#: How often a running sweep looks at the scheduler's workers (seconds).
+WORKER_POLL_S = 1.0
 MISSING_EXTRA = ("needs Dask distributed, an optional extra of mi_sdf: "
                  "pip install 'mi_sdf[cluster]'")
 
@@ -263,18 +273,36 @@ class LoadedScene:
         self.params.update()
 
 
-#: One LoadedScene per SceneSpec, per process: a worker loads a scene once
-#: and renders many frames of it.
-_LOADED = {}
+#: How many scenes a process keeps loaded (the latest used): a worker loads
+#: a scene once and renders many frames of it, and a process that runs one
+#: sweep after another (or serves two at once) does not keep every scene.
+SCENES_KEPT = 2
+#: {(SceneSpec, the file's modification time and size): LoadedScene}, the
+#: most recently used last.
+_LOADED = collections.OrderedDict()
 #: One frame at a time per process (a Dask worker with several threads
 #: would otherwise render two frames into one scene at once).
 _LOCK = threading.Lock()
 
 
 def loaded(spec):
-    if spec not in _LOADED:
-        _LOADED[spec] = LoadedScene(spec)
-    return _LOADED[spec]
+    """The scene ``spec`` loaded in this process: loaded once, and again when
+    the file was edited since (the edited file is what a new sweep means)."""
+    try:
+        stat = os.stat(spec.path)
+        key = (spec, stat.st_mtime_ns, stat.st_size)
+    except OSError:
+        key = (spec, None, None)  # (the load says the file is missing)
+    if key in _LOADED:
+        _LOADED.move_to_end(key)
+        return _LOADED[key]
+    scene = LoadedScene(spec)
+    for old in [k for k in _LOADED if k[0] == spec]:  # an earlier version of the file
+        del _LOADED[old]
+    _LOADED[key] = scene
+    while len(_LOADED) > SCENES_KEPT:
+        _LOADED.popitem(last=False)
+    return scene
 
 
 @dataclasses.dataclass(frozen=True)
@@ -312,20 +340,42 @@ def render_frame(spec, frame, spp, seed, threads=None):
     EXR and PNG; return (the EXR's path, seconds). ``threads``: the size of
     Dr.Jit's thread pool (a worker's one thread)."""
     from . import cli, output
-    with _LOCK:
+    with _LOCK, _frame_errors(frame):
         start = time.perf_counter()
         scene = loaded(spec)
-        try:
-            scene.apply(frame.values)
-        except ValueError as e:  # validated before the sweep: a changed scene file
-            raise SweepError(f"frame {frame.index} ({describe(frame.values)}): {e}") from None
+        scene.apply(frame.values)  # (checked before the sweep: this fails for an edited file)
         with _jit_threads(threads):
             image = cli.render_passes(scene.scene, spp, seed, progress=False)
         if not np.all(np.isfinite(image)):
-            raise RuntimeError(f"frame {frame.index} ({describe(frame.values)}): the render "
-                               f"produced non-finite pixels; nothing was written for it")
+            raise RuntimeError("the render produced non-finite pixels; nothing was written "
+                               "for it")
         output.write_render(image, frame.exr, frame.png)
         return frame.exr, time.perf_counter() - start
+
+
+@contextlib.contextmanager
+def _frame_errors(frame):
+    """An error while rendering ``frame`` as one line that names the frame
+    (its values, and the Dask worker it failed on), worded as the CLI words
+    errors (Mitsuba's and Dr.Jit's messages span several lines): a
+    SweepError for bad input (a ValueError: a scene edited since it was
+    checked), a RuntimeError for anything else."""
+    try:
+        yield
+    except Exception as e:
+        from .cli import one_line_error
+        what = f"frame {frame.index} ({describe(frame.values)}){_on_worker()}"
+        kind = SweepError if isinstance(e, ValueError) else RuntimeError
+        raise kind(f"{what}: {one_line_error(e)}") from None
+
+
+def _on_worker():
+    """' on ADDRESS' inside a Dask worker, else ''."""
+    distributed = sys.modules.get("distributed")
+    if distributed is not None:
+        with contextlib.suppress(ValueError):
+            return f" on {distributed.get_worker().address}"
+    return ""
 
 
 # --- a sweep: plan, manifest, run ----------------------------------------------------
@@ -338,10 +388,11 @@ class Sweep:
     def __init__(self, scene, settings, output, *, spp=None, seed=0, zipped=False,
                  resolution=None, variant="auto", method=None, defines=()):
         from . import cli
-        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-            raise SweepError(f"seed must be an integer >= 0, got {seed!r}")
-        if spp is not None and (not isinstance(spp, int) or isinstance(spp, bool) or spp < 1):
-            raise SweepError(f"spp must be an integer >= 1, got {spp!r}")
+        try:
+            seed = cli.check_seed(seed, "seed")
+            spp = spp if spp is None else cli.check_spp(spp, "spp")
+        except ValueError as e:
+            raise SweepError(str(e)) from None
         settings = _settings(settings)
         if not settings:
             raise SweepError("nothing to sweep: give at least one --set KEY=START:STOP:COUNT")
@@ -372,6 +423,10 @@ class Sweep:
         except cli.CLIError as e:
             raise SweepError(f"{path}: {e}") from None
         self.spp = spp or scene_here.scene.sensors()[0].sampler().sample_count()
+        try:
+            cli.pass_spp(scene_here.scene)  # (a film too large for a render pass)
+        except cli.CLIError as e:
+            raise SweepError(f"{path}: {e}") from None
         scene_here.check_keys([s.key for s in settings], path)
         self._check_values(scene_here)
         self.check_manifest()
@@ -410,14 +465,21 @@ class Sweep:
     def check_manifest(self):
         """A manifest already there (a sweep being resumed) must describe
         this sweep: its frames would be taken for this one's."""
-        if not os.path.isfile(self.manifest_path):
+        if not os.path.lexists(self.manifest_path):
             return
         mine = self.manifest()
-        with open(self.manifest_path, encoding="utf-8") as f:
-            try:
+        try:
+            with open(self.manifest_path, encoding="utf-8") as f:
                 theirs = json.load(f)
-            except ValueError:
-                theirs = {}
+            if not isinstance(theirs, dict):
+                raise ValueError(f"a JSON {type(theirs).__name__}, not an object")
+        except (OSError, ValueError) as e:  # (a manifest is written whole: damaged since)
+            why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            raise SweepError(
+                f"{self.manifest_path}: the sweep manifest is unreadable ({why}), so the "
+                f"frames beside it cannot be told to be this sweep's; remove it (and "
+                f"those frames, unless they are this sweep's: they would be kept), or "
+                f"write to another -o folder") from None
         differ = [k for k in mine if theirs.get(k) != mine[k]]
         if differ:
             raise SweepError(f"{self.manifest_path} describes another sweep (its "
@@ -444,14 +506,16 @@ class Sweep:
                     with contextlib.suppress(FileNotFoundError):
                         os.remove(stale)
 
-    def run(self, workers=None, cluster=None, progress=True):
+    def run(self, workers=None, cluster=None, progress=True, worker_timeout=WORKER_TIMEOUT_S):
         """Render the frames not yet written; return every frame's EXR path."""
-        check_engine(workers, cluster)
+        check_engine(workers, cluster, worker_timeout)
         log = FrameLog(len(self.frames), progress)
         engine = None
         if workers is not None or cluster is not None:
-            engine = _connect(workers, cluster)  # fails before anything is written
+            engine = _connect(workers, cluster, worker_timeout, log)
         with engine or contextlib.nullcontext():
+            if engine is not None:
+                engine.need_a_worker()  # fails before anything is written
             os.makedirs(self.folder, exist_ok=True)
             self.write_manifest()
             self.remove_stale_partials()
@@ -467,7 +531,7 @@ class Sweep:
                         log.rendered(frame, *render_frame(self.spec, frame, self.spp,
                                                           self.seed)[1:], where=None)
                 else:
-                    _run_on_dask(engine.client, self, todo, log)
+                    _run_on_dask(engine, self, todo, log)
             finally:
                 self.remove_stale_partials()
         log.finish()
@@ -513,19 +577,29 @@ class FrameLog:
 # --- Dask ----------------------------------------------------------------------------
 
 
-def check_engine(workers, cluster):
+def check_engine(workers, cluster, worker_timeout=WORKER_TIMEOUT_S):
+    from .cli import check_integer
     if workers is not None and cluster is not None:
         raise SweepError("give --workers or --cluster, not both")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise SweepError(f"--workers must be an integer >= 1, got {workers!r}")
+    try:
+        if workers is not None:
+            check_integer(workers, "--workers", 1)
+    except ValueError as e:
+        raise SweepError(str(e)) from None
+    if isinstance(worker_timeout, bool) or not isinstance(worker_timeout, (int, float)) or \
+            not 0 < worker_timeout < math.inf:
+        raise SweepError(f"--worker-timeout must be a finite number of seconds > 0, got "
+                         f"{worker_timeout!r}")
 
 
 class _Engine:
-    """A Dask client, and the LocalCluster it started (if any), closed together."""
+    """A Dask client, and the LocalCluster it started (if any), closed
+    together; ``where`` (the option) and ``what`` name the scheduler in
+    messages."""
 
-    def __init__(self, client, cluster=None):
-        self.client, self.cluster = client, cluster
+    def __init__(self, client, where, what, worker_timeout, log, cluster=None):
+        self.client, self.where, self.what, self.cluster = client, where, what, cluster
+        self.worker_timeout, self.log = worker_timeout, log
 
     def __enter__(self):
         return self
@@ -535,54 +609,94 @@ class _Engine:
         if self.cluster is not None:
             self.cluster.close()
 
+    def need_a_worker(self, written=None):
+        """Return once the scheduler has a worker; wait ``worker_timeout``
+        seconds for one if it has none (Dask itself would wait forever),
+        then fail. ``written``: frames written so far, for the message of a
+        sweep whose workers all left."""
+        if self.client.nthreads():
+            return
+        timeout = self.worker_timeout
+        self.log.note(f"{self.where}: {self.what} has no workers; waiting up to {timeout:g} s "
+                      f"for one (--worker-timeout)")
+        import distributed
+        try:
+            self.client.wait_for_workers(1, timeout=timeout)
+        except (TimeoutError, distributed.TimeoutError):  # (one class from Python 3.11)
+            if written is None:
+                then = (f"has no workers, and none joined within {timeout:g} s; start "
+                        f"some (dask worker {self.client.scheduler.address} --nthreads 1), "
+                        f"or wait longer with --worker-timeout")
+            else:
+                then = (f"lost every worker, and none joined within {timeout:g} s; the "
+                        f"{written} frames this run wrote are kept: run the sweep again to "
+                        f"resume")
+            raise SweepError(f"{self.where}: {self.what} {then}") from None
 
-def _connect(workers, address):
+
+def _connect(workers, address, worker_timeout, log):
     try:
         import distributed
     except ImportError:
         flag = "--workers" if workers is not None else "--cluster"
         raise SweepError(f"{flag} {MISSING_EXTRA}") from None
     if address is not None:
+        from .cli import one_line_error
         try:
-            return _Engine(distributed.Client(address, timeout=CONNECT_TIMEOUT_S))
+            client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError, ValueError, TypeError) as e:
-            reason = str(e).splitlines()[0] if str(e) else type(e).__name__
             raise SweepError(f"--cluster {address}: no Dask scheduler answered within "
-                             f"{CONNECT_TIMEOUT_S} s ({reason})") from None
+                             f"{CONNECT_TIMEOUT_S} s ({one_line_error(e)})") from None
+        return _Engine(client, f"--cluster {address}", "the scheduler", worker_timeout, log)
     # Processes, not threads: each worker its own Mitsuba variant, scenes and
     # Dr.Jit state; one task thread each (frames render one at a time).
     cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1,
                                        processes=True, silence_logs=logging.ERROR,
                                        **NO_DASHBOARD)
-    return _Engine(distributed.Client(cluster), cluster)
+    return _Engine(distributed.Client(cluster), f"--workers {workers}", "the local cluster",
+                   worker_timeout, log, cluster)
 
 
-def _run_on_dask(client, sweep, frames, log):
+def _run_on_dask(engine, sweep, frames, log):
+    """Render ``frames`` on the engine's workers, a line per frame as each
+    one is written; looks at the workers every WORKER_POLL_S while none is."""
     import distributed
-    if not client.scheduler_info().get("workers"):
-        log.note(f"the scheduler at {client.scheduler.address} has no workers yet; waiting "
-                 f"for one")
+    client = engine.client
     token = uuid.uuid4().hex[:8]
     futures = {client.submit(render_frame, sweep.spec, frame, sweep.spp, sweep.seed, 1,
                              key=f"mi-sdf-{sweep.name}-{frame.index}-{token}", pure=False):
                frame for frame in frames}
+    pending = distributed.as_completed(futures)
+    written, last_look = 0, time.monotonic()
     try:
-        for future in distributed.as_completed(futures):
-            frame = futures[future]
-            try:
-                _, seconds = future.result()
-            except distributed.KilledWorker as e:
-                raise RuntimeError(f"frame {frame.index}: the workers rendering it died "
-                                   f"too often ({e})") from None
-            where = client.who_has(future).get(future.key)
-            log.rendered(frame, seconds, where[0] if where else None)
+        while not pending.is_empty():
+            batch = pending.next_batch(block=False)
+            if not batch:
+                if time.monotonic() - last_look > WORKER_POLL_S:
+                    engine.need_a_worker(written)
+                    last_look = time.monotonic()
+                time.sleep(0.05)
+                continue
+            for future in batch:
+                frame = futures[future]
+                try:
+                    _, seconds = future.result()
+                except distributed.KilledWorker as e:
+                    from .cli import one_line_error
+                    raise RuntimeError(f"frame {frame.index} ({describe(frame.values)}): the "
+                                       f"workers rendering it died too often "
+                                       f"({one_line_error(e)})") from None
+                where = client.who_has(future).get(future.key)
+                log.rendered(frame, seconds, where[0] if where else None)
+                written += 1
+            last_look = time.monotonic()
     finally:
         client.cancel(list(futures))
 
 
 def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,
-          cluster=None, resolution=None, variant="auto", method=None, defines=(),
-          progress=False):
+          cluster=None, worker_timeout=WORKER_TIMEOUT_S, resolution=None, variant="auto",
+          method=None, defines=(), progress=False):
     """Render one frame per value of scene parameters; return the EXR paths
     in frame order (each with its PNG beside it).
 
@@ -594,14 +708,17 @@ def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=No
     (NAME: the scene file's), listed in ``output/NAME_sweep.json`` with
     their values, seed and spp; frames already there are skipped.
     ``workers``: render on a local Dask cluster of that many processes;
-    ``cluster``: on the Dask scheduler at that address (mi_sdf[cluster]).
+    ``cluster``: on the Dask scheduler at that address (mi_sdf[cluster]);
+    ``worker_timeout``: seconds to wait for a worker while the scheduler has
+    none (at the start, or after every worker left) before failing.
     ``spp`` (default: the scene's sampler), ``seed`` (every frame's),
     ``resolution`` (width, height), ``variant`` ("auto": as ``mi-sdf
     render`` picks it), ``method`` (tracing strategy) and ``defines``
     ((key, value) pairs for the file's ``$key``) are ``mi-sdf sweep``'s
     options. ``progress``: one line per frame on stderr. Bad input raises
     :class:`SweepError` (a ValueError) before anything is written."""
-    check_engine(workers, cluster)
+    check_engine(workers, cluster, worker_timeout)
     plan = Sweep(scene, settings, output, spp=spp, seed=seed, zipped=zipped,
                  resolution=resolution, variant=variant, method=method, defines=defines)
-    return plan.run(workers=workers, cluster=cluster, progress=progress)
+    return plan.run(workers=workers, cluster=cluster, progress=progress,
+                    worker_timeout=worker_timeout)

@@ -432,3 +432,17 @@ def test_a_ctrl_c_whose_exception_was_lost_still_stops_the_render(tmp_path, monk
     assert status == 130 and len(passes) == 1
     assert capsys.readouterr().err.strip().splitlines() == ["mi-sdf: interrupted"]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_pass_holds_what_one_mitsuba_render_can(tmp_path):
+    """Mitsuba refuses a render call of more than 2^32 samples: a film of
+    more than 2^32 / PASS_SPP pixels renders fewer spp per pass (the film is
+    only loaded here, never rendered)."""
+    scene = _scene(tmp_path)
+    for size, per_pass in [((64, 48), cli.PASS_SPP), ((16384, 16384), 16),
+                           ((20000, 16000), 13), ((65536, 65536), 1)]:
+        loaded = cli.load_scene(str(scene), "llvm_ad_rgb", size, quiet=True)
+        assert cli.pass_spp(loaded) == per_pass, size
+    loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (65536, 65537), quiet=True)
+    with pytest.raises(cli.CLIError, match=r"the film is 65536x65537 pixels"):
+        cli.pass_spp(loaded)

@@ -170,7 +170,9 @@ def test_bad_settings_are_one_line_before_anything_is_written(tmp_path, capsys, 
 @pytest.mark.parametrize("extra, message", [
     (["--workers", "0"], r"--workers must be an integer >= 1, got 0"),
     (["--workers", "two"], r"--workers must be an integer >= 1, got 'two'"),
-    (["--seed", "-1"], r"seed must be an integer >= 0, got -1"),
+    (["--worker-timeout", "0"], r"--worker-timeout must be a finite number of seconds > 0, "
+                                 r"got '0'"),
+    (["--worker-timeout", "inf"], r"got 'inf'"),
 ])
 def test_bad_engine_options_are_one_line(tmp_path, capsys, extra, message):
     scene = write_scene(tmp_path)
@@ -204,10 +206,85 @@ def test_the_command_as_a_process_prints_a_line_per_frame(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-@pytest.mark.parametrize("spp", [0, -4, 2.5, True])
+@pytest.mark.parametrize("spp", [0, -4, 2.5, True, 2**20 + 1])
 def test_the_python_api_refuses_a_bad_spp_before_anything_is_written(tmp_path, spp):
     scene = write_scene(tmp_path)
     out = tmp_path / "frames"
-    with pytest.raises(SweepError, match=r"spp must be an integer >= 1"):
+    with pytest.raises(SweepError, match=r"spp must be an integer from 1 to 1048576"):
         mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, out, spp=spp)
     assert not out.exists()
+
+
+@pytest.mark.parametrize("content, why", [
+    (b'{"scene": "ball.xml", "frames": [', r"Expecting value: line 1 column \d+"),
+    (b"\xff\xfe not text", r"'utf-8' codec can't decode"),
+    (b"[1, 2]", r"a JSON list, not an object"),
+])
+def test_an_unreadable_manifest_is_named_as_such_and_nothing_is_touched(tmp_path, content,
+                                                                         why):
+    scene = write_scene(tmp_path)
+    out = tmp_path / "frames"
+    mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, out, spp=4)
+    (out / "ball_sweep.json").write_bytes(content)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(SweepError) as error:
+        mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, out, spp=4)
+    message = str(error.value)
+    assert message.startswith(f"{out / 'ball_sweep.json'}: the sweep manifest is unreadable (")
+    assert re.search(why, message) and "another sweep" not in message, message
+    assert "remove it" in message and "another -o folder" in message
+    assert len(message.splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_frame_that_fails_to_render_is_named_in_one_line(tmp_path, monkeypatch, capsys):
+    """Mitsuba's and Dr.Jit's errors span several lines, with source tags:
+    the sweep names the frame and words the error as the CLI does."""
+    scene = write_scene(tmp_path)
+    render = cli.render_passes
+
+    def second_frame_fails(loaded, spp, seed, **kwargs):
+        if not second_frame_fails.calls:
+            second_frame_fails.calls.append(1)
+            return render(loaded, spp, seed, **kwargs)
+        raise RuntimeError('[integrator.cpp:412] drjit.eval(): the kernel failed:\n'
+                           '  - while rendering: out of memory\n  - (see above)')
+    second_frame_fails.calls = []
+    monkeypatch.setattr(cli, "render_passes", second_frame_fails)
+    with pytest.raises(RuntimeError) as error:
+        mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 3)}, tmp_path / "api", spp=4)
+    assert str(error.value) == ("frame 1 (ball.root.radius=0.6): drjit.eval(): the kernel "
+                                "failed: while rendering: out of memory (see above)")
+    assert tree(tmp_path / "api") == ["ball_0000.exr", "ball_0000.png", "ball_sweep.json"]
+    second_frame_fails.calls = []
+    status, _, stderr = _cli(capsys, scene, "--set", f"{RADIUS}=0.4:0.8:3", "-o",
+                             tmp_path / "cli", "--spp", 4, "-q")
+    assert status == 1
+    assert stderr == (f"mi-sdf: error: {scene}: frame 1 (ball.root.radius=0.6): drjit.eval(): "
+                      f"the kernel failed: while rendering: out of memory (see above) "
+                      f"(--debug shows the traceback)\n")
+
+
+def test_the_scene_cache_keeps_the_latest_scenes_and_loads_an_edited_file_again(tmp_path):
+    from mi_sdf.sweep import _LOADED, SCENES_KEPT
+    scenes = [write_scene(tmp_path, f"ball{k}.xml") for k in range(SCENES_KEPT + 2)]
+    for k, scene in enumerate(scenes):
+        mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, tmp_path / f"out{k}", spp=4)
+        assert len(_LOADED) <= SCENES_KEPT
+    assert [key[0].path for key in _LOADED] == [str(s) for s in scenes[-SCENES_KEPT:]]
+    # The same file edited (another colour): loaded again, and the old one dropped.
+    scene = scenes[-1]
+    first = exr(tmp_path / f"out{len(scenes) - 1}" / "ball1_0000.exr".replace(
+        "ball1", scene.stem))
+    scene.write_text(scene.read_text().replace('value="0.7, 0.4, 0.2"', 'value="0.1, 0.6, 0.9"'))
+    paths = mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, tmp_path / "edited", spp=4)
+    assert not np.allclose(exr(paths[0]), first, atol=1e-2)
+    assert sum(key[0].path == str(scene) for key in _LOADED) == 1
+
+
+@pytest.mark.parametrize("seed", [-1, 65536, 1.0, None])
+def test_the_python_api_refuses_a_seed_mitsuba_cannot_take(tmp_path, seed):
+    # (Pass k of seed S renders with Mitsuba's 32-bit seed S * 65536 + k.)
+    with pytest.raises(SweepError, match=r"seed must be an integer from 0 to 65535"):
+        mi_sdf.sweep(write_scene(tmp_path), {RADIUS: (0.4, 0.8, 2)}, tmp_path / "f", seed=seed)
+    assert not (tmp_path / "f").exists()

@@ -4,6 +4,7 @@ of workers, a worker killed in the middle of a sweep, an unreachable
 scheduler, and the message when the extra is missing."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ distributed = pytest.importorskip("distributed")
 
 import mi_sdf  # noqa: E402
 from mi_sdf.sweep import NO_DASHBOARD, Sweep, render_frame  # noqa: E402
+from mi_sdf.sweep import SweepError  # noqa: E402
 from sweep_scene import tree, write_scene  # noqa: E402
 
 RADIUS = "ball.root.radius"
@@ -131,3 +133,83 @@ def test_without_the_extra_the_command_names_it(tmp_path, scene):
     assert run.stderr == (f"mi-sdf: error: {scene}: --workers needs Dask distributed, an "
                           f"optional extra of mi_sdf: pip install 'mi_sdf[cluster]'\n")
     assert not (tmp_path / "frames").exists()
+
+
+@pytest.fixture(scope="module")
+def empty():
+    """A scheduler without workers (tests add and remove them)."""
+    with distributed.LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
+                                  **NO_DASHBOARD) as c:
+        yield c
+
+
+def test_a_scheduler_without_workers_fails_after_the_timeout_and_writes_nothing(tmp_path,
+                                                                               scene, empty):
+    start = time.time()
+    run = subprocess.run([MI_SDF, "sweep", str(scene), "--set", f"{RADIUS}=0.4:0.8:2",
+                          "-o", str(tmp_path / "frames"), "--cluster", empty.scheduler_address,
+                          "--worker-timeout", "2"], capture_output=True, text=True, timeout=120)
+    assert time.time() - start < 60
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    address = empty.scheduler_address
+    assert run.stderr.splitlines() == [
+        f"sweep: --cluster {address}: the scheduler has no workers; waiting up to 2 s for one "
+        f"(--worker-timeout)",
+        f"mi-sdf: error: {scene}: --cluster {address}: the scheduler has no workers, and none "
+        f"joined within 2 s; start some (dask worker {address} --nthreads 1), or wait longer "
+        f"with --worker-timeout"]
+    assert not (tmp_path / "frames").exists()
+
+
+def test_a_sweep_whose_workers_all_leave_fails_after_the_timeout_keeping_its_frames(
+        tmp_path, scene, empty):
+    empty.scale(1)
+    with distributed.Client(empty.scheduler_address) as client:
+        client.wait_for_workers(1, timeout=60)
+    out = tmp_path / "frames"
+    result = {}
+
+    def run():
+        try:
+            mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 8)}, out, spp=SPP, resolution=SIZE,
+                         cluster=empty.scheduler_address, worker_timeout=2)
+        except Exception as e:
+            result["error"] = e
+    runner = threading.Thread(target=run, daemon=True)  # (a sweep that hangs: left behind)
+    runner.start()
+    deadline = time.time() + 120
+    while not list(out.glob("*.png")) and time.time() < deadline and runner.is_alive():
+        time.sleep(0.05)
+    empty.scale(0)  # every worker leaves, in the middle of the sweep
+    runner.join(90)
+    assert not runner.is_alive(), "the sweep waited on after its workers left"
+    message = str(result["error"])
+    assert isinstance(result["error"], SweepError)
+    assert re.fullmatch(rf"--cluster {empty.scheduler_address}: the scheduler lost every "
+                        rf"worker, and none joined within 2 s; the \d frames this run wrote "
+                        rf"are kept: run the sweep again to resume", message), message
+    done = sorted(p.name for p in out.glob("*.exr"))
+    assert 1 <= len(done) < 8
+    assert tree(out) == sorted(done + [n.replace(".exr", ".png") for n in done]
+                               + ["ball_sweep.json"])  # complete frames, nothing partial
+
+
+def test_a_frame_that_fails_on_a_worker_names_frame_worker_and_file(tmp_path, cluster):
+    """A worker loads the scene itself (and keeps it; an edited file it
+    loads again): its loader error comes back as one line naming the frame,
+    the worker, the file and the problem."""
+    scene = write_scene(tmp_path)
+    settings = {RADIUS: (0.4, 0.8, 2)}
+    mi_sdf.sweep(scene, settings, tmp_path / "first", spp=4, cluster=cluster.scheduler_address)
+    plan = Sweep(scene, settings, str(tmp_path / "second"), spp=4)
+    scene.write_text(scene.read_text().replace('<float name="fov" value="40"/>',
+                                               '<float name="fov" value="40"/>'
+                                               '<float name="fob" value="1"/>'))
+    with pytest.raises(SweepError) as error:
+        plan.run(cluster=cluster.scheduler_address, progress=False)
+    message = str(error.value)
+    assert len(message.splitlines()) == 1 and "[" not in message.split(": ", 1)[0]
+    assert re.fullmatch(rf"frame [01] \(ball.root.radius=0.[48]\) on tcp://[\d.:]+: "
+                        rf"{re.escape(str(scene))} \(line 6, col 4\): sensor 'camera': Found 1 "
+                        rf"unreferenced property in sensor plugin of type \"perspective\": "
+                        rf"float \"fob\": 1", message), message
