@@ -288,3 +288,12 @@ def test_the_python_api_refuses_a_seed_mitsuba_cannot_take(tmp_path, seed):
     with pytest.raises(SweepError, match=r"seed must be an integer from 0 to 65535"):
         mi_sdf.sweep(write_scene(tmp_path), {RADIUS: (0.4, 0.8, 2)}, tmp_path / "f", seed=seed)
     assert not (tmp_path / "f").exists()
+
+
+@pytest.mark.parametrize("timeout", [0, -1, float("inf"), float("nan"), True, "60"])
+def test_the_python_api_refuses_a_bad_worker_timeout(tmp_path, timeout):
+    with pytest.raises(SweepError, match=r"--worker-timeout must be a finite number of "
+                                         r"seconds > 0"):
+        mi_sdf.sweep(write_scene(tmp_path), {RADIUS: (0.4, 0.8, 2)}, tmp_path / "f",
+                     workers=2, worker_timeout=timeout)
+    assert not (tmp_path / "f").exists()
