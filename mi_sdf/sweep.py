@@ -221,6 +221,19 @@ def sweepable(params):
     return keys
 
 
+#: Values that Mitsuba's own plugins check when a scene is loaded but not
+#: when ``params.update()`` sets them (Mitsuba 3.9.1: a perspective camera's
+#: x_fov of 200 renders, mirrored): {(class, parameter): the plugin's
+#: ``load_dict`` with the value}, made to check a frame's value the loader's
+#: way. (A reflectance outside [0, 1] is refused by the loader too, but its
+#: spectrum is the class of an emitter's unbounded radiance as well.)
+LOADER_CHECKS = {
+    ("PerspectiveCamera", "x_fov"): lambda v: {"type": "perspective", "fov": v[0]},
+    ("ThinLensCamera", "x_fov"): lambda v: {"type": "thinlens", "fov": v[0],
+                                            "aperture_radius": 0.1, "focus_distance": 1},
+}
+
+
 class LoadedScene:
     """A scene loaded in this process, and the parameter values it was
     loaded with (restored for keys a later sweep does not set)."""
@@ -260,6 +273,23 @@ class LoadedScene:
         elif len(value) != 3:
             raise SweepError(f"--set {key}: the parameter has 3 components, got {len(value)}")
         return tp(*value)
+
+    def check_as_loaded(self, values):
+        """ValueError for a value the scene's loader would refuse
+        (:data:`LOADER_CHECKS`), in the words the CLI gives loader errors."""
+        import mitsuba as mi
+        from .cli import explain_error
+        for key, value in values.items():
+            node = self.params.properties[key][2]
+            make = LOADER_CHECKS.get((getattr(node, "class_name", str)(),
+                                      key.rsplit(".", 1)[-1]))
+            if make is None:
+                continue
+            try:
+                mi.load_dict(make(value))
+            except RuntimeError as e:
+                shown = ", ".join(f"{x:g}" for x in value)
+                raise ValueError(explain_error(e, f"parameter '{key}' = {shown}")) from None
 
     def apply(self, values):
         """Set ``values`` ({key: tuple}) and every other key a sweep changed
@@ -437,6 +467,7 @@ class Sweep:
         try:
             for frame in self.frames:
                 try:
+                    scene.check_as_loaded(frame.values)
                     scene.apply(frame.values)
                 except SweepError:
                     raise

@@ -150,6 +150,10 @@ def _cli(capsys, *args):
      r".*sky.radiance.value"),
     (["floor.to_world=0:1:2"], r"'floor.to_world' is not a number or a 3-vector a sweep can "
                                r"set \(AffineTransform4f\)"),
+    # Mitsuba's loader refuses a field of view outside (0, 180); update() does not.
+    (["camera.x_fov=40:200:3"],
+     r"ball.xml: frame 2 \(camera.x_fov=200\): parameter 'camera.x_fov' = 200: sensor "
+     r"'perspective': The horizontal field of view must be in the range \[0, 180\]!$"),
     # A value outside the parameter's range: the frame, its values and the key.
     (["ball.root.radius=0.9:-0.3:3"],
      r"ball.xml: frame 2 \(ball.root.radius=-0.3\): sdf shape 'ball': parameter "
@@ -297,3 +301,15 @@ def test_the_python_api_refuses_a_bad_worker_timeout(tmp_path, timeout):
         mi_sdf.sweep(write_scene(tmp_path), {RADIUS: (0.4, 0.8, 2)}, tmp_path / "f",
                      workers=2, worker_timeout=timeout)
     assert not (tmp_path / "f").exists()
+
+
+def test_a_thin_lens_field_of_view_is_checked_as_the_loader_checks_it(tmp_path):
+    scene = write_scene(tmp_path)
+    scene.write_text(scene.read_text().replace(
+        '<sensor type="perspective" id="camera">', '<sensor type="thinlens" id="camera">'
+        '<float name="aperture_radius" value="0.05"/><float name="focus_distance" value="4"/>'))
+    Sweep(scene, {"camera.x_fov": (20, 179, 2)}, str(tmp_path / "ok"), spp=4)
+    with pytest.raises(SweepError, match=r"frame 0 \(camera.x_fov=-20\): parameter "
+                                         r"'camera.x_fov' = -20: sensor 'thinlens': The "
+                                         r"horizontal field of view must be in the range"):
+        Sweep(scene, {"camera.x_fov": (-20, 40, 2)}, str(tmp_path / "bad"), spp=4)
