@@ -443,6 +443,11 @@ def test_a_pass_holds_what_one_mitsuba_render_can(tmp_path):
                            ((20000, 16000), 13), ((65536, 65536), 1)]:
         loaded = cli.load_scene(str(scene), "llvm_ad_rgb", size, quiet=True)
         assert cli.pass_spp(loaded) == per_pass, size
+    # 13 spp per pass: the most spp would take more passes than a seed has (refused at once).
+    loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (20000, 16000), quiet=True)
+    with pytest.raises(cli.CLIError, match=r"1048576 spp at 13 spp per pass is 80660 passes, "
+                                           r"more than a seed's 65536"):
+        cli.render_passes(loaded, cli.MAX_SPP, 0, progress=False)
     loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (65536, 65537), quiet=True)
     with pytest.raises(cli.CLIError, match=r"the film is 65536x65537 pixels"):
         cli.pass_spp(loaded)
