@@ -451,3 +451,45 @@ def test_a_pass_holds_what_one_mitsuba_render_can(tmp_path):
     loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (65536, 65537), quiet=True)
     with pytest.raises(cli.CLIError, match=r"the film is 65536x65537 pixels"):
         cli.pass_spp(loaded)
+
+
+@pytest.mark.parametrize("command, option, message", [
+    ("render", ["--seed", "-1"], "argument --seed: expected an integer from 0 to 65535, got -1"),
+    # (Pass k of seed S is Mitsuba's 32-bit seed S * 65536 + k.)
+    ("aov", ["--seed", "65536"], "argument --seed: expected an integer from 0 to 65535, "
+                                 "got 65536"),
+    ("render", ["--spp", "0"], "argument --spp: expected an integer from 1 to 1048576, got 0"),
+    ("render", ["--spp", "2.5"], "argument --spp: expected an integer from 1 to 1048576, "
+                                 "got '2.5'"),
+    ("aov", ["--spp", "nan"], "expected an integer from 1 to 1048576, got 'nan'"),
+    ("render", ["--resolution", "0x8"], "argument --resolution: --resolution must be positive"),
+    ("sweep", ["--seed", "-3"], "argument --seed: expected an integer from 0 to 65535, got -3"),
+    ("sweep", ["--spp", "inf"], "argument --spp: expected an integer from 1 to 1048576, "
+                                "got 'inf'"),
+    ("mesh", ["--resolution", "2"], "argument --resolution: --resolution must be between 4 and "
+                                    "4096 cells, got 2"),
+    ("bake", ["--resolution", "1e3"], "argument --resolution: expected an integer number of "
+                                      "cells, got '1e3'"),
+    # More pixels than one Mitsuba render holds at 1 spp (2^32 samples): refused at once.
+    ("render", ["--resolution", "70000x70000"], "the film is 70000x70000 pixels, more samples "
+                                                "at 1 spp (4900000000) than one Mitsuba render "
+                                                "holds (2^32); give a smaller --resolution"),
+    ("sweep", ["--resolution", "70000x70000"], "the film is 70000x70000 pixels"),
+])
+def test_bad_numeric_options_are_refused_in_one_line(tmp_path, capsys, command, option,
+                                                     message):
+    scene = _scene(tmp_path)  # (its sdf shape is 'ball')
+    out = {"render": ["-o", str(tmp_path / "out.exr")], "aov": ["-o", str(tmp_path / "h.png")],
+           "sweep": ["-o", str(tmp_path / "frames"), "--set", "ball.root.radius=0.4:0.6:2"],
+           "mesh": ["-o", str(tmp_path / "meshes")], "bake": ["-o", str(tmp_path / "b.xml")]}
+    try:
+        status = cli.main([command, str(scene), *out[command], *option])
+    except SystemExit as e:  # (argparse's errors)
+        status = e.code
+    stderr = capsys.readouterr().err
+    assert status == 2, stderr
+    assert "Traceback" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(("mi-sdf: error: ", f"mi-sdf {command}: error: ")), stderr
+    assert message in last, stderr
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["s.xml"]
