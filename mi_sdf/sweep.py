@@ -81,9 +81,12 @@ class Setting:
     count: int
 
     def __post_init__(self):
+        from .cli import check_integer
         where = f"--set {self.key}"
-        if not isinstance(self.count, int) or isinstance(self.count, bool) or self.count < 1:
-            raise SweepError(f"{where}: COUNT must be an integer >= 1, got {self.count!r}")
+        try:
+            check_integer(self.count, f"{where}: COUNT", 1)
+        except ValueError as e:
+            raise SweepError(str(e)) from None
         if len(self.start) != len(self.stop):
             if 1 not in (len(self.start), len(self.stop)):
                 raise SweepError(f"{where}: START has {len(self.start)} components and "
@@ -281,8 +284,7 @@ class LoadedScene:
         from .cli import explain_error
         for key, value in values.items():
             node = self.params.properties[key][2]
-            make = LOADER_CHECKS.get((getattr(node, "class_name", str)(),
-                                      key.rsplit(".", 1)[-1]))
+            make = LOADER_CHECKS.get((node.class_name(), key.rsplit(".", 1)[-1]))
             if make is None:
                 continue
             try:
