@@ -677,7 +677,10 @@ def _connect(workers, address, worker_timeout, log):
         from .cli import one_line_error
         try:
             client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError, ValueError, TypeError) as e:
+        except (ValueError, TypeError) as e:  # (Dask's words for a malformed address)
+            raise SweepError(f"--cluster {address!r}: not a Dask scheduler address "
+                             f"({one_line_error(e)}); e.g. tcp://head-node:8786") from None
+        except (OSError, TimeoutError) as e:
             raise SweepError(f"--cluster {address}: no Dask scheduler answered within "
                              f"{CONNECT_TIMEOUT_S} s ({one_line_error(e)})") from None
         return _Engine(client, f"--cluster {address}", "the scheduler", worker_timeout, log)

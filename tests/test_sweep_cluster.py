@@ -212,3 +212,16 @@ def test_a_frame_that_fails_on_a_worker_names_frame_worker_and_file(tmp_path, cl
                         rf"{re.escape(str(scene))} \(line 6, col 4\): sensor 'camera': Found 1 "
                         rf"unreferenced property in sensor plugin of type \"perspective\": "
                         rf"float \"fob\": 1", message), message
+
+
+@pytest.mark.parametrize("address, why", [
+    ("head-node", r"missing port number in address 'head-node'"),
+    ("http://127.0.0.1:8786", r"unknown address scheme 'http'"),
+])
+def test_a_malformed_scheduler_address_is_named_as_such(tmp_path, scene, address, why):
+    with pytest.raises(SweepError) as error:
+        mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, tmp_path / "frames", cluster=address)
+    message = str(error.value)
+    assert message.startswith(f"--cluster {address!r}: not a Dask scheduler address (")
+    assert re.search(why, message) and message.endswith("; e.g. tcp://head-node:8786")
+    assert not (tmp_path / "frames").exists()
