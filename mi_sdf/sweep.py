@@ -30,6 +30,7 @@ the start, and whenever every worker has left), then the sweep fails.
 """
 
 import collections
+import concurrent.futures
 import contextlib
 import dataclasses
 import difflib
@@ -726,8 +727,14 @@ def _run_on_dask(engine, sweep, frames, log):
                 log.rendered(frame, seconds, where[0] if where else None)
                 written += 1
             last_look = time.monotonic()
+    except (OSError, concurrent.futures.CancelledError) as e:  # (the scheduler is gone)
+        from .cli import one_line_error
+        raise RuntimeError(f"{engine.where}: lost the scheduler ({one_line_error(e)}); the "
+                           f"{written} frames this run wrote are kept: run the sweep again "
+                           f"to resume") from None
     finally:
-        client.cancel(list(futures))
+        with contextlib.suppress(OSError):
+            client.cancel(list(futures))
 
 
 def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,

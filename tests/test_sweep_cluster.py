@@ -225,3 +225,33 @@ def test_a_malformed_scheduler_address_is_named_as_such(tmp_path, scene, address
     assert message.startswith(f"--cluster {address!r}: not a Dask scheduler address (")
     assert re.search(why, message) and message.endswith("; e.g. tcp://head-node:8786")
     assert not (tmp_path / "frames").exists()
+
+
+def test_a_sweep_that_loses_its_scheduler_says_so_and_keeps_its_frames(tmp_path, scene):
+    out = tmp_path / "frames"
+    result = {}
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  **NO_DASHBOARD) as doomed:
+        address = doomed.scheduler_address
+
+        def run():
+            try:
+                mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 12)}, out, spp=SPP, resolution=SIZE,
+                             cluster=address)
+            except Exception as e:
+                result["error"] = e
+        runner = threading.Thread(target=run, daemon=True)
+        runner.start()
+        deadline = time.time() + 120
+        while not list(out.glob("*.png")) and time.time() < deadline and runner.is_alive():
+            time.sleep(0.05)
+    runner.join(90)  # (the cluster closed: its scheduler is gone)
+    assert not runner.is_alive()
+    error = result["error"]
+    assert isinstance(error, RuntimeError) and len(str(error).splitlines()) == 1
+    assert re.fullmatch(rf"--cluster {address}: lost the scheduler \(.*\); the \d+ frames "
+                        rf"this run wrote are kept: run the sweep again to resume",
+                        str(error)), error
+    done = sorted(p.name for p in out.glob("*.exr"))
+    assert tree(out) == sorted(done + [n.replace(".exr", ".png") for n in done]
+                               + ["ball_sweep.json"])
