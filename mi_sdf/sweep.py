@@ -717,7 +717,7 @@ def _run_on_dask(engine, sweep, frames, log):
             for future in batch:
                 frame = futures[future]
                 try:
-                    _, seconds = future.result()
+                    _, seconds = _result(engine, future, written)
                 except distributed.KilledWorker as e:
                     from .cli import one_line_error
                     raise RuntimeError(f"frame {frame.index} ({describe(frame.values)}): the "
@@ -735,6 +735,17 @@ def _run_on_dask(engine, sweep, frames, log):
     finally:
         with contextlib.suppress(OSError):
             client.cancel(list(futures))
+
+
+def _result(engine, future, written):
+    """A finished future's result. It lives in its worker's memory: if that
+    worker left, Dask renders the frame again, which needs a worker."""
+    import distributed
+    while True:
+        try:
+            return future.result(timeout=WORKER_POLL_S)
+        except (TimeoutError, distributed.TimeoutError):
+            engine.need_a_worker(written)
 
 
 def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,
