@@ -208,4 +208,3 @@ def test_run_sh_probes_interpreters_quietly(tmp_path, found):
         assert run.returncode == 1
         assert run.stderr == ("run.sh: needs CPython 3.10-3.13 (Mitsuba 3.9.1 has wheels "
                               "for those only)\n")
-
