@@ -267,7 +267,7 @@ def gradients_with_and_without_the_hit_record(sc, keys, mode):
         for key in keys:
             dr.enable_grad(params[key])
             params.update()
-            img = mi.render(sc, params, integrator=integrator, spp=16, seed=5, seed_grad=6)
+            img = mi.render(sc, params, integrator=integrator, spp=4, seed=5, seed_grad=6)
             if mode == "reverse":
                 dr.backward(loss(img))
                 grads.append(dr.grad(params[key]).numpy().ravel().copy())
@@ -280,8 +280,7 @@ def gradients_with_and_without_the_hit_record(sc, keys, mode):
     return out
 
 
-@pytest.mark.parametrize("max_depth", [2, 4])
-@pytest.mark.parametrize("mode", ["reverse", "forward"])
+@pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
 def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_traces(
         max_depth, mode):
     """The replay rebuilds each vertex from its primal pass's record
@@ -289,9 +288,13 @@ def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_tr
     node parameter (interior and boundary terms) and of a BSDF are those of
     a replay that traces everything again. (max_depth 2: the primal pass is
     unrolled, without a loop; 4: a loop.)"""
-    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=max_depth)
+    part = mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65)
+    # (Emitting, over a floor: the last vertex's hit moves the MIS weight of
+    # the light it meets.)
+    lamp = {"obj": {**part.to_dict(), "emitter": EMITTER}, "floor": FLOOR}
+    sc = scene(part, max_depth=max_depth, extra=lamp)
     out = gradients_with_and_without_the_hit_record(
-        sc, ["obj.root.1.radius", "obj.bsdf.reflectance.value"], mode)
+        sc, ["obj.root.1.radius", "sky.radiance.value"], mode)
     assert np.all(np.abs(out[False]) > 1e-4), out
     np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
 

@@ -48,7 +48,10 @@ def test_a_bad_update_names_the_key_and_applies_nothing():
     with pytest.raises(ValueError, match=r"'part\.root\.0\.1\.radius' = -0\.5.*must be > 0"):
         params.update()
     assert params["part.root.0.1.radius"][0] == pytest.approx(0.7)
-    assert np.array_equal(np.array(mi.render(sc, spp=4, seed=1)), before)
+    # (Not bit for bit: two threads splat into one pixel in either order.
+    # The radius applied would change pixels by far more.)
+    np.testing.assert_allclose(np.array(mi.render(sc, spp=4, seed=1)), before,
+                               rtol=1e-5, atol=1e-6)
     # A value valid on its own but not in its tree: the rounded box's radius
     # must not exceed its half extents.
     sc = scene(mi_sdf.rounded_box((0.5, 0.5, 0.5), radius=0.1))
