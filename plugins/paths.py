@@ -159,7 +159,9 @@ class Paths:
             si, hit.si = hit.si, dr.detach(hit.si)
             hit.spawn_offset = dr.detach(hit.spawn_offset)
         else:
-            hit = tracer.ray_intersect(s.ray, s.active)
+            # (Camera rays are coherent, as in Mitsuba's path: Embree traces
+            # a packet of them together.)
+            hit = tracer.ray_intersect(s.ray, s.active, coherent=s.depth == 0)
             si = hit.si
         s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
         if not primal and tracer.moving:  # (what the boundary terms read)

@@ -147,9 +147,9 @@ class SceneTracer:
                              lambda: group.representative.interaction(ray, t, live))
         return run
 
-    def _mesh_intersect(self, ray, active):
+    def _mesh_intersect(self, ray, active, coherent=False):
         if self.plan.embree:
-            return self.mesh_scene.ray_intersect(ray, active)
+            return self.mesh_scene.ray_intersect(ray, mi.RayFlags.All, coherent, active)
         # Only SDF proxies, which must not be hit: skip Embree altogether.
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.o))
         si.t = dr.inf
@@ -159,15 +159,17 @@ class SceneTracer:
         return si
 
     # ------------------------------------------------------------ queries
-    def ray_intersect(self, ray, active=True):
+    def ray_intersect(self, ray, active=True, coherent=False):
         """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`.
+        ``coherent``: Embree's hint that the rays of a SIMD packet travel
+        together (camera rays; Mitsuba's ``path`` sets it at depth 0).
 
         Each SDF is traced clipped to the nearest hit so far; only scalars
         are kept per shape. The surface interaction is built once, for the
         winning shape: directly for one SDF, through one ``dr.switch`` over
         the shapes for several (each lane runs only its own shape's normal)."""
         active = mi.Bool(active)
-        si = self._mesh_intersect(ray, active)
+        si = self._mesh_intersect(ray, active, coherent)
         if not self.sdfs:
             return self._hit(ray, si)
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
