@@ -15,11 +15,12 @@ BSDFS = {
 }
 
 
-def studio(obj, integrator="sdf_path", size=48, spp=32, max_depth=6, extra=None):
+def studio(obj, integrator="sdf_path", size=48, spp=32, max_depth=6, extra=None, rr_depth=None):
     T = mi.ScalarTransform4f
     scene = {
         "type": "scene",
-        "integrator": {"type": integrator, "max_depth": max_depth},
+        "integrator": {"type": integrator, "max_depth": max_depth,
+                       **({} if rr_depth is None else {"rr_depth": rr_depth})},
         "sensor": {
             "type": "perspective", "fov": 35,
             "to_world": T().look_at(origin=[0.8, 1.6, 4.2], target=[0, 0, 0], up=[0, 1, 0]),

@@ -142,6 +142,32 @@ def test_embree_only_with_mitsuba_shapes():
     assert EMBREE in kernel_ir(_dark_scene(diffuse, {**sky, **FAR_MESH}))
 
 
+def embree_queries(ir):
+    """(Embree queries in ``ir``, those of them with Embree's coherent-ray
+    hint, those whose hint is decided per SIMD packet: set where all its
+    lanes' ``coherent`` mask is). Each query stores its context flags:
+    the hint is their first, a literal 1 or a packet's."""
+    queries = len(re.findall(r"store <6 x i32> .*_in_ctx_1, align 4", ir))
+    coherent = ir.count("store <6 x i32> <i32 1, i32 0, i32 0, i32 0, i32 -1, i32 0>")
+    per_packet = len(re.findall(r"_coherent_0 = call i1 @llvm\.vector\.reduce\.and", ir))
+    return queries, coherent, per_packet
+
+
+@pytest.mark.parametrize("max_depth", [1, 6])
+def test_camera_rays_are_traced_coherently(max_depth):
+    """Embree traces a packet of camera rays together, as Mitsuba's path
+    asks it to (without it, sdf_path cost 4 % more instructions per sample
+    than path on a scene without SDFs: benchmarks/no_sdf_overhead.py); the
+    unrolled vertex (max_depth 1) asks with a literal, the bounce loop for
+    the packets at depth 0: shadow rays and bounce rays are incoherent."""
+    def scene(integrator):
+        return studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, integrator=integrator,
+                      size=8, max_depth=max_depth)
+    assert sum(embree_queries(kernel_ir(scene("path")))[1:]) == 1  # (Mitsuba's marker)
+    expected = (1, 1, 0) if max_depth == 1 else (2, 0, 1)
+    assert embree_queries(kernel_ir(scene("sdf_path"))) == expected
+
+
 def test_sdf_only_scenes_skip_embree_and_render_the_same():
     """Without Mitsuba shapes the Embree queries are left out; adding a tiny
     mesh far behind the camera (so Embree runs) changes no pixel."""
@@ -169,13 +195,18 @@ def test_direct_lighting_has_no_bounce_loop():
         assert ("sdf_path" in loops(ir)) == looped, depth
 
 
-@pytest.mark.parametrize("max_depth", [1, 2, 3])
+@pytest.mark.parametrize("max_depth", [1, 2, 3, 6])
 def test_sdf_path_is_mitsubas_path_on_meshes_at_every_depth(max_depth):
     """Same seed, same scene without SDFs: the unrolled direct-lighting
-    integrator (depth <= 2) and the bounce loop give Mitsuba's image."""
+    integrator (depth <= 2) and the bounce loop give Mitsuba's image
+    (at depth 6 through glass, with Russian roulette from depth 2)."""
     import numpy as np
-    extra = {"ball": {"type": "sphere", "radius": 0.8, "bsdf": BSDFS["roughconductor"]}}
-    images = [np.array(mi.render(studio(None, integrator=name, max_depth=max_depth, extra=extra),
-                                 spp=4, seed=7)) for name in ("path", "sdf_path")]
+    extra = {"ball": {"type": "sphere", "radius": 0.8, "bsdf": BSDFS["roughconductor"]},
+             # (Refraction: delta vertices, and η in Russian roulette.)
+             "glass": {"type": "sphere", "center": [1.1, -0.5, 0.9], "radius": 0.45,
+                       "bsdf": BSDFS["dielectric"]}}
+    images = [np.array(mi.render(studio(None, integrator=name, max_depth=max_depth, extra=extra,
+                                        rr_depth=2), spp=4, seed=7))
+              for name in ("path", "sdf_path")]
     assert images[0].max() > 0
     np.testing.assert_allclose(images[1], images[0], rtol=1e-4, atol=1e-5)
