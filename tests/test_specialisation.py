@@ -168,6 +168,12 @@ def test_camera_rays_are_traced_coherently(max_depth):
     assert embree_queries(kernel_ir(scene("sdf_path"))) == expected
 
 
+def test_aov_camera_rays_are_traced_coherently():
+    scene = studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8)
+    for aov in ({"type": "aov", "aovs": "dd.y:depth"}, {"type": "sdf_aov", "aovs": "depth"}):
+        assert embree_queries(kernel_ir(scene, mi.load_dict(aov))) == (1, 1, 0), aov["type"]
+
+
 def test_sdf_only_scenes_skip_embree_and_render_the_same():
     """Without Mitsuba shapes the Embree queries are left out; adding a tiny
     mesh far behind the camera (so Embree runs) changes no pixel."""
