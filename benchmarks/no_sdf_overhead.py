@@ -1,6 +1,7 @@
 """What sdf_path costs over Mitsuba's path on a scene without SDFs
-(effect_costs.py's scene: analytic sphere on a floor, area light and sky,
-max_depth 6), two ways:
+(effect_costs.py's scene: analytic sphere on a floor, area light and sky;
+or with ``--scene cornell`` Mitsuba's Cornell box, meshes; max_depth 6),
+two ways:
 
 - interleaved pairs of renders at 256² (wall and process CPU time per
   render, medians of the pairs' ratios), for 16, 64 and 256 spp;
@@ -10,7 +11,7 @@ max_depth 6), two ways:
   sample, from their difference.
 
     .venv/bin/python benchmarks/no_sdf_overhead.py [--rounds 5] [--spp 16,64,256]
-    .venv/bin/python benchmarks/no_sdf_overhead.py --callgrind    # a few minutes
+    .venv/bin/python benchmarks/no_sdf_overhead.py --callgrind [--scene cornell]  # minutes
 """
 
 import argparse
@@ -24,8 +25,17 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def scenes(res, spp):
+def scenes(res, spp, which="sphere"):
+    import mitsuba as mi
     import effect_costs
+    if which == "cornell":
+        def cornell(integrator):
+            d = mi.cornell_box()
+            d["integrator"] = {"type": integrator, "max_depth": 6}
+            d["sensor"]["film"]["width"] = d["sensor"]["film"]["height"] = res
+            d["sensor"]["sampler"]["sample_count"] = spp
+            return mi.load_dict(d)
+        return {"sdf_path": cornell("sdf_path"), "path": cornell("path")}
     kw = dict(obj=False, light="area", max_depth=6)
     return {"sdf_path": effect_costs.scene(res, spp, **kw),
             "path": effect_costs.scene(res, spp, integrator="path", **kw)}
@@ -40,10 +50,10 @@ def render(scene, spp, seed):
     return time.process_time() - cpu, time.perf_counter() - wall
 
 
-def pairs(res, spp_list, rounds):
-    print(f"{res}², max_depth 6, sdf_path / path, medians of {rounds} interleaved pairs")
+def pairs(res, spp_list, rounds, which):
+    print(f"{which}, {res}², max_depth 6, sdf_path / path, medians of {rounds} interleaved pairs")
     for spp in spp_list:
-        s = scenes(res, spp)
+        s = scenes(res, spp, which)
         for scene in s.values():
             render(scene, spp, 0)  # compiled
         cpu, wall = [], []
@@ -56,7 +66,7 @@ def pairs(res, spp_list, rounds):
               f"({min(cpu):.3f}-{max(cpu):.3f})", flush=True)
 
 
-def count_instructions(res, spp):
+def count_instructions(res, spp, which):
     """Inside valgrind: dump callgrind's count of one warm render each."""
     import drjit as dr
     dr.set_thread_count(1)  # (idle worker threads spin: their count is noise)
@@ -64,7 +74,7 @@ def count_instructions(res, spp):
 
     def control(*args):
         subprocess.run(["callgrind_control", *args, pid], capture_output=True, check=True)
-    for name, scene in scenes(res, spp).items():
+    for name, scene in scenes(res, spp, which).items():
         render(scene, spp, 1)
         control("-z")
         control("-i", "on")
@@ -74,13 +84,13 @@ def count_instructions(res, spp):
         time.sleep(1)  # (the dump is asynchronous)
 
 
-def callgrind(sizes, spp):
+def callgrind(sizes, spp, which):
     totals = {}
     for res in sizes:
         folder = tempfile.mkdtemp()
         subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
                         f"--callgrind-out-file={folder}/cg.%p", sys.executable, __file__,
-                        "--count", str(res), str(spp)], check=True, capture_output=True)
+                        "--count", str(res), str(spp), which], check=True, capture_output=True)
         for name in os.listdir(folder):
             text = open(os.path.join(folder, name)).read()
             trigger = [x for x in text.splitlines() if x.startswith("desc: Trigger: dump ")]
@@ -90,7 +100,7 @@ def callgrind(sizes, spp):
                 totals[trigger[0].split()[-1], res] = total
     small, large = sizes
     samples = (large * large - small * small) * spp
-    print(f"instructions (callgrind, 1 thread), {spp} spp, {small}² and {large}²:")
+    print(f"{which}: instructions (callgrind, 1 thread), {spp} spp, {small}² and {large}²:")
     per = {}
     for name in ("path", "sdf_path"):
         per[name] = (totals[name, large] - totals[name, small]) / samples
@@ -104,21 +114,22 @@ def main():
         sys.path.insert(0, HERE)
         import mitsuba as mi
         mi.set_variant("llvm_ad_rgb")
-        count_instructions(int(sys.argv[2]), int(sys.argv[3]))
+        count_instructions(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
         return
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--spp", default="16,64,256")
     ap.add_argument("--callgrind", action="store_true")
+    ap.add_argument("--scene", choices=("sphere", "cornell"), default="sphere")
     args = ap.parse_args()
     sys.path.insert(0, HERE)
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     if args.callgrind:
-        callgrind((32, 96), 4)
+        callgrind((32, 96), 4, args.scene)
     else:
-        pairs(args.res, [int(x) for x in args.spp.split(",")], args.rounds)
+        pairs(args.res, [int(x) for x in args.spp.split(",")], args.rounds, args.scene)
 
 
 if __name__ == "__main__":
