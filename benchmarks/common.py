@@ -54,15 +54,16 @@ def time_render(scene, spp, repeats=5, seed=0, integrator=None):
 
 def cornell(obj, integrator, res=256, spp=64, max_depth=6):
     """Mitsuba's Cornell box (its cbox dict) with ``obj`` in place of the two
-    boxes."""
+    boxes (``None``: Mitsuba's boxes stay)."""
     scene = mi.cornell_box()
-    for key in ("small-box", "large-box"):
-        scene.pop(key)
+    if obj is not None:
+        for key in ("small-box", "large-box"):
+            scene.pop(key)
+        scene["obj"] = obj
     scene["integrator"] = {"type": integrator, "max_depth": max_depth}
     scene["sensor"]["film"]["width"] = res
     scene["sensor"]["film"]["height"] = res
     scene["sensor"]["sampler"]["sample_count"] = spp
-    scene["obj"] = obj
     return mi.load_dict(scene)
 
 

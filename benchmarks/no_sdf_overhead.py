@@ -17,25 +17,17 @@ two ways:
 import argparse
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def scenes(res, spp, which="sphere"):
-    import mitsuba as mi
     import effect_costs
+    from common import cornell
     if which == "cornell":
-        def cornell(integrator):
-            d = mi.cornell_box()
-            d["integrator"] = {"type": integrator, "max_depth": 6}
-            d["sensor"]["film"]["width"] = d["sensor"]["film"]["height"] = res
-            d["sensor"]["sampler"]["sample_count"] = spp
-            return mi.load_dict(d)
-        return {"sdf_path": cornell("sdf_path"), "path": cornell("path")}
+        return {name: cornell(None, name, res, spp) for name in ("sdf_path", "path")}
     kw = dict(obj=False, light="area", max_depth=6)
     return {"sdf_path": effect_costs.scene(res, spp, **kw),
             "path": effect_costs.scene(res, spp, integrator="path", **kw)}
@@ -67,37 +59,20 @@ def pairs(res, spp_list, rounds, which):
 
 
 def count_instructions(res, spp, which):
-    """Inside valgrind: dump callgrind's count of one warm render each."""
-    import drjit as dr
-    dr.set_thread_count(1)  # (idle worker threads spin: their count is noise)
-    pid = str(os.getpid())
-
-    def control(*args):
-        subprocess.run(["callgrind_control", *args, pid], capture_output=True, check=True)
+    """Inside valgrind: count one warm render of each integrator."""
+    from common import callgrind_count
     for name, scene in scenes(res, spp, which).items():
         render(scene, spp, 1)
-        control("-z")
-        control("-i", "on")
-        render(scene, spp, 2)
-        control("-i", "off")
-        control("-d", name)
-        time.sleep(1)  # (the dump is asynchronous)
+        callgrind_count(name, lambda: render(scene, spp, 2))
 
 
 def callgrind(sizes, spp, which):
+    from common import callgrind_counts
     totals = {}
     for res in sizes:
-        folder = tempfile.mkdtemp()
-        subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
-                        f"--callgrind-out-file={folder}/cg.%p", sys.executable, __file__,
-                        "--count", str(res), str(spp), which], check=True, capture_output=True)
-        for name in os.listdir(folder):
-            text = open(os.path.join(folder, name)).read()
-            trigger = [x for x in text.splitlines() if x.startswith("desc: Trigger: dump ")]
-            if trigger:
-                total = int(next(x for x in text.splitlines()
-                                 if x.startswith("totals:")).split()[1])
-                totals[trigger[0].split()[-1], res] = total
+        for name, count in callgrind_counts([__file__, "--count", str(res), str(spp),
+                                             which]).items():
+            totals[name, res] = count
     small, large = sizes
     samples = (large * large - small * small) * spp
     print(f"{which}: instructions (callgrind, 1 thread), {spp} spp, {small}² and {large}²:")
