@@ -155,7 +155,8 @@ class Paths:
         if replay:
             found, index, t, blocked_before = record.read(s.depth, s.active)
             with dr.resume_grad():
-                hit = tracer.recorded_hit(s.ray, t, index, found, s.active)
+                hit = tracer.recorded_hit(s.ray, t, index, found, s.active,
+                                          coherent=s.depth == 0)
             si, hit.si = hit.si, dr.detach(hit.si)
             hit.spawn_offset = dr.detach(hit.spawn_offset)
         else:

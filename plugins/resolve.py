@@ -177,7 +177,7 @@ class SceneTracer:
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
         return self._hit(ray, si, t, index, found, iterations, residual)
 
-    def recorded_hit(self, ray, t, index, found, active=True):
+    def recorded_hit(self, ray, t, index, found, active=True, coherent=False):
         """The hit that :meth:`ray_intersect` found for ``ray`` before, from
         its record (:class:`~.hit_record.HitRecord`: the SDF placement
         ``index`` at ``t`` where ``found``): no SDF is traced, and only the
@@ -186,7 +186,7 @@ class SceneTracer:
         SDF lanes' interaction is then already re-attached
         (:meth:`reattach`)."""
         with dr.suspend_grad():  # (mesh hits stay detached, as in ray_intersect)
-            si = self._mesh_intersect(ray, mi.Bool(active) & ~found)
+            si = self._mesh_intersect(ray, mi.Bool(active) & ~found, coherent)
         zero = mi.Float(0.0)
         return self._hit(ray, si, t, index, found, zero, zero)
 
