@@ -78,17 +78,21 @@ def callgrind_counts(argv):
     """Run ``argv`` (a Python script and its arguments) under callgrind with
     counting off; the script counts what it wants with
     :func:`callgrind_count`. Returns {name: instructions}."""
-    folder = tempfile.mkdtemp()
-    subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no", "--dump-instr=no",
-                    f"--callgrind-out-file={folder}/cg.%p", sys.executable, *argv],
-                   check=True, capture_output=True)
     totals = {}
-    for name in os.listdir(folder):
-        lines = open(os.path.join(folder, name)).read().splitlines()
-        trigger = [x for x in lines if x.startswith("desc: Trigger: dump ")]
-        if trigger:
-            totals[trigger[0].split()[-1]] = int(
-                next(x for x in lines if x.startswith("totals:")).split()[1])
+    with tempfile.TemporaryDirectory() as folder:
+        proc = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
+                               "--dump-instr=no", f"--callgrind-out-file={folder}/cg.%p",
+                               sys.executable, *argv], capture_output=True, text=True)
+        if proc.returncode != 0:
+            sys.stderr.write(proc.stderr)
+            raise RuntimeError(f"callgrind run of {' '.join(argv)} failed")
+        for name in os.listdir(folder):
+            with open(os.path.join(folder, name)) as fh:
+                lines = fh.read().splitlines()
+            trigger = [x for x in lines if x.startswith("desc: Trigger: dump ")]
+            if trigger:
+                totals[trigger[0].split()[-1]] = int(
+                    next(x for x in lines if x.startswith("totals:")).split()[1])
     return totals
 
 

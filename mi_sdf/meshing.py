@@ -269,15 +269,42 @@ class Grid:
         return self._kernel_h
 
 
+def _read_text(path):
+    try:
+        with open(path) as f:
+            return f.read().strip()
+    except OSError:
+        return None
+
+
+def _available_memory():
+    """Bytes this process may still take: Linux's MemAvailable, lowered to
+    what its cgroup (a container, a Slurm job) leaves (v2, else v1); None
+    where neither is known."""
+    read = _read_text
+    available = None
+    meminfo = read("/proc/meminfo")
+    if meminfo:
+        for line in meminfo.splitlines():
+            if line.startswith("MemAvailable:"):
+                available = int(line.split()[1]) * 1024
+    for limit_path, usage_path in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        limit, usage = read(limit_path), read(usage_path)
+        if limit and usage and limit.isdigit() and usage.isdigit():
+            left = int(limit) - int(usage)
+            available = left if available is None else min(available, left)
+            break
+    return available
+
+
 def check_memory(grid, surface_cells):
     """ValueError, before the memory is taken, where the mesh of about
-    ``surface_cells`` cells would not fit in the memory available now
-    (Linux's MemAvailable; no check where it is unknown)."""
-    try:
-        with open("/proc/meminfo") as f:
-            available = next(int(line.split()[1]) * 1024 for line in f
-                             if line.startswith("MemAvailable:"))
-    except (OSError, StopIteration, ValueError):
+    ``surface_cells`` cells would not fit in the host memory available now
+    (:func:`_available_memory`; no check where it is unknown)."""
+    available = _available_memory()
+    if available is None:
         return
     triangles = 2 * surface_cells
     needed = triangles * BYTES_PER_TRIANGLE
@@ -334,8 +361,8 @@ class CellIndex:
     """The rank of a cell among a set of cells, in two levels so that its
     memory follows the surface, not the grid's volume: the grid is cut into
     blocks of BLOCK^3 cells; a dense table over the blocks numbers those
-    that hold a cell (a flag and its prefix sum: 8 bytes per block, 67 MB
-    at 4096 cells), and each of those gets a bitmap of its cells (BLOCK^3
+    that hold a cell (a flag and its prefix sum: 8 bytes per block, 134 MB
+    for cubic bounds at 4096 cells), and each of those gets a bitmap of its cells (BLOCK^3
     bits) with the prefix sum of its words' bit counts. A lookup is three
     gathers and a bit count (no sort, no hash), and the ranks number the
     cells block by block (blocks in grid order, cells in grid order inside

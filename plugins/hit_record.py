@@ -15,7 +15,9 @@ SDF's, and traces no shadow ray at all.
 
 Eight bytes per vertex per sample: a render of 300 k samples at max_depth 6
 records 15 MB. Paths longer than ``MAX_RECORDED_VERTICES`` (unbounded
-``max_depth``) are not recorded: their replay traces again.
+``max_depth``), and renders that would record more than
+``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not recorded: their replay
+traces again.
 """
 
 import drjit as dr
@@ -23,6 +25,11 @@ import mitsuba as mi
 
 #: Longest path (max_depth) whose vertices are recorded.
 MAX_RECORDED_VERTICES = 64
+#: Most vertex slots (samples x max_depth) one render records: 2 GiB. A
+#: larger render (1024² at 64 spp and max_depth 6 is 403 M) is replayed by
+#: tracing again, in memory independent of its size; this also keeps the
+#: 32-bit slot index from wrapping.
+MAX_RECORDED_SLOTS = 2 ** 28
 #: The bit of a vertex's code that marks its shadow ray blocked.
 BLOCKED = 1 << 31
 
@@ -43,9 +50,13 @@ class HitRecord:
         dr.make_opaque(self.t, self.code)
 
     @staticmethod
-    def vertices_of(max_depth):
-        """How many vertices a path of ``max_depth`` records (0: none)."""
-        return max_depth if 0 < max_depth <= MAX_RECORDED_VERTICES else 0
+    def vertices_of(max_depth, width):
+        """How many vertices each of ``width`` paths of ``max_depth``
+        records (0: none)."""
+        if not 0 < max_depth <= MAX_RECORDED_VERTICES or \
+                width * max_depth > MAX_RECORDED_SLOTS:
+            return 0
+        return max_depth
 
     def _slot(self, depth):
         return self.lane * self.vertices + depth

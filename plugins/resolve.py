@@ -193,8 +193,9 @@ class SceneTracer:
     def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None):
         """The :class:`Hit` of SDF placement ``index`` at ``t`` where
         ``found``, else of the mesh interaction ``si``."""
-        if not self.sdfs:
-            return Hit(si, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
+        if not self.sdfs:  # (no SDF hit anywhere: what a hit record writes)
+            zero = mi.Float(0.0)
+            return Hit(si, zero, zero, zero, zero, mi.UInt32(0), mi.Bool(False))
         sdf_si = self.placement_interaction(ray, t, index, found)
         offset = self.spawn_offset(sdf_si.p, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,

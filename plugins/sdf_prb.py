@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import drjit as dr
 import mitsuba as mi
@@ -39,11 +40,12 @@ class SDFPRBIntegrator(RBIntegrator):
      * - record_hits
        - |bool|
        - The primal pass of a derivative pass records each path vertex's
-         hit (8 bytes per vertex and sample, up to max_depth 64), so that
-         its replay neither marches SDFs nor traces shadow rays again
-         (:mod:`~mi_sdf.plugins.hit_record`); without it the replay traces
-         everything again, as Mitsuba's ``prb`` does, in memory independent
-         of the path length. (Default: |true|)
+         hit (8 bytes per vertex and sample, up to max_depth 64 and 2 GiB
+         per render), so that its replay does not trace the path's hits
+         and shadow rays again (:mod:`~mi_sdf.plugins.hit_record`); without
+         it (or beyond those limits) the replay traces them again, as
+         Mitsuba's ``prb`` does, in memory independent of the render's
+         size. (Default: |true|)
      * - indirect_boundary
        - |bool|
        - Boundary terms also for SDF silhouettes seen along bounce rays
@@ -97,9 +99,10 @@ class SDFPRBIntegrator(RBIntegrator):
         if not isinstance(self.record_hits, bool):
             raise ValueError(f"sdf_prb: parameter 'record_hits' must be true or false, "
                              f"got {self.record_hits!r}")
-        #: Set while a derivative pass runs its primal pass (whose hits the
-        #: replay then reads back: see ``render_backward``).
-        self._recording = False
+        #: ``.on`` while a derivative pass runs its primal pass (whose hits
+        #: the replay then reads back: see ``render_backward``); per thread,
+        #: so that a plain render beside it records nothing.
+        self._recording = threading.local()
         self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters,
                            self.band)
 
@@ -116,11 +119,11 @@ class SDFPRBIntegrator(RBIntegrator):
 
     @contextlib.contextmanager
     def _recording_hits(self):
-        self._recording = self.record_hits
+        self._recording.on = self.record_hits
         try:
             yield
         finally:
-            self._recording = False
+            self._recording.on = False
 
     def _hit_record(self, primal, ray, state_in):
         """(``state_in``, the :class:`HitRecord` this pass writes or reads,
@@ -132,8 +135,8 @@ class SDFPRBIntegrator(RBIntegrator):
             # wrote the record (+70 % instructions per sample).
             dr.eval(state_in)
             return state_in
-        vertices = HitRecord.vertices_of(self.max_depth)
-        if primal and self._recording and vertices:
+        vertices = HitRecord.vertices_of(self.max_depth, dr.width(ray.o))
+        if primal and getattr(self._recording, "on", False) and vertices:
             return state_in, HitRecord(dr.width(ray.o), vertices)
         return state_in, None
 

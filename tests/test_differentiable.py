@@ -256,27 +256,27 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
 
 
 def gradients_with_and_without_the_hit_record(sc, keys, mode):
-    """{record_hits: the gradients of ``keys`` (reverse mode) or the
-    gradient image's weighted sum per key (forward mode)}."""
+    """{record_hits: the gradients of ``keys`` (reverse mode: one pass for
+    all) or the gradient image's weighted sum (forward mode, from the first
+    key)}."""
     params = mi.traverse(sc)
     out = {}
     for record in (True, False):
         integrator = mi.load_dict({"type": "sdf_prb", "max_depth": sc.integrator().max_depth,
                                    "record_hits": record})
-        grads = []
-        for key in keys:
+        for key in keys if mode == "reverse" else keys[:1]:
             dr.enable_grad(params[key])
-            params.update()
-            img = mi.render(sc, params, integrator=integrator, spp=4, seed=5, seed_grad=6)
-            if mode == "reverse":
-                dr.backward(loss(img))
-                grads.append(dr.grad(params[key]).numpy().ravel().copy())
-            else:
-                dr.forward(params[key])
-                grads.append(np.array([dr.sum(dr.grad(img) * weights(), axis=None).array[0]]))
+        params.update()
+        img = mi.render(sc, params, integrator=integrator, spp=4, seed=5, seed_grad=6)
+        if mode == "reverse":
+            dr.backward(loss(img))
+            out[record] = np.concatenate([dr.grad(params[k]).numpy().ravel() for k in keys])
+        else:
+            dr.forward(params[keys[0]])
+            out[record] = np.array([dr.sum(dr.grad(img) * weights(), axis=None).array[0]])
+        for key in keys:
             dr.disable_grad(params[key])
-            params.update()
-        out[record] = np.concatenate(grads)
+        params.update()
     return out
 
 
@@ -299,6 +299,28 @@ def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_tr
     np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
 
 
+@pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
+def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth):
+    """No SDF anywhere: the record holds meshes and shadow rays only, and
+    the gradients are those of a replay that traces."""
+    sc = mi.load_dict({
+        "type": "scene", "integrator": {"type": "sdf_prb", "max_depth": max_depth},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": T().look_at(origin=[0.5, 1.0, 4], target=[0, 0, 0],
+                                           up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent"}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.5}},
+        "ball": {"type": "sphere", "radius": 0.7,
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.6}}},
+        "floor": FLOOR})
+    out = gradients_with_and_without_the_hit_record(
+        sc, ["ball.bsdf.reflectance.value", "sky.radiance.value"], mode)
+    assert np.all(np.abs(out[False]) > 1e-4), out
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+
+
 def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
     """A reverse pass (BSDF gradient: no boundary terms, whose paths are
     traced) asks the tracer for hits and shadow rays once, in its primal
@@ -316,8 +338,12 @@ def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
             return _original(self, *args, **kwargs)
         monkeypatch.setattr(resolve.SceneTracer, name, counted)
     traced = {}
-    for record in (True, False):
-        integrator = mi.load_dict({"type": "sdf_prb", "max_depth": 3, "record_hits": record})
+    for record in (True, False, "over its limit"):
+        if record == "over its limit":  # (a render too large to record is traced again)
+            from mi_sdf.plugins import hit_record
+            monkeypatch.setattr(hit_record, "MAX_RECORDED_SLOTS", 8)
+        integrator = mi.load_dict({"type": "sdf_prb", "max_depth": 3,
+                                   "record_hits": bool(record)})
         dr.enable_grad(params[key])
         params.update()
         img = mi.render(sc, params, integrator=integrator, spp=1, seed=0)
@@ -329,6 +355,7 @@ def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
         params.update()
     assert traced[True] == ["ray_intersect", "ray_test"]
     assert traced[False] == ["ray_intersect", "ray_intersect", "ray_test", "ray_test"]
+    assert traced["over its limit"] == traced[False]
 
 
 def test_record_hits_must_be_a_boolean():

@@ -4,6 +4,7 @@ every shape loads as given."""
 
 import threading
 
+import drjit as dr
 import mitsuba as mi
 import pytest
 
@@ -36,7 +37,12 @@ def nesting(monkeypatch):
         finally:
             depth.value = d - 1
     monkeypatch.setattr(shape.SDFShape, "__init__", counted)
-    return seen
+    # (Two pool threads, as on CI: constructors nest about N / threads deep,
+    # so on a machine with many cores the unbounded load would not nest.)
+    threads = dr.thread_count()
+    dr.set_thread_count(2)
+    yield seen
+    dr.set_thread_count(threads)
 
 
 def test_constructors_nest_at_most_nesting_limit_deep(monkeypatch, nesting):

@@ -360,3 +360,17 @@ def test_a_mesh_too_large_for_the_memory_is_refused_before_it_is_made(monkeypatc
     with pytest.raises(ValueError, match=r"at resolution 128 the mesh would have about 0.3 "
                                          r"million triangles and need about .* GB, more than"):
         meshing.contour(default_part(), resolution=128)
+
+
+def test_the_memory_available_is_what_the_container_leaves(monkeypatch):
+    """Inside a cgroup (a container, a Slurm job) the limit it leaves counts,
+    not the machine's MemAvailable, which ignores it."""
+    files = {"/proc/meminfo": "MemTotal: 64000000 kB\nMemAvailable: 32000000 kB",
+             "/sys/fs/cgroup/memory.max": "8000000000",
+             "/sys/fs/cgroup/memory.current": "3000000000"}
+    monkeypatch.setattr(meshing, "_read_text", files.get)
+    assert meshing._available_memory() == 5_000_000_000
+    files["/sys/fs/cgroup/memory.max"] = "max"  # (no limit)
+    assert meshing._available_memory() == 32_000_000 * 1024
+    del files["/proc/meminfo"]
+    assert meshing._available_memory() is None
