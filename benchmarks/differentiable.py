@@ -187,10 +187,11 @@ class Setup:
         dr.sync_thread()
         return img
 
-    def grad(self):
-        """A gradient pass; ``self.reverse`` gets the (wall, CPU) seconds of
-        its reverse-mode part alone (``dr.backward``: the primal pass that
-        path replay re-runs with ``seed_grad``, and the replay)."""
+    def grad(self, measure=None):
+        """A gradient pass; ``self.reverse`` gets what ``measure`` (default
+        :func:`timed`: wall and CPU seconds) says of its reverse-mode part
+        alone (``dr.backward``: the primal pass that path replay re-runs
+        with ``seed_grad``, and the replay)."""
         img = self._render(self.params)
         loss = dr.mean(dr.square(img - self.target), axis=None)
         dr.eval(loss)
@@ -202,7 +203,7 @@ class Setup:
                 [dr.grad(self.params[k]) for k in self.keys]
             dr.eval(grads)
             dr.sync_thread()
-        self.reverse = timed(backward)
+        self.reverse = (measure or timed)(backward)
 
     # ------------------------------------------- frozen (mi_sdf.frozen)
     def freeze(self):
@@ -398,16 +399,7 @@ def callgrind_child(size):
         s.grad()
         callgrind_count(f"primal{i}", s.primal)
         s.enable()
-        img = s._render(s.params)
-        loss = dr.mean(dr.square(img - s.target), axis=None)
-        dr.eval(loss)
-        dr.sync_thread()
-
-        def backward():
-            dr.backward(loss)
-            dr.eval([dr.grad(s.params[k]) for k in s.keys])
-            dr.sync_thread()
-        callgrind_count(f"reverse{i}", backward)
+        s.grad(measure=lambda backward: callgrind_count(f"reverse{i}", backward))
 
 
 def measure_callgrind():
