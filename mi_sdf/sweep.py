@@ -743,9 +743,14 @@ def _result(engine, future, written):
     import distributed
     while True:
         try:
-            return future.result(timeout=WORKER_POLL_S)
+            # (wait, not result(timeout=...): each result call that times out
+            # leaves a gather task behind, which fails noisily when the
+            # client closes: "Task exception was never retrieved ... AllExit")
+            distributed.wait(future, timeout=WORKER_POLL_S)
         except (TimeoutError, distributed.TimeoutError):
             engine.need_a_worker(written)
+            continue
+        return future.result()
 
 
 def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,
