@@ -4,14 +4,16 @@ the replay that follows it does not search again.
 Path replay (Mitsuba's ``prb``) traces every path twice: a primal pass that
 estimates the radiance, then the replay, which draws the same random
 numbers, meets the same vertices and sends each one's contribution along
-the adjoint. Mitsuba's replay asks Embree again. Ours would march every SDF
-again, and test every shadow ray against them, which is most of what a
-primal pass of an SDF scene costs. Instead, the primal pass writes down, per
-path vertex, which SDF placement it hit and at what distance (or that the
-hit was a mesh or nothing) and whether its shadow ray was blocked; the
-replay rebuilds the SDF hits from that record (re-attached to the node
-parameters directly), asks Embree only for the lanes whose vertex was no
-SDF's, and traces no shadow ray at all.
+the adjoint. Mitsuba's replay asks Embree again. Ours would trace every SDF
+again and test every shadow ray against them. Instead, the primal pass
+writes down, per path vertex, which SDF placement it hit and at what
+distance (or that the hit was a mesh or nothing) and whether its shadow ray
+was blocked; the replay rebuilds the SDF hits from that record (re-attached
+to the node parameters directly), asks Embree only for the lanes whose
+vertex was no SDF's, and traces no shadow ray at all. On the CSG part of
+scenes/default.xml, whose ray-CSG tracing is cheap, that saves 6 % of the
+reverse pass's instructions per sample (11361 -> 10647, callgrind:
+benchmarks/differentiable.py --callgrind).
 
 Eight bytes per vertex per sample: a render of 300 k samples at max_depth 6
 records 15 MB. Paths longer than ``MAX_RECORDED_VERTICES`` (unbounded
