@@ -57,7 +57,8 @@ primal render and of the reverse-mode pass, counted by valgrind's callgrind
 on one thread at two image sizes (their difference, so that Python tracing,
 a fixed cost, drops out; the fixed part is reported beside it). On a shared
 machine these counts do not move with other jobs as times do. Slow: about
-10 minutes per configuration under valgrind.
+8 minutes for the four configurations on a quiet machine, far longer beside
+other jobs.
 
     .venv/bin/python benchmarks/differentiable.py --callgrind
 
