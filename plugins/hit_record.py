@@ -12,8 +12,9 @@ was blocked; the replay rebuilds the SDF hits from that record (re-attached
 to the node parameters directly), asks Embree only for the lanes whose
 vertex was no SDF's, and traces no shadow ray at all. On the CSG part of
 scenes/default.xml, whose ray-CSG tracing is cheap, that saves 6 % of the
-reverse pass's instructions per sample (11361 -> 10647, callgrind:
-benchmarks/differentiable.py --callgrind).
+reverse pass's instructions per sample (11361 -> 10647: callgrind, the
+record off against on, as ``benchmarks/differentiable.py --callgrind``
+counts them).
 
 Eight bytes per vertex per sample: a render of 300 k samples at max_depth 6
 records 15 MB. Paths longer than ``MAX_RECORDED_VERTICES`` (unbounded
