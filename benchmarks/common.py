@@ -74,6 +74,15 @@ def cornell(obj, integrator, res=256, spp=64, max_depth=6):
 # SIMD instruction counts one), so they rank changes to one kernel well and
 # compare unlike kernels only roughly.
 
+#: Set in the environment of :func:`callgrind_counts`' child, which then runs
+#: Dr.Jit on one thread from the moment it imports this module: switching to
+#: one thread only when counting began (after the warm-up) had a measured
+#: pass compile its kernels again, now and then (13 G instructions in it).
+CALLGRIND_CHILD = "MI_SDF_CALLGRIND_CHILD"
+if os.environ.get(CALLGRIND_CHILD):
+    dr.set_thread_count(1)
+
+
 def callgrind_counts(argv):
     """Run ``argv`` (a Python script and its arguments) under callgrind with
     counting off; the script counts what it wants with
@@ -82,7 +91,8 @@ def callgrind_counts(argv):
     with tempfile.TemporaryDirectory() as folder:
         proc = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
                                "--dump-instr=no", f"--callgrind-out-file={folder}/cg.%p",
-                               sys.executable, *argv], capture_output=True, text=True)
+                               sys.executable, *argv], capture_output=True, text=True,
+                              env={**os.environ, CALLGRIND_CHILD: "1"})
         if proc.returncode != 0:
             sys.stderr.write(proc.stderr)
             raise RuntimeError(f"callgrind run of {' '.join(argv)} failed")

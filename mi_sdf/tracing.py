@@ -453,11 +453,19 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
         return local.eval(o + d * t) * inv_l
 
     def narrow(a, b):
-        """Golden-section search for the minimum in [a, b] (unimodal)."""
+        """Golden-section search for the minimum in [a, b] (unimodal). Each
+        step keeps one inner point and its value for the next, so it
+        evaluates the field once (15 evaluations where 25 were)."""
+        x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
+        f1, f2 = field(x1), field(x2)
         for _ in range(APPROACH_REFINE_STEPS):
-            x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
-            left = field(x1) < field(x2)
+            left = f1 < f2  # (the minimum is in [a, x2]: x1 is its upper inner point)
             a, b = dr.select(left, a, x1), dr.select(left, x2, b)
+            kept, f_kept = dr.select(left, x1, x2), dr.select(left, f1, f2)
+            new = dr.select(left, b - ratio * (b - a), a + ratio * (b - a))
+            f_new = field(new)
+            x1, f1 = dr.select(left, new, kept), dr.select(left, f_new, f_kept)
+            x2, f2 = dr.select(left, kept, new), dr.select(left, f_kept, f_new)
         t = 0.5 * (a + b)
         return t, field(t)
 

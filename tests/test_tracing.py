@@ -138,3 +138,46 @@ def test_unbounded_tree_is_rejected_before_tracing():
         mi_sdf.trace(mi_sdf.plane(), rays([[0, 0, -3]], [[0, 0, 1]]))
     with pytest.raises(ValueError, match="unbounded"):
         mi_sdf.trace(-mi_sdf.sphere(), rays([[0, 0, -3]], [[0, 0, 1]]))
+
+
+# ------------------------------------------------------- closest approach
+def _reference_minimum(node, o, d, t_max, samples=200001):
+    """The smallest value of the field along each ray (dense sampling)."""
+    t = np.linspace(0.0, t_max, samples, dtype=np.float64)
+    out = []
+    for oi, di in zip(o, d):
+        p = oi[None, :] + t[:, None] * di[None, :]
+        f = np.asarray(node.eval(mi.Point3f(*p.T.astype(np.float32))), np.float64)
+        k = int(np.argmin(f))
+        out.append((t[k], f[k]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("node, top, axis", [
+    (mi_sdf.sphere(1.0), 1.0, 0),  # a smooth minimum
+    # Across the rim of a lens (the intersection of two spheres), max(d1,
+    # d2) is V-shaped along the ray: its minimum is a kink.
+    (mi_sdf.sphere(1.0, center=(0, 0, -0.5)) & mi_sdf.sphere(1.0, center=(0, 0, 0.5)),
+     0.75 ** 0.5, 2),
+], ids=["sphere", "lens rim"])
+def test_closest_approach_finds_the_minimum_distance_along_a_ray(node, top, axis):
+    from mi_sdf.tracing import closest_approach
+    band = 0.05
+    # Rays along x (z) passing over the top of the surface: misses by
+    # 0.01..0.04 are in the band, 0.08 is not, -0.02 hits.
+    gaps = np.array([0.01, 0.025, 0.04, 0.08, -0.02])
+    o = np.zeros((5, 3))
+    o[:, 1] = top + gaps
+    o[:, axis] = -3.0
+    d = np.zeros((5, 3))
+    d[:, axis] = 1.0
+    found, t = closest_approach(node, rays(o, d, maxt=6.0), band)
+    found, t = np.asarray(found), np.asarray(t)
+    ref = _reference_minimum(node, o, d, 6.0)
+    assert found.tolist() == [True, True, True, False, False]
+    assert (ref[:3, 1] > 0).all() and (ref[:3, 1] < band).all()
+    f_at_t = np.asarray(node.eval(mi.Point3f(*(o + t[:, None] * d).T.astype(np.float32))))
+    # Where found, the minimum's place to a fiftieth of the band and its
+    # value to a thousandth (golden-section narrowing).
+    assert np.abs(t[:3] - ref[:3, 0]).max() < band / 50
+    assert np.abs(f_at_t[:3] - ref[:3, 1]).max() < band / 1000
