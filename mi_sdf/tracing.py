@@ -408,12 +408,13 @@ def prepare(node):
 #: Golden-section steps that narrow a ray's closest approach to a surface.
 APPROACH_REFINE_STEPS = 12
 #: Smallest step of the closest-approach march, in band widths: small enough
-#: to see f rise between a crease and a surface hit just behind it.
+#: to see f rise between a crease and a surface hit just behind it (for its
+#: first APPROACH_PATIENCE steps; it then grows, up to one band).
 APPROACH_MIN_STEP = 1.0 / 32.0
 #: Local minima of the iterates up to this many band widths are narrowed down.
 APPROACH_CANDIDATE = 3.0
 #: After this many steps the smallest step doubles every
-#: APPROACH_DOUBLING_STEPS steps (see :func:`closest_approach`).
+#: APPROACH_DOUBLING_STEPS steps, up to one band (see :func:`closest_approach`).
 APPROACH_PATIENCE = 32
 APPROACH_DOUBLING_STEPS = 8
 
@@ -436,21 +437,27 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     rendering's boundary band). The march steps by f / L, never by less than
     APPROACH_MIN_STEP band widths (a step that reaches the solid ends the
     search). Callers clip ``ray`` to its first hit, so that the two shortcuts
-    below cannot carry the search through the solid:
+    below cannot carry the search through the solid. Both are approximations
+    for speed, counted in a reverse pass of benchmarks/differentiable.py's
+    CSG configuration (scenes/default.xml), where they found the same band
+    lanes (within 0.0003 per sample) in 32 % (bounce rays) and 40 % (shadow
+    rays) fewer steps as 16-lane SIMD packets run them:
 
-    - A ray that leaves a surface (it starts within the smallest step of
-      it: bounce and shadow rays) starts its search one band along: a
-      minimum closer to its start than that is the start's own neighbourhood
-      (the start itself is never a minimum), and stepping out of it from
-      f = 0 took 7 of the 20 steps of the average shadow ray that the
-      search marched on the CSG part of scenes/default.xml (6 of 15.5 of a
-      bounce ray's), finding no minimum there.
+    - A ray that starts within the smallest step of the surface (or inside
+      it) starts its search one band along: bounce and shadow rays spawned
+      at a hit of this SDF, also rays leaving a mesh or another SDF that
+      touches it, and camera rays starting that close. The moved start is
+      not a minimum either, so a minimum within about a band of the start is
+      not found: near contacts and thin gaps narrower than a band, where
+      the band is biased anyway (README, "Known limits"). Stepping out of
+      f = 0 took 7 of the 20 steps of the average shadow ray the search
+      marched (6 of 15.5 of a bounce ray's), and found no minimum there.
     - After APPROACH_PATIENCE steps the smallest step doubles every
-      APPROACH_DOUBLING_STEPS: a ray crawling along a surface (leaving a
-      wall at a grazing angle) would otherwise step by a thirty-second of a
-      band for up to max_iter steps, and every ray in its SIMD packet waits
-      for it (13 % of the shadow rays that the search marched took more
-      than 32 steps, 0.4 % all 256).
+      APPROACH_DOUBLING_STEPS, up to one band: a ray crawling along a
+      surface (leaving a wall at a grazing angle) would otherwise step by a
+      thirty-second of a band for up to max_iter steps, and every ray in its
+      SIMD packet waits for it (13 % of the shadow rays the search marched
+      took more than 32 steps, 0.4 % all 256).
 
     A local minimum of the iterates below APPROACH_CANDIDATE bands
     is narrowed down by golden-section search between the iterates around
@@ -480,7 +487,8 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     def narrow(a, b):
         """Golden-section search for the minimum in [a, b] (unimodal). Each
         step keeps one inner point and its value for the next, so it
-        evaluates the field once (15 evaluations where 25 were)."""
+        evaluates the field once (14 evaluations in the kernel where 25
+        were: the last step's new point is never read)."""
         x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
         f1, f2 = field(x1), field(x2)
         for _ in range(APPROACH_REFINE_STEPS):
@@ -499,7 +507,7 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
 
     def body(t_lo, t, f, f_lo, found, t_min, step, i, marching):
         t_next = t + dr.maximum(f, step)
-        step = dr.select(i >= APPROACH_PATIENCE, step * growth, step)
+        step = dr.select(i >= APPROACH_PATIENCE, dr.minimum(step * growth, band), step)
         f_next = field(t_next)
         candidate = (f_lo >= f) & (f_next > f) & (f < APPROACH_CANDIDATE * band) & (f > 0)
         t_min, g = dr.if_stmt((t_lo, t_next), candidate, narrow,
@@ -516,7 +524,8 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
         state, cond, body,
         labels=("t_lo", "t", "f", "f_lo", "found", "t_min", "step", "i", "marching"),
         label="closest_approach")
-    found &= active
+    # (A narrowing bracket may reach past the ray's end.)
+    found &= active & (t_min <= t_stop)
     return found, dr.select(found, t_min, 0.0)
 
 

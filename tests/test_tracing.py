@@ -185,30 +185,30 @@ def test_closest_approach_finds_the_minimum_distance_along_a_ray(node, top, axis
 
 def test_closest_approach_of_a_ray_leaving_a_surface_finds_a_rim_further_along():
     # A ray leaving a box's top face (its start is on the surface) passes
-    # under a sphere by 0.02 (the band is 0.05): the search's start, moved
-    # one band along, does not skip it; the start itself is not a minimum.
+    # under a sphere by 0.02 (the band is 0.05), 1.6 bands along: the
+    # search's start, moved one band along, does not skip it.
     from mi_sdf.tracing import closest_approach
     band = 0.05
-    d = np.array([[1.0, 0.1, 0.0]]) / np.hypot(1.0, 0.1)
+    d = np.array([[1.0, 0.8, 0.0]]) / np.hypot(1.0, 0.8)
     o = np.array([[0.9, 0.5, 0.0]])
     up = np.array([-d[0, 1], d[0, 0], 0.0])
-    node = mi_sdf.box((1.0, 0.5, 1.0)) | mi_sdf.sphere(0.3, center=o[0] + 0.7 * d[0] + 0.32 * up)
+    node = mi_sdf.box((1.0, 0.5, 1.0)) | mi_sdf.sphere(0.3, center=o[0] + 0.08 * d[0] + 0.32 * up)
     found, t = closest_approach(node, rays(o, d, maxt=3.0), band)
     assert np.asarray(found).tolist() == [True]
-    assert abs(float(t[0]) - 0.7) < band / 50
+    assert abs(float(t[0]) - 0.08) < band / 50
 
 
 def test_closest_approach_of_a_ray_crawling_along_a_face_reaches_its_rim():
     # Just above a box's top face (by a 64th of the band: below the
-    # smallest step) for 40 band widths, then past its rim: the search ends
+    # smallest step) for 30 band widths, then past its rim: the search ends
     # at the rim's minimum rather than running out of steps on the way.
     from mi_sdf.tracing import closest_approach
     band = 0.05
     node = mi_sdf.box((1.0, 0.5, 1.0))
-    o, d = np.array([[-1.0, 0.5 + band / 64, 0.0]]), np.array([[1.0, 0.0, 0.0]])
+    o, d = np.array([[-0.5, 0.5 + band / 64, 0.0]]), np.array([[1.0, 0.0, 0.0]])
     found, t = closest_approach(node, rays(o, d, maxt=3.0), band)
     assert np.asarray(found).tolist() == [True]
-    assert float(t[0]) <= 2.0 + band
+    assert abs(float(t[0]) - 1.5) < band / 2
 
 
 def test_closest_approach_of_a_ray_starting_off_the_surface_searches_from_its_start():
@@ -220,3 +220,13 @@ def test_closest_approach_of_a_ray_starting_off_the_surface_searches_from_its_st
     found, t = closest_approach(mi_sdf.sphere(1.0), rays(o, d, maxt=3.0), band)
     assert np.asarray(found).tolist() == [True]
     assert abs(float(t[0]) - 0.02) < band / 50
+
+
+def test_closest_approach_is_not_found_beyond_the_end_of_the_ray():
+    # The ray ends just before its closest approach to the sphere: along
+    # what there is of it the distance only falls, and no minimum is found.
+    from mi_sdf.tracing import closest_approach
+    band = 0.05
+    o, d = np.array([[-1.0, 1.02, 0.0]] * 3), np.array([[1.0, 0.0, 0.0]] * 3)
+    found, t = closest_approach(mi_sdf.sphere(1.0), rays(o, d, maxt=[0.99, 0.995, 1.02]), band)
+    assert np.asarray(found).tolist() == [False, False, True]
