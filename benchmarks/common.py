@@ -109,7 +109,8 @@ def callgrind_counts(argv):
 def callgrind_count(name, fn):
     """Inside :func:`callgrind_counts`: count the instructions of ``fn()``
     under ``name`` (Dr.Jit on one thread: idle worker threads spin, and
-    their count is noise)."""
+    their count is noise; a :func:`callgrind_counts` child is so from its
+    import of this module, and this call then changes nothing)."""
     dr.set_thread_count(1)
     pid = str(os.getpid())
 
