@@ -255,7 +255,7 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     assert band_code <= labels, band_code - labels
 
 
-def gradients_with_and_without_the_hit_record(sc, keys, mode):
+def gradients_with_and_without_the_hit_record(sc, keys, mode, **options):
     """{record_hits: the gradients of ``keys`` (reverse mode: one pass for
     all) or the gradient image's weighted sum (forward mode, from the first
     key)}."""
@@ -263,7 +263,7 @@ def gradients_with_and_without_the_hit_record(sc, keys, mode):
     out = {}
     for record in (True, False):
         integrator = mi.load_dict({"type": "sdf_prb", "max_depth": sc.integrator().max_depth,
-                                   "record_hits": record})
+                                   "record_hits": record, **options})
         for key in keys if mode == "reverse" else keys[:1]:
             dr.enable_grad(params[key])
         params.update()
@@ -295,6 +295,21 @@ def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_tr
     sc = scene(part, max_depth=max_depth, extra=lamp)
     out = gradients_with_and_without_the_hit_record(
         sc, ["obj.root.1.radius", "sky.radiance.value"], mode)
+    assert np.all(np.abs(out[False]) > 1e-4), out
+    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+
+
+def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette():
+    """Vertices on either of two SDF shapes (the record's placement index
+    above 0), paths that Russian roulette ends from their second vertex:
+    the replay reading the record gets both shapes' gradients as one that
+    traces again."""
+    part = mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65)
+    ball = {**mi_sdf.sphere(0.3, center=(0.9, 0.0, 0.3)).to_dict(),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
+    sc = scene(part, max_depth=4, extra={"ball": ball, "floor": FLOOR})
+    out = gradients_with_and_without_the_hit_record(
+        sc, ["obj.root.1.radius", "ball.root.radius"], "reverse", rr_depth=1)
     assert np.all(np.abs(out[False]) > 1e-4), out
     np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
 
