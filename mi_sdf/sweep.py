@@ -743,14 +743,18 @@ def _result(engine, future, written):
     import distributed
     while True:
         try:
-            # (wait, not result(timeout=...): each result call that times out
-            # leaves a gather task behind, which fails noisily when the
-            # client closes: "Task exception was never retrieved ... AllExit")
+            # (wait first, not result(timeout=...) alone: each result call
+            # that times out leaves a gather task behind, which fails noisily
+            # when the client closes: "Task exception was never retrieved ...
+            # AllExit")
             distributed.wait(future, timeout=WORKER_POLL_S)
+            # The worker holding the result may leave between the wait and
+            # the gather; a gather without a timeout then waited forever for
+            # a worker to render the frame again (a test's sweep hung so,
+            # once in four suite runs).
+            return future.result(timeout=WORKER_POLL_S)
         except (TimeoutError, distributed.TimeoutError):
             engine.need_a_worker(written)
-            continue
-        return future.result()
 
 
 def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,

@@ -193,6 +193,41 @@ def test_a_sweep_whose_workers_all_leave_fails_after_the_timeout_keeping_its_fra
                                + ["ball_sweep.json"])  # complete frames, nothing partial
 
 
+def test_a_worker_that_leaves_after_its_frame_finished_ends_the_sweep_too(
+        tmp_path, scene, empty, monkeypatch):
+    """The worker holding a finished frame's result leaves before the
+    sweep gathers it (here: as soon as the sweep has seen the frame
+    finish): Dask would render the frame again, which needs a worker, and a
+    gather without a timeout waited for one forever."""
+    empty.scale(1)
+    with distributed.Client(empty.scheduler_address) as client:
+        client.wait_for_workers(1, timeout=60)
+    original = distributed.wait
+
+    def wait_then_lose_the_worker(*args, **kwargs):
+        done = original(*args, **kwargs)
+        empty.scale(0)
+        deadline = time.time() + 30
+        while empty.workers and time.time() < deadline:
+            time.sleep(0.05)
+        return done
+    monkeypatch.setattr(distributed, "wait", wait_then_lose_the_worker)
+    result = {}
+
+    def run():
+        try:
+            mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 2)}, tmp_path / "frames", spp=SPP,
+                         resolution=SIZE, cluster=empty.scheduler_address, worker_timeout=2)
+        except Exception as e:
+            result["error"] = e
+    runner = threading.Thread(target=run, daemon=True)  # (a sweep that hangs: left behind)
+    runner.start()
+    runner.join(90)
+    assert not runner.is_alive(), "the sweep waited on after its worker left"
+    assert isinstance(result.get("error"), SweepError), result
+    assert "the scheduler lost every worker, and none joined within 2 s" in str(result["error"])
+
+
 def test_a_frame_that_fails_on_a_worker_names_frame_worker_and_file(tmp_path, cluster):
     """A worker loads the scene itself (and keeps it; an edited file it
     loads again): its loader error comes back as one line naming the frame,
