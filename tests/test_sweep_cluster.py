@@ -134,6 +134,30 @@ def test_without_the_extra_the_command_names_it(tmp_path, scene):
     assert not (tmp_path / "frames").exists()
 
 
+def _sweep_in_a_thread(*args, **kwargs):
+    """Start ``mi_sdf.sweep(*args, **kwargs)`` in a daemon thread (a sweep
+    that hangs is left behind, not waited for); returns the thread and a
+    dict that gets the sweep's exception under "error"."""
+    result = {}
+
+    def run():
+        try:
+            mi_sdf.sweep(*args, **kwargs)
+        except Exception as e:
+            result["error"] = e
+    runner = threading.Thread(target=run, daemon=True)
+    runner.start()
+    return runner, result
+
+
+def _wait_for_a_frame(out, runner):
+    """Until the sweep in ``runner`` has written a frame into ``out`` (at
+    most two minutes, or until it ends)."""
+    deadline = time.time() + 120
+    while not list(out.glob("*.png")) and time.time() < deadline and runner.is_alive():
+        time.sleep(0.05)
+
+
 @pytest.fixture(scope="module")
 def empty():
     """A scheduler without workers (tests add and remove them)."""
@@ -166,19 +190,10 @@ def test_a_sweep_whose_workers_all_leave_fails_after_the_timeout_keeping_its_fra
     with distributed.Client(empty.scheduler_address) as client:
         client.wait_for_workers(1, timeout=60)
     out = tmp_path / "frames"
-    result = {}
-
-    def run():
-        try:
-            mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 8)}, out, spp=SPP, resolution=SIZE,
-                         cluster=empty.scheduler_address, worker_timeout=2)
-        except Exception as e:
-            result["error"] = e
-    runner = threading.Thread(target=run, daemon=True)  # (a sweep that hangs: left behind)
-    runner.start()
-    deadline = time.time() + 120
-    while not list(out.glob("*.png")) and time.time() < deadline and runner.is_alive():
-        time.sleep(0.05)
+    runner, result = _sweep_in_a_thread(scene, {RADIUS: (0.3, 0.9, 8)}, out, spp=SPP,
+                                        resolution=SIZE, cluster=empty.scheduler_address,
+                                        worker_timeout=2)
+    _wait_for_a_frame(out, runner)
     empty.scale(0)  # every worker leaves, in the middle of the sweep
     runner.join(90)
     assert not runner.is_alive(), "the sweep waited on after its workers left"
@@ -212,16 +227,9 @@ def test_a_worker_that_leaves_after_its_frame_finished_ends_the_sweep_too(
             time.sleep(0.05)
         return done
     monkeypatch.setattr(distributed, "wait", wait_then_lose_the_worker)
-    result = {}
-
-    def run():
-        try:
-            mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 2)}, tmp_path / "frames", spp=SPP,
-                         resolution=SIZE, cluster=empty.scheduler_address, worker_timeout=2)
-        except Exception as e:
-            result["error"] = e
-    runner = threading.Thread(target=run, daemon=True)  # (a sweep that hangs: left behind)
-    runner.start()
+    runner, result = _sweep_in_a_thread(scene, {RADIUS: (0.3, 0.9, 2)}, tmp_path / "frames",
+                                        spp=SPP, resolution=SIZE,
+                                        cluster=empty.scheduler_address, worker_timeout=2)
     runner.join(90)
     assert not runner.is_alive(), "the sweep waited on after its worker left"
     assert isinstance(result.get("error"), SweepError), result
@@ -264,22 +272,12 @@ def test_a_malformed_scheduler_address_is_named_as_such(tmp_path, scene, address
 
 def test_a_sweep_that_loses_its_scheduler_says_so_and_keeps_its_frames(tmp_path, scene):
     out = tmp_path / "frames"
-    result = {}
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                                   **NO_DASHBOARD) as doomed:
         address = doomed.scheduler_address
-
-        def run():
-            try:
-                mi_sdf.sweep(scene, {RADIUS: (0.3, 0.9, 12)}, out, spp=SPP, resolution=SIZE,
-                             cluster=address)
-            except Exception as e:
-                result["error"] = e
-        runner = threading.Thread(target=run, daemon=True)
-        runner.start()
-        deadline = time.time() + 120
-        while not list(out.glob("*.png")) and time.time() < deadline and runner.is_alive():
-            time.sleep(0.05)
+        runner, result = _sweep_in_a_thread(scene, {RADIUS: (0.3, 0.9, 12)}, out, spp=SPP,
+                                            resolution=SIZE, cluster=address)
+        _wait_for_a_frame(out, runner)
     runner.join(90)  # (the cluster closed: its scheduler is gone)
     assert not runner.is_alive()
     error = result["error"]
