@@ -487,18 +487,24 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     def narrow(a, b):
         """Golden-section search for the minimum in [a, b] (unimodal). Each
         step keeps one inner point and its value for the next, so it
-        evaluates the field once (14 evaluations in the kernel where 25
-        were: the last step's new point is never read)."""
+        evaluates the field once. A loop, not unrolled: the field is traced
+        once for all the steps (Python tracing is a derivative pass's fixed
+        cost, and this search runs at three places in it)."""
         x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
-        f1, f2 = field(x1), field(x2)
-        for _ in range(APPROACH_REFINE_STEPS):
+
+        def step(a, b, x1, x2, f1, f2, i):
             left = f1 < f2  # (the minimum is in [a, x2]: x1 is its upper inner point)
             a, b = dr.select(left, a, x1), dr.select(left, x2, b)
             kept, f_kept = dr.select(left, x1, x2), dr.select(left, f1, f2)
             new = dr.select(left, b - ratio * (b - a), a + ratio * (b - a))
             f_new = field(new)
-            x1, f1 = dr.select(left, new, kept), dr.select(left, f_new, f_kept)
-            x2, f2 = dr.select(left, kept, new), dr.select(left, f_kept, f_new)
+            return (a, b, dr.select(left, new, kept), dr.select(left, kept, new),
+                    dr.select(left, f_new, f_kept), dr.select(left, f_kept, f_new), i + 1)
+
+        a, b, *_ = dr.while_loop(
+            (a, b, x1, x2, field(x1), field(x2), mi.UInt32(0)),
+            lambda *state: state[-1] < APPROACH_REFINE_STEPS, step,
+            labels=("a", "b", "x1", "x2", "f1", "f2", "i"), label="narrow_approach")
         t = 0.5 * (a + b)
         return t, field(t)
 
