@@ -87,7 +87,7 @@ class Node:
         self.children = [validate.node(func, f"child {i}", c)
                          for i, c in enumerate(children)]
         self.p, self._kernel, self._derived, self._variant = {}, {}, {}, None
-        self._stamp = 0
+        self._stamp, self._subtree_stamp = 0, (None, 0)
         given = {}
         for name, (check, default) in self.PARAMS.items():
             value = params.get(name, default)
@@ -126,6 +126,7 @@ class Node:
         self._check(new)
         self.p, self._kernel = new, new_kernel
         self._derived, self._stamp = {}, next(_STAMPS)
+        _CHANGES.note()  # (after the stamp is in place: see :meth:`stamp`)
         self.exact, self.lipschitz = self._properties()
         if mi.variant() is not None and not mi.variant().startswith("scalar"):
             self.v  # kernel values now, outside any kernel
@@ -201,7 +202,13 @@ class Node:
         No parameters.
 
         Example: ``s = mi_sdf.sphere(); a = s.stamp(); s.set_params({}); s.stamp() != a``"""
-        return max(n._stamp for _, n in self.walk())
+        # (Asked for each derived constant as kernels are traced: kept while
+        # no parameter anywhere was set since, as walking the tree each
+        # time was 12 % of a derivative pass's Python tracing.)
+        latest = _CHANGES.latest  # (read before the walk)
+        if self._subtree_stamp[0] != latest:
+            self._subtree_stamp = (latest, max(n._stamp for _, n in self.walk()))
+        return self._subtree_stamp[1]
 
     def requires_grad(self):
         """Does any parameter of this subtree carry a gradient? (Whether or
@@ -470,7 +477,21 @@ class Node:
         return f"{self.TYPE}({inner})"
 
 
-_STAMPS = itertools.count()
+_STAMPS = itertools.count(1)
+
+
+class _Changes:
+    """The number of the latest parameter change anywhere, drawn after the
+    changed node's stamp is in place: a subtree's stamp cached under it is
+    valid while it stays the latest."""
+    latest = 0
+
+    @classmethod
+    def note(cls):
+        cls.latest = next(_STAMPS)
+
+
+_CHANGES = _Changes
 
 
 def _has_gradient(value):
