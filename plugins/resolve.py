@@ -141,10 +141,10 @@ class SceneTracer:
         return run
 
     @staticmethod
-    def _group_interaction(group):
+    def _group_interaction(group, shading=True):
         def run(ray, t, member, live):
-            return group.run(member, live,
-                             lambda: group.representative.interaction(ray, t, live))
+            return group.run(member, live, lambda: group.representative.interaction(
+                ray, t, live, shading=shading))
         return run
 
     def _mesh_intersect(self, ray, active, coherent=False):
@@ -159,7 +159,7 @@ class SceneTracer:
         return si
 
     # ------------------------------------------------------------ queries
-    def ray_intersect(self, ray, active=True, coherent=False):
+    def ray_intersect(self, ray, active=True, coherent=False, shading=True):
         """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`.
         ``coherent``: Embree's hint that the rays of a SIMD packet travel
         together (camera rays; Mitsuba's ``path`` sets it at depth 0).
@@ -167,7 +167,9 @@ class SceneTracer:
         Each SDF is traced clipped to the nearest hit so far; only scalars
         are kept per shape. The surface interaction is built once, for the
         winning shape: directly for one SDF, through one ``dr.switch`` over
-        the shapes for several (each lane runs only its own shape's normal)."""
+        the shapes for several (each lane runs only its own shape's normal).
+        ``shading=False``: the SDF hits' interaction has no texture or
+        shading frame (:meth:`placement_interaction`)."""
         active = mi.Bool(active)
         si = self._mesh_intersect(ray, active, coherent)
         if not self.sdfs:
@@ -175,7 +177,7 @@ class SceneTracer:
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
         t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
-        return self._hit(ray, si, t, index, found, iterations, residual)
+        return self._hit(ray, si, t, index, found, iterations, residual, shading)
 
     def recorded_hit(self, ray, t, index, found, active=True, coherent=False):
         """The hit that :meth:`ray_intersect` found for ``ray`` before, from
@@ -190,13 +192,14 @@ class SceneTracer:
         zero = mi.Float(0.0)
         return self._hit(ray, si, t, index, found, zero, zero)
 
-    def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None):
+    def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None,
+             shading=True):
         """The :class:`Hit` of SDF placement ``index`` at ``t`` where
         ``found``, else of the mesh interaction ``si``."""
         if not self.sdfs:  # (no SDF hit anywhere: what a hit record writes)
             zero = mi.Float(0.0)
             return Hit(si, zero, zero, zero, zero, mi.UInt32(0), mi.Bool(False))
-        sdf_si = self.placement_interaction(ray, t, index, found)
+        sdf_si = self.placement_interaction(ray, t, index, found, shading)
         offset = self.spawn_offset(sdf_si.p, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
@@ -215,27 +218,32 @@ class SceneTracer:
         return (SPAWN_EPS_FACTOR * self.eps_of(index, active)
                 + (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
 
-    def placement_interaction(self, ray, t, index, found):
+    def placement_interaction(self, ray, t, index, found, shading=True):
         """The surface interaction of the SDF hit at ``t`` (of placement
         ``index``): directly for one SDF, through one ``dr.switch`` over the
         shapes for several (each lane runs only its own shape's normal);
-        an instanced copy's is made in its frame and placed in the world."""
+        an instanced copy's is made in its frame and placed in the world.
+        ``shading=False``: only its distance, point and normal
+        (:meth:`SDFShape.interaction`)."""
         local = self._local_ray(ray, index, found)
         if len(self.sdfs) == 1:
-            sdf_si = self.sdfs[0].interaction(local, t)
+            sdf_si = self.sdfs[0].interaction(local, t, shading=shading)
         elif self._grouped is not None:
-            sdf_si = self._grouped_call(self._group_interaction, index, found, local, t)
+            sdf_si = self._grouped_call(functools.partial(self._group_interaction,
+                                                          shading=shading),
+                                        index, found, local, t)
             # (The representative's interaction names the representative.)
             sdf_si.shape = dr.gather(mi.ShapePtr, self.plan.table.shapes, index, found)
         else:
             shape = dr.gather(mi.UInt32, self._shape_of, index, found)
-            sdf_si = dr.switch(shape, [s.interaction for s in self.sdfs], local, t, found)
+            sdf_si = dr.switch(shape, [functools.partial(s.interaction, shading=shading)
+                                       for s in self.sdfs], local, t, found)
         if self.plan.instanced:
-            sdf_si = self._placed(sdf_si, ray, index, found)
+            sdf_si = self._placed(sdf_si, ray, index, found, shading)
         sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
         return sdf_si
 
-    def _placed(self, si, ray, index, active):
+    def _placed(self, si, ray, index, active, shading=True):
         """The interaction ``si`` made in the frame of placement ``index``,
         placed in the world as Mitsuba's ``instance`` places its shapes'
         (normals by the inverse transpose, tangents by the matrix, the
@@ -244,11 +252,13 @@ class SceneTracer:
         m_inv = dr.gather(mi.Matrix4f, self._to_local, index, active)
         si.p = ray(si.t)
         si.n = dr.normalize(_affine(m_inv, si.n, 0.0, transpose=True))
+        si.instance = dr.gather(mi.ShapePtr, self._instances, index, active)
+        if not shading:
+            return si
         si.sh_frame.n = dr.normalize(_affine(m_inv, si.sh_frame.n, 0.0, transpose=True))
         si.dp_du, si.dp_dv = _affine(m, si.dp_du, 0.0), _affine(m, si.dp_dv, 0.0)
         si.initialize_sh_frame()
         si.wi = si.to_local(-ray.d)
-        si.instance = dr.gather(mi.ShapePtr, self._instances, index, active)
         return si
 
     def reattach(self, hit, ray):
@@ -266,7 +276,7 @@ class SceneTracer:
         parameters (:meth:`SDFShape.interaction`); fixed where not ``found``."""
         if not self.moving:
             return ray(t)
-        p = self.placement_interaction(ray, t, index, found).p
+        p = self.placement_interaction(ray, t, index, found, shading=False).p
         return dr.select(found, p, dr.detach(ray(t)))
 
     @staticmethod

@@ -321,9 +321,13 @@ class SDFShape(mi.Mesh):
         tracing.prepare(self.root)
         self.kernel_bounds()
 
-    def interaction(self, ray, t, active=True):
+    def interaction(self, ray, t, active=True, shading=True):
         """Complete ``SurfaceInteraction3f`` of a hit at ``t`` along ``ray``,
-        so that every Mitsuba BSDF, texture and emitter query works unchanged.
+        so that every Mitsuba BSDF, texture and emitter query works unchanged;
+        ``shading=False``: only its distance, point and normal (no texture
+        coordinates, tangents, shading frame or ``wi``), for the derivative
+        passes' queries that move a point or find a distance, where tracing
+        the rest cost Python time even though its kernel code is dropped.
 
         The point and the normal are evaluated in the frame the march runs
         in, centred on the bounds (:func:`mi_sdf.tracing.prepare`): far from
@@ -360,14 +364,16 @@ class SDFShape(mi.Mesh):
         si.t = t
         si.p = p
         si.n = n
+        si.time = ray.time
+        si.wavelengths = ray.wavelengths
+        si.shape = mi.ShapePtr(self)
+        if not shading:
+            return si
         # The primitive the hit lies on textures it, and its tangents orient
         # the shading frame, as Mitsuba's shapes do (initialize_sh_frame).
         si.uv, si.dp_du, si.dp_dv = frame.local.tex_frame(dr.detach(q))
         si.sh_frame = mi.Frame3f(n)
         si.initialize_sh_frame()
-        si.time = ray.time
-        si.wavelengths = ray.wavelengths
-        si.shape = mi.ShapePtr(self)
         si.wi = si.to_local(-ray.d)
         return si
 
