@@ -32,13 +32,11 @@ class PathState:
         "ray": mi.Ray3f, "depth": mi.UInt32, "L": mi.Spectrum, "δL": mi.Spectrum,
         "β": mi.Spectrum, "η": mi.Float, "active": mi.Bool, "valid": mi.Bool,
         "prev_si": mi.Interaction3f, "prev_bsdf_pdf": mi.Float,
-        "prev_bsdf_delta": mi.Bool, "t_first": mi.Float,
+        "prev_bsdf_delta": mi.Bool,
         # The ray that found the previous vertex, and its SDF hit (if any),
         # so that a derivative pass can move the vertex it leaves.
         "prev_ray": mi.Ray3f, "prev_sdf_t": mi.Float, "prev_sdf_index": mi.UInt32,
         "prev_sdf_found": mi.Bool,
-        # The first hit's SDF record (the camera's boundary terms use it).
-        "first_sdf_t": mi.Float, "first_sdf_index": mi.UInt32, "first_sdf_found": mi.Bool,
     }
 
     def __init__(self, ray=None, L=None, δL=None, active=None, depth=0):
@@ -59,17 +57,15 @@ class PathState:
         self.active, self.valid = full(mi.Bool, True) & active, full(mi.Bool, False)
         self.prev_si = dr.zeros(mi.Interaction3f, n)
         self.prev_bsdf_pdf, self.prev_bsdf_delta = full(mi.Float, 1.0), full(mi.Bool, True)
-        self.t_first = full(mi.Float, dr.inf)
         self.prev_ray = mi.Ray3f(self.ray)
         self.prev_sdf_t, self.prev_sdf_index = full(mi.Float, 0.0), full(mi.UInt32, 0)
         self.prev_sdf_found = full(mi.Bool, False)
-        self.first_sdf_t, self.first_sdf_index = full(mi.Float, 0.0), full(mi.UInt32, 0)
-        self.first_sdf_found = full(mi.Bool, False)
 
 
 class RandomStream:
     """Random numbers for the paths a derivative pass traces beside the
-    replayed one (from just inside a bounce ray's silhouette): a stream of
+    replayed one (from just inside a silhouette that a camera or bounce ray
+    passes, or just across a crease the camera sees): a stream of
     their own, so that the replay draws exactly the numbers its primal pass
     drew. Seeded from a copy of the pass's sampler (which that copy's draw
     leaves untouched), so that it changes with the seed."""
@@ -94,9 +90,11 @@ class Paths:
     of each SDF's size) is the silhouette band of the derivative passes'
     shadow-ray boundary terms (unused in primal passes)."""
 
-    def __init__(self, name, max_depth, rr_depth, hide_emitters, band=None):
+    def __init__(self, name, max_depth, rr_depth, hide_emitters, band=None,
+                 indirect_boundary=True):
         self.name, self.max_depth, self.rr_depth = name, max_depth, rr_depth
         self.hide_emitters, self.band_fraction = hide_emitters, band
+        self.indirect_boundary = indirect_boundary
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
@@ -104,7 +102,8 @@ class Paths:
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
         pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
-        terms of SDF silhouettes seen along bounce rays. ``after``: the
+        terms of SDF silhouettes and creases seen along camera rays, and
+        along bounce rays where ``indirect_boundary``. ``after``: the
         state of a path whose vertex ``ray`` leaves, whose BSDF sample
         weighs emission at the first hit (MIS) as it does for ``after``'s
         own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
@@ -164,12 +163,6 @@ class Paths:
             # a packet of them together.)
             hit = tracer.ray_intersect(s.ray, s.active, coherent=s.depth == 0)
             si = hit.si
-        s.t_first = dr.select(s.depth == 0, hit.si.t, s.t_first)
-        if not primal and tracer.moving:  # (what the boundary terms read)
-            first = s.active & (s.depth == 0)
-            s.first_sdf_t = dr.select(first, hit.sdf_t, s.first_sdf_t)
-            s.first_sdf_index = dr.select(first, hit.sdf_index, s.first_sdf_index)
-            s.first_sdf_found = dr.select(first, hit.sdf_found, s.first_sdf_found)
         if not primal and not replay:
             with dr.resume_grad():
                 si = tracer.reattach(hit, s.ray)
@@ -226,9 +219,9 @@ class Paths:
                     # The light this unoccluded shadow ray delivers is what
                     # an SDF silhouette next to it would take away: with
                     # its MIS weight where BSDF-sampled rays carry boundary
-                    # terms too (``stream``), else without (the light
+                    # terms too (``indirect_boundary``), else without (the light
                     # samples alone estimate the whole shadow boundary).
-                    weight = mis_em if stream is not None else 1.0
+                    weight = mis_em if self.indirect_boundary else 1.0
                     delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
                     band = self.band(tracer, shadow, active_em)
 
@@ -236,8 +229,9 @@ class Paths:
                         # (The moving shading point is attached again in
                         # here: AD edges must not leave the conditional.)
                         with dr.resume_grad():
-                            si_here = tracer.reattach(hit, s.ray)
-                            return self.band_term(tracer, _moving(shadow, si_here, ds),
+                            p = tracer.moving_point(s.ray, hit.sdf_t, hit.sdf_index,
+                                                    hit.sdf_found)
+                            return self.band_term(tracer, _moving(shadow, p, ds),
                                                   -delivered, *band)
                     self._propagate_where(mode, s, band[0], shadow_term,
                                           "sdf_prb_shadow_boundary")
@@ -286,15 +280,21 @@ class Paths:
         return s
 
     def _incoming_boundary(self, mode, scene, tracer, lights, plan, stream, s, hit):
-        """The boundary term of SDF silhouettes that the ray arriving at
-        this vertex passes (bounce rays: depth >= 1; the camera's are
-        :class:`SDFPRBIntegrator`'s): as for the camera, a path traced just
-        inside the silhouette (with ``stream``'s random numbers), against
-        what the rest of this path brings, ``s.L`` in the replay. The ray
-        leaves the previous vertex as it moves (its direction held, as path
-        replay holds sampled directions): a dent that grows like itself
-        keeps the sky its points see. Propagated where the ray is in a
-        band only (about 1 % of bounce rays).
+        """The boundary terms of what the ray arriving at this vertex sees:
+        SDF silhouettes that it passes within the band (camera rays, and
+        bounce rays where ``indirect_boundary``), and at the camera's first
+        hit, set-operation creases between two faces it sees. Each is a
+        path traced just inside the silhouette (:func:`silhouette_inside_ray`)
+        or just across the crease (with ``stream``'s random numbers), against
+        what the rest of this path brings, ``s.L`` in the replay, times
+        -∂h/∂θ / band, h being the ray's miss distance or the crease margin.
+        The ray leaves the previous vertex as it moves (its direction held,
+        as path replay holds sampled directions): a dent that grows like
+        itself keeps the sky its points see. Propagated where the ray is in
+        a band only (about 1 % of rays): in the replay's loop, so that
+        camera and bounce rays share one traced path and one kernel (the
+        camera's terms after the loop traced a path of their own: a fifth
+        of a reverse pass's Python tracing).
 
         Emission on the silhouette's own surface, just inside, is weighted
         by MIS against emitter sampling at the previous vertex. For the
@@ -308,15 +308,22 @@ class Paths:
         lit; weighting all of it 1, a ball lit by an SDF light got +0.0075
         against a finite difference of -0.033)."""
         near = tracer.clipped(s.ray, hit.si.t)
-        band = self.band(tracer, near, s.active & (s.depth > 0))
+        camera = s.depth == 0
+        band = self.band(tracer, near,
+                         s.active if self.indirect_boundary else s.active & camera)
         found, index, t, width = band
+        first = s.active & camera & hit.sdf_found
+        on_crease, beyond, crease_width = self._crease_band(tracer, s.ray, hit, first, found)
 
         def term(stream):
             with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
                 inside_ray, t_own = self.inside_ray(tracer, near, band)
-                inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream, inside_ray,
-                                    mi.Spectrum(0.0), mi.Spectrum(0.0), found, depth=s.depth,
-                                    after=s, lights=lights)
+                across_ray = mi.Ray3f(s.ray.o, dr.normalize(beyond - s.ray.o), s.ray.maxt,
+                                      s.ray.time, s.ray.wavelengths)
+                inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream,
+                                    dr.select(found, inside_ray, across_ray),
+                                    mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
+                                    depth=s.depth, after=s, lights=lights)
             delta = s.β * inside.L - s.L
             with dr.resume_grad():
                 p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
@@ -324,6 +331,12 @@ class Paths:
                 moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
                                   near.wavelengths)
                 result = self.band_term(tracer, moving, delta, *band)
+                # (The crease margin attached again in here: AD edges must
+                # not leave the conditional.)
+                h, _, _ = tracer.crease(tracer.placement_interaction(
+                    s.ray, hit.sdf_t, hit.sdf_index, on_crease, shading=False),
+                    hit.sdf_index, on_crease, self.band_fraction)
+                result += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
             if lights.lights:  # (SDF emitters: else nothing emits on an SDF)
                 with dr.suspend_grad():
                     # The share of the silhouette's own emission that MIS
@@ -338,7 +351,29 @@ class Paths:
                     result += self.band_term(tracer, near, s.β * (1.0 - mis_own) * Le_own,
                                              *band)
             return result
-        self._propagate_where(mode, s, found, term, "sdf_prb_bounce_boundary", stream)
+        self._propagate_where(mode, s, found | on_crease, term, "sdf_prb_incoming_boundary",
+                              stream)
+
+    def _crease_band(self, tracer, ray, hit, first, silhouette):
+        """Where the camera's first SDF hit (lanes ``first``, not in a
+        ``silhouette`` band) lies within the band of a set-operation crease
+        between two faces the camera sees: (on the crease, the point just
+        across it that a camera ray aims at, the band's width). Its band lies
+        on one side only: the face seen more squarely, whose hits move least
+        as the surface moves (hits on the other move as 1/cos along the
+        ray). Searched in a symbolic conditional: in the replay's loop only
+        the packets holding a camera ray's hit run it."""
+        def test(ray):
+            width = tracer.band_width(self.band_fraction, hit.sdf_index, first)
+            h, other, beyond = tracer.crease(hit.si, hit.sdf_index, first, self.band_fraction)
+            facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
+            on = first & ~silhouette & (h > 0) & (h < width) & (facing_other > 0) & \
+                (-dr.dot(hit.si.n, ray.d) >= facing_other)
+            return on, mi.Point3f(beyond), width
+        def none(ray):  # (an aim point off the ray's origin: a finite direction)
+            return mi.Bool(False), mi.Point3f(ray.o + ray.d), mi.Float(1.0)
+        return dr.if_stmt((ray,), first, test, none, mode="symbolic",
+                          label="sdf_prb_crease_band")
 
     def _propagate_where(self, mode, s, where, term, label, stream=None):
         """Propagate the contribution ``term()`` (built inside) of the lanes
@@ -431,12 +466,12 @@ class Paths:
         return dr.select(in_band, delta * (g0 - g) / width, 0.0)
 
 
-def _moving(shadow, si, ds):
-    """The shadow ray ``shadow`` leaving the moving shading point ``si``
+def _moving(shadow, p, ds):
+    """The shadow ray ``shadow`` leaving the moving shading point ``p``
     (attached), towards the sampled emitter point (or in the sampled
     direction, for emitters at infinity): its miss distance then changes
     with the surface the shadow falls on as well as with the occluder."""
-    o = shadow.o + (si.p - dr.detach(si.p))
+    o = shadow.o + (p - dr.detach(p))
     flags = ds.emitter.flags()
     is_infinite = mi.has_flag(flags, mi.EmitterFlags.Infinite) | \
         mi.has_flag(flags, mi.EmitterFlags.DeltaDirection)
@@ -477,7 +512,7 @@ def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
         return active & ~done & (k < INSIDE_DOUBLINGS)
 
     def body(k, done, t_own):
-        hit = tracer.ray_intersect(aimed(k), active & ~done)
+        hit = tracer.ray_intersect(aimed(k), active & ~done, shading=False)
         window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
         done = hit.si.is_valid() & (hit.si.t < t + window)
         own = done & hit.sdf_found & (hit.sdf_index == index)

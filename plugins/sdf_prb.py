@@ -9,9 +9,8 @@ import drjit as dr
 import mitsuba as mi
 from mitsuba.ad.integrators.common import RBIntegrator
 
-from mi_sdf.node import normalize_or
 from .hit_record import HitRecord
-from .paths import Paths, PathState, RandomStream
+from .paths import Paths, RandomStream
 from .prepared import for_render
 from .placements import TableCache
 
@@ -74,27 +73,25 @@ class SDFPRBIntegrator(RBIntegrator):
     turns the boundary term into ΔL · (-∂g/∂θ) / band, where ∂g/∂θ is the
     derivative of f at the closest point (envelope theorem) and ΔL is the
     radiance just inside the silhouette minus the ray's own: for a camera
-    ray, a second path traced just inside; for a shadow ray, minus the
+    ray, a second path traced just inside (and for a camera ray hitting
+    within the band of a set-operation crease between two faces it sees,
+    one traced just across the crease); for a shadow ray, minus the
     light it delivers (weighted by its MIS weight: bounce rays carry the
     rest); for a bounce ray, a second path from just inside, traced with
     random numbers of its own, against the rest of the replayed path, the
     ray leaving its moving vertex (emission on the silhouette's own surface
     weighs 1 for the silhouette's own motion, which emitter sampling never
-    sees, and its MIS weight for the vertex's). The estimate is biased by O(band) and
-    its variance grows as 1/band.
+    sees, and its MIS weight for the vertex's). Camera and bounce rays share
+    one piece of code in the replay's loop (:meth:`.paths.Paths._incoming_boundary`).
+    The estimate is biased by O(band) and its variance grows as 1/band.
     """
 
     def __init__(self, props):
         super().__init__(props)
         self.tables = TableCache()  # (the scene's placements, kept between renders)
+        self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters)
         self.band = props.get("band", 0.005)
-        if not isinstance(self.band, (int, float)) or not 0 < self.band < 1:
-            raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
-                             f"got {self.band!r}")
         self.indirect_boundary = props.get("indirect_boundary", True)
-        if not isinstance(self.indirect_boundary, bool):
-            raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
-                             f"got {self.indirect_boundary!r}")
         self.record_hits = props.get("record_hits", True)
         if not isinstance(self.record_hits, bool):
             raise ValueError(f"sdf_prb: parameter 'record_hits' must be true or false, "
@@ -103,8 +100,33 @@ class SDFPRBIntegrator(RBIntegrator):
         #: the replay then reads back: see ``render_backward``); per thread,
         #: so that a plain render beside it records nothing.
         self._recording = threading.local()
-        self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters,
-                           self.band)
+
+    # (The boundary settings live with the path sampler that reads them, so
+    # that one set on the integrator after loading reaches it.)
+    @property
+    def band(self):
+        """The silhouette band, a fraction of each SDF's bounding-box diagonal."""
+        return self.paths.band_fraction
+
+    @band.setter
+    def band(self, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                not 0 < value < 1:
+            raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
+                             f"got {value!r}")
+        self.paths.band_fraction = value
+
+    @property
+    def indirect_boundary(self):
+        """Whether bounce rays' silhouettes get boundary terms."""
+        return self.paths.indirect_boundary
+
+    @indirect_boundary.setter
+    def indirect_boundary(self, value):
+        if not isinstance(value, bool):
+            raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
+                             f"got {value!r}")
+        self.paths.indirect_boundary = value
 
     # Mitsuba's derivative passes run sample() twice: a primal pass, whose
     # last output reaches the replay as its ``state_in``, then the replay.
@@ -154,73 +176,13 @@ class SDFPRBIntegrator(RBIntegrator):
             # gradient moves SDF surfaces that ``moving`` does not see.)
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
-        stream = RandomStream(sampler, dr.width(ray.o)) \
-            if boundaries and self.indirect_boundary else None
+        stream = RandomStream(sampler, dr.width(ray.o)) if boundaries else None
         state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                                  mi.Spectrum(0.0 if primal else state_in),
                                  mi.Spectrum(δL if δL is not None else 0.0), active,
                                  stream=stream, lights=lights, record=record)
-        if dr.hint(boundaries, mode="scalar"):
-            # Silhouettes and creases seen by the camera.
-            self._camera_boundary(mode, scene, tracer, lights, plan, sampler, ray, state,
-                                  state_in, active)
         state_out = (state.L, record) if primal and record is not None else state.L
         return (state.L if primal else state.δL), state.valid, [], state_out
-
-    # ------------------------------------------------------------- boundary
-    def _camera_boundary(self, mode, scene, tracer, lights, plan, sampler, ray, state,
-                         state_in, active):
-        """The boundary terms of what the camera sees directly: SDF
-        silhouettes (rays passing a surface within the band; a path traced
-        just inside, :func:`~.paths.silhouette_inside_ray`) and set-operation creases on the
-        visible surface (hits within the band of a crease between two
-        front-facing faces; a path from a camera ray just across it). Each
-        sends (L_across - L) · (-∂h/∂θ) / band along the
-        adjoint, h being the ray's miss distance or the crease margin."""
-        near = tracer.clipped(ray, state.t_first)
-        silhouette = self.paths.band(tracer, near, active)
-        found = silhouette[0]
-
-        # The camera ray's first SDF hit, rebuilt from the replay's record
-        # of it (not traced again).
-        first = state.first_sdf_found & active
-        index0, t0 = state.first_sdf_index, state.first_sdf_t
-        si0 = tracer.placement_interaction(ray, t0, index0, first)
-        crease_width = tracer.band_width(self.band, index0, first)
-        h, other, beyond = tracer.crease(si0, index0, first, self.band)
-        # A crease between two faces the camera sees (else it is a
-        # silhouette, above). Its band lies on one side only: the face seen
-        # more squarely, whose hits move least as the surface moves (hits on
-        # the other move as 1/cos along the ray).
-        facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
-        on_crease = first & ~found & (h > 0) & (h < crease_width) & \
-            (facing_other > 0) & (-dr.dot(si0.n, ray.d) >= facing_other)
-
-        def attach(δL, sampler):
-            # Only the lanes in a band (a few %) get here: the path across
-            # the silhouette or crease is traced in the SIMD packets that
-            # hold one.
-            inside_ray, _ = self.paths.inside_ray(tracer, near, silhouette)
-            across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
-                                  ray.wavelengths)
-            inside = self.paths.trace(dr.ADMode.Primal, scene, tracer, plan, sampler,
-                                      dr.select(found, inside_ray, across_ray),
-                                      mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
-                                      lights=lights)
-            delta = inside.L - state_in
-            with dr.resume_grad():
-                term = self.paths.band_term(tracer, near, delta, *silhouette)
-                h, _, _ = tracer.crease(tracer.placement_interaction(ray, t0, index0, first),
-                                        index0, first, self.band)
-                term += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
-            s = PathState(); s.δL = δL
-            self.paths.backpropagate(mode, s, term)
-            return s.δL, sampler
-
-        # (The sampler is state: the path across draws from it.)
-        state.δL, _ = dr.if_stmt((state.δL, sampler), found | on_crease, attach,
-                                 lambda δL, sampler: (δL, sampler), mode="symbolic",
-                                 label="sdf_prb_camera_boundary")
 
     def to_string(self):
         return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "

@@ -114,18 +114,31 @@ CASES = {
 }
 
 
-#: Seeds of the AD estimate where 4 are too few: the box centre's edge terms
-#: are noisy (12 seeds of 256 spp: AD 0.0286 ± 0.0012 against FD 0.0300; the
-#: mean of 4 seeds scatters by 8 %, next to a bias of 5 %).
-SEEDS = {"box centre (edges between visible faces)": 12}
+#: Seeds of the AD estimate (256 spp each). The boundary terms are noisy: one
+#: seed scatters by up to 16 % (the translation), so 4 seeds passed or failed
+#: a 10 % tolerance by the luck of the random numbers (moving the camera's
+#: terms into the replay's loop drew other ones, and 3 of 8 cases failed with
+#: the same expectation as before). With 16 the mean scatters by 4 % at most.
+#: Crease terms are biased by about 5 % (the band's one side): the chamfer,
+#: 48 seeds, AD -0.0286 ± 0.0007 against FD -0.0300; the box centre, 12
+#: seeds, 0.0286 ± 0.0012 against 0.0300.
+SEEDS = 16
+
+#: Bands other than the default 0.005 (a fraction of the part's size). The
+#: band's bias is O(band); at the dent's rim, where the wall just inside is
+#: seen nearly edge-on, it is the largest of these cases (16 seeds: AD/FD
+#: 0.87 at band 0.01, 0.90 at 0.005, 0.95 at 0.0025), so that case runs at
+#: half the default band.
+BANDS = {"radius of a spherical dent (its rim hides the wall behind)": 0.0025}
 
 
 @pytest.mark.parametrize("case", CASES)
 def test_gradients_match_finite_differences(case):
     part, key, make, x0, h, sun, *camera = CASES[case]
     sc = scene(part, sun=sun, **({"origin": camera[0]} if camera else {}))
+    sc.integrator().band = BANDS.get(case, sc.integrator().band)
     fd = finite_difference(sc, key, make, x0, h)
-    ad = reverse_mode(sc, key, make, x0, seeds=range(SEEDS.get(case, 4)))
+    ad = reverse_mode(sc, key, make, x0, seeds=range(SEEDS))
     assert abs(fd) > 1e-3  # the case has a gradient to get right
     assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
 
@@ -248,8 +261,8 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
                                  0.5, monkeypatch)
     assert "sdf_prb (Backward)" in labels  # (the replay was read)
     assert bands == 0
-    band_code = {"closest_approach", "sdf_prb_camera_boundary", "sdf_prb_shadow_boundary",
-                 "sdf_prb_bounce_boundary"}
+    band_code = {"closest_approach", "sdf_prb_incoming_boundary", "sdf_prb_crease_band",
+                 "sdf_prb_shadow_boundary"}
     labels, bands = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
     assert bands > 0
     assert band_code <= labels, band_code - labels
