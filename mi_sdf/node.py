@@ -87,6 +87,7 @@ class Node:
         self.children = [validate.node(func, f"child {i}", c)
                          for i, c in enumerate(children)]
         self.p, self._kernel, self._derived, self._variant = {}, {}, {}, None
+        self._complete, self._prepared = None, None
         self._stamp, self._subtree_stamp = 0, (None, 0)
         given = {}
         for name, (check, default) in self.PARAMS.items():
@@ -138,10 +139,17 @@ class Node:
         :func:`mi_sdf.trace` calls it.
 
         Example: ``mi_sdf.sphere().prepare()``"""
+        # (Once per state of the tree: kernels call it for every query they
+        # trace, and each walk cost Python time.)
+        made_for = (mi.variant(), self.stamp())
+        if self._prepared == made_for:
+            return
         for _, node in self.walk():
             node.inv_lipschitz()
             node._tex_box()
             node._prepare()
+        if not in_symbolic_code():  # (else nothing was kept)
+            self._prepared = made_for
 
     def inv_lipschitz(self):
         """1/L as a kernel value (the step scale of sphere tracing); no
@@ -164,8 +172,11 @@ class Node:
             if self._variant is not None:
                 self._kernel = {k: None for k in self._kernel}
             self._variant, self._derived = mi.variant(), {}
+        elif self._complete is self._kernel:  # (all made; set_params makes a new dict)
+            return self._kernel
         missing = [k for k, x in self._kernel.items() if x is None]
         if not missing:
+            self._complete = self._kernel
             return self._kernel
         symbolic = in_symbolic_code()
         made = {k: values.kind_of(self.PARAMS[k][0]).kernel(self.p[k], opaque=not symbolic)
