@@ -171,6 +171,10 @@ class Node:
             # Kernel values of another variant are of no use in this one.
             if self._variant is not None:
                 self._kernel = {k: None for k in self._kernel}
+                # (A new stamp: what was made from the old values, this
+                # node's constants and the tree's prepare(), is stale.)
+                self._stamp = next(_STAMPS)
+                _CHANGES.note()
             self._variant, self._derived = mi.variant(), {}
         elif self._complete is self._kernel:  # (all made; set_params makes a new dict)
             return self._kernel

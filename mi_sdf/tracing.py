@@ -501,10 +501,13 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
             return (a, b, dr.select(left, new, kept), dr.select(left, kept, new),
                     dr.select(left, f_new, f_kept), dr.select(left, f_kept, f_new), i + 1)
 
-        a, b, *_ = dr.while_loop(
+        a, b, x1, x2, f1, f2, _ = dr.while_loop(
             (a, b, x1, x2, field(x1), field(x2), mi.UInt32(0)),
-            lambda *state: state[-1] < APPROACH_REFINE_STEPS, step,
+            lambda *state: state[-1] < APPROACH_REFINE_STEPS - 1, step,
             labels=("a", "b", "x1", "x2", "f1", "f2", "i"), label="narrow_approach")
+        # (The last step narrows the bracket only: its new point is never read.)
+        left = f1 < f2
+        a, b = dr.select(left, a, x1), dr.select(left, x2, b)
         t = 0.5 * (a + b)
         return t, field(t)
 

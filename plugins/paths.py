@@ -86,9 +86,10 @@ class RandomStream:
 
 class Paths:
     """Path sampling for one integrator (``name`` labels its loops) and its
-    settings. ``band`` (a fraction
-    of each SDF's size) is the silhouette band of the derivative passes'
-    shadow-ray boundary terms (unused in primal passes)."""
+    settings. ``band`` (a fraction of each SDF's size) is the silhouette
+    band of the derivative passes' boundary terms, and ``indirect_boundary``
+    whether bounce rays get them too, besides camera and shadow rays (both
+    unused in primal passes)."""
 
     def __init__(self, name, max_depth, rr_depth, hide_emitters, band=None,
                  indirect_boundary=True):
@@ -410,8 +411,8 @@ class Paths:
         if mode == dr.ADMode.Primal:
             return
         # A vertex's contribution may not depend on the parameters at all
-        # (AllowNoGrad). Vertices and the camera's boundary term each
-        # propagate on their own: forward mode must keep the input tangents
+        # (AllowNoGrad). Vertices and the boundary terms each propagate on
+        # their own: forward mode must keep the input tangents
         # for the next one (no ClearInput). Callers run this inside a
         # symbolic loop or conditional, where gradients reach the
         # parameters by atomic adds inside the kernel.

@@ -161,6 +161,30 @@ def test_a_childs_change_reaches_its_ancestors_constants():
     assert mi_sdf.trace(tree, ray).t[0] == pytest.approx(2.0, abs=1e-4)
 
 
+def test_prepare_makes_the_constants_again_after_a_variant_round_trip():
+    """A node used in another variant drops its kernel values and constants;
+    back in the first, prepare() must make them again (kernel inputs), not
+    take them for made: made later inside a kernel they would be literals,
+    dropped after it. (In a subprocess: the suite keeps one variant.)"""
+    import subprocess
+    import sys
+    script = (
+        "import mitsuba as mi, drjit as dr\n"
+        "mi.set_variant('llvm_ad_rgb')\n"
+        "import mi_sdf\n"
+        "s = mi_sdf.sphere(0.7)\n"
+        "s.prepare()\n"
+        "mi.set_variant('llvm_ad_mono')\n"
+        "s.eval(mi.Point3f(0, 0, 2))\n"
+        "mi.set_variant('llvm_ad_rgb')\n"
+        "s.prepare()\n"
+        "print(sorted(k for k in s._derived if k))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "'inv_lipschitz'" in out.stdout, out.stdout
+
+
 def test_a_warp_of_rate_zero_still_carries_its_rate_gradient():
     rate = mi.Float(0.0)
     dr.enable_grad(rate)
