@@ -34,6 +34,7 @@ import concurrent.futures
 import contextlib
 import dataclasses
 import difflib
+import gc
 import itertools
 import json
 import logging
@@ -676,14 +677,23 @@ def _connect(workers, address, worker_timeout, log):
         raise SweepError(f"{flag} {MISSING_EXTRA}") from None
     if address is not None:
         from .cli import one_line_error
+        failed = None
         try:
             client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
         except (ValueError, TypeError) as e:  # (Dask's words for a malformed address)
-            raise SweepError(f"--cluster {address!r}: not a Dask scheduler address "
-                             f"({one_line_error(e)}); e.g. tcp://head-node:8786") from None
+            failed = SweepError(f"--cluster {address!r}: not a Dask scheduler address "
+                                f"({one_line_error(e)}); e.g. tcp://head-node:8786")
         except (OSError, TimeoutError) as e:
-            raise SweepError(f"--cluster {address}: no Dask scheduler answered within "
-                             f"{CONNECT_TIMEOUT_S} s ({one_line_error(e)})") from None
+            failed = SweepError(f"--cluster {address}: no Dask scheduler answered within "
+                                f"{CONNECT_TIMEOUT_S} s ({one_line_error(e)})")
+        if failed is not None:
+            # The Client that failed to start is garbage in a reference
+            # cycle: collected here, now that the exception that held it is
+            # gone. Left to a later collection, it was closed from inside the
+            # next Client's start, which holds the lock its closing waits for:
+            # the suite hung so in the next test.
+            gc.collect()
+            raise failed from None
         return _Engine(client, f"--cluster {address}", "the scheduler", worker_timeout, log)
     # Processes, not threads: each worker its own Mitsuba variant, scenes and
     # Dr.Jit state; one task thread each (frames render one at a time).

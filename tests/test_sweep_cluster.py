@@ -3,6 +3,7 @@ local cluster of two worker processes: frames independent of the number
 of workers, a worker killed in the middle of a sweep, an unreachable
 scheduler, and the message when the extra is missing."""
 
+import gc
 import os
 import re
 import signal
@@ -268,6 +269,22 @@ def test_a_malformed_scheduler_address_is_named_as_such(tmp_path, scene, address
     assert message.startswith(f"--cluster {address!r}: not a Dask scheduler address (")
     assert re.search(why, message) and message.endswith("; e.g. tcp://head-node:8786")
     assert not (tmp_path / "frames").exists()
+
+
+def test_a_client_that_failed_to_start_is_not_left_for_the_garbage_collector(tmp_path, scene):
+    """A malformed address makes Dask's Client fail half-way through its
+    start; that half-made Client, left for a later garbage collection, was
+    closed from inside the next Client's start, which deadlocked the suite.
+    The sweep collects it before it names the error."""
+    gc.disable()  # (no collection of its own between the sweep and the check)
+    try:
+        with pytest.raises(SweepError):
+            mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, tmp_path / "frames",
+                         cluster="head-node")
+        left = [o for o in gc.get_objects() if isinstance(o, distributed.Client)]
+    finally:
+        gc.enable()
+    assert not left, left
 
 
 def test_a_sweep_that_loses_its_scheduler_says_so_and_keeps_its_frames(tmp_path, scene):
