@@ -50,7 +50,7 @@ class SDFPRBIntegrator(RBIntegrator):
        - Boundary terms also for SDF silhouettes seen along bounce rays
          (interreflection, the sky seen past a rim); without them only the
          camera's silhouettes and shadow rays get one, which is faster
-         (the CSG part's reverse pass: 2.7× the primal instead of 3.7×,
+         (the CSG part's reverse pass: 2.5× the primal instead of 2.9×,
          benchmarks/differentiable.py) but biased wherever indirect light
          matters. (Default: |true|)
 
