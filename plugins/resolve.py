@@ -61,6 +61,10 @@ class SceneTracer:
         #: (:mod:`.groups`): (groups, group and index in it per placement),
         #: or None. Not under gradients: a member's own parameters carry them.
         self._grouped = None
+        #: Derivative queries over several shapes as a loop over the shapes,
+        #: each lane taking its own shape's result, instead of one
+        #: ``dr.switch``: set for forward-mode passes (:meth:`_by_shape`).
+        self.shapes_unrolled = False
         if self.placements:
             self._placement_arrays()
             if len(self.sdfs) > 1 and not self.moving:
@@ -127,6 +131,23 @@ class SceneTracer:
             return make(groups[0])(*args, member, active)
         group = dr.gather(mi.UInt32, group_of, index, active)
         return dr.switch(group, [make(g) for g in groups], *args, member, active)
+
+    def _by_shape(self, index, targets, *args):
+        """``targets[index](*args)`` per lane (``args`` ends with the lanes'
+        mask): one ``dr.switch``, each lane running only its own shape's
+        code; or, where ``shapes_unrolled``, every target in turn, each
+        lane keeping its own's result. Forward-mode AD cannot go through a
+        ``dr.switch`` whose targets read parameters with gradients inside a
+        symbolic loop (Dr.Jit: "forward-propagate derivatives across edge
+        ... outside of the current dr.isolate_grad() scope"); reverse mode
+        can. The loop costs every lane every shape's code."""
+        if not self.shapes_unrolled:
+            return dr.switch(index, targets, *args)
+        out = None
+        for k, target in enumerate(targets):
+            mine = target(*args)
+            out = mine if out is None else dr.select(index == k, mine, out)
+        return out
 
     def _group_tracer(self, group):
         k = self.sdfs.index(group.representative)
@@ -236,8 +257,8 @@ class SceneTracer:
             sdf_si.shape = dr.gather(mi.ShapePtr, self.plan.table.shapes, index, found)
         else:
             shape = dr.gather(mi.UInt32, self._shape_of, index, found)
-            sdf_si = dr.switch(shape, [functools.partial(s.interaction, shading=shading)
-                                       for s in self.sdfs], local, t, found)
+            sdf_si = self._by_shape(shape, [functools.partial(s.interaction, shading=shading)
+                                            for s in self.sdfs], local, t, found)
         if self.plan.instanced:
             sdf_si = self._placed(sdf_si, ray, index, found, shading)
         sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
@@ -458,7 +479,8 @@ class SceneTracer:
             return margin * shape.root.inv_lipschitz(), dr.detach(other), beyond
         if len(self.sdfs) == 1:
             return crease(self.sdfs[0], si)
-        return dr.switch(index, [functools.partial(crease, s) for s in self.sdfs], si, found)
+        return self._by_shape(index, [functools.partial(crease, s) for s in self.sdfs], si,
+                              found)
 
     def band_width(self, band, index, active=True):
         """``band`` (a fraction of each shape's size) in world units."""
@@ -494,7 +516,7 @@ class SceneTracer:
             return g, n
         if len(self.sdfs) == 1:
             return field(self.sdfs[0], ray, t, width)
-        return dr.switch(index, [functools.partial(field, s) for s in self.sdfs],
+        return self._by_shape(index, [functools.partial(field, s) for s in self.sdfs],
                          ray, t, width, found)
 
 

@@ -177,10 +177,16 @@ class SDFPRBIntegrator(RBIntegrator):
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
         stream = RandomStream(sampler, dr.width(ray.o)) if boundaries else None
-        state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
-                                 mi.Spectrum(0.0 if primal else state_in),
-                                 mi.Spectrum(δL if δL is not None else 0.0), active,
-                                 stream=stream, lights=lights, record=record)
+        # (Forward mode: queries over several moving shapes as a loop, see
+        # SceneTracer._by_shape.)
+        tracer.shapes_unrolled = mode == dr.ADMode.Forward and tracer.moving
+        try:
+            state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
+                                     mi.Spectrum(0.0 if primal else state_in),
+                                     mi.Spectrum(δL if δL is not None else 0.0), active,
+                                     stream=stream, lights=lights, record=record)
+        finally:
+            tracer.shapes_unrolled = False
         state_out = (state.L, record) if primal and record is not None else state.L
         return (state.L if primal else state.δL), state.valid, [], state_out
 

@@ -171,24 +171,45 @@ def test_silhouette_only_gradient_comes_from_the_boundary_term():
     assert dr.all(dr.grad(params[key]).matrix == 0, axis=None)
 
 
+def reverse_and_forward(sc, key, make, x0, spp=64):
+    """dLoss/dx by dr.backward and by dr.forward, the same seeds."""
+    params = mi.traverse(sc)
+    out = []
+    for mode in ("reverse", "forward"):
+        x = mi.Float(x0)
+        dr.enable_grad(x)
+        params[key] = make(x)
+        params.update()
+        img = mi.render(sc, params, spp=spp, seed=3, seed_grad=4)
+        if mode == "reverse":
+            dr.backward(loss(img))
+            out.append(dr.grad(x)[0])
+        else:
+            dr.forward(x)
+            out.append(dr.sum(dr.grad(img) * weights(), axis=None).array[0] /
+                       dr.prod(img.shape))
+    params[key] = make(x0)
+    params.update()
+    return out
+
+
 def test_forward_and_reverse_mode_agree():
     part, key, make, x0, _, sun = CASES["radius subtracted in a difference"][:6]
-    sc = scene(part, sun=sun)
-    params = mi.traverse(sc)
-    x = mi.Float(x0)
-    dr.enable_grad(x)
-    params[key] = make(x)
-    params.update()
-    dr.backward(loss(mi.render(sc, params, spp=64, seed=3, seed_grad=4)))
-    reverse = dr.grad(x)[0]
+    reverse, forward = reverse_and_forward(scene(part, sun=sun), key, make, x0)
+    assert abs(reverse) > 1e-3
+    assert forward == pytest.approx(reverse, rel=1e-3)
 
-    x = mi.Float(x0)
-    dr.enable_grad(x)
-    params[key] = make(x)
-    params.update()
-    img = mi.render(sc, params, spp=64, seed=3, seed_grad=4)
-    dr.forward(x)
-    forward = dr.sum(dr.grad(img) * weights(), axis=None).array[0] / dr.prod(img.shape)
+
+def test_forward_and_reverse_mode_agree_with_two_sdf_shapes():
+    """Two sdf shapes, the second's radius: forward mode runs the queries
+    over the shapes as a loop, not a dr.switch, through which Dr.Jit could
+    not forward-propagate the radius inside the replay's loop (it raised
+    "... outside of the current dr.isolate_grad() scope")."""
+    part = mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65)
+    ball = {**mi_sdf.sphere(0.3, center=(0.9, 0.0, 0.3)).to_dict(),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
+    sc = scene(part, max_depth=3, extra={"ball": ball, "floor": FLOOR})
+    reverse, forward = reverse_and_forward(sc, "ball.root.radius", same, 0.3)
     assert abs(reverse) > 1e-3
     assert forward == pytest.approx(reverse, rel=1e-3)
 
