@@ -85,17 +85,22 @@ class RandomStream:
 
 
 class Paths:
-    """Path sampling for one integrator (``name`` labels its loops) and its
-    settings. ``band`` (a fraction of each SDF's size) is the silhouette
-    band of the derivative passes' boundary terms, and ``indirect_boundary``
-    whether bounce rays get them too, besides camera and shadow rays (both
-    unused in primal passes)."""
+    """Path sampling for one integrator (``name`` labels its loops), with
+    the settings of its ``owner`` (the integrator), read as paths are
+    traced, so that one set on a loaded integrator applies: ``max_depth``,
+    ``rr_depth``, ``hide_emitters``, and for derivative passes ``band`` (a
+    fraction of each SDF's size: the silhouette band of the boundary terms)
+    and ``indirect_boundary`` (whether bounce rays get them too, besides
+    camera and shadow rays)."""
 
-    def __init__(self, name, max_depth, rr_depth, hide_emitters, band=None,
-                 indirect_boundary=True):
-        self.name, self.max_depth, self.rr_depth = name, max_depth, rr_depth
-        self.hide_emitters, self.band_fraction = hide_emitters, band
-        self.indirect_boundary = indirect_boundary
+    def __init__(self, name, owner):
+        self.name, self.owner = name, owner
+
+    max_depth = property(lambda self: self.owner.max_depth)
+    rr_depth = property(lambda self: self.owner.rr_depth)
+    hide_emitters = property(lambda self: self.owner.hide_emitters)
+    band_fraction = property(lambda self: getattr(self.owner, "band", None))
+    indirect_boundary = property(lambda self: getattr(self.owner, "indirect_boundary", True))
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,

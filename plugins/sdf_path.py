@@ -42,7 +42,7 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_path", props)
-        self.paths = Paths("sdf_path", self.max_depth, self.rr_depth, self.hide_emitters)
+        self.paths = Paths("sdf_path", self)
         self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):

@@ -89,7 +89,7 @@ class SDFPRBIntegrator(RBIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.tables = TableCache()  # (the scene's placements, kept between renders)
-        self.paths = Paths("sdf_prb", self.max_depth, self.rr_depth, self.hide_emitters)
+        self.paths = Paths("sdf_prb", self)
         self.band = props.get("band", 0.005)
         self.indirect_boundary = props.get("indirect_boundary", True)
         self.record_hits = props.get("record_hits", True)
@@ -101,12 +101,12 @@ class SDFPRBIntegrator(RBIntegrator):
         #: so that a plain render beside it records nothing.
         self._recording = threading.local()
 
-    # (The boundary settings live with the path sampler that reads them, so
-    # that one set on the integrator after loading reaches it.)
+    # (Checked when set, on loading or later: the path sampler reads them
+    # as it traces.)
     @property
     def band(self):
         """The silhouette band, a fraction of each SDF's bounding-box diagonal."""
-        return self.paths.band_fraction
+        return self._band
 
     @band.setter
     def band(self, value):
@@ -114,19 +114,19 @@ class SDFPRBIntegrator(RBIntegrator):
                 not 0 < value < 1:
             raise ValueError(f"sdf_prb: parameter 'band' must be a number in (0, 1), "
                              f"got {value!r}")
-        self.paths.band_fraction = value
+        self._band = value
 
     @property
     def indirect_boundary(self):
         """Whether bounce rays' silhouettes get boundary terms."""
-        return self.paths.indirect_boundary
+        return self._indirect_boundary
 
     @indirect_boundary.setter
     def indirect_boundary(self, value):
         if not isinstance(value, bool):
             raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
                              f"got {value!r}")
-        self.paths.indirect_boundary = value
+        self._indirect_boundary = value
 
     # Mitsuba's derivative passes run sample() twice: a primal pass, whose
     # last output reaches the replay as its ``state_in``, then the replay.

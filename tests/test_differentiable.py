@@ -555,14 +555,18 @@ def test_boundary_settings_set_after_loading_are_checked_and_used():
     """``integrator.band = ...`` and ``integrator.indirect_boundary = ...``
     on a loaded integrator: checked as the scene's values are, nothing
     applied from a bad one, and a good one reaches the paths it traces
-    (the interreflection test's indirect_boundary=False case sets it so)."""
+    (the interreflection test's indirect_boundary=False case sets it so),
+    as do max_depth, rr_depth and hide_emitters."""
     integrator = mi.load_dict({"type": "sdf_prb", "band": 0.01})
     for name, bad in (("band", 1.5), ("band", True), ("indirect_boundary", "no")):
         with pytest.raises(ValueError, match=f"sdf_prb: parameter '{name}' must be"):
             setattr(integrator, name, bad)
     assert (integrator.band, integrator.indirect_boundary) == (0.01, True)
     integrator.band, integrator.indirect_boundary = 0.002, False
-    assert (integrator.paths.band_fraction, integrator.paths.indirect_boundary) == (0.002, False)
+    integrator.max_depth, integrator.rr_depth, integrator.hide_emitters = 3, 2, True
+    paths = integrator.paths
+    assert (paths.band_fraction, paths.indirect_boundary) == (0.002, False)
+    assert (paths.max_depth, paths.rr_depth, paths.hide_emitters) == (3, 2, True)
 
 
 def test_gradients_with_instanced_sdf_shapes_are_refused():
