@@ -85,22 +85,27 @@ class RandomStream:
 
 
 class Paths:
-    """Path sampling for one integrator (``name`` labels its loops), with
-    the settings of its ``owner`` (the integrator), read as paths are
-    traced, so that one set on a loaded integrator applies: ``max_depth``,
-    ``rr_depth``, ``hide_emitters``, and for derivative passes ``band`` (a
-    fraction of each SDF's size: the silhouette band of the boundary terms)
-    and ``indirect_boundary`` (whether bounce rays get them too, besides
-    camera and shadow rays)."""
+    """Path sampling for one integrator (``name`` labels its loops) and the
+    settings it takes from it at each render (:meth:`configure`)."""
 
-    def __init__(self, name, owner):
-        self.name, self.owner = name, owner
+    def __init__(self, name, integrator):
+        self.name = name
+        self.configure(integrator)
 
-    max_depth = property(lambda self: self.owner.max_depth)
-    rr_depth = property(lambda self: self.owner.rr_depth)
-    hide_emitters = property(lambda self: self.owner.hide_emitters)
-    band_fraction = property(lambda self: getattr(self.owner, "band", None))
-    indirect_boundary = property(lambda self: getattr(self.owner, "indirect_boundary", True))
+    def configure(self, integrator):
+        """Take ``integrator``'s settings now (its ``sample`` calls this, so
+        that one set on a loaded integrator applies): ``max_depth``,
+        ``rr_depth``, ``hide_emitters``, and for derivative passes ``band``
+        (a fraction of each SDF's size: the silhouette band of the boundary
+        terms) and ``indirect_boundary`` (whether bounce rays get them too,
+        besides camera and shadow rays). Values, not a reference to the
+        integrator: a reference cycle through a Mitsuba plugin kept every
+        scene and its Dr.Jit variables alive until a garbage collection,
+        and the suite took 2.5 times the CPU time."""
+        self.max_depth, self.rr_depth = integrator.max_depth, integrator.rr_depth
+        self.hide_emitters = integrator.hide_emitters
+        self.band_fraction = getattr(integrator, "band", None)
+        self.indirect_boundary = getattr(integrator, "indirect_boundary", True)
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,

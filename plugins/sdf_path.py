@@ -46,6 +46,7 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
         self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
+        self.paths.configure(self)
         # Decided per scene before tracing: only the effects it calls for.
         prepared = for_render(scene, self)
         plan = prepared.plan

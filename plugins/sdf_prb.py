@@ -89,9 +89,9 @@ class SDFPRBIntegrator(RBIntegrator):
     def __init__(self, props):
         super().__init__(props)
         self.tables = TableCache()  # (the scene's placements, kept between renders)
-        self.paths = Paths("sdf_prb", self)
         self.band = props.get("band", 0.005)
         self.indirect_boundary = props.get("indirect_boundary", True)
+        self.paths = Paths("sdf_prb", self)
         self.record_hits = props.get("record_hits", True)
         if not isinstance(self.record_hits, bool):
             raise ValueError(f"sdf_prb: parameter 'record_hits' must be true or false, "
@@ -101,8 +101,8 @@ class SDFPRBIntegrator(RBIntegrator):
         #: so that a plain render beside it records nothing.
         self._recording = threading.local()
 
-    # (Checked when set, on loading or later: the path sampler reads them
-    # as it traces.)
+    # (Checked when set, on loading or later: the path sampler takes them
+    # at each render.)
     @property
     def band(self):
         """The silhouette band, a fraction of each SDF's bounding-box diagonal."""
@@ -165,6 +165,7 @@ class SDFPRBIntegrator(RBIntegrator):
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
+        self.paths.configure(self)
         state_in, record = self._hit_record(primal, ray, state_in)
         prepared = for_render(scene, self)
         plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights

@@ -563,10 +563,17 @@ def test_boundary_settings_set_after_loading_are_checked_and_used():
             setattr(integrator, name, bad)
     assert (integrator.band, integrator.indirect_boundary) == (0.01, True)
     integrator.band, integrator.indirect_boundary = 0.002, False
-    integrator.max_depth, integrator.rr_depth, integrator.hide_emitters = 3, 2, True
+    integrator.max_depth, integrator.rr_depth, integrator.hide_emitters = 1, 2, True
+    sc = scene(mi_sdf.sphere(0.7))
+    img = mi.render(sc, integrator=integrator, spp=1, seed=0)
     paths = integrator.paths
     assert (paths.band_fraction, paths.indirect_boundary) == (0.002, False)
-    assert (paths.max_depth, paths.rr_depth, paths.hide_emitters) == (3, 2, True)
+    assert (paths.max_depth, paths.rr_depth, paths.hide_emitters) == (1, 2, True)
+    # (As loaded with them: max_depth 1 with hidden emitters sees nothing.)
+    loaded = mi.load_dict({"type": "sdf_prb", "max_depth": 1, "hide_emitters": True})
+    same_as_loaded = mi.render(sc, integrator=loaded, spp=1, seed=0)
+    assert np.array_equal(np.array(img), np.array(same_as_loaded))
+    assert not np.any(np.array(img))
 
 
 def test_gradients_with_instanced_sdf_shapes_are_refused():
