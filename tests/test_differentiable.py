@@ -521,23 +521,9 @@ def test_gradient_of_an_emitting_sdf_on_the_floor_it_lights(case):
 
 def test_forward_and_reverse_mode_agree_on_an_emitting_sdf():
     sc = emitting_sphere_above_a_floor(mi_sdf.sphere(0.5))
-    params = mi.traverse(sc)
-    grads = []
-    for mode in ("reverse", "forward"):
-        x = mi.Float(0.5)
-        dr.enable_grad(x)
-        params["obj.root.radius"] = x
-        params.update()
-        img = mi.render(sc, params, spp=32, seed=3, seed_grad=4)
-        if mode == "reverse":
-            dr.backward(loss(img))
-            grads.append(dr.grad(x)[0])
-        else:
-            dr.forward(x)
-            grads.append(dr.sum(dr.grad(img) * weights(), axis=None).array[0] /
-                         dr.prod(img.shape))
-    assert grads[0] > 0.1
-    assert grads[1] == pytest.approx(grads[0], rel=1e-3)
+    reverse, forward = reverse_and_forward(sc, "obj.root.radius", same, 0.5, spp=32)
+    assert reverse > 0.1
+    assert forward == pytest.approx(reverse, rel=1e-3)
 
 
 def test_indirect_boundary_must_be_a_boolean():
