@@ -127,7 +127,7 @@ class Node:
         self._check(new)
         self.p, self._kernel = new, new_kernel
         self._derived, self._stamp = {}, next(_STAMPS)
-        _CHANGES.note()  # (after the stamp is in place: see :meth:`stamp`)
+        _Changes.note()  # (after the stamp is in place: see :meth:`stamp`)
         self.exact, self.lipschitz = self._properties()
         if mi.variant() is not None and not mi.variant().startswith("scalar"):
             self.v  # kernel values now, outside any kernel
@@ -174,7 +174,7 @@ class Node:
                 # (A new stamp: what was made from the old values, this
                 # node's constants and the tree's prepare(), is stale.)
                 self._stamp = next(_STAMPS)
-                _CHANGES.note()
+                _Changes.note()
             self._variant, self._derived = mi.variant(), {}
         elif self._complete is self._kernel:  # (all made; set_params makes a new dict)
             return self._kernel
@@ -220,7 +220,7 @@ class Node:
         # (Asked for each derived constant as kernels are traced: kept while
         # no parameter anywhere was set since, as walking the tree each
         # time was 12 % of a derivative pass's Python tracing.)
-        latest = _CHANGES.latest  # (read before the walk)
+        latest = _Changes.latest  # (read before the walk)
         if self._subtree_stamp[0] != latest:
             self._subtree_stamp = (latest, max(n._stamp for _, n in self.walk()))
         return self._subtree_stamp[1]
@@ -505,8 +505,6 @@ class _Changes:
     def note(cls):
         cls.latest = next(_STAMPS)
 
-
-_CHANGES = _Changes
 
 
 def _has_gradient(value):

@@ -381,6 +381,7 @@ class Paths:
             on = first & ~silhouette & (h > 0) & (h < width) & (facing_other > 0) & \
                 (-dr.dot(hit.si.n, ray.d) >= facing_other)
             return on, mi.Point3f(beyond), width
+
         def none(ray):  # (an aim point off the ray's origin: a finite direction)
             return mi.Bool(False), mi.Point3f(ray.o + ray.d), mi.Float(1.0)
         return dr.if_stmt((ray,), first, test, none, mode="symbolic",

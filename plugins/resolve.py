@@ -517,7 +517,7 @@ class SceneTracer:
         if len(self.sdfs) == 1:
             return field(self.sdfs[0], ray, t, width)
         return self._by_shape(index, [functools.partial(field, s) for s in self.sdfs],
-                         ray, t, width, found)
+                              ray, t, width, found)
 
 
 def _affine(m, v, w, transpose=False):
