@@ -219,7 +219,7 @@ class Node:
         Example: ``s = mi_sdf.sphere(); a = s.stamp(); s.set_params({}); s.stamp() != a``"""
         # (Asked for each derived constant as kernels are traced: kept while
         # no parameter anywhere was set since, as walking the tree each
-        # time was 12 % of a derivative pass's Python tracing.)
+        # time was about 9 % of a derivative pass's Python time, cProfile.)
         latest = _Changes.latest  # (read before the walk)
         if self._subtree_stamp[0] != latest:
             self._subtree_stamp = (latest, max(n._stamp for _, n in self.walk()))

@@ -100,8 +100,7 @@ class Paths:
         terms) and ``indirect_boundary`` (whether bounce rays get them too,
         besides camera and shadow rays). Values, not a reference to the
         integrator: a reference cycle through a Mitsuba plugin kept every
-        scene and its Dr.Jit variables alive until a garbage collection,
-        and the suite took 2.5 times the CPU time."""
+        scene and its Dr.Jit variables alive until a garbage collection."""
         self.max_depth, self.rr_depth = integrator.max_depth, integrator.rr_depth
         self.hide_emitters = integrator.hide_emitters
         self.band_fraction = getattr(integrator, "band", None)
@@ -304,8 +303,9 @@ class Paths:
         itself keeps the sky its points see. Propagated where the ray is in
         a band only (about 1 % of rays): in the replay's loop, so that
         camera and bounce rays share one traced path and one kernel (the
-        camera's terms after the loop traced a path of their own: a fifth
-        of a reverse pass's Python tracing).
+        camera's terms after the loop traced a path of their own: a third
+        of a reverse pass's fixed cost, 321 -> 217 M instructions in a
+        callgrind count of the CSG part).
 
         Emission on the silhouette's own surface, just inside, is weighted
         by MIS against emitter sampling at the previous vertex. For the
