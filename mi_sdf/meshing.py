@@ -432,7 +432,7 @@ def _crossings(node, grid, low, axis, lower_inside):
     return t, g
 
 
-def _project(node, p, h):
+def project(node, p, h):
     """Newton steps onto f = 0 along the gradient, each at most one cell."""
     for _ in range(PROJECTIONS):
         f, g = node.eval_grad(p)
@@ -631,7 +631,7 @@ def _place_vertices(node, grid, index, cells, config, first_vertex, cell_of_vert
     leaves = dr.all(x == reach) & (dr.abs(node.eval(position(reach))) <= tolerance) \
         & (dr.abs(node.eval(position(inside))) > tolerance)
     x = dr.select((rank == 2) | ((rank == 3) & leaves), reach, inside)
-    p = _project(node, position(x), grid.kernel_h())
+    p = project(node, position(x), grid.kernel_h())
     dr.eval(p, missing)
     return p, dr.any(missing)
 

@@ -229,9 +229,11 @@ def build(root, resolution):
             raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
                              f"smaller than a cell, its mesh has no triangles (raise it, or "
                              f"0: no mesh)")
-        proxy = _from_numpy(v, np.zeros_like(v), f, "dual contouring", root)
-        proxy.normals = _normals(root, proxy.points)
-        return proxy
+        # (The projection and normals of a refit, in the kernel a refit
+        # runs: a refit with unchanged parameters leaves the mesh as it is,
+        # and the first refit after a change compiles nothing.)
+        proxy = _from_numpy(v, np.zeros_like(v), f, "dual contouring", root, 0.0)
+        return _projected(proxy, root, resolution)
 
 
 def _normals(root, points):
@@ -253,21 +255,22 @@ def refit(proxy, root, resolution, moved=None):
     if proxy.kind != "dual contouring":
         return build(root, resolution)
     with dr.suspend_grad():
-        if moved is not None:
-            return _moved(proxy, moved)
-        b = root.bbox()
-        cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
-        p = mi.Point3f(proxy.points)
-        for _ in range(meshing.PROJECTIONS):
-            f, g = root.eval_grad(p)
-            g2 = dr.squared_norm(g)
-            step = dr.select(g2 > 0, f / dr.select(g2 > 0, g2, 1.0), 0.0) * g
-            p = p - step * dr.minimum(1.0, cell / dr.maximum(dr.norm(step), 1e-30))
-        n = _normals(root, p)
-        dr.eval(p, n)
-        refit = Proxy(p, n, proxy.faces, proxy.kind, _face_error(root, p, proxy.faces))
+        refit = _moved(proxy, moved) if moved is not None else \
+            _projected(proxy, root, resolution)
     refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
     return refit
+
+
+def _projected(proxy, root, resolution):
+    """The dual-contoured ``proxy`` with its vertices projected onto the
+    surface of ``root`` (:func:`mi_sdf.meshing.project`, steps of at most a
+    cell), their normals (one kernel), and its error measured anew."""
+    b = root.bbox()
+    cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
+    p = meshing.project(root, mi.Point3f(proxy.points), cell)
+    n = _normals(root, p)
+    dr.eval(p, n)
+    return Proxy(p, n, proxy.faces, proxy.kind, _face_error(root, p, proxy.faces))
 
 
 def _moved(proxy, m):

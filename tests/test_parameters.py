@@ -12,7 +12,7 @@ import mi_sdf
 T = mi.ScalarTransform4f
 
 
-def scene(node, integrator="sdf_path", size=16, max_depth=2):
+def scene(node, integrator="sdf_path", size=16, max_depth=2, parallel=True):
     return mi.load_dict({
         "type": "scene", "integrator": {"type": integrator, "max_depth": max_depth},
         "sensor": {"type": "perspective",
@@ -20,7 +20,7 @@ def scene(node, integrator="sdf_path", size=16, max_depth=2):
                    "film": {"type": "hdrfilm", "width": size, "height": size}},
         "sky": {"type": "constant"},
         "part": {**node.to_dict(), "bsdf": {"type": "diffuse"}},
-    })
+    }, parallel=parallel)
 
 
 PART = (mi_sdf.box((0.6, 0.5, 0.5)) - mi_sdf.sphere(0.7, center=(0.1, 0, 0))).translate(
@@ -111,6 +111,28 @@ def test_changing_a_parameter_four_times_compiles_nothing_new(integrator, max_de
     first = kernel_hashes(lambda: frame(0.6))
     for size in (0.62, 0.58, 0.65, 0.55):
         assert kernel_hashes(lambda: frame(size)) <= first, size
+
+
+def test_loading_compiles_the_kernels_of_a_refit_of_the_proxy():
+    """Loading makes the dual-contoured proxy with the projection a refit
+    runs (plugins/proxy.py), in the same kernels: the first refit after a
+    parameter change (``params.update()``) compiles nothing, and a refit
+    with the parameters unchanged leaves the mesh where it was."""
+    loaded = {}
+
+    def load():  # (on this thread, whose kernels the history lists)
+        loaded["scene"] = scene(PART, parallel=False)
+    at_load = kernel_hashes(load)
+    shape = next(s for s in loaded["scene"].shapes() if s.id() == "part")
+    assert shape.proxy.kind == "dual contouring"
+    before = shape.proxy.points
+    assert kernel_hashes(shape.refresh_proxy) <= at_load
+    assert dr.max(dr.norm(shape.proxy.points - before))[0] < 1e-6
+    params = mi.traverse(loaded["scene"])
+    params["part.root.0.1.radius"] = dr.opaque(mi.Float, 0.72)
+    params.update()  # (refits)
+    assert dr.max(dr.norm(shape.proxy.points - before))[0] > 1e-3
+    assert kernel_hashes(shape.refresh_proxy) <= at_load
 
 
 def test_eval_and_normal_differentiate_with_respect_to_dr_jit_parameters():
