@@ -483,6 +483,31 @@ def test_gradient_through_interreflection(indirect_boundary):
         assert ad < 0.6 * fd, (ad, fd)  # what the bounce rays' terms bring
 
 
+#: A large rectangular light to the side, close enough that BSDF sampling
+#: at the floor takes a good share of it from emitter sampling (MIS).
+SIDE_LIGHT = {"type": "rectangle",
+              "to_world": T().translate([1.2, 1.2, 0.3]).rotate([1, 0, 0], 90).scale(1.5),
+              "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}}}
+
+
+@pytest.mark.parametrize("indirect_boundary", [True, False])
+def test_the_shadow_of_an_area_light_with_and_without_bounce_ray_terms(indirect_boundary):
+    """A black sphere's shadow on a floor from an area light (not a delta
+    light: both of MIS's strategies reach it). Shadow rays carry their
+    boundary term with its MIS weight where bounce rays carry theirs
+    (``indirect_boundary``), else whole: either way the gradient matches
+    finite differences. (Measured, 8 seeds: AD/FD 0.98 both ways; with the
+    MIS weight also without bounce-ray terms 0.73, with weight 1 also with
+    them 1.24.)"""
+    sc = scene(mi_sdf.sphere(0.4), sun=False, sky=0.02, reflectance=0.0,
+               extra={"floor": FLOOR, "light": SIDE_LIGHT})
+    sc.integrator().indirect_boundary = indirect_boundary
+    fd = finite_difference(sc, "obj.root.radius", same, 0.4, 0.01)
+    ad = reverse_mode(sc, "obj.root.radius", same, 0.4, seeds=range(8))
+    assert fd < -0.03
+    assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
+
+
 EMITTER = {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}
 
 
