@@ -60,13 +60,20 @@ machine these counts do not move with other jobs as times do. Slow: about
 8 minutes for the four configurations on a quiet machine, far longer beside
 other jobs.
 
-    .venv/bin/python benchmarks/differentiable.py --callgrind
+    .venv/bin/python benchmarks/differentiable.py --callgrind [--parts]
+
+``--parts`` adds the CSG part's reverse pass with its boundary terms
+switched off (the band searches still run), then with its silhouette band
+searches switched off (so only the camera's crease terms run), by
+monkeypatching: what the searches and the terms cost, per sample and in the
+fixed cost of tracing.
 
 Writes benchmarks/results/differentiable.csv (long format: table, config,
 metric, value).
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import os
@@ -388,31 +395,72 @@ def run_child(args, cold_cache=False):
 CALLGRIND = ["csg sdf_prb, 1 param", "csg sdf_prb, 1 param, no bounce-ray terms",
              "sphere prb", "sdf sphere sdf_prb, radius"]
 CALLGRIND_SIZES = (12, 36)
+#: ``--parts``: the CSG part's reverse pass with parts of its boundary terms
+#: switched off (so that what each costs can be counted again): (name,
+#: configuration, what is switched off).
+PARTS = [("csg sdf_prb, 1 param, band terms off", "csg sdf_prb, 1 param", "terms"),
+         ("csg sdf_prb, 1 param, band searches off", "csg sdf_prb, 1 param", "searches")]
+#: The symbolic conditionals that propagate the boundary terms (plugins/paths.py).
+BOUNDARY_LABELS = ("sdf_prb_incoming_boundary", "sdf_prb_shadow_boundary")
 
 
-def callgrind_child(size):
+@contextlib.contextmanager
+def switched_off(part):
+    """A measurement only, by monkeypatching: ``"terms"``, the boundary
+    terms are not propagated (the band searches still run: their result
+    reaches the adjoint as a negligible 1e-30, so that they are not dead
+    code); ``"searches"``, no silhouette band search finds anything (so only
+    the camera's crease terms run); None, nothing."""
+    from mi_sdf.plugins import paths, resolve
+    saved = paths.Paths._propagate_where, resolve.closest_approach
+
+    def no_terms(self, mode, s, where, term, label, stream=None):
+        if label not in BOUNDARY_LABELS:
+            return saved[0](self, mode, s, where, term, label, stream)
+        s.δL = s.δL + dr.select(where, 1e-30, 0.0)
+
+    def no_search(node, ray, band, active=True, max_iter=256):
+        return mi.Bool(False) & mi.Bool(active), mi.Float(0.0)
+    if part == "terms":
+        paths.Paths._propagate_where = no_terms
+    elif part == "searches":
+        resolve.closest_approach = no_search
+    try:
+        yield
+    finally:
+        paths.Paths._propagate_where, resolve.closest_approach = saved
+
+
+def callgrind_configs(parts):
+    """[(name, configuration, part switched off or None)] to count."""
+    return [(n, n, None) for n in CALLGRIND] + (PARTS if parts else [])
+
+
+def callgrind_child(size, parts):
     """Inside valgrind: count one warm primal render and one warm
     reverse-mode pass of every configuration."""
-    for i, name in enumerate(CALLGRIND):
-        s = Setup(name, (size, 4))
-        s.primal()
-        s.enable()
-        s.grad()
-        callgrind_count(f"primal{i}", s.primal)
-        s.enable()
-        s.grad(measure=lambda backward: callgrind_count(f"reverse{i}", backward))
+    for i, (_name, config, off) in enumerate(callgrind_configs(parts)):
+        with switched_off(off):
+            s = Setup(config, (size, 4))
+            s.primal()
+            s.enable()
+            s.grad()
+            callgrind_count(f"primal{i}", s.primal)
+            s.enable()
+            s.grad(measure=lambda backward: callgrind_count(f"reverse{i}", backward))
 
 
-def measure_callgrind():
+def measure_callgrind(parts):
     counts = {size: callgrind_counts([os.path.abspath(__file__), "--callgrind-child",
-                                      str(size)]) for size in CALLGRIND_SIZES}
+                                      str(size)] + (["--parts"] if parts else []))
+              for size in CALLGRIND_SIZES}
     rows = []
     print("| configuration | primal: instructions per sample (fixed, M) | reverse-mode pass: "
           "per sample (fixed, M) | reverse / primal per sample |")
     print("|---|---|---|---|")
-    for i, name in enumerate(CALLGRIND):
+    for i, (name, config, _off) in enumerate(callgrind_configs(parts)):
         def samples(h):
-            return (h * 4 // 3 * h if CONFIGS[name][0] == "csg" else h * h) * 4
+            return (h * 4 // 3 * h if CONFIGS[config][0] == "csg" else h * h) * 4
         per, fixed = {}, {}
         for part in ("primal", "reverse"):
             a, b = (counts[h][f"{part}{i}"] for h in CALLGRIND_SIZES)
@@ -437,15 +485,18 @@ def main():
                     help=argparse.SUPPRESS)
     ap.add_argument("--callgrind", action="store_true",
                     help="(f) only: instructions per sample, counted by callgrind")
+    ap.add_argument("--parts", action="store_true",
+                    help="with --callgrind: also the CSG part's reverse pass with its "
+                         "boundary terms, then its band searches, switched off")
     ap.add_argument("--callgrind-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     mi.set_log_level(mi.LogLevel.Error)  # (prb_projective's sample_border advice)
 
     if args.callgrind_child:
-        callgrind_child(args.callgrind_child)
+        callgrind_child(args.callgrind_child, args.parts)
         return
     if args.callgrind:
-        rows = measure_callgrind()
+        rows = measure_callgrind(args.parts)
         if args.csv:
             path = args.csv.replace(".csv", "_callgrind.csv")
             with open(path, "w", newline="") as fh:
