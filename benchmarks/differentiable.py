@@ -63,10 +63,10 @@ other jobs.
     .venv/bin/python benchmarks/differentiable.py --callgrind [--parts]
 
 ``--parts`` adds the CSG part's reverse pass with its boundary terms
-switched off (the band searches still run), then with its silhouette band
-searches switched off (so only the camera's crease terms run), by
-monkeypatching: what the searches and the terms cost, per sample and in the
-fixed cost of tracing.
+switched off (the searches for silhouettes and creases still run), then with
+its silhouette band searches switched off (so that only the camera's crease
+terms run), by monkeypatching (:func:`switched_off`): what the terms and the
+searches cost, per sample and in the fixed cost of tracing.
 
 Writes benchmarks/results/differentiable.csv (long format: table, config,
 metric, value).
@@ -398,19 +398,22 @@ CALLGRIND_SIZES = (12, 36)
 #: ``--parts``: the CSG part's reverse pass with parts of its boundary terms
 #: switched off (so that what each costs can be counted again): (name,
 #: configuration, what is switched off).
-PARTS = [("csg sdf_prb, 1 param, band terms off", "csg sdf_prb, 1 param", "terms"),
-         ("csg sdf_prb, 1 param, band searches off", "csg sdf_prb, 1 param", "searches")]
+PARTS = [("csg sdf_prb, 1 param, boundary terms off", "csg sdf_prb, 1 param", "terms"),
+         ("csg sdf_prb, 1 param, silhouette searches off", "csg sdf_prb, 1 param",
+          "searches")]
 #: The symbolic conditionals that propagate the boundary terms (plugins/paths.py).
 BOUNDARY_LABELS = ("sdf_prb_incoming_boundary", "sdf_prb_shadow_boundary")
 
 
 @contextlib.contextmanager
 def switched_off(part):
-    """A measurement only, by monkeypatching: ``"terms"``, the boundary
-    terms are not propagated (the band searches still run: their result
-    reaches the adjoint as a negligible 1e-30, so that they are not dead
-    code); ``"searches"``, no silhouette band search finds anything (so only
-    the camera's crease terms run); None, nothing."""
+    """A measurement only, by monkeypatching: ``"terms"``, no boundary term
+    is propagated, silhouettes' or creases' (the searches for both still
+    run: what they find reaches the adjoint as a negligible 1e-30, so that
+    they are not dead code); ``"searches"``, no silhouette band search finds
+    anything (so of the terms only the camera's crease terms run, which
+    share the silhouettes' conditional); None, nothing. The two differ by
+    the silhouette searches and by the crease terms."""
     from mi_sdf.plugins import paths, resolve
     saved = paths.Paths._propagate_where, resolve.closest_approach
 
@@ -438,14 +441,18 @@ def callgrind_configs(parts):
 
 def callgrind_child(size, parts):
     """Inside valgrind: count one warm primal render and one warm
-    reverse-mode pass of every configuration."""
+    reverse-mode pass of every configuration (the primal once per
+    configuration: parts switched off change only the reverse pass)."""
+    counted = {}
     for i, (_name, config, off) in enumerate(callgrind_configs(parts)):
         with switched_off(off):
             s = Setup(config, (size, 4))
             s.primal()
             s.enable()
             s.grad()
-            callgrind_count(f"primal{i}", s.primal)
+            if config not in counted:
+                counted[config] = i
+                callgrind_count(f"primal{i}", s.primal)
             s.enable()
             s.grad(measure=lambda backward: callgrind_count(f"reverse{i}", backward))
 
@@ -458,12 +465,14 @@ def measure_callgrind(parts):
     print("| configuration | primal: instructions per sample (fixed, M) | reverse-mode pass: "
           "per sample (fixed, M) | reverse / primal per sample |")
     print("|---|---|---|---|")
+    first = {}
     for i, (name, config, _off) in enumerate(callgrind_configs(parts)):
         def samples(h):
             return (h * 4 // 3 * h if CONFIGS[config][0] == "csg" else h * h) * 4
         per, fixed = {}, {}
         for part in ("primal", "reverse"):
-            a, b = (counts[h][f"{part}{i}"] for h in CALLGRIND_SIZES)
+            k = first.setdefault(config, i) if part == "primal" else i
+            a, b = (counts[h][f"{part}{k}"] for h in CALLGRIND_SIZES)
             per[part] = (b - a) / (samples(CALLGRIND_SIZES[1]) - samples(CALLGRIND_SIZES[0]))
             fixed[part] = a - per[part] * samples(CALLGRIND_SIZES[0])
             rows += [("callgrind", name, f"{part}_per_sample", per[part]),
@@ -490,6 +499,8 @@ def main():
                          "boundary terms, then its band searches, switched off")
     ap.add_argument("--callgrind-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.parts and not (args.callgrind or args.callgrind_child):
+        ap.error("--parts counts instructions: it goes with --callgrind")
     mi.set_log_level(mi.LogLevel.Error)  # (prb_projective's sample_border advice)
 
     if args.callgrind_child:

@@ -5,10 +5,10 @@ proxy as to any Mitsuba shape, so a ray that hits the SDF reads its radiance
 through ``si.emitter()``. Mitsuba's area emitter samples its shape through
 ``sample_position``/``pdf_position``, which for the proxy samples its mesh
 (``plugins/proxy.py``): approximate, the points off the exact surface, and
-Python cannot override it (DESIGN.md). The integrators of this package
-therefore sample SDF emitters here, exactly, and ask Mitsuba only for the
-others (their lanes masked off Mitsuba's sampling), with Mitsuba's own
-choice of emitter (``scene.sample_emitter``).
+Python cannot override it (Mitsuba 3.9.1 has no Python shapes). The
+integrators of this package therefore sample SDF emitters here, exactly,
+and ask Mitsuba only for the others (their lanes masked off Mitsuba's
+sampling), with Mitsuba's own choice of emitter (``scene.sample_emitter``).
 
 Boxes (placed by similarities) are sampled uniformly by area over their six
 faces, as Mitsuba samples its rectangles, with the pdf converted to solid

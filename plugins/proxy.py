@@ -1,7 +1,7 @@
 """The mesh that Mitsuba's own integrators see of an ``sdf`` shape (its proxy).
 
-Mitsuba 3.9.1 cannot call Python intersection code from its ray traversal
-(DESIGN.md), so an ``sdf`` shape is, to Mitsuba, a triangle mesh: its proxy.
+Mitsuba 3.9.1 cannot call Python intersection code from its ray traversal,
+so an ``sdf`` shape is, to Mitsuba, a triangle mesh: its proxy.
 The proxy carries the shape's BSDF, media, area emitter and id, so ``path``,
 ``volpath``, ``aov``, ``direct``, ``prb`` and ``ptracer`` render the shape
 approximately: the proxy is a closed, outward-oriented mesh of the part,
@@ -93,15 +93,19 @@ def _aligned(a, dtype):
     return out
 
 
+def _columns(cls, a, dtype=np.float32):
+    """The three columns of the numpy array ``a`` as a ``cls`` (a Dr.Jit
+    3-vector type) of aligned copies."""
+    return cls(*[_aligned(a[:, k], dtype) for k in range(3)])
+
+
 def _from_numpy(vertices, normals, faces, kind, root, error=None):
     """A :class:`Proxy` of numpy arrays; its ``error`` measured (one kernel)
     unless given."""
-    def columns(cls, a, dtype=np.float32):
-        return cls(*[_aligned(a[:, k], dtype) for k in range(3)])
-    points, faces = columns(mi.Point3f, vertices), columns(mi.Vector3u, faces, np.uint32)
+    points, faces = _columns(mi.Point3f, vertices), _columns(mi.Vector3u, faces, np.uint32)
     if error is None:
         error = _face_error(root, points, faces)
-    return Proxy(points, columns(mi.Vector3f, normals), faces, kind, error)
+    return Proxy(points, _columns(mi.Vector3f, normals), faces, kind, error)
 
 
 def _face_error(root, points, faces):
@@ -229,11 +233,12 @@ def build(root, resolution):
             raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
                              f"smaller than a cell, its mesh has no triangles (raise it, or "
                              f"0: no mesh)")
-        # (The projection and normals of a refit, in the kernel a refit
-        # runs: a refit with unchanged parameters leaves the mesh as it is,
-        # and the first refit after a change compiles nothing.)
-        proxy = _from_numpy(v, np.zeros_like(v), f, "dual contouring", root, 0.0)
-        return _projected(proxy, root, resolution)
+        # (Made with the projection and normals that a refit computes, in
+        # its kernel, so that the first refit after a change compiles
+        # nothing; the mesher's vertices, projected already, move by float
+        # rounding only.)
+        return _projected(root, _columns(mi.Point3f, v), _columns(mi.Vector3u, f, np.uint32),
+                          resolution)
 
 
 def _normals(root, points):
@@ -256,21 +261,22 @@ def refit(proxy, root, resolution, moved=None):
         return build(root, resolution)
     with dr.suspend_grad():
         refit = _moved(proxy, moved) if moved is not None else \
-            _projected(proxy, root, resolution)
+            _projected(root, proxy.points, proxy.faces, resolution)
     refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
     return refit
 
 
-def _projected(proxy, root, resolution):
-    """The dual-contoured ``proxy`` with its vertices projected onto the
-    surface of ``root`` (:func:`mi_sdf.meshing.project`, steps of at most a
-    cell), their normals (one kernel), and its error measured anew."""
+def _projected(root, points, faces, resolution):
+    """The dual-contoured proxy of ``faces`` over ``points`` projected onto
+    the surface of ``root`` (:func:`mi_sdf.meshing.project`, steps of at
+    most a cell), with the normals there (one kernel) and its error
+    measured anew."""
     b = root.bbox()
     cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
-    p = meshing.project(root, mi.Point3f(proxy.points), cell)
+    p = meshing.project(root, mi.Point3f(points), cell)
     n = _normals(root, p)
     dr.eval(p, n)
-    return Proxy(p, n, proxy.faces, proxy.kind, _face_error(root, p, proxy.faces))
+    return Proxy(p, n, faces, "dual contouring", _face_error(root, p, faces))
 
 
 def _moved(proxy, m):

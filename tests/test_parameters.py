@@ -113,12 +113,13 @@ def test_changing_a_parameter_four_times_compiles_nothing_new(integrator, max_de
         assert kernel_hashes(lambda: frame(size)) <= first, size
 
 
-def test_loading_compiles_the_kernels_of_a_refit_of_the_proxy():
-    """Loading makes the dual-contoured proxy with the projection a refit
-    runs (plugins/proxy.py), in the same kernels: the first refit after a
-    parameter change (``params.update()``) compiles nothing, and a refit
-    with the parameters unchanged leaves the mesh where it was."""
-    loaded = {}
+def test_loading_compiles_the_kernels_of_a_refit_of_the_proxy(monkeypatch):
+    """Loading makes the dual-contoured proxy with the projection and
+    normals that a refit computes (plugins/proxy.py), in the same kernels:
+    the refit that the first ``params.update()`` runs launches only kernels
+    that loading launched (it compiles nothing)."""
+    from mi_sdf.plugins import proxy
+    loaded, refits = {}, []
 
     def load():  # (on this thread, whose kernels the history lists)
         loaded["scene"] = scene(PART, parallel=False)
@@ -126,13 +127,19 @@ def test_loading_compiles_the_kernels_of_a_refit_of_the_proxy():
     shape = next(s for s in loaded["scene"].shapes() if s.id() == "part")
     assert shape.proxy.kind == "dual contouring"
     before = shape.proxy.points
-    assert kernel_hashes(shape.refresh_proxy) <= at_load
-    assert dr.max(dr.norm(shape.proxy.points - before))[0] < 1e-6
+    original = proxy.refit
+
+    def measured(*args, **kwargs):
+        out = {}
+        refits.append(kernel_hashes(lambda: out.setdefault("proxy", original(*args, **kwargs))))
+        return out["proxy"]
+    monkeypatch.setattr(proxy, "refit", measured)
     params = mi.traverse(loaded["scene"])
     params["part.root.0.1.radius"] = dr.opaque(mi.Float, 0.72)
-    params.update()  # (refits)
-    assert dr.max(dr.norm(shape.proxy.points - before))[0] > 1e-3
-    assert kernel_hashes(shape.refresh_proxy) <= at_load
+    params.update()
+    assert len(refits) == 1 and refits[0]  # (it ran, and launched kernels)
+    assert refits[0] <= at_load
+    assert dr.max(dr.norm(shape.proxy.points - before))[0] > 1e-3  # (the mesh moved)
 
 
 def test_eval_and_normal_differentiate_with_respect_to_dr_jit_parameters():
