@@ -349,11 +349,10 @@ class _RadialWarp(Node):
                              f"(its bounding box is {b})")
         self._R = radius
 
-    def _k(self):
-        return math.radians(self.p["rate"])
-
-    def _k_kernel(self):
-        return self.v["rate"] * (math.pi / 180.0)
+    def _k(self, value=None):
+        """The rate in radians per unit length: of the host value (bounds),
+        or of ``value`` (``self.v["rate"]``, in kernels)."""
+        return (self.p["rate"] if value is None else value) * (math.pi / 180.0)
 
     def _R_kernel(self):
         return self.derived("R", lambda: opaque(self._R))
@@ -372,7 +371,7 @@ class _RadialWarp(Node):
     def eval_grad(self, p):
         if self._identity():  # the identity warp: the child, exact if it is
             return self.children[0].eval_grad(p)
-        R, k = self._R_kernel(), self._k_kernel()
+        R, k = self._R_kernel(), self._k(self.v["rate"])
         a, b = self._plane(p)
         rho = root(a * a + b * b)  # (never 0: a denominator)
         clamp = dr.minimum(1.0, R / rho)
@@ -405,8 +404,9 @@ class _RadialWarp(Node):
         a, b = self._plane(p)
         rho = root(a * a + b * b)
         clamp = dr.minimum(1.0, R / rho)
-        q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), self._k_kernel())
-        local = self._stretch(self._k_kernel(), dr.minimum(rho + radius, R))
+        k = self._k(self.v["rate"])
+        q, _ = self._warp(self._with_plane(p, a * clamp, b * clamp), k)
+        local = self._stretch(k, dr.minimum(rho + radius, R))
         inner = self.children[0].step(q, radius * local) / local
         return dr.maximum(inner, rho - R)
 
