@@ -260,8 +260,9 @@ def refit(proxy, root, resolution, moved=None):
     if proxy.kind != "dual contouring":
         return build(root, resolution)
     with dr.suspend_grad():
-        refit = _moved(proxy, moved) if moved is not None else \
-            _projected(root, proxy.points, proxy.faces, resolution)
+        if moved is not None:
+            return _moved(proxy, moved)  # (its fresh error scaled with it)
+        refit = _projected(root, proxy.points, proxy.faces, resolution)
     refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
     return refit
 

@@ -252,6 +252,15 @@ def test_params_update_keeps_the_proxy_on_the_surface(capfd):
     v, f = _proxy_arrays(moved.shapes()[0])
     assert np.allclose((v.min(axis=0) + v.max(axis=0)) / 2, [1, 0, 0], atol=1e-3)
     assert _vertex_distance(moved.shapes()[0]) < 1e-5
+    # Scaled 3x as it moves: its error and its fresh mesh's scale together,
+    # so a move is never taken for drift (no warning).
+    capfd.readouterr()
+    params["part.root.to_world"] = T().scale(3.0).matrix
+    params.update()
+    scaled = moved.shapes()[0].proxy
+    assert scaled.fresh_error == pytest.approx(3.0 * fresh_error, rel=1e-3)
+    assert not proxy.drifted(scaled)
+    assert "remesh_proxy" not in capfd.readouterr().out
 
 
 def test_parameters_with_gradients_leave_the_proxy_until_refreshed():
