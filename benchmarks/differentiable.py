@@ -443,7 +443,7 @@ def callgrind_child(size, parts):
     """Inside valgrind: count one warm primal render and one warm
     reverse-mode pass of every configuration (the primal once per
     configuration: parts switched off change only the reverse pass)."""
-    counted = {}
+    counted = set()
     for i, (_name, config, off) in enumerate(callgrind_configs(parts)):
         with switched_off(off):
             s = Setup(config, (size, 4))
@@ -451,7 +451,7 @@ def callgrind_child(size, parts):
             s.enable()
             s.grad()
             if config not in counted:
-                counted[config] = i
+                counted.add(config)
                 callgrind_count(f"primal{i}", s.primal)
             s.enable()
             s.grad(measure=lambda backward: callgrind_count(f"reverse{i}", backward))
@@ -496,7 +496,7 @@ def main():
                     help="(f) only: instructions per sample, counted by callgrind")
     ap.add_argument("--parts", action="store_true",
                     help="with --callgrind: also the CSG part's reverse pass with its "
-                         "boundary terms, then its band searches, switched off")
+                         "boundary terms, then its silhouette searches, switched off")
     ap.add_argument("--callgrind-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.parts and not (args.callgrind or args.callgrind_child):
