@@ -16,11 +16,27 @@ reverse pass's instructions per sample (11361 -> 10647: callgrind, the
 record off against on, as ``benchmarks/differentiable.py --callgrind``
 counts them).
 
-Eight bytes per vertex per sample: a render of 300 k samples at max_depth 6
-records 15 MB. Paths longer than ``MAX_RECORDED_VERTICES`` (unbounded
-``max_depth``), and renders that would record more than
-``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not recorded: their replay
-traces again.
+Where SDF surfaces move, the primal pass also searches the silhouette
+bands of camera and bounce rays (and the camera's creases), which the
+replay would search otherwise, and writes each vertex that meets one as a
+:class:`BandEntry`. Between the two passes, the paths traced from just
+inside those silhouettes run in a kernel of their own, one entry per lane
+(:meth:`HitRecord.band_entries`), and the replay reads what they brought.
+Traced in the replay's loop, each of those paths (about 6 of every 100
+samples have one, on the CSG part) held the 15 other lanes of its SIMD
+packet for its whole length: the CSG part's reverse pass, 10089 -> 9592
+instructions per sample (callgrind); in wall time 2.97 -> 2.86-2.90 the
+primal (benchmarks/reverse_side_by_side.py, 8 rounds).
+
+Eight bytes per vertex per sample, 12 with the band entries' index: a
+render of 300 k samples at max_depth 6 records 15 MB (22 MB), and about
+130 bytes per entry. Room for an entry at every vertex is reserved as
+address space, touched only where written. Paths longer than
+``MAX_RECORDED_VERTICES`` (unbounded ``max_depth``), and renders that
+would record more than ``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not
+recorded: their replay traces again. Renders of more than
+``MAX_BAND_SLOTS`` vertices record no band entries: their replay searches
+the bands and traces the paths just inside them in its loop.
 """
 
 import drjit as dr
@@ -33,17 +49,49 @@ MAX_RECORDED_VERTICES = 64
 #: tracing again, in memory independent of its size; this also keeps the
 #: 32-bit slot index from wrapping.
 MAX_RECORDED_SLOTS = 2 ** 28
+#: Most vertex slots whose band entries (:class:`BandEntry`) one render
+#: records: 2 GiB of address space reserved, of which only the entries
+#: written (a few % of the vertices) are touched.
+MAX_BAND_SLOTS = 2 ** 24
+#: How many lanes of a kernel Dr.Jit's LLVM backend hands to a thread at
+#: a time (``jit_llvm_block_size()``).
+LLVM_BLOCK = 16384
 #: The bit of a vertex's code that marks its shadow ray blocked.
 BLOCKED = 1 << 31
+#: The bit of a vertex's code that marks it in a band (its entry recorded).
+BAND = 1 << 30
+
+
+class BandEntry:
+    """A path vertex whose incoming ray passes next to an SDF silhouette, or
+    (at the camera's first hit) next to a set-operation crease: what a
+    path traced from just inside it needs (``ray``, the band's ``found``,
+    ``index``, ``t``, ``width``, the crease's aim point ``beyond``, the
+    vertex's ``depth``, the MIS state of the vertex the ray leaves, the
+    lane's random ``seed``)."""
+    DRJIT_STRUCT = {
+        "ray": mi.Ray3f, "found": mi.Bool, "index": mi.UInt32, "t": mi.Float,
+        "width": mi.Float, "beyond": mi.Point3f, "depth": mi.UInt32, "seed": mi.UInt32,
+        "prev_si": mi.Interaction3f, "prev_bsdf_pdf": mi.Float, "prev_bsdf_delta": mi.Bool,
+    }
+
+    def __init__(self, ray=None, band=None, beyond=None, s=None, seed=None):
+        if ray is None:
+            return  # (Dr.Jit builds empty instances)
+        self.ray, self.beyond, self.depth, self.seed = ray, beyond, s.depth, seed
+        self.found, self.index, self.t, self.width = band
+        self.prev_si, self.prev_bsdf_pdf = s.prev_si, s.prev_bsdf_pdf
+        self.prev_bsdf_delta = s.prev_bsdf_delta
 
 
 class HitRecord:
     """Per lane and path vertex (the depth it was found at): the distance
     of its SDF hit and a code, 0 for a mesh or nothing, else the SDF
     placement's index + 1, with ``BLOCKED`` set where the shadow ray of the
-    vertex met something."""
+    vertex met something, and ``BAND`` where it wrote a band entry
+    (``bands``: where SDF surfaces move)."""
 
-    def __init__(self, width, vertices):
+    def __init__(self, width, vertices, bands=False):
         self.vertices = vertices
         self.lane = dr.arange(mi.UInt32, width)
         self.t = dr.zeros(mi.Float, width * vertices)
@@ -51,6 +99,19 @@ class HitRecord:
         # (Made real now: a loop scattering into a literal array would be
         # recorded twice, the first time finding that it must be made.)
         dr.make_opaque(self.t, self.code)
+        #: Whether the vertices' band entries are recorded too.
+        self.bands = bands and width * vertices <= MAX_BAND_SLOTS
+        if self.bands:
+            # Entries are reserved densely, in the order they come (each
+            # vertex's ``entry`` is its index), so that the paths traced from
+            # them run in full packets. Room for one per vertex, reserved as
+            # address space (``dr.empty``): what is never written is never
+            # touched, and is read only where a vertex's code has ``BAND``.
+            slots = width * vertices
+            self.entry = dr.empty(mi.UInt32, slots)
+            self.entries = dr.empty(BandEntry, slots)
+            self.light, self.own = dr.empty(mi.Spectrum, slots), dr.empty(mi.Spectrum, slots)
+            self.count = dr.opaque(mi.UInt32, 0, 1)
 
     @staticmethod
     def vertices_of(max_depth, width):
@@ -64,10 +125,11 @@ class HitRecord:
     def _slot(self, depth):
         return self.lane * self.vertices + depth
 
-    def write(self, depth, hit, blocked, active):
-        """The primal pass: vertex ``depth``'s hit and its shadow ray."""
+    def write(self, depth, hit, blocked, active, band=False):
+        """The primal pass: vertex ``depth``'s hit and its shadow ray (and
+        whether it wrote a band entry, :meth:`write_band`)."""
         code = dr.select(hit.sdf_found, hit.sdf_index + 1, 0) | \
-            dr.select(blocked, mi.UInt32(BLOCKED), 0)
+            dr.select(blocked, mi.UInt32(BLOCKED), 0) | dr.select(band, mi.UInt32(BAND), 0)
         slot = self._slot(depth)
         dr.scatter(self.t, hit.sdf_t, slot, active)
         dr.scatter(self.code, code, slot, active)
@@ -77,7 +139,57 @@ class HitRecord:
         blocked) of vertex ``depth``."""
         slot = self._slot(depth)
         code = dr.gather(mi.UInt32, self.code, slot, active)
-        index = code & (BLOCKED - 1)
+        index = code & (BAND - 1)
         found = active & (index > 0)
         return (found, dr.select(found, index - 1, 0),
                 dr.gather(mi.Float, self.t, slot, found), (code & BLOCKED) != 0)
+
+    def write_band(self, depth, entry, active):
+        """The primal pass: vertex ``depth``'s :class:`BandEntry`, where
+        ``active``."""
+        # (In a symbolic conditional: only the few packets holding one
+        # write.)
+        def write(entry):
+            index = dr.scatter_inc(self.count, mi.UInt32(0), active)
+            dr.scatter(self.entry, index, self._slot(depth), active)
+            dr.scatter(self.entries, entry, index, active)
+        dr.if_stmt((entry,), active, write, lambda entry: None, mode="symbolic",
+                   label="sdf_prb_band_entry")
+
+    def band_entries(self, trace):
+        """Between the primal pass and its replay: ``trace(entry)`` for
+        every entry (a path traced from each), and what it returns (the
+        radiance, the silhouette's own emission) written into the record for
+        :meth:`band_entry`. In a kernel as wide as the render, rounded up to
+        whole ``LLVM_BLOCK``s, each lane looping over entries a kernel's
+        width apart: its width is then known without reading the count back
+        (which would hold the replay's tracing until the primal pass is
+        done, and which a frozen function cannot record), and lanes without
+        an entry stop at once. Block k of the kernel takes entries k, k +
+        blocks, ...: each thread gets its share, in full SIMD packets."""
+        blocks = -(-dr.width(self.lane) // LLVM_BLOCK)
+        lane = dr.arange(mi.UInt32, blocks * LLVM_BLOCK)
+
+        def body(index):
+            light, own = trace(dr.gather(BandEntry, self.entries, index))
+            dr.scatter(self.light, light, index)
+            dr.scatter(self.own, own, index)
+            return (index + blocks * LLVM_BLOCK,)
+        dr.while_loop(((lane % LLVM_BLOCK) * blocks + lane // LLVM_BLOCK,),
+                      lambda index: index < self.count, body, label="sdf_prb_band_entries")
+        dr.eval(self.light, self.own)
+
+    def band_at(self, depth, active):
+        """The replay: whether vertex ``depth`` wrote a band entry, and its
+        index."""
+        slot = self._slot(depth)
+        band = active & ((dr.gather(mi.UInt32, self.code, slot, active) & BAND) != 0)
+        return band, dr.gather(mi.UInt32, self.entry, slot, band)
+
+    def band_entry(self, index, active):
+        """The replay: entry ``index`` (found, index, t, width, and the
+        ``L`` and ``own`` that :meth:`band_entries` wrote)."""
+        entry = dr.gather(BandEntry, self.entries, index, active)
+        entry.L = dr.gather(mi.Spectrum, self.light, index, active)
+        entry.own = dr.gather(mi.Spectrum, self.own, index, active)
+        return entry

@@ -17,6 +17,8 @@ from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobi
 
 from mi_sdf.node import normalize_or
 
+from .hit_record import BandEntry
+
 
 #: The inside ray of a silhouette enters the solid this many tracing eps.
 INSIDE_EPS_FACTOR = 8.0
@@ -63,19 +65,31 @@ class PathState:
 
 
 class RandomStream:
-    """Random numbers for the paths a derivative pass traces beside the
+    """Random numbers for a path a derivative pass traces beside the
     replayed one (from just inside a silhouette that a camera or bounce ray
-    passes, or just across a crease the camera sees): a stream of
-    their own, so that the replay draws exactly the numbers its primal pass
-    drew. Seeded from a copy of the pass's sampler (which that copy's draw
-    leaves untouched), so that it changes with the seed."""
+    passes, or just across a crease the camera sees): a stream of its own,
+    so that the replay draws exactly the numbers its primal pass drew. One
+    stream per lane and path vertex (``seed``: the lane's, from
+    :meth:`seeds`; ``depth``: the vertex's), so that a path traced in the
+    replay's loop and one traced apart from it, in a dense kernel of its
+    own (:meth:`Paths.trace_band_entries`), draw the same numbers."""
     DRJIT_STRUCT = {"rng": mi.PCG32}
 
-    def __init__(self, sampler=None, size=None):
-        if sampler is None:
+    def __init__(self, seed=None, depth=None):
+        if seed is None:
             return  # (Dr.Jit builds empty instances)
-        seed = dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d())
-        self.rng = mi.PCG32(size, initstate=mi.UInt64(seed))
+        # (``seed()``, not the constructor, which offsets each lane's
+        # state by its position: a lane of another kernel would differ.)
+        self.rng = mi.PCG32()
+        self.rng.seed(mi.UInt64(seed), mi.UInt64(depth))
+
+    @staticmethod
+    def seeds(sampler, size):
+        """The lanes' seeds: from a copy of the pass's sampler (which that
+        copy's draw leaves untouched), so that they change with the seed
+        and are the same in a primal pass and its replay."""
+        return dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d()) + \
+            dr.zeros(mi.UInt32, size)
 
     def next_1d(self, active=True):
         return self.rng.next_float32(active)
@@ -108,12 +122,15 @@ class Paths:
 
     @dr.syntax
     def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              stream=None, after=None, record=None, *, lights):
+              seeds=None, after=None, record=None, *, lights):
         """Trace one path per lane from ``ray`` (its first vertex at
         ``depth``); returns its final :class:`PathState`. In a derivative
-        pass, ``stream`` (a :class:`RandomStream`) switches on the boundary
-        terms of SDF silhouettes and creases seen along camera rays, and
-        along bounce rays where ``indirect_boundary``. ``after``: the
+        pass, ``seeds`` (the lanes' :meth:`RandomStream.seeds`) switches on
+        the boundary terms of SDF silhouettes and creases seen along camera
+        rays, and along bounce rays where ``indirect_boundary``: searched
+        and traced in the replay's loop, or, where ``record`` has room for
+        them (``record.bands``), searched in the primal pass and written
+        into the record (:meth:`trace_band_entries`). ``after``: the
         state of a path whose vertex ``ray`` leaves, whose BSDF sample
         weighs emission at the first hit (MIS) as it does for ``after``'s
         own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
@@ -132,7 +149,7 @@ class Paths:
             # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
                 state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                     last=k == self.max_depth - 1, stream=stream,
+                                     last=k == self.max_depth - 1, seeds=seeds,
                                      record=record)
         else:
             # Dr.Jit's loop optimisation records a loop body a second time
@@ -149,10 +166,10 @@ class Paths:
                               label=self.name if mode == dr.ADMode.Primal else
                               f"{self.name} ({mode.name})"):
                     state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                         last=False, stream=stream, record=record)
+                                         last=False, seeds=seeds, record=record)
         return state
 
-    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, stream=None,
+    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, seeds=None,
                 record=None):
         """One path vertex, as in Mitsuba's ``prb``: emission, emitter
         sampling with a shadow ray that sees SDFs (SDF emitters sampled by
@@ -176,10 +193,15 @@ class Paths:
         if not primal and not replay:
             with dr.resume_grad():
                 si = tracer.reattach(hit, s.ray)
-        if stream is not None:  # (derivative passes where SDFs move)
-            # (After the hit is re-attached: what the node parameters derive
-            # lazily for it must not first be made inside a conditional.)
-            self._incoming_boundary(mode, scene, tracer, lights, plan, stream, s, hit)
+        in_band = mi.Bool(False)
+        if primal and seeds is not None:
+            in_band = self._record_bands(tracer, s, hit, record, seeds)
+        elif seeds is not None or (replay and record.bands):
+            # (Derivative passes where SDFs move. After the hit is
+            # re-attached: what the node parameters derive lazily for it
+            # must not first be made inside a conditional.)
+            self._incoming_boundary(mode, scene, tracer, lights, plan, seeds, s, hit,
+                                    record if replay and record.bands else None)
         with dr.resume_grad(when=not primal):
             Le, mis = self.emission(scene, lights, si, s,
                                     s.active & ~(self.hide_emitters & (s.depth == 0)))
@@ -187,7 +209,7 @@ class Paths:
 
         if last:
             if record is not None and primal:
-                record.write(s.depth, hit, mi.Bool(False), s.active)
+                record.write(s.depth, hit, mi.Bool(False), s.active, in_band)
             s.valid |= s.active & si.is_valid()
             s.L = (s.L + Le) if primal else (s.L - Le)
             self.backpropagate(mode, s, Le)
@@ -235,7 +257,7 @@ class Paths:
                     delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
                     band = self.band(tracer, shadow, active_em)
 
-                    def shadow_term(_):
+                    def shadow_term():
                         # (The moving shading point is attached again in
                         # here: AD edges must not leave the conditional.)
                         with dr.resume_grad():
@@ -247,7 +269,7 @@ class Paths:
                                           "sdf_prb_shadow_boundary")
 
         if record is not None and primal:
-            record.write(s.depth, hit, blocked, s.active)
+            record.write(s.depth, hit, blocked, s.active, in_band)
 
         if not (primal and plan.emitter_sampling):
             bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
@@ -289,23 +311,28 @@ class Paths:
         s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
         return s
 
-    def _incoming_boundary(self, mode, scene, tracer, lights, plan, stream, s, hit):
+    def _incoming_boundary(self, mode, scene, tracer, lights, plan, seeds, s, hit,
+                           bands=None):
         """The boundary terms of what the ray arriving at this vertex sees:
         SDF silhouettes that it passes within the band (camera rays, and
         bounce rays where ``indirect_boundary``), and at the camera's first
-        hit, set-operation creases between two faces it sees. Each is a
-        path traced just inside the silhouette (:func:`silhouette_inside_ray`)
-        or just across the crease (with ``stream``'s random numbers), against
-        what the rest of this path brings, ``s.L`` in the replay, times
-        -∂h/∂θ / band, h being the ray's miss distance or the crease margin.
-        The ray leaves the previous vertex as it moves (its direction held,
-        as path replay holds sampled directions): a dent that grows like
-        itself keeps the sky its points see. Propagated where the ray is in
-        a band only (about 1 % of rays): in the replay's loop, so that
-        camera and bounce rays share one traced path and one kernel (the
-        camera's terms after the loop traced a path of their own: a third
-        of a reverse pass's fixed cost, 321 -> 217 M instructions in a
-        callgrind count of the CSG part).
+        hit, set-operation creases between two faces it sees
+        (:meth:`_bands_met`). Each is a path traced just inside the
+        silhouette or just across the crease (:meth:`_inside_light`),
+        against what the rest of this path brings, ``s.L`` in the replay,
+        times -∂h/∂θ / band, h being the ray's miss distance or the crease
+        margin. The ray leaves the previous vertex as it moves (its
+        direction held, as path replay holds sampled directions): a dent
+        that grows like itself keeps the sky its points see. Propagated
+        where the ray is in a band only (about 1 % of rays): in the
+        replay's loop, so that camera and bounce rays share one kernel.
+
+        ``bands`` (the :class:`~.hit_record.HitRecord` of the primal pass,
+        which found the bands and whose inside paths
+        :meth:`trace_band_entries` traced in dense packets): read there.
+        Else (``seeds``: the lanes' :meth:`RandomStream.seeds`) searched and
+        traced here, each inside path in the packet of its lane, whose other
+        lanes wait for it.
 
         Emission on the silhouette's own surface, just inside, is weighted
         by MIS against emitter sampling at the previous vertex. For the
@@ -319,57 +346,116 @@ class Paths:
         lit; weighting all of it 1, a ball lit by an SDF light got +0.0075
         against a finite difference of -0.033)."""
         near = tracer.clipped(s.ray, hit.si.t)
-        camera = s.depth == 0
-        band = self.band(tracer, near,
-                         s.active if self.indirect_boundary else s.active & camera)
-        found, index, t, width = band
-        first = s.active & camera & hit.sdf_found
-        on_crease, beyond, crease_width = self._crease_band(tracer, s.ray, hit, first, found)
+        if bands is None:
+            band, on_crease, beyond = self._bands_met(tracer, s, hit)
+            where = band[0] | on_crease
+        else:
+            where, slot = bands.band_at(s.depth, s.active)
 
-        def term(stream):
-            with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
-                inside_ray, t_own = self.inside_ray(tracer, near, band)
-                across_ray = mi.Ray3f(s.ray.o, dr.normalize(beyond - s.ray.o), s.ray.maxt,
-                                      s.ray.time, s.ray.wavelengths)
-                inside = self.trace(dr.ADMode.Primal, scene, tracer, plan, stream,
-                                    dr.select(found, inside_ray, across_ray),
-                                    mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
-                                    depth=s.depth, after=s, lights=lights)
-            delta = s.β * inside.L - s.L
+        def term():
+            if bands is None:
+                at, crease = band, on_crease
+                light, own_light = self._inside_light(scene, tracer, plan, lights, s.ray, band,
+                                                      on_crease, beyond, s, s.depth, seeds)
+            else:
+                entry = bands.band_entry(slot, where)
+                at = (entry.found, entry.index, entry.t, entry.width)
+                crease = where & ~entry.found
+                light, own_light = entry.L, entry.own
+            found = at[0]
+            delta = s.β * light - s.L
             with dr.resume_grad():
                 p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
                                         found & s.prev_sdf_found)
                 moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
                                   near.wavelengths)
-                result = self.band_term(tracer, moving, delta, *band)
+                result = self.band_term(tracer, moving, delta, *at)
                 # (The crease margin attached again in here: AD edges must
                 # not leave the conditional.)
                 h, _, _ = tracer.crease(tracer.placement_interaction(
-                    s.ray, hit.sdf_t, hit.sdf_index, on_crease, shading=False),
-                    hit.sdf_index, on_crease, self.band_fraction)
-                result += dr.select(on_crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
-            if lights.lights:  # (SDF emitters: else nothing emits on an SDF)
-                with dr.suspend_grad():
-                    # The share of the silhouette's own emission that MIS
-                    # gave emitter sampling, which never sees it move.
-                    own = found & (t_own < dr.inf)
-                    si_own = tracer.placement_interaction(
-                        inside_ray, dr.select(own, t_own, 0.0), index, own)
-                    Le_own, mis_own = self.emission(scene, lights, si_own, s, own)
-                with dr.resume_grad():
+                    s.ray, hit.sdf_t, hit.sdf_index, crease, shading=False),
+                    hit.sdf_index, crease, self.band_fraction)
+                crease_width = tracer.band_width(self.band_fraction, hit.sdf_index, crease)
+                result += dr.select(crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
+                if lights.lights:  # (SDF emitters: else nothing emits on an SDF)
                     # (band_term is linear in the change of the miss
                     # distance: along the fixed ray, the silhouette's own.)
-                    result += self.band_term(tracer, near, s.β * (1.0 - mis_own) * Le_own,
-                                             *band)
+                    result += self.band_term(tracer, near, s.β * own_light, *at)
             return result
-        self._propagate_where(mode, s, found | on_crease, term, "sdf_prb_incoming_boundary",
-                              stream)
+        self._propagate_where(mode, s, where, term, "sdf_prb_incoming_boundary")
+
+    def _bands_met(self, tracer, s, hit):
+        """Where the ray arriving at this vertex passes next to an SDF
+        silhouette (:meth:`band`: found, index, t, width) or, at the camera's
+        first hit, next to a crease (:meth:`_crease_band`: on the crease,
+        and the point across it that a camera ray aims at)."""
+        near = tracer.clipped(s.ray, hit.si.t)
+        camera = s.depth == 0
+        band = self.band(tracer, near,
+                         s.active if self.indirect_boundary else s.active & camera)
+        first = s.active & camera & hit.sdf_found
+        on_crease, beyond = self._crease_band(tracer, s.ray, hit, first, band[0])
+        return band, on_crease, beyond
+
+    def _inside_light(self, scene, tracer, plan, lights, ray, band, on_crease, beyond, after,
+                      depth, seeds):
+        """What a path just across the silhouette that ``ray`` passes in
+        ``band`` (:func:`silhouette_inside_ray`), or just across the crease
+        at ``beyond``, brings (traced with :class:`RandomStream` (``seeds``,
+        ``depth``), its first vertex at ``depth``, after ``after``'s vertex);
+        and the share of the silhouette's own emission there that MIS gave
+        emitter sampling, which never sees it move (see
+        :meth:`_incoming_boundary`). Detached."""
+        found, index = band[0], band[1]
+        with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
+            inside_ray, t_own = self.inside_ray(tracer, ray, band)
+            across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
+                                  ray.wavelengths)
+            inside = self.trace(dr.ADMode.Primal, scene, tracer, plan,
+                                RandomStream(seeds, depth),
+                                dr.select(found, inside_ray, across_ray),
+                                mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
+                                depth=depth, after=after, lights=lights)
+            own_light = mi.Spectrum(0.0)
+            if lights.lights:
+                own = found & (t_own < dr.inf)
+                si_own = tracer.placement_interaction(
+                    inside_ray, dr.select(own, t_own, 0.0), index, own)
+                Le_own, mis_own = self.emission(scene, lights, si_own, after, own)
+                own_light = (1.0 - mis_own) * Le_own
+        return inside.L, own_light
+
+    def _record_bands(self, tracer, s, hit, record, seeds):
+        """The primal pass of a derivative pass: the bands the ray arriving
+        at this vertex meets (:meth:`_bands_met`), written into ``record``
+        for :meth:`trace_band_entries` to trace densely and the replay to
+        read. Returns the lanes that met one."""
+        band, on_crease, beyond = self._bands_met(tracer, s, hit)
+        where = band[0] | on_crease
+        record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, seeds), where)
+        return where
+
+    def trace_band_entries(self, scene, tracer, plan, lights, record):
+        """Trace the paths just inside the silhouettes (and across the
+        creases) that ``record``'s primal pass met, in packets of their
+        own: one entry per lane, all of them busy (traced in the replay's
+        loop instead, each held the 15 other lanes of its packet; see
+        :mod:`~.hit_record`)."""
+        def trace(entry):
+            after = PathState()
+            after.prev_si, after.prev_bsdf_pdf = entry.prev_si, entry.prev_bsdf_pdf
+            after.prev_bsdf_delta = entry.prev_bsdf_delta
+            return self._inside_light(scene, tracer, plan, lights, entry.ray,
+                                      (entry.found, entry.index, entry.t, entry.width),
+                                      ~entry.found, entry.beyond, after, entry.depth,
+                                      entry.seed)
+        record.band_entries(trace)
 
     def _crease_band(self, tracer, ray, hit, first, silhouette):
         """Where the camera's first SDF hit (lanes ``first``, not in a
         ``silhouette`` band) lies within the band of a set-operation crease
         between two faces the camera sees: (on the crease, the point just
-        across it that a camera ray aims at, the band's width). Its band lies
+        across it that a camera ray aims at). Its band lies
         on one side only: the face seen more squarely, whose hits move least
         as the surface moves (hits on the other move as 1/cos along the
         ray). Searched in a symbolic conditional: in the replay's loop only
@@ -380,27 +466,24 @@ class Paths:
             facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
             on = first & ~silhouette & (h > 0) & (h < width) & (facing_other > 0) & \
                 (-dr.dot(hit.si.n, ray.d) >= facing_other)
-            return on, mi.Point3f(beyond), width
+            return on, mi.Point3f(beyond)
 
         def none(ray):  # (an aim point off the ray's origin: a finite direction)
-            return mi.Bool(False), mi.Point3f(ray.o + ray.d), mi.Float(1.0)
+            return mi.Bool(False), mi.Point3f(ray.o + ray.d)
         return dr.if_stmt((ray,), first, test, none, mode="symbolic",
                           label="sdf_prb_crease_band")
 
-    def _propagate_where(self, mode, s, where, term, label, stream=None):
+    def _propagate_where(self, mode, s, where, term, label):
         """Propagate the contribution ``term()`` (built inside) of the lanes
         ``where``, in a symbolic conditional: the lanes of a boundary band
         are a few %, and the work of building the term and of its adjoint
-        then runs only in the SIMD packets that hold one. ``stream``: the
-        random numbers ``term`` draws from (state of the conditional)."""
-        def attach(δL, stream):
+        then runs only in the SIMD packets that hold one."""
+        def attach(δL):
             t = PathState(); t.δL = δL
-            self.backpropagate(mode, t, term(stream))
-            return t.δL, stream
-        s.δL, drawn = dr.if_stmt((s.δL, stream), where, attach, lambda δL, st: (δL, st),
-                                 mode="symbolic", label=label)
-        if stream is not None:
-            stream.rng = drawn.rng  # (the enclosing loop's state is this object)
+            self.backpropagate(mode, t, term())
+            return t.δL
+        s.δL = dr.if_stmt((s.δL,), where, attach, lambda δL: δL, mode="symbolic",
+                          label=label)
 
     @staticmethod
     def emission(scene, lights, si, s, active):

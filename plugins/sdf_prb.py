@@ -41,10 +41,13 @@ class SDFPRBIntegrator(RBIntegrator):
        - The primal pass of a derivative pass records each path vertex's
          hit (8 bytes per vertex and sample, up to max_depth 64 and 2 GiB
          per render), so that its replay does not trace the path's hits
-         and shadow rays again (:mod:`~mi_sdf.plugins.hit_record`); without
-         it (or beyond those limits) the replay traces them again, as
-         Mitsuba's ``prb`` does, in memory independent of the render's
-         size. (Default: |true|)
+         and shadow rays again, and where SDFs move, the silhouettes its
+         camera and bounce rays pass (4 bytes more, and about 130 per
+         vertex in a band, up to 2^24 vertices), so that the paths traced
+         just inside them run in full SIMD packets of their own
+         (:mod:`~mi_sdf.plugins.hit_record`); without it (or beyond those
+         limits) the replay traces them again, as Mitsuba's ``prb`` does,
+         in memory independent of the render's size. (Default: |true|)
      * - indirect_boundary
        - |bool|
        - Boundary terms also for SDF silhouettes seen along bounce rays
@@ -147,9 +150,10 @@ class SDFPRBIntegrator(RBIntegrator):
         finally:
             self._recording.on = False
 
-    def _hit_record(self, primal, ray, state_in):
+    def _hit_record(self, primal, ray, state_in, bands):
         """(``state_in``, the :class:`HitRecord` this pass writes or reads,
-        or None)."""
+        or None). ``bands``: whether the record holds the band entries of
+        boundary terms too."""
         if isinstance(state_in, tuple):  # (the radiance and record of the primal pass)
             # Evaluated together, in one kernel: left to the replay, the
             # radiance would be computed a second time there, the whole
@@ -159,25 +163,32 @@ class SDFPRBIntegrator(RBIntegrator):
             return state_in
         vertices = HitRecord.vertices_of(self.max_depth, dr.width(ray.o))
         if primal and getattr(self._recording, "on", False) and vertices:
-            return state_in, HitRecord(dr.width(ray.o), vertices)
+            return state_in, HitRecord(dr.width(ray.o), vertices, bands)
         return state_in, None
 
     @dr.syntax
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
         self.paths.configure(self)
-        state_in, record = self._hit_record(primal, ray, state_in)
         prepared = for_render(scene, self)
         plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
         # Boundary terms where SDF surfaces move (else they are all zero).
-        boundaries = not primal and tracer.moving
-        if not primal:
+        state_in, record = self._hit_record(primal, ray, state_in, tracer.moving)
+        bands = record is not None and record.bands
+        if not primal or bands:
             # (Made already by the prepared scene, except for instanced
             # scenes, which this refuses: an instance's to_world with a
             # gradient moves SDF surfaces that ``moving`` does not see.)
             tracer.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
-        stream = RandomStream(sampler, dr.width(ray.o)) if boundaries else None
+        # The lanes' seeds of the paths traced just inside silhouettes: where
+        # the primal pass writes their entries into the record, or where the
+        # replay traces them in its loop.
+        boundaries = not primal and tracer.moving
+        seeds = RandomStream.seeds(sampler, dr.width(ray.o)) \
+            if (primal and bands) or (boundaries and not bands) else None
+        if boundaries and bands:
+            self.paths.trace_band_entries(scene, tracer, plan, lights, record)
         # (Forward mode: queries over several moving shapes as a loop, see
         # SceneTracer._by_shape.)
         tracer.shapes_unrolled = mode == dr.ADMode.Forward and tracer.moving
@@ -185,7 +196,7 @@ class SDFPRBIntegrator(RBIntegrator):
             state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
                                      mi.Spectrum(0.0 if primal else state_in),
                                      mi.Spectrum(δL if δL is not None else 0.0), active,
-                                     stream=stream, lights=lights, record=record)
+                                     seeds=seeds, lights=lights, record=record)
         finally:
             tracer.shapes_unrolled = False
         state_out = (state.L, record) if primal and record is not None else state.L
