@@ -238,7 +238,8 @@ def test_bsdf_and_emitter_gradients_on_an_sdf():
 def reverse_pass(sc, key, make, x0, monkeypatch):
     """One reverse-mode pass (``dr.backward``) of a render of ``sc`` with a
     gradient on ``key``: (the labels of the symbolic loops and conditionals
-    in the kernels it launches, how often it traced a silhouette band)."""
+    in the kernels it launches, how often it traced a silhouette band, the
+    labels of each kernel)."""
     from mi_sdf.plugins import resolve
     from scenes_util import loops
     traced = []
@@ -262,13 +263,14 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
         monkeypatch.setattr(resolve, "closest_approach", counted)
         dr.backward(loss(img))
         dr.eval(dr.grad(x))
-        ir = "\n".join(k["ir"].getvalue() for k in dr.kernel_history([dr.KernelType.JIT]))
+        kernels = [loops(k["ir"].getvalue(), conditionals=True)
+                   for k in dr.kernel_history([dr.KernelType.JIT])]
     finally:
         monkeypatch.undo()
         dr.set_flag(dr.JitFlag.KernelHistory, False)
         params[key] = make(x0)
         params.update()
-    return loops(ir, conditionals=True), len(traced)
+    return set().union(*kernels), len(traced), kernels
 
 
 def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
@@ -278,62 +280,103 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     of 1.9x on the CSG part.) A node parameter brings the bands of the
     camera, shadow and bounce rays back."""
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
-    labels, bands = reverse_pass(sc, "obj.bsdf.reflectance.value", lambda x: mi.Color3f(x),
-                                 0.5, monkeypatch)
+    labels, bands, _ = reverse_pass(sc, "obj.bsdf.reflectance.value",
+                                    lambda x: mi.Color3f(x), 0.5, monkeypatch)
     assert "sdf_prb (Backward)" in labels  # (the replay was read)
     assert bands == 0
     band_code = {"closest_approach", "sdf_prb_incoming_boundary", "sdf_prb_crease_band",
                  "sdf_prb_shadow_boundary"}
-    labels, bands = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    labels, bands, _ = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
     assert bands > 0
     assert band_code <= labels, band_code - labels
 
 
-def gradients_with_and_without_the_hit_record(sc, keys, mode, **options):
-    """{record_hits: the gradients of ``keys`` (reverse mode: one pass for
-    all) or the gradient image's weighted sum (forward mode, from the first
-    key)}."""
+@pytest.mark.parametrize("record_hits", [True, False])
+def test_the_paths_just_inside_silhouettes_are_traced_apart_from_the_replay(
+        record_hits, monkeypatch):
+    """With the hit record, the primal pass of a derivative pass writes down
+    where camera and bounce rays pass a silhouette or a crease, and the
+    paths traced just inside them run in a kernel of their own, every lane
+    busy, between the primal pass and the replay (traced in the replay's
+    loop, each held the other lanes of its SIMD packet). Without the record
+    the replay traces them."""
+    sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
+    sc.integrator().record_hits = record_hits
+    _, bands, kernels = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    assert bands > 0
+    replay = [k for k in kernels if "sdf_prb (Backward)" in k]
+    inside = [k for k in kernels if "sdf_prb_inside_ray" in k]
+    assert len(replay) == 1 and len(inside) == 1, kernels
+    assert "sdf_prb_incoming_boundary" in replay[0]
+    assert (inside == replay) != record_hits, kernels
+
+
+#: The replays ``gradients_with_and_without_the_hit_record`` compares: the
+#: record with its band entries (the paths just inside silhouettes traced in
+#: a kernel of their own), the record of hits only (a render with more
+#: vertices than it has room for entries), no record.
+REPLAYS = ("bands", "hits", False)
+
+
+def gradients_with_and_without_the_hit_record(sc, keys, mode, monkeypatch, **options):
+    """{replay (``REPLAYS``): the gradients of ``keys`` (reverse mode: one
+    pass for all) or the gradient image's weighted sum (forward mode, from
+    the first key)}."""
+    from mi_sdf.plugins import hit_record
     params = mi.traverse(sc)
     out = {}
-    for record in (True, False):
-        integrator = mi.load_dict({"type": "sdf_prb", "max_depth": sc.integrator().max_depth,
-                                   "record_hits": record, **options})
-        for key in keys if mode == "reverse" else keys[:1]:
-            dr.enable_grad(params[key])
-        params.update()
-        img = mi.render(sc, params, integrator=integrator, spp=4, seed=5, seed_grad=6)
-        if mode == "reverse":
-            dr.backward(loss(img))
-            out[record] = np.concatenate([dr.grad(params[k]).numpy().ravel() for k in keys])
-        else:
-            dr.forward(params[keys[0]])
-            out[record] = np.array([dr.sum(dr.grad(img) * weights(), axis=None).array[0]])
-        for key in keys:
-            dr.disable_grad(params[key])
-        params.update()
+    for replay in REPLAYS:
+        with monkeypatch.context() as patch:
+            if replay == "hits":
+                patch.setattr(hit_record, "MAX_BAND_SLOTS", 8)
+            integrator = mi.load_dict({"type": "sdf_prb",
+                                       "max_depth": sc.integrator().max_depth,
+                                       "record_hits": bool(replay), **options})
+            for key in keys if mode == "reverse" else keys[:1]:
+                dr.enable_grad(params[key])
+            params.update()
+            img = mi.render(sc, params, integrator=integrator, spp=4, seed=5, seed_grad=6)
+            if mode == "reverse":
+                dr.backward(loss(img))
+                out[replay] = np.concatenate([dr.grad(params[k]).numpy().ravel()
+                                              for k in keys])
+            else:
+                dr.forward(params[keys[0]])
+                out[replay] = np.array([dr.sum(dr.grad(img) * weights(), axis=None).array[0]])
+            for key in keys:
+                dr.disable_grad(params[key])
+            params.update()
     return out
+
+
+def assert_replays_agree(out):
+    assert np.all(np.abs(out[False]) > 1e-4), out
+    for replay in REPLAYS[:-1]:
+        np.testing.assert_allclose(out[replay], out[False], rtol=1e-4, atol=1e-7,
+                                   err_msg=f"replay {replay!r}")
 
 
 @pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
 def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_traces(
-        max_depth, mode):
+        max_depth, mode, monkeypatch):
     """The replay rebuilds each vertex from its primal pass's record
-    (plugins/hit_record.py) instead of tracing it again: the gradients of a
-    node parameter (interior and boundary terms) and of a BSDF are those of
-    a replay that traces everything again. (max_depth 2: the primal pass is
-    unrolled, without a loop; 4: a loop.)"""
+    (plugins/hit_record.py) instead of tracing it again, and reads the
+    light of the paths traced just inside silhouettes and across creases
+    apart from it: the gradients of a node parameter (interior and boundary
+    terms, the emitting part's own light just inside its silhouettes) and
+    of a BSDF are those of a replay that traces everything again. (max_depth
+    2: the primal pass is unrolled, without a loop; 4: a loop.)"""
     part = mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65)
     # (Emitting, over a floor: the last vertex's hit moves the MIS weight of
     # the light it meets.)
     lamp = {"obj": {**part.to_dict(), "emitter": EMITTER}, "floor": FLOOR}
     sc = scene(part, max_depth=max_depth, extra=lamp)
     out = gradients_with_and_without_the_hit_record(
-        sc, ["obj.root.1.radius", "sky.radiance.value"], mode)
-    assert np.all(np.abs(out[False]) > 1e-4), out
-    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+        sc, ["obj.root.1.radius", "sky.radiance.value"], mode, monkeypatch)
+    assert_replays_agree(out)
 
 
-def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette():
+def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette(monkeypatch):
     """Vertices on either of two SDF shapes (the record's placement index
     above 0), paths that Russian roulette ends from their second vertex:
     the replay reading the record gets both shapes' gradients as one that
@@ -343,13 +386,12 @@ def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette():
             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.7}}}
     sc = scene(part, max_depth=4, extra={"ball": ball, "floor": FLOOR})
     out = gradients_with_and_without_the_hit_record(
-        sc, ["obj.root.1.radius", "ball.root.radius"], "reverse", rr_depth=1)
-    assert np.all(np.abs(out[False]) > 1e-4), out
-    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+        sc, ["obj.root.1.radius", "ball.root.radius"], "reverse", monkeypatch, rr_depth=1)
+    assert_replays_agree(out)
 
 
 @pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
-def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth):
+def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth, monkeypatch):
     """No SDF anywhere: the record holds meshes and shadow rays only, and
     the gradients are those of a replay that traces."""
     sc = mi.load_dict({
@@ -365,9 +407,8 @@ def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth):
                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.6}}},
         "floor": FLOOR})
     out = gradients_with_and_without_the_hit_record(
-        sc, ["ball.bsdf.reflectance.value", "sky.radiance.value"], mode)
-    assert np.all(np.abs(out[False]) > 1e-4), out
-    np.testing.assert_allclose(out[True], out[False], rtol=1e-4, atol=1e-7)
+        sc, ["ball.bsdf.reflectance.value", "sky.radiance.value"], mode, monkeypatch)
+    assert_replays_agree(out)
 
 
 def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
