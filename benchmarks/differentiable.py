@@ -415,23 +415,27 @@ def switched_off(part):
     share the silhouettes' conditional); None, nothing. The two differ by
     the silhouette searches and by the crease terms."""
     from mi_sdf.plugins import paths, resolve
-    saved = paths.Paths._propagate_where, resolve.closest_approach
+    saved = (paths.Paths._propagate_where, paths.Paths.trace_band_entries,
+             resolve.closest_approach)
 
-    def no_terms(self, mode, s, where, term, label, stream=None):
+    def no_terms(self, mode, s, where, term, label):
         if label not in BOUNDARY_LABELS:
-            return saved[0](self, mode, s, where, term, label, stream)
+            return saved[0](self, mode, s, where, term, label)
         s.δL = s.δL + dr.select(where, 1e-30, 0.0)
 
     def no_search(node, ray, band, active=True, max_iter=256):
         return mi.Bool(False) & mi.Bool(active), mi.Float(0.0)
     if part == "terms":
         paths.Paths._propagate_where = no_terms
+        # (The paths just inside the silhouettes, traced apart from the replay.)
+        paths.Paths.trace_band_entries = lambda *args: None
     elif part == "searches":
         resolve.closest_approach = no_search
     try:
         yield
     finally:
-        paths.Paths._propagate_where, resolve.closest_approach = saved
+        (paths.Paths._propagate_where, paths.Paths.trace_band_entries,
+         resolve.closest_approach) = saved
 
 
 def callgrind_configs(parts):
