@@ -29,7 +29,11 @@ pick_python() {
 ensure_llvm() {
     # LLVM 15/16 abort Dr.Jit's first kernel; 17+ works (19 measured).
     [ -n "${DRJIT_LIBLLVM_PATH:-}" ] && return
-    if ldconfig -p 2>/dev/null | grep -Eq 'libLLVM(-|\.so\.)(1[7-9]|[2-9][0-9])'; then return; fi
+    # (grep reads all of ldconfig's list: with -q it would stop at the first
+    # match, ldconfig could die of SIGPIPE, and pipefail read that as none.)
+    if ldconfig -p 2>/dev/null | grep -E 'libLLVM(-|\.so\.)(1[7-9]|[2-9][0-9])' >/dev/null; then
+        return
+    fi
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
         say "installing libllvm19 for Dr.Jit's LLVM backend (apt-get)"
         { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; } \
