@@ -108,7 +108,10 @@ def test_a_sweep_resumes_skipping_complete_frames_and_removing_killed_writes(tmp
     assert lines[4].startswith("sweep: 4 frames (3 already written) in ")
     assert {p: os.stat(p).st_mtime_ns for p in paths if p != paths[2]} == \
         {p: t for p, t in stamps.items() if p != paths[2]}
-    assert np.array_equal(exr(paths[2]), first)  # the same seed: the same frame
+    # The same seed: the same frame, to float rounding (a sweep without
+    # workers renders on the whole thread pool, where the film's atomic
+    # splats of a filter wider than a pixel add in any order).
+    np.testing.assert_allclose(exr(paths[2]), first, rtol=1e-5, atol=0)
     assert not stale.exists()
 
 
