@@ -30,8 +30,10 @@ primal (benchmarks/reverse_side_by_side.py, 8 rounds).
 
 Eight bytes per vertex per sample, 12 with the band entries' index: a
 render of 300 k samples at max_depth 6 records 15 MB (22 MB), and about
-130 bytes per entry. Room for an entry at every vertex is reserved as
-address space, touched only where written. Paths longer than
+130 bytes per entry. Room for an entry at every vertex is reserved
+(``dr.empty``): on the CPU as address space, touched only where written;
+on a GPU (``cuda_*`` variants, not measured here) it is device memory,
+about 240 MB at that size. Paths longer than
 ``MAX_RECORDED_VERTICES`` (unbounded ``max_depth``), and renders that
 would record more than ``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not
 recorded: their replay traces again. Renders of more than
@@ -53,8 +55,8 @@ MAX_RECORDED_SLOTS = 2 ** 28
 #: records: 2 GiB of address space reserved, of which only the entries
 #: written (a few % of the vertices) are touched.
 MAX_BAND_SLOTS = 2 ** 24
-#: How many lanes of a kernel Dr.Jit's LLVM backend hands to a thread at
-#: a time (``jit_llvm_block_size()``).
+#: How many lanes of a wide kernel Dr.Jit's LLVM backend hands to a thread
+#: at a time (``jit_llvm_block_size()``).
 LLVM_BLOCK = 16384
 #: The bit of a vertex's code that marks its shadow ray blocked.
 BLOCKED = 1 << 31
@@ -166,7 +168,11 @@ class HitRecord:
         (which would hold the replay's tracing until the primal pass is
         done, and which a frozen function cannot record), and lanes without
         an entry stop at once. Block k of the kernel takes entries k, k +
-        blocks, ...: each thread gets its share, in full SIMD packets."""
+        blocks, ..., in full SIMD packets: where Dr.Jit hands the threads
+        blocks of that size (kernels wider than 2 x threads x LLVM_BLOCK
+        lanes) each gets its share; a narrower kernel is split into one
+        part per thread, and the entries fall to the first parts (on 2
+        threads at 160x120, 16 spp, 13.7 -> 8.5 ms for this kernel)."""
         blocks = -(-dr.width(self.lane) // LLVM_BLOCK)
         lane = dr.arange(mi.UInt32, blocks * LLVM_BLOCK)
 
@@ -187,9 +193,8 @@ class HitRecord:
         return band, dr.gather(mi.UInt32, self.entry, slot, band)
 
     def band_entry(self, index, active):
-        """The replay: entry ``index`` (found, index, t, width, and the
-        ``L`` and ``own`` that :meth:`band_entries` wrote)."""
-        entry = dr.gather(BandEntry, self.entries, index, active)
-        entry.L = dr.gather(mi.Spectrum, self.light, index, active)
-        entry.own = dr.gather(mi.Spectrum, self.own, index, active)
-        return entry
+        """The replay: (entry ``index``, and the radiance and own emission
+        that :meth:`band_entries` wrote for it)."""
+        return (dr.gather(BandEntry, self.entries, index, active),
+                dr.gather(mi.Spectrum, self.light, index, active),
+                dr.gather(mi.Spectrum, self.own, index, active))

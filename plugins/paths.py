@@ -79,17 +79,22 @@ class RandomStream:
         if seed is None:
             return  # (Dr.Jit builds empty instances)
         # (``seed()``, not the constructor, which offsets each lane's
-        # state by its position: a lane of another kernel would differ.)
+        # state by its position: a lane of another kernel would differ.
+        # Both words hashed from the seed and the depth: streams that differ
+        # in PCG's increment only are correlated.)
+        high, low = mi.sample_tea_32(seed, depth)
         self.rng = mi.PCG32()
-        self.rng.seed(mi.UInt64(seed), mi.UInt64(depth))
+        self.rng.seed((mi.UInt64(high) << 32) | mi.UInt64(low), mi.UInt64(seed))
 
     @staticmethod
     def seeds(sampler, size):
         """The lanes' seeds: from a copy of the pass's sampler (which that
         copy's draw leaves untouched), so that they change with the seed
-        and are the same in a primal pass and its replay."""
-        return dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d()) + \
-            dr.zeros(mi.UInt32, size)
+        and are the same in a primal pass and its replay, hashed with the
+        lane's index (a float sample has 2^23 values: 3.6 % of 300 k lanes
+        shared one)."""
+        draw = dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d())
+        return mi.sample_tea_32(draw, dr.arange(mi.UInt32, size))[0]
 
     def next_1d(self, active=True):
         return self.rng.next_float32(active)
@@ -194,14 +199,15 @@ class Paths:
             with dr.resume_grad():
                 si = tracer.reattach(hit, s.ray)
         in_band = mi.Bool(False)
+        recorded_bands = record if replay and record.bands else None
         if primal and seeds is not None:
             in_band = self._record_bands(tracer, s, hit, record, seeds)
-        elif seeds is not None or (replay and record.bands):
+        elif seeds is not None or recorded_bands is not None:
             # (Derivative passes where SDFs move. After the hit is
             # re-attached: what the node parameters derive lazily for it
             # must not first be made inside a conditional.)
             self._incoming_boundary(mode, scene, tracer, lights, plan, seeds, s, hit,
-                                    record if replay and record.bands else None)
+                                    recorded_bands)
         with dr.resume_grad(when=not primal):
             Le, mis = self.emission(scene, lights, si, s,
                                     s.active & ~(self.hide_emitters & (s.depth == 0)))
@@ -312,7 +318,7 @@ class Paths:
         return s
 
     def _incoming_boundary(self, mode, scene, tracer, lights, plan, seeds, s, hit,
-                           bands=None):
+                           record=None):
         """The boundary terms of what the ray arriving at this vertex sees:
         SDF silhouettes that it passes within the band (camera rays, and
         bounce rays where ``indirect_boundary``), and at the camera's first
@@ -327,7 +333,7 @@ class Paths:
         where the ray is in a band only (about 1 % of rays): in the
         replay's loop, so that camera and bounce rays share one kernel.
 
-        ``bands`` (the :class:`~.hit_record.HitRecord` of the primal pass,
+        ``record`` (the :class:`~.hit_record.HitRecord` of the primal pass,
         which found the bands and whose inside paths
         :meth:`trace_band_entries` traced in dense packets): read there.
         Else (``seeds``: the lanes' :meth:`RandomStream.seeds`) searched and
@@ -346,22 +352,21 @@ class Paths:
         lit; weighting all of it 1, a ball lit by an SDF light got +0.0075
         against a finite difference of -0.033)."""
         near = tracer.clipped(s.ray, hit.si.t)
-        if bands is None:
+        if record is None:
             band, on_crease, beyond = self._bands_met(tracer, s, hit)
             where = band[0] | on_crease
         else:
-            where, slot = bands.band_at(s.depth, s.active)
+            where, slot = record.band_at(s.depth, s.active)
 
         def term():
-            if bands is None:
+            if record is None:
                 at, crease = band, on_crease
                 light, own_light = self._inside_light(scene, tracer, plan, lights, s.ray, band,
                                                       on_crease, beyond, s, s.depth, seeds)
             else:
-                entry = bands.band_entry(slot, where)
+                entry, light, own_light = record.band_entry(slot, where)
                 at = (entry.found, entry.index, entry.t, entry.width)
                 crease = where & ~entry.found
-                light, own_light = entry.L, entry.own
             found = at[0]
             delta = s.β * light - s.L
             with dr.resume_grad():
