@@ -329,6 +329,8 @@ def gradients_with_and_without_the_hit_record(sc, keys, mode, monkeypatch, **opt
         with monkeypatch.context() as patch:
             if replay == "hits":
                 patch.setattr(hit_record, "MAX_BAND_SLOTS", 8)
+            elif replay == "bands":  # (the dense kernel in blocks of 64 lanes: entries over several)
+                patch.setattr(hit_record, "LLVM_BLOCK", 64)
             integrator = mi.load_dict({"type": "sdf_prb",
                                        "max_depth": sc.integrator().max_depth,
                                        "record_hits": bool(replay), **options})
