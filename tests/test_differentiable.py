@@ -392,6 +392,21 @@ def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette(monkeypatch):
     assert_replays_agree(out)
 
 
+def test_the_band_entries_of_an_emitting_dent_that_sees_its_own_rim(monkeypatch):
+    """Bounce rays from inside an emitting part's dent pass its rim and,
+    just inside, meet its own light, whose share of the boundary term is
+    weighted by MIS at the vertex they leave, on the moving dent: the band
+    entries keep that vertex's MIS state for the paths traced apart from
+    the replay, which get the gradient of a replay that traces them."""
+    part = mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.4, center=(0, 0, 0.6))
+    lamp = {"obj": {**part.to_dict(), "emitter": EMITTER,
+                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.8}}}}
+    sc = scene(part, max_depth=3, sun=False, sky=0.02, extra=lamp)
+    out = gradients_with_and_without_the_hit_record(sc, ["obj.root.1.radius"], "reverse",
+                                                    monkeypatch)
+    assert_replays_agree(out)
+
+
 @pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
 def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth, monkeypatch):
     """No SDF anywhere: the record holds meshes and shadow rays only, and
