@@ -25,8 +25,8 @@ inside those silhouettes run in a kernel of their own, one entry per lane
 Traced in the replay's loop, each of those paths (about 6 of every 100
 samples have one, on the CSG part) held the 15 other lanes of its SIMD
 packet for its whole length: the CSG part's reverse pass, 10089 -> 9592
-instructions per sample (callgrind); in wall time 2.97 -> 2.86-2.90 the
-primal (benchmarks/reverse_side_by_side.py, 8 rounds).
+instructions per sample (callgrind); in wall time 2.93-2.97 -> 2.86-2.90
+the primal (three runs of benchmarks/reverse_side_by_side.py's method).
 
 Eight bytes per vertex per sample, 12 with the band entries' index: a
 render of 300 k samples at max_depth 6 records 15 MB (22 MB), and about
