@@ -353,7 +353,7 @@ class Paths:
         against a finite difference of -0.033)."""
         near = tracer.clipped(s.ray, hit.si.t)
         if record is None:
-            band, on_crease, beyond = self._bands_met(tracer, s, hit)
+            band, on_crease, beyond = self._bands_met(tracer, s, hit, near)
             where = band[0] | on_crease
         else:
             where, slot = record.band_at(s.depth, s.active)
@@ -389,12 +389,12 @@ class Paths:
             return result
         self._propagate_where(mode, s, where, term, "sdf_prb_incoming_boundary")
 
-    def _bands_met(self, tracer, s, hit):
-        """Where the ray arriving at this vertex passes next to an SDF
-        silhouette (:meth:`band`: found, index, t, width) or, at the camera's
-        first hit, next to a crease (:meth:`_crease_band`: on the crease,
-        and the point across it that a camera ray aims at)."""
-        near = tracer.clipped(s.ray, hit.si.t)
+    def _bands_met(self, tracer, s, hit, near):
+        """Where the ray arriving at this vertex (``near``: up to its hit)
+        passes next to an SDF silhouette (:meth:`band`: found, index, t,
+        width) or, at the camera's first hit, next to a crease
+        (:meth:`_crease_band`: on the crease, and the point across it that
+        a camera ray aims at)."""
         camera = s.depth == 0
         band = self.band(tracer, near,
                          s.active if self.indirect_boundary else s.active & camera)
@@ -435,7 +435,8 @@ class Paths:
         at this vertex meets (:meth:`_bands_met`), written into ``record``
         for :meth:`trace_band_entries` to trace densely and the replay to
         read. Returns the lanes that met one."""
-        band, on_crease, beyond = self._bands_met(tracer, s, hit)
+        band, on_crease, beyond = self._bands_met(tracer, s, hit,
+                                                  tracer.clipped(s.ray, hit.si.t))
         where = band[0] | on_crease
         record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, seeds), where)
         return where

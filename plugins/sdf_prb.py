@@ -172,7 +172,7 @@ class SDFPRBIntegrator(RBIntegrator):
         self.paths.configure(self)
         prepared = for_render(scene, self)
         plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
-        # Boundary terms where SDF surfaces move (else they are all zero).
+        # (The record holds band entries where SDF surfaces move.)
         state_in, record = self._hit_record(primal, ray, state_in, tracer.moving)
         bands = record is not None and record.bands
         if not primal or bands:
@@ -183,7 +183,8 @@ class SDFPRBIntegrator(RBIntegrator):
         ray = mi.Ray3f(dr.detach(ray))
         # The lanes' seeds of the paths traced just inside silhouettes: where
         # the primal pass writes their entries into the record, or where the
-        # replay traces them in its loop.
+        # replay traces them in its loop. Boundary terms where SDF surfaces
+        # move (else they are all zero).
         boundaries = not primal and tracer.moving
         seeds = RandomStream.seeds(sampler, dr.width(ray.o)) \
             if (primal and bands) or (boundaries and not bands) else None
