@@ -56,7 +56,9 @@ cache hit needs as well).
 primal render and of the reverse-mode pass, counted by valgrind's callgrind
 on one thread at two image sizes (their difference, so that Python tracing,
 a fixed cost, drops out; the fixed part is reported beside it). On a shared
-machine these counts do not move with other jobs as times do. Slow: about
+machine these counts move far less than times do with other jobs, but they
+do move: Dr.Jit's idle worker thread spins and is counted (a CSG primal
+counted 3581 beside a busy job, 3386-3406 in quieter runs). Slow: about
 8 minutes for the four configurations on a quiet machine, far longer beside
 other jobs.
 
