@@ -33,7 +33,7 @@ machine, blind to idle waits). The reverse-mode pass alone (``dr.backward``:
 path replay's own primal pass, with ``seed_grad``, and the replay) is timed
 apart from the gradient pass's forward render, which is a primal render.
 
-(e) Frozen (``mi_sdf.frozen``, as an optimisation loop runs them): the
+(e) Frozen (``mi_sdf.apps.frozen``, as an optimisation loop runs them): the
 primal render against a whole gradient step (the forward render, the loss
 and ``dr.backward`` in one frozen function), so that Python tracing no
 longer counts; step / primal - 1 is then the reverse-mode pass's share (the
@@ -215,12 +215,12 @@ class Setup:
             dr.sync_thread()
         self.reverse = (measure or timed)(backward)
 
-    # ------------------------------------------- frozen (mi_sdf.frozen)
+    # ------------------------------------------- frozen (mi_sdf.apps.frozen)
     def freeze(self):
         """Frozen versions of the primal render and of the gradient step
         (forward render, loss, ``dr.backward``), as an optimisation loop
         would run them: no Python tracing once recorded."""
-        from mi_sdf.frozen import FrozenRender, freeze
+        from mi_sdf.apps.frozen import FrozenRender, freeze
         self.frozen_render = FrozenRender(self.scene, integrator=self.integrator)
 
         def step(scene, params, target, seed):
@@ -295,7 +295,7 @@ def measure_times(names, size, rounds):
 
 
 def measure_frozen(names, size, rounds):
-    """(e) The same, frozen (mi_sdf.frozen): the primal render against a
+    """(e) The same, frozen (mi_sdf.apps.frozen): the primal render against a
     whole gradient step (forward render and reverse pass), interleaved."""
     setups = [Setup(n, size) for n in names]
     for s in setups:
@@ -403,7 +403,7 @@ CALLGRIND_SIZES = (12, 36)
 PARTS = [("csg sdf_prb, 1 param, boundary terms off", "csg sdf_prb, 1 param", "terms"),
          ("csg sdf_prb, 1 param, silhouette searches off", "csg sdf_prb, 1 param",
           "searches")]
-#: The symbolic conditionals that propagate the boundary terms (plugins/paths.py).
+#: The symbolic conditionals that propagate the boundary terms (plugins/integrators/paths.py).
 BOUNDARY_LABELS = ("sdf_prb_incoming_boundary", "sdf_prb_shadow_boundary")
 
 
@@ -416,7 +416,8 @@ def switched_off(part):
     anything (so of the terms only the camera's crease terms run, which
     share the silhouettes' conditional); None, nothing. The two differ by
     the silhouette searches and by the crease terms."""
-    from mi_sdf.plugins import paths, resolve
+    from mi_sdf.plugins.integrators import paths
+    from mi_sdf.plugins.scene import resolve
     saved = (paths.Paths._propagate_where, paths.Paths.trace_band_entries,
              resolve.closest_approach)
 
@@ -539,7 +540,7 @@ def main():
     print("\n(a, b) primal render against a gradient pass, interleaved rounds:", flush=True)
     samples = measure_times(list(CONFIGS), size, rounds)
 
-    print("\n(e) frozen (mi_sdf.frozen): primal render against a whole gradient step ...",
+    print("\n(e) frozen (mi_sdf.apps.frozen): primal render against a whole gradient step ...",
           flush=True)
     frozen_names = [n for n in CONFIGS if "sdf_prb" in n]
     frozen = measure_frozen(frozen_names, size, rounds)

@@ -128,7 +128,7 @@ def main():
 
     # Direct lighting (depth 2) unrolled, against the same integrator forced
     # into its bounce loop.
-    from mi_sdf.plugins import plan
+    from mi_sdf.plugins.scene import plan
 
     def direct(unroll):
         plan.UNROLL_MAX_DEPTH = unroll

@@ -1,12 +1,12 @@
 """Per-pass overhead of the CLI's render passes (16 spp each), plain
-``mi.render`` against the frozen render (:class:`mi_sdf.frozen.FrozenRender`),
+``mi.render`` against the frozen render (:class:`mi_sdf.apps.frozen.FrozenRender`),
 on scenes/default.xml and on 64 SDF spheres (benchmarks/many_sdfs.py's
 scene), interleaved pass by pass in one run.
 
 Overhead is a pass's wall time minus the execution time of its kernels
 (Dr.Jit's kernel history): Python tracing, code generation, cache lookup
 and launch. Medians over ``--passes`` passes after warm-up (the frozen
-render records twice first, see mi_sdf/frozen.py).
+render records twice first, see mi_sdf/apps/frozen.py).
 
     .venv/bin/python benchmarks/frozen_passes.py [--passes 9] [--spp 16]
 """
@@ -34,7 +34,7 @@ def timed(render):
 
 
 def compare(name, scene, spp, passes):
-    from mi_sdf.frozen import FrozenRender
+    from mi_sdf.apps.frozen import FrozenRender
     frozen = FrozenRender(scene)
     seeds = iter(range(10 ** 6))
 
@@ -67,7 +67,7 @@ def main():
     mi.set_variant("llvm_ad_rgb")
     import sys
     sys.path.insert(0, HERE)
-    from mi_sdf.cli import load_scene
+    from mi_sdf.apps.cli import load_scene
     from many_sdfs import scene as many
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     print(f"{args.spp} spp per pass, median of {args.passes} interleaved passes "

@@ -5,8 +5,8 @@ Mitsuba's `path`, at a full setting and a low-spp preview.
 Cases:
 - ``analytic``: N Mitsuba ``sphere`` shapes, Mitsuba's ``path``;
 - ``bvh``: N ``sdf`` shapes with ``sdf_path``, the default: the dispatch
-  walks the hierarchy over their boxes (plugins/bvh.py) from 8 on, and the
-  spheres share one traced tracer (plugins/groups.py);
+  walks the hierarchy over their boxes (plugins/scene/bvh.py) from 8 on, and the
+  spheres share one traced tracer (plugins/scene/groups.py);
 - ``ungrouped``: the same with one traced tracer per shape (groups off);
 - ``scan``: the same as ``bvh``, comparing every box at each step (the
   hierarchy off);
@@ -24,7 +24,7 @@ another makes every virtual call of its renders dispatch over both
 scenes' shapes). The sequence of cases runs --rounds times; a case's time is
 the median over rounds of its medians, the ratio to ``analytic`` the
 median of the rounds' ratios. ``analytic`` and ``bvh`` are also timed
-through a frozen render (``mi_sdf.frozen.FrozenRender``, what the CLI's
+through a frozen render (``mi_sdf.apps.frozen.FrozenRender``, what the CLI's
 passes use: no Python re-tracing per render), on the same loaded scene,
 and every case's load time (``mi.load_dict``) is reported.
 
@@ -136,7 +136,7 @@ class EmbreeCandidates:
 
 def use_embree_candidates():
     """Make every SceneTracer find the next box with :class:`EmbreeCandidates`."""
-    from mi_sdf.plugins import resolve
+    from mi_sdf.plugins.scene import resolve
     tracer_init = resolve.SceneTracer.__init__
 
     def init(self, scene, plan=None):
@@ -151,7 +151,7 @@ def use_embree_candidates():
 
 
 # ---------------------------------------------------------- timing
-#: Cases also timed through a frozen render (mi_sdf.frozen.FrozenRender, as
+#: Cases also timed through a frozen render (mi_sdf.apps.frozen.FrozenRender, as
 #: the CLI's passes render): the same scene, no Python re-tracing.
 FROZEN_CASES = ("analytic", "bvh")
 
@@ -160,8 +160,8 @@ def time_case(case, n, res, spps, depth, repeats):
     """{"load": seconds to load the scene, ("plain", spp) / ("frozen", spp):
     median seconds of ``repeats`` warm renders} of one case, one scene
     loaded for all ``spps`` (None: skipped)."""
-    from mi_sdf.frozen import FrozenRender
-    from mi_sdf.plugins import groups, placements
+    from mi_sdf.apps.frozen import FrozenRender
+    from mi_sdf.plugins.scene import groups, placements
     if case in ("scan", "embree", "ungrouped", "instances") and n > SCAN_MAX:
         return None
     saved = placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES
@@ -286,7 +286,7 @@ def main():
         print(f"{n:5d} load (s): " + ", ".join(loads), flush=True)
         if args.csv:
             write_csv(args.csv, rows, cases, args.spp)
-    print("(* frozen: mi_sdf.frozen.FrozenRender; ratios against the plain analytic render)")
+    print("(* frozen: mi_sdf.apps.frozen.FrozenRender; ratios against the plain analytic render)")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import numpy as np
 mi.set_variant("llvm_ad_rgb")
 
 import mi_sdf  # noqa: E402
-from mi_sdf import meshing  # noqa: E402
+from mi_sdf.core import meshing  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import csg_part  # noqa: E402

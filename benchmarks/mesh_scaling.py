@@ -1,6 +1,6 @@
 """Dual contouring's time and peak memory on the default CSG part, each
 measurement in a fresh process; optionally against another version of
-``mi_sdf/meshing.py`` (e.g. main's) side by side in the same run.
+``mi_sdf/core/meshing.py`` (e.g. main's) side by side in the same run.
 
     .venv/bin/python benchmarks/mesh_scaling.py [--resolutions 32 64 128 256 512]
         [--repeats 3] [--before OLD_MESHING.py]
@@ -9,7 +9,7 @@ measurement in a fresh process; optionally against another version of
 A resolution whose mesh would not fit in the memory available is refused
 by the mesher (one line, before the memory is taken): its row says so.
 
-    git show main:mi_sdf/meshing.py > /tmp/meshing_main.py
+    git show main:mi_sdf/core/meshing.py > /tmp/meshing_main.py
     .venv/bin/python benchmarks/mesh_scaling.py --before /tmp/meshing_main.py
 
 Seconds are wall-clock; CPU seconds are the process's CPU time (all its
@@ -33,8 +33,8 @@ import importlib.util, json, sys, time
 import mitsuba as mi
 mi.set_variant("llvm_ad_rgb")
 import mi_sdf
-from mi_sdf import meshing
-from mi_sdf.plugins.plan import sdf_shapes
+from mi_sdf.core import meshing
+from mi_sdf.plugins.scene.plan import sdf_shapes
 scene, resolution, module = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 if module:  # another version of the mesher, as a module of the package
     spec = importlib.util.spec_from_file_location("mi_sdf._meshing_other", module)

@@ -40,9 +40,9 @@ import numpy as np
 import mitsuba as mi
 mi.set_variant("llvm_ad_rgb")
 import mi_sdf
-from mi_sdf import meshing, tracing
-from mi_sdf.mesh_files import file_stems, write_mesh
-from mi_sdf.plugins.plan import sdf_shapes
+from mi_sdf.core import meshing, tracing
+from mi_sdf.apps.mesh_files import file_stems, write_mesh
+from mi_sdf.plugins.scene.plan import sdf_shapes
 scene_path, method, resolution, folder = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 shapes = sdf_shapes(mi.load_file(scene_path))
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -86,9 +86,9 @@ def main():
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     import mi_sdf  # noqa: F401  (the sdf plugins)
-    from mi_sdf.bake import bake
-    from mi_sdf.plugins.plan import sdf_shapes
-    from mi_sdf.tracing import bbox_diagonal
+    from mi_sdf.apps.bake import bake
+    from mi_sdf.plugins.scene.plan import sdf_shapes
+    from mi_sdf.core.tracing import bbox_diagonal
     sys.path.insert(0, HERE)
     from common import time_render
 
@@ -175,7 +175,7 @@ def plot(rows, path):
     axes[0].set_ylabel("|f| at face centres / part size")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    from mi_sdf.output import atomic_path
+    from mi_sdf.apps.output import atomic_path
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)

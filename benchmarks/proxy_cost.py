@@ -1,4 +1,4 @@
-"""What the proxy mesh of an ``sdf`` shape costs (plugins/proxy.py): the mesh
+"""What the proxy mesh of an ``sdf`` shape costs (plugins/shape/proxy.py): the mesh
 Mitsuba's own integrators see of it.
 
     .venv/bin/python benchmarks/proxy_cost.py [--repeats 5] [--quick]
@@ -97,8 +97,9 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
-    from mi_sdf import meshing
-    from mi_sdf.plugins import proxy, resolve  # (after the variant)
+    from mi_sdf.core import meshing
+    from mi_sdf.plugins.shape import proxy  # (after the variant)
+    from mi_sdf.plugins.scene import resolve
     default = proxy.DEFAULT_RESOLUTION
 
     print("(a) scenes/default.xml: load time and proxy error per proxy_resolution")

@@ -74,7 +74,7 @@ def main():
     default = os.path.join(os.path.dirname(__file__), "..", "scenes", "default.xml")
     mi.util.write_bitmap(os.path.join(OUT, "default.png"), mi.render(mi.load_file(default),
                                                                      spp=128))
-    from mi_sdf import cli
+    from mi_sdf.apps import cli
     cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations.png"), "-q",
               "--method", "hart"])
     cli.main(["aov", default, "-o", os.path.join(OUT, "default_iterations_csg.png"), "-q"])

@@ -54,18 +54,18 @@ selected), and registers the ``sdf`` shape, its node plugins and the
 SDF-aware integrators with Mitsuba for every JIT variant that is set.
 """
 
-from . import llvm as _llvm
+from mi_sdf import llvm as _llvm
 
 LIBLLVM_PATH = _llvm.configure()
 
-from .node import Node  # noqa: E402
-from .primitives import (box, capped_cone, capped_cylinder, capsule, ellipsoid,  # noqa: E402
+from mi_sdf.core.node import Node  # noqa: E402
+from mi_sdf.core.primitives import (box, capped_cone, capped_cylinder, capsule, ellipsoid,  # noqa: E402
                          infinite_cylinder, octahedron, plane, rounded_box, sphere, torus)
-from .operations import (complement, difference, intersection, offset, shell,  # noqa: E402
+from mi_sdf.core.operations import (complement, difference, intersection, offset, shell,  # noqa: E402
                          smooth_difference, smooth_intersection, smooth_union, union)
-from .transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
-from .tracing import TraceResult, trace  # noqa: E402
-from .sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.sweep in imports)
+from mi_sdf.core.transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
+from mi_sdf.core.tracing import TraceResult, trace  # noqa: E402
+from mi_sdf.apps.sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.apps.sweep in imports)
 
 __version__ = "0.1.0"
 
@@ -78,6 +78,6 @@ __all__ = [
     "bend", "elongate", "repeat", "rotate", "scale", "transform", "translate", "twist",
 ]
 
-from . import plugins as _plugins  # noqa: E402  (the Mitsuba layer, shipped alongside)
+from mi_sdf import plugins as _plugins  # noqa: E402  (the Mitsuba layer, shipped alongside)
 
 _plugins.install()

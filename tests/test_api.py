@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf import operations, primitives, tracing, transforms
-from mi_sdf.plugins.nodes import NODE_TYPES
+from mi_sdf.core import operations, primitives, tracing, transforms
+from mi_sdf.plugins.shape.nodes import NODE_TYPES
 
 from conftest import REPO
 

@@ -104,7 +104,7 @@ def test_sdf_prb_gradients_under_an_sdf_light_match_those_under_mitsubas():
 
 
 def test_the_plan_says_how_each_sdf_light_is_sampled():
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     lights = {name: {**node.to_dict(), "emitter": EMITTER, "id": name.replace(" ", "_")}
               for name, (_, node) in LIGHTS.items() if name in ("sphere", "sphere as a tree",
                                                                 "cube")}

@@ -10,7 +10,7 @@ import OpenEXR
 import pytest
 
 from conftest import SCENES
-from mi_sdf import cli
+from mi_sdf.apps import cli
 
 SCENE = os.path.join(SCENES, "default.xml")
 
@@ -184,7 +184,7 @@ def test_failed_render_leaves_no_file(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("failure", [OSError("disk full"), KeyboardInterrupt()])
 def test_failure_while_writing_leaves_no_partial_file(tmp_path, monkeypatch, capsys, failure):
     # The EXR is complete when the PNG fails: neither may be left behind.
-    from mi_sdf import output
+    from mi_sdf.apps import output
     real = output._png
 
     def broken_png(image, path):
@@ -220,7 +220,7 @@ def test_interrupt_wrapped_by_drjit_is_still_an_interrupt(tmp_path, monkeypatch,
 
 def test_interrupted_renames_leave_neither_file(tmp_path, monkeypatch):
     # Ctrl-C between the two renames: the EXR already in place is removed too.
-    from mi_sdf import output
+    from mi_sdf.apps import output
     real, calls = os.replace, []
 
     def replace(src, dst):
@@ -364,7 +364,7 @@ SPECTRAL_SCENE = '''<scene version="3.0.0">
      "llvm_ad_spectral_polarized"),
 ])
 def test_variant_auto_picks_the_cheapest_faithful_variant(tmp_path, body, variant):
-    from mi_sdf.variant import choose_variant
+    from mi_sdf.apps.variant import choose_variant
     scene = tmp_path / "s.xml"
     scene.write_text(body)
     chosen, reason = choose_variant(str(scene))

@@ -22,7 +22,7 @@ TIMEOUT = 120
 def _command():
     if os.path.exists(MI_SDF):
         return [MI_SDF]
-    return [sys.executable, "-m", "mi_sdf.cli"]
+    return [sys.executable, "-m", "mi_sdf.apps.cli"]
 
 
 def _run(args, **kwargs):

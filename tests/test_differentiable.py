@@ -240,7 +240,7 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
     gradient on ``key``: (the labels of the symbolic loops and conditionals
     in the kernels it launches, how often it traced a silhouette band, the
     labels of each kernel)."""
-    from mi_sdf.plugins import resolve
+    from mi_sdf.plugins.scene import resolve
     from scenes_util import loops
     traced = []
 
@@ -322,7 +322,7 @@ def gradients_with_and_without_the_hit_record(sc, keys, mode, monkeypatch, **opt
     """{replay (``REPLAYS``): the gradients of ``keys`` (reverse mode: one
     pass for all) or the gradient image's weighted sum (forward mode, from
     the first key)}."""
-    from mi_sdf.plugins import hit_record
+    from mi_sdf.plugins.integrators import hit_record
     params = mi.traverse(sc)
     out = {}
     for replay in REPLAYS:
@@ -362,7 +362,7 @@ def assert_replays_agree(out):
 def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_traces(
         max_depth, mode, monkeypatch):
     """The replay rebuilds each vertex from its primal pass's record
-    (plugins/hit_record.py) instead of tracing it again, and reads the
+    (plugins/integrators/hit_record.py) instead of tracing it again, and reads the
     light of the paths traced just inside silhouettes and across creases
     apart from it: the gradients of a node parameter (interior and boundary
     terms, the emitting part's own light just inside its silhouettes) and
@@ -432,7 +432,7 @@ def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
     """A reverse pass (BSDF gradient: no boundary terms, whose paths are
     traced) asks the tracer for hits and shadow rays once, in its primal
     pass; without the record its replay asks again."""
-    from mi_sdf.plugins import resolve
+    from mi_sdf.plugins.scene import resolve
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
     params = mi.traverse(sc)
     key = "obj.bsdf.reflectance.value"
@@ -447,7 +447,7 @@ def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
     traced = {}
     for record in (True, False, "over its limit"):
         if record == "over its limit":  # (a render too large to record is traced again)
-            from mi_sdf.plugins import hit_record
+            from mi_sdf.plugins.integrators import hit_record
             monkeypatch.setattr(hit_record, "MAX_RECORDED_SLOTS", 8)
         integrator = mi.load_dict({"type": "sdf_prb", "max_depth": 3,
                                    "record_hits": bool(record)})

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf import cli
-from mi_sdf.mesh_files import mesh_arrays, write_mesh
+from mi_sdf.apps import cli
+from mi_sdf.apps.mesh_files import mesh_arrays, write_mesh
 
 from conftest import SCENES
 from test_meshing import carved_corner, signed_volume
@@ -68,7 +68,7 @@ print(type(scene.integrator()).__name__, scene.integrator().class_name(), image.
 
 
 def _command():
-    return [MI_SDF] if os.path.exists(MI_SDF) else [sys.executable, "-m", "mi_sdf.cli"]
+    return [MI_SDF] if os.path.exists(MI_SDF) else [sys.executable, "-m", "mi_sdf.apps.cli"]
 
 
 def _run(args):
@@ -222,7 +222,7 @@ def test_sdfgrid_follows_mitsubas_grid_convention(tmp_path):
     """Two off-centre balls (no symmetry swaps x and z) baked to a .vol file
     and loaded by Mitsuba's sdfgrid are hit where they are (the [z, y, x]
     order, the [0,1]^3 cube mapped by to_world)."""
-    from mi_sdf.bake import grid_samples, write_grid
+    from mi_sdf.apps.bake import grid_samples, write_grid
     node = (mi_sdf.sphere(radius=0.4, center=(0.5, 0.2, -0.3))
             | mi_sdf.sphere(radius=0.2, center=(1.2, 0.2, -0.3)))
     values, to_world = grid_samples(node, 48)
@@ -324,13 +324,13 @@ LAMP = '''<shape type="sdf" id="b">
 
 def _refuse_b(monkeypatch):
     """Meshing shape 'b' fails (as it would on running out of memory)."""
-    to_mesh = mi_sdf.node.Node.to_mesh
+    to_mesh = mi_sdf.core.node.Node.to_mesh
 
     def failing(self, *args, name="sdf", **kwargs):
         if name == "b":
             raise MemoryError("cannot mesh b")
         return to_mesh(self, *args, name=name, **kwargs)
-    monkeypatch.setattr(mi_sdf.node.Node, "to_mesh", failing)
+    monkeypatch.setattr(mi_sdf.core.node.Node, "to_mesh", failing)
 
 
 @pytest.mark.parametrize("command, options, fails", [
@@ -375,7 +375,7 @@ NAMES = '''<scene version="3.0.0">
 
 
 def test_file_stems_are_unique_safe_and_keep_valid_ids():
-    from mi_sdf.mesh_files import file_stems
+    from mi_sdf.apps.mesh_files import file_stems
     ids = ["", "a/b", "sdf_0", "a_b", "Part", "part", "../up", ".hidden", "a_b_2",
            "widget", "Widget", "A/B"]
     stems = file_stems(ids)

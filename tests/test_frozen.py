@@ -1,4 +1,4 @@
-"""Frozen re-renders (mi_sdf.frozen): the same images as plain renders, no
+"""Frozen re-renders (mi_sdf.apps.frozen): the same images as plain renders, no
 Python tracing on later calls, a re-trace on structural changes, and
 parameter updates seen by the replay."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.frozen import FrozenRender, freeze
+from mi_sdf.apps.frozen import FrozenRender, freeze
 from scenes_util import BSDFS, studio
 
 @pytest.fixture(autouse=True)
@@ -26,7 +26,7 @@ PART = mi_sdf.box((0.6, 0.5, 0.5)) - mi_sdf.sphere(0.7, center=(0.1, 0.0, 0.0))
 
 def part_scene(**extra):
     # (studio's film has a box filter: plain renders of one seed are then
-    # equal bit for bit, see mi_sdf.frozen.)
+    # equal bit for bit, see mi_sdf.apps.frozen.)
     return studio({**PART.to_dict(), "bsdf": BSDFS["diffuse"]}, size=12, spp=2,
                   max_depth=3, extra=extra)
 
@@ -48,7 +48,7 @@ def plain(scene, spp, seed):
 
 def traced_paths(monkeypatch):
     """A list that grows by one each time Python traces a path."""
-    from mi_sdf.plugins import paths
+    from mi_sdf.plugins.integrators import paths
     calls, trace = [], paths.Paths.trace
 
     def counting(self, *args, **kwargs):
@@ -230,7 +230,7 @@ def test_a_shapegroup_of_sdf_and_mesh_shapes_replays():
 
 def row_scene(n):
     """``n`` diffuse SDF spheres of one structure: one group, traced through
-    one member's code (plugins/groups.py)."""
+    one member's code (plugins/scene/groups.py)."""
     return studio(None, size=12, spp=2, max_depth=3, extra={
         f"s{k}": {**mi_sdf.sphere(0.25, center=(0.6 * k - 0.3 * n, 0.05, 0)).to_dict(),
                   "bsdf": BSDFS["diffuse"]} for k in range(n)})
@@ -240,7 +240,7 @@ def test_grouped_shapes_are_inputs_through_their_group_only():
     """The kernel inputs of a frozen render do not grow with the members of a
     group: only the representative's own values are passed, the others
     reach the kernels through the group's stacked arrays."""
-    from mi_sdf.plugins import prepared as p
+    from mi_sdf.plugins.scene import prepared as p
     counts = []
     for n in (3, 6):  # (both below BVH_MIN_PLACEMENTS: no hierarchy arrays)
         scene = row_scene(n)
@@ -256,7 +256,7 @@ def test_a_grouped_members_update_reaches_the_replay(monkeypatch):
     """A member that is not its group's representative (its own values are
     no input of the frozen render) changes radius: the replay renders the
     new radius, as a plain render does."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     scene = row_scene(3)
     representative = SceneTracer(scene)._grouped[0][0].representative.id()
     member = next(s.id() for s in scene.shapes()

@@ -1,4 +1,4 @@
-"""The hierarchy over the placed SDFs' bounds (plugins/bvh.py): the same hits
+"""The hierarchy over the placed SDFs' bounds (plugins/scene/bvh.py): the same hits
 as comparing every box, nearest placements first, and the scene's
 placements kept between renders until the scene changes."""
 
@@ -28,8 +28,8 @@ def _cluster():
 
 
 def _tracer(scene, bvh_min, monkeypatch):
-    from mi_sdf.plugins import placements
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene import placements
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     monkeypatch.setattr(placements, "BVH_MIN_PLACEMENTS", bvh_min)
     tracer = SceneTracer(scene)
     assert (tracer._bvh is not None) == (len(tracer.placements) >= bvh_min)
@@ -102,7 +102,7 @@ def test_the_nearest_placement_is_traced_first_and_the_rest_skipped(monkeypatch,
 def _ir_loops(n):
     """The kernels' loop labels for a scene of ``n`` spheres, and whether
     ``--explain`` says it walks a hierarchy."""
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.1, center=(0.3 * k - 1.0, 0.0, 0.0)).to_dict()
                for k in range(n)}
     scene = studio(None, size=8, spp=1, max_depth=2, extra=spheres)
@@ -111,7 +111,7 @@ def _ir_loops(n):
 
 
 def test_the_hierarchy_is_walked_from_bvh_min_placements_on():
-    from mi_sdf.plugins.placements import BVH_MIN_PLACEMENTS
+    from mi_sdf.plugins.scene.placements import BVH_MIN_PLACEMENTS
     walked, explained = _ir_loops(BVH_MIN_PLACEMENTS)
     assert "sdf_bvh" in walked and explained
     scanned, explained = _ir_loops(BVH_MIN_PLACEMENTS - 1)
@@ -143,7 +143,7 @@ def test_placements_are_kept_between_renders_until_the_scene_changes(monkeypatch
     """The second render finds no placements (they are kept); writing a
     radius, which moves the boxes, makes new ones, and the image is that of
     a scene loaded with the new radius."""
-    from mi_sdf.plugins import placements
+    from mi_sdf.plugins.scene import placements
     scene = studio(None, size=16, spp=4, max_depth=2, extra=_grid(3, False))
     render(scene, seed=0)
     found = []
@@ -200,7 +200,7 @@ def _mixed():
 
 def _traced(monkeypatch, scene):
     """How many tracers a render traces (calls of tracing.trace)."""
-    from mi_sdf.plugins import resolve
+    from mi_sdf.plugins.scene import resolve
     calls = []
     real = resolve.trace
     monkeypatch.setattr(resolve, "trace", lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -214,8 +214,8 @@ def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypa
     capsule alone, glass spheres): each call site traces 5 tracers instead
     of 16, and the image is the one each shape traced by its own code
     gives."""
-    from mi_sdf.plugins import groups
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene import groups
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     scene = studio(None, size=24, spp=4, max_depth=3, extra=_mixed())
     found = SceneTracer(scene)._grouped[0]
     assert sorted(len(g.members) for g in found) == [1, 1, 2, 3, 9]
@@ -232,7 +232,7 @@ def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypa
 def test_grouped_hits_name_their_own_shape():
     """A hit on a grouped sphere carries that sphere's shape (its BSDF),
     not the representative's."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     extra = _grid(3, False)
     scene = mi.load_dict({"type": "scene", **extra})
     tracer = SceneTracer(scene)

@@ -50,7 +50,7 @@ def test_one_instance_is_traced_without_the_dispatch():
 
 
 def test_each_hit_knows_its_instance_and_lies_on_the_placed_surface():
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     scene = studio(None, extra=_instanced())
     tracer = SceneTracer(scene)
     assert len(tracer.placements) == 3 and len(tracer.sdfs) == 1
@@ -79,7 +79,7 @@ def test_an_instance_far_from_the_origin_is_placed(distance):
     """Mitsuba places an instance's bounds in float32: 1e4 away their
     rounding exceeds any fraction of the part's size, and a copy matched by
     bounds alone was dropped (invisible)."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     to_world = T().translate([distance, 0.0, 0.0]).rotate([0, 1, 0], 30)
     scene = mi.load_dict({"type": "scene", **_instanced([to_world])})
     tracer = SceneTracer(scene)
@@ -92,8 +92,8 @@ def test_an_instance_far_from_the_origin_is_placed(distance):
 
 def test_an_instance_matching_no_shapegroup_is_refused(monkeypatch):
     """(Rather than silently dropping its copy.)"""
-    from mi_sdf.plugins import instances
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene import instances
+    from mi_sdf.plugins.scene.plan import ScenePlan
     monkeypatch.setattr(instances, "_same_bounds", lambda a, b: False)
     with pytest.raises(ValueError, match=r"instance 'copy0': its bounds match no shapegroup"):
         ScenePlan(studio(None, extra=_instanced(PLACES[:1])))
@@ -104,7 +104,7 @@ def test_instances_of_shapegroups_that_cannot_be_told_apart_are_refused():
     extra = {"a": {"type": "shapegroup", "part": PART},
              "b": {"type": "shapegroup", "part": other},
              "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "a"}}}
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     with pytest.raises(ValueError, match=r"instance 'copy': cannot tell which of the "
                                          r"shapegroups \['a', 'b'\]"):
         ScenePlan(studio(None, extra=extra))
@@ -114,7 +114,7 @@ def test_the_hierarchy_renders_as_the_scan_over_the_placements(monkeypatch):
     """From BVH_MIN_PLACEMENTS placements on, the dispatch walks a hierarchy
     over their bounds instead of comparing every box entry: the same image
     for instanced copies (each box placed by its instance)."""
-    from mi_sdf.plugins import placements
+    from mi_sdf.plugins.scene import placements
     scene = studio(None, extra=_instanced())
     with monkeypatch.context() as m:
         m.setattr(placements, "BVH_MIN_PLACEMENTS", 10 ** 9)

@@ -1,5 +1,5 @@
 """Loading many sdf shapes: Mitsuba's parallel loader nests constructors that
-wait for kernels (plugins/load_nesting.py); the nesting stays bounded, and
+wait for kernels (plugins/shape/load_nesting.py); the nesting stays bounded, and
 every shape loads as given."""
 
 import threading
@@ -9,7 +9,7 @@ import mitsuba as mi
 import pytest
 
 import mi_sdf
-from mi_sdf.plugins import load_nesting, shape
+from mi_sdf.plugins.shape import load_nesting, sdf_shape
 
 
 def _spheres(n, **params):
@@ -25,7 +25,7 @@ def nesting(monkeypatch):
     loading, and the threads they ran on."""
     seen = {"deepest": 0, "threads": set()}
     depth = threading.local()
-    init = shape.SDFShape.__init__
+    init = sdf_shape.SDFShape.__init__
 
     def counted(self, props):
         d = getattr(depth, "value", 0) + 1
@@ -36,7 +36,7 @@ def nesting(monkeypatch):
             init(self, props)
         finally:
             depth.value = d - 1
-    monkeypatch.setattr(shape.SDFShape, "__init__", counted)
+    monkeypatch.setattr(sdf_shape.SDFShape, "__init__", counted)
     # (Two pool threads, as on CI: constructors nest about N / threads deep,
     # so on a machine with many cores the unbounded load would not nest.)
     threads = dr.thread_count()
@@ -50,7 +50,7 @@ def test_constructors_nest_at_most_nesting_limit_deep(monkeypatch, nesting):
     scene = mi.load_dict({"type": "scene", **_spheres(96)})
     assert nesting["deepest"] <= 3
     radii = sorted(round(float(s.root.p["radius"]), 4) for s in scene.shapes()
-                   if isinstance(s, shape.SDFShape))
+                   if isinstance(s, sdf_shape.SDFShape))
     assert radii == [round(0.1 + 0.001 * k, 4) for k in range(96)]
 
 

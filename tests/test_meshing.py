@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf import meshing
-from mi_sdf.mesh_files import mesh_arrays
+from mi_sdf.core import meshing
+from mi_sdf.apps.mesh_files import mesh_arrays
 
 
 def default_part():

@@ -163,12 +163,12 @@ def test_normals_are_finite_unit_vectors_at_singular_points(name):
 
 def test_smooth_ops_with_k_zero_are_the_hard_ops():
     a, b = _sphere_pair()
-    assert isinstance(mi_sdf.smooth_union(a, b, k=0), mi_sdf.operations.Union)
-    assert isinstance(mi_sdf.smooth_difference(a, b, k=0), mi_sdf.operations.Difference)
+    assert isinstance(mi_sdf.smooth_union(a, b, k=0), mi_sdf.core.operations.Union)
+    assert isinstance(mi_sdf.smooth_difference(a, b, k=0), mi_sdf.core.operations.Difference)
     # A k that float32 holds as 0 (a denormal double) is k = 0 too, so the
     # node's scene form loads back (hypothesis found k = 5e-324 refused there).
     tiny = mi_sdf.smooth_union(a, b, k=5e-324)
-    assert isinstance(tiny, mi_sdf.operations.Union)
+    assert isinstance(tiny, mi_sdf.core.operations.Union)
     mi.load_dict({"type": "scene", "s": tiny.to_dict()})
 
 

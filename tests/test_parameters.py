@@ -115,10 +115,10 @@ def test_changing_a_parameter_four_times_compiles_nothing_new(integrator, max_de
 
 def test_loading_compiles_the_kernels_of_a_refit_of_the_proxy(monkeypatch):
     """Loading makes the dual-contoured proxy with the projection and
-    normals that a refit computes (plugins/proxy.py), in the same kernels:
+    normals that a refit computes (plugins/shape/proxy.py), in the same kernels:
     the refit that the first ``params.update()`` runs launches only kernels
     that loading launched (it compiles nothing)."""
-    from mi_sdf.plugins import proxy
+    from mi_sdf.plugins.shape import proxy
     loaded, refits = {}, []
 
     def load():  # (on this thread, whose kernels the history lists)

@@ -1,5 +1,5 @@
 """What Mitsuba's own integrators see of an ``sdf`` shape (its proxy mesh,
-``plugins/proxy.py``), and that this package's integrators never see it."""
+``plugins/shape/proxy.py``), and that this package's integrators never see it."""
 
 import drjit as dr
 import mitsuba as mi
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.plugins import proxy
-from mi_sdf.plugins.nodes import SceneError
+from mi_sdf.plugins.shape import proxy
+from mi_sdf.plugins.shape.nodes import SceneError
 from scenes_util import BSDFS, noise_ratio, render, studio
 
 T = mi.ScalarTransform4f
@@ -306,7 +306,7 @@ def test_the_load_time_line_names_the_exact_integrators(capfd):
 
 def test_the_plan_explains_the_tracers_scene():
     scene = studio(sdf(CSG), spp=1)
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     lines = ScenePlan(scene).explain()
     assert any("without the sdf shapes' proxy meshes" in line for line in lines)
     assert ScenePlan(studio(sdf(CSG, 0), spp=1)).tracer_shapes is None

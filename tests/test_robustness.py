@@ -102,7 +102,7 @@ def _hits_on(rng, n=4000):
 def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
     """Rays spawned from an SDF hit into the outer hemisphere (down to 1e-3
     from the tangent plane) see no hit on a convex object: no acne."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     node = mi_sdf.sphere(radius=1.0) if name == "sphere" else mi_sdf.box(
         half_extents=(0.8, 0.6, 0.7))
     scene = mi.load_dict({"type": "scene", "obj": node.to_dict()})
@@ -125,7 +125,7 @@ def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
 def test_refracted_rays_find_the_exit(rng):
     """Rays spawned into a transmissive SDF trace its inside and leave where
     the analytic sphere says."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     scene = mi.load_dict({"type": "scene", "obj": mi_sdf.sphere(radius=1.0).to_dict(
         bsdf={"type": "dielectric"})})
     tracer = SceneTracer(scene)

@@ -34,8 +34,8 @@ def _assert_sdfs_visible(scene):
     (mi_sdf.trace, outside the scene plan) against Embree's meshes, are
     SDF hits of the scene's tracer, at the same distance. (A render's
     mean brightness passes with an invisible SDF: the background shows.)"""
-    from mi_sdf.plugins.resolve import SceneTracer
-    from mi_sdf.plugins.shape import SDFShape
+    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.shape.sdf_shape import SDFShape
     w, h = scene.sensors()[0].film().size()
     x, y = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
     ray, _ = scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(x.ravel(), y.ravel()),
@@ -193,7 +193,7 @@ def test_sdf_shapes_sharing_a_bsdf_are_not_merged_by_the_loader():
                           "a": {**mi_sdf.sphere().to_dict(), "bsdf": bsdf},
                           "b": {**mi_sdf.box().translate((3, 0, 0)).to_dict(), "bsdf": bsdf},
                           "c": {**mi_sdf.torus().translate((-3, 0, 0)).to_dict(), "bsdf": bsdf}})
-    from mi_sdf.plugins.resolve import sdf_shapes
+    from mi_sdf.plugins.scene.resolve import sdf_shapes
     assert sorted(s.id() for s in sdf_shapes(scene)) == ["a", "b", "c"]
 
 
@@ -226,7 +226,7 @@ def _several_sdfs():
 def _plan_module():
     """The plan module the loaded plugins use (the plugins reload per variant)."""
     import sys
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     return sys.modules[ScenePlan.__module__]
 
 
@@ -253,7 +253,7 @@ def test_dispatch_skips_shapes_behind_the_nearest_hit(monkeypatch):
     """Marched spheres one behind another on the view axis, listed far to
     near: the chain traces the far ones first (clipped only by the floor),
     the dispatch traces the near one first and skips boxes behind its hit."""
-    from mi_sdf.plugins.resolve import SceneTracer
+    from mi_sdf.plugins.scene.resolve import SceneTracer
     camera = np.array([0.8, 1.6, 4.2])
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.3, center=tuple(s * camera)).to_dict(method="hart")
                for k, s in enumerate((-0.3, 0.0, 0.3))}

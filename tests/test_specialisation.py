@@ -23,7 +23,7 @@ EMITTER_SAMPLING = "Call: Emitter::sample_direction()"
 
 
 def tracing_loops(ir):
-    """The loops of SDF tracing (mi_sdf/tracing.py, raycsg.py, resolve.py)."""
+    """The loops of SDF tracing (mi_sdf/core/tracing.py, raycsg.py, resolve.py)."""
     return {name for name in loops(ir)
             if name.startswith(("sphere_trace", "ray_csg", "sdf_dispatch", "sdf_next_placement"))
             or name in ("closest_approach", "narrow")}
@@ -103,7 +103,7 @@ def film_values(ir):
 def test_only_requested_aov_channels_reach_the_film():
     """Each requested channel component adds one accumulation to the film's,
     an unrequested one adds none (the kernel computes only what it stores)."""
-    from mi_sdf.plugins.sdf_aov import CHANNELS
+    from mi_sdf.plugins.integrators.sdf_aov import CHANNELS
     scene = studio(SPHERE.to_dict(), size=8)
 
     def extra(aovs):
@@ -115,7 +115,7 @@ def test_only_requested_aov_channels_reach_the_film():
 
 
 def test_scene_plan_explains_what_is_simulated():
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     scene = _dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["dielectric"], "id": "glass"}, {})
     text = "\n".join(ScenePlan(scene, 6).explain())
     assert "sdf 'glass'" in text and "two-sided" in text

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf import cli
-from mi_sdf.sweep import Sweep, SweepError, render_frame
+from mi_sdf.apps import cli
+from mi_sdf.apps.sweep import Sweep, SweepError, render_frame
 from sweep_scene import exr, tree, write_scene
 from test_parameters import kernel_hashes
 
@@ -273,7 +273,7 @@ def test_a_frame_that_fails_to_render_is_named_in_one_line(tmp_path, monkeypatch
 
 
 def test_the_scene_cache_keeps_the_latest_scenes_and_loads_an_edited_file_again(tmp_path):
-    from mi_sdf.sweep import _LOADED, SCENES_KEPT
+    from mi_sdf.apps.sweep import _LOADED, SCENES_KEPT
     scenes = [write_scene(tmp_path, f"ball{k}.xml") for k in range(SCENES_KEPT + 2)]
     for k, scene in enumerate(scenes):
         mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 2)}, tmp_path / f"out{k}", spp=4)

@@ -17,7 +17,7 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 import mi_sdf  # noqa: E402
-from mi_sdf.sweep import NO_DASHBOARD, Sweep, SweepError, render_frame  # noqa: E402
+from mi_sdf.apps.sweep import NO_DASHBOARD, Sweep, SweepError, render_frame  # noqa: E402
 from sweep_scene import tree, write_scene  # noqa: E402
 
 RADIUS = "ball.root.radius"

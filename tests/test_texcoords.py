@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.plugins.resolve import SceneTracer
+from mi_sdf.plugins.scene.resolve import SceneTracer
 from scenes_util import noise_ratio, render, studio
 
 T = mi.ScalarTransform4f

@@ -161,7 +161,7 @@ def _reference_minimum(node, o, d, t_max, samples=200001):
      0.75 ** 0.5, 2),
 ], ids=["sphere", "lens rim"])
 def test_closest_approach_finds_the_minimum_distance_along_a_ray(node, top, axis):
-    from mi_sdf.tracing import closest_approach
+    from mi_sdf.core.tracing import closest_approach
     band = 0.05
     # Rays along x (z) passing over the top of the surface: misses by
     # 0.01..0.04 are in the band, 0.08 is not, -0.02 hits.
@@ -187,7 +187,7 @@ def test_closest_approach_of_a_ray_leaving_a_surface_finds_a_rim_further_along()
     # A ray leaving a box's top face (its start is on the surface) passes
     # under a sphere by 0.02 (the band is 0.05), 1.6 bands along: the
     # search's start, moved one band along, does not skip it.
-    from mi_sdf.tracing import closest_approach
+    from mi_sdf.core.tracing import closest_approach
     band = 0.05
     d = np.array([[1.0, 0.8, 0.0]]) / np.hypot(1.0, 0.8)
     o = np.array([[0.9, 0.5, 0.0]])
@@ -202,7 +202,7 @@ def test_closest_approach_of_a_ray_crawling_along_a_face_reaches_its_rim():
     # Just above a box's top face (by a 64th of the band: below the
     # smallest step) for 30 band widths, then past its rim: the search ends
     # at the rim's minimum rather than running out of steps on the way.
-    from mi_sdf.tracing import closest_approach
+    from mi_sdf.core.tracing import closest_approach
     band = 0.05
     node = mi_sdf.box((1.0, 0.5, 1.0))
     o, d = np.array([[-0.5, 0.5 + band / 64, 0.0]]), np.array([[1.0, 0.0, 0.0]])
@@ -214,7 +214,7 @@ def test_closest_approach_of_a_ray_crawling_along_a_face_reaches_its_rim():
 def test_closest_approach_of_a_ray_starting_off_the_surface_searches_from_its_start():
     # Only rays that leave a surface skip their first band: this one starts
     # half a band off a sphere and passes it closest 0.02 later.
-    from mi_sdf.tracing import closest_approach
+    from mi_sdf.core.tracing import closest_approach
     band = 0.05
     o, d = np.array([[-0.02, 1.025, 0.0]]), np.array([[1.0, 0.0, 0.0]])
     found, t = closest_approach(mi_sdf.sphere(1.0), rays(o, d, maxt=3.0), band)
@@ -225,7 +225,7 @@ def test_closest_approach_of_a_ray_starting_off_the_surface_searches_from_its_st
 def test_closest_approach_is_not_found_beyond_the_end_of_the_ray():
     # The ray ends just before its closest approach to the sphere: along
     # what there is of it the distance only falls, and no minimum is found.
-    from mi_sdf.tracing import closest_approach
+    from mi_sdf.core.tracing import closest_approach
     band = 0.05
     o, d = np.array([[-1.0, 1.02, 0.0]] * 3), np.array([[1.0, 0.0, 0.0]] * 3)
     found, t = closest_approach(mi_sdf.sphere(1.0), rays(o, d, maxt=[0.99, 0.995, 1.02]), band)

@@ -131,7 +131,7 @@ def test_sdf_sphere_takes_the_paths_of_mitsubas_sphere(case, method):
 
 
 def test_sdf_area_light_seen_through_fog_matches_volpath():
-    """An emitting SDF sphere beside the fog (sampled by plugins/lights.py:
+    """An emitting SDF sphere beside the fog (sampled by plugins/scene/lights.py:
     from surfaces and from scattering events in the fog), against Mitsuba's
     emitting sphere with volpath."""
     def scene(sdf, integrator):
@@ -185,7 +185,7 @@ def test_medium_code_only_for_scenes_with_media():
 
 
 def test_plan_reports_the_media():
-    from mi_sdf.plugins.plan import ScenePlan
+    from mi_sdf.plugins.scene.plan import ScenePlan
     sphere = {**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL}
     plan = ScenePlan(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8), 8)
     assert len(plan.media) == 1 and plan.homogeneous and not plan.heterogeneous

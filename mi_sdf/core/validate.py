@@ -1,0 +1,105 @@
+"""Parameter checks shared by every node constructor.
+
+Each check raises ``ValueError`` (or ``TypeError`` for a value of the wrong
+kind) whose message names the function and the parameter, so that a bad
+scene or script fails where the mistake was made, never inside a kernel.
+Nothing is clamped or repaired.
+"""
+
+import math
+import numbers
+
+
+def _is_number(x):
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def real(func, name, value):
+    """A finite real number."""
+    if not _is_number(value):
+        try:  # Dr.Jit / numpy scalars
+            value = float(value)
+        except (TypeError, ValueError):
+            raise TypeError(f"{func}(): parameter '{name}' must be a number, "
+                            f"got {type(value).__name__} {value!r}") from None
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{func}(): parameter '{name}' must be finite, got {value}")
+    return value
+
+
+def positive(func, name, value):
+    """A finite number > 0."""
+    value = real(func, name, value)
+    if value <= 0:
+        raise ValueError(f"{func}(): parameter '{name}' must be > 0, got {value}")
+    return value
+
+
+def non_negative(func, name, value):
+    """A finite number >= 0."""
+    value = real(func, name, value)
+    if value < 0:
+        raise ValueError(f"{func}(): parameter '{name}' must be >= 0, got {value}")
+    return value
+
+
+def vector3(func, name, value):
+    """Three finite numbers (tuple, list, numpy or Dr.Jit array)."""
+    if _is_number(value) or isinstance(value, str):
+        raise TypeError(f"{func}(): parameter '{name}' must be a vector of 3 numbers, "
+                        f"got {value!r}")
+    try:
+        items = list(value)
+    except TypeError:
+        raise TypeError(f"{func}(): parameter '{name}' must be a vector of 3 numbers, "
+                        f"got {type(value).__name__}") from None
+    if len(items) != 3:
+        raise ValueError(f"{func}(): parameter '{name}' must have 3 components, "
+                         f"got {len(items)}")
+    return tuple(real(func, f"{name}[{i}]", x) for i, x in enumerate(items))
+
+
+def positive_vector3(func, name, value):
+    """Three finite numbers, each > 0."""
+    v = vector3(func, name, value)
+    for i, x in enumerate(v):
+        if x <= 0:
+            raise ValueError(f"{func}(): parameter '{name}[{i}]' must be > 0, got {x}")
+    return v
+
+
+def non_negative_vector3(func, name, value):
+    """Three finite numbers, each >= 0."""
+    v = vector3(func, name, value)
+    for i, x in enumerate(v):
+        if x < 0:
+            raise ValueError(f"{func}(): parameter '{name}[{i}]' must be >= 0, got {x}")
+    return v
+
+
+def nonzero_vector3(func, name, value):
+    """Three finite numbers, not all zero."""
+    v = vector3(func, name, value)
+    if math.hypot(*v) == 0:
+        raise ValueError(f"{func}(): parameter '{name}' must not be the zero vector")
+    return v
+
+
+def count3(func, name, value):
+    """Three integers >= 0 (repetition counts)."""
+    v = vector3(func, name, value)
+    for i, x in enumerate(v):
+        if x < 0 or x != int(x):
+            raise ValueError(f"{func}(): parameter '{name}[{i}]' must be an integer >= 0, "
+                             f"got {x}")
+    return tuple(int(x) for x in v)
+
+
+def node(func, name, value):
+    """A child node of the SDF tree."""
+    from mi_sdf.core.node import Node
+    if not isinstance(value, Node):
+        raise TypeError(f"{func}(): parameter '{name}' must be an SDF node, "
+                        f"got {type(value).__name__}")
+    return value

@@ -1,0 +1,106 @@
+"""What one render of a scene reads besides the scene itself: the plan, the
+tracer and the SDF lights, made on the host before any kernel is traced.
+
+The integrators make them in ``sample()`` (:func:`for_render`), once per
+render. A frozen render (:mod:`mi_sdf.apps.frozen`) makes them *outside* its
+frozen function instead and hands their Dr.Jit arrays (node parameters,
+constants derived from them, the tracer's per-placement arrays, the lights'
+bounding cones) to ``dr.freeze`` as inputs (:func:`kernel_inputs`): a replay
+then reads this call's values, not the recorded call's. (Inside a frozen
+function, arrays made from host data cannot be recorded: Dr.Jit refuses
+them, or aborts when one made from numpy memory is freed.)
+"""
+
+import contextlib
+
+import drjit as dr
+import mitsuba as mi
+
+from mi_sdf.plugins.scene.lights import SDFLights
+from mi_sdf.plugins.scene.plan import ScenePlan
+from mi_sdf.plugins.scene.resolve import SceneTracer
+
+#: The scenes prepared for the frozen call in progress: (scene, integrator)
+#: -> PreparedScene.
+_ACTIVE = {}
+
+
+class PreparedScene:
+    """The plan, tracer and lights of rendering ``scene`` with
+    ``integrator``, their kernel inputs made now."""
+
+    def __init__(self, scene, integrator):
+        self.scene, self.integrator = scene, integrator
+        self.plan = ScenePlan(scene, getattr(integrator, "max_depth", None),
+                              getattr(integrator, "tables", None))
+        self.tracer = SceneTracer(scene, self.plan)
+        self.lights = SDFLights(scene, self.tracer)
+        band = getattr(integrator, "band", None)
+        if band is not None and not self.plan.instanced:
+            # sdf_prb's derivative passes: the silhouettes' constants too.
+            self.tracer.prepare_silhouettes(band)
+
+
+def for_render(scene, integrator):
+    """The :class:`PreparedScene` of this render: the one a frozen call
+    prepared for ``scene`` and ``integrator``, else a new one."""
+    prepared = _ACTIVE.get((id(scene), id(integrator)))
+    if prepared is not None and prepared.scene is scene and prepared.integrator is integrator:
+        return prepared
+    return PreparedScene(scene, integrator)
+
+
+@contextlib.contextmanager
+def active(prepared):
+    """Integrators rendering ``prepared.scene`` use ``prepared`` meanwhile."""
+    key = (id(prepared.scene), id(prepared.integrator))
+    _ACTIVE[key] = prepared
+    try:
+        yield prepared
+    finally:
+        _ACTIVE.pop(key, None)
+
+
+def kernel_inputs(prepared):
+    """Every Dr.Jit array that ``prepared``'s tracer and lights read, found
+    by walking their attributes (node trees, their kernel values and derived
+    constants, the tracer's arrays), in a stable order: the inputs that
+    ``dr.freeze`` cannot see through the scene (Python objects that are no
+    Dr.Jit trees). Mitsuba's own objects are left out: freeze traverses
+    them through the scene. So are the shapes whose values reach the
+    kernels through their group's arrays only
+    (:meth:`~.resolve.SceneTracer.shapes_read`): as inputs they would be
+    read by no kernel, and each costs every frozen call (64 grouped spheres:
+    1708 inputs, 25 ms to find and as much for ``dr.freeze`` to check)."""
+    read = {id(shape) for shape in prepared.tracer.shapes_read()}
+    found = []
+    seen = {id(shape): shape for shape in prepared.tracer.sdfs if id(shape) not in read}
+
+    def walk(x):
+        if id(x) in seen or x is None or isinstance(x, (bool, int, float, str)):
+            return
+        seen[id(x)] = x  # (kept: a temporary's id may come again)
+        if dr.is_array_v(x):
+            if dr.is_jit_v(x):
+                found.append(x)
+        elif hasattr(type(x), "DRJIT_STRUCT"):  # transforms, rays, frames, ...
+            for name in type(x).DRJIT_STRUCT:
+                walk(getattr(x, name))
+        elif isinstance(x, mi.BoundingBox3f):  # (no DRJIT_STRUCT)
+            walk([x.min, x.max])
+        elif isinstance(x, dict):
+            for value in x.values():
+                walk(value)
+        elif isinstance(x, (list, tuple)):
+            for value in x:
+                walk(value)
+        elif isinstance(x, mi.Object):
+            if hasattr(x, "__dict__"):  # a Python plugin (the sdf shape): its nodes
+                walk(vars(x))
+        elif hasattr(x, "__dict__"):
+            walk(vars(x))
+
+    walk(prepared.tracer.sdfs)
+    walk(vars(prepared.tracer))
+    walk(prepared.lights.lights)
+    return found

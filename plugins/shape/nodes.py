@@ -1,0 +1,86 @@
+"""SDF tree nodes in Mitsuba's scene format.
+
+Every core node type ``T`` is a plugin ``sdf_T`` written as a ``<texture>``
+element (an SDF node is a scalar field over space, like a 3D texture; Mitsuba
+3.9.1 lets Python register textures but no new element kinds). Children are
+nested node elements, taken in the order they appear; any node also accepts
+``to_world``. Example::
+
+    <shape type="sdf">
+        <texture type="sdf_difference">
+            <texture type="sdf_box"><vector name="half_extents" value="1, 1, 1"/></texture>
+            <texture type="sdf_sphere"><float name="radius" value="1.3"/></texture>
+        </texture>
+        <bsdf type="diffuse"/>
+    </shape>
+"""
+
+import mitsuba as mi
+
+from mi_sdf.core import operations, primitives, transforms, values
+from mi_sdf.core.node import Node
+from mi_sdf.core.transforms import Transform
+
+#: Scene-format name -> core node class.
+NODE_TYPES = {
+    f"sdf_{cls.TYPE}": cls
+    for module in (primitives, operations, transforms)
+    for cls in vars(module).values()
+    if isinstance(cls, type) and issubclass(cls, Node) and cls.TYPE
+}
+
+
+class SceneError(ValueError):
+    """A malformed SDF scene description; the message names node and parameter."""
+
+
+def build_node(type_name, props, where):
+    """Construct the core node described by ``props``.
+
+    ``where`` names the element for error messages (its id or position).
+    """
+    cls = NODE_TYPES[type_name]
+    children, params, to_world = [], {}, None
+    for key in props.keys():
+        value = props[key]
+        if isinstance(value, NodePlugin):
+            children.append(value.node)
+        elif isinstance(value, mi.Object):
+            raise SceneError(f"{type_name} {where}: child '{key}' is a "
+                             f"{value.class_name()}, not an SDF node (sdf_*)")
+        elif key == "to_world" and cls is not Transform:
+            to_world = value
+        else:
+            check = cls.PARAMS.get(key, (None,))[0]
+            params[key] = value if check is None else values.kind_of(check).from_properties(value)
+    lo, hi = cls.ARITY
+    if len(children) < lo or (hi is not None and len(children) > hi):
+        want = f"{lo}" if lo == hi else f"at least {lo}" if hi is None else f"{lo}..{hi}"
+        raise SceneError(f"{type_name} {where}: expects {want} child node(s), "
+                         f"got {len(children)}")
+    try:
+        node = cls(*children, **params)
+        if to_world is not None:
+            node = node.transform(to_world)
+    except (TypeError, ValueError, KeyError) as e:
+        raise SceneError(f"{type_name} {where}: {e}") from None
+    return node
+
+
+class NodePlugin(mi.Texture):
+    """Carries one core SDF node from the scene parser to the ``sdf`` shape.
+
+    It is not a texture to be looked up; its only job is construction."""
+
+    def __init__(self, type_name, props):
+        super().__init__(props)
+        where = f"'{props.id()}'" if props.id() else "(unnamed)"
+        self.node = build_node(type_name, props, where)
+
+    def to_string(self):
+        return f"NodePlugin[{self.node!r}]"
+
+
+def register():
+    for type_name in NODE_TYPES:
+        mi.register_texture(type_name, lambda props, t=type_name: NodePlugin(t, props))

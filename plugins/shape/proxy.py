@@ -1,0 +1,345 @@
+"""The mesh that Mitsuba's own integrators see of an ``sdf`` shape (its proxy).
+
+Mitsuba 3.9.1 cannot call Python intersection code from its ray traversal,
+so an ``sdf`` shape is, to Mitsuba, a triangle mesh: its proxy.
+The proxy carries the shape's BSDF, media, area emitter and id, so ``path``,
+``volpath``, ``aov``, ``direct``, ``prb`` and ``ptracer`` render the shape
+approximately: the proxy is a closed, outward-oriented mesh of the part,
+``resolution`` cells along the longest side of its bounds,
+
+- a sphere or a box, placed by an affine map, in closed form (no meshing:
+  a box is exact, 12 triangles; a sphere a geodesic mesh with vertices on
+  the sphere, about 2.7 cells between them);
+- any other tree by the project's dual contouring (:mod:`mi_sdf.core.meshing`:
+  CSG edges kept sharp, vertex normals from the analytic gradient).
+
+``resolution`` 0 keeps the zero-area triangle of the bounds that Embree never
+hits: the shape is then invisible to Mitsuba's integrators (as before the
+proxy had area).
+
+The integrators of this package never hit the proxy: their tracer queries a
+scene of the other shapes (:func:`tracer_shapes`, ``plugins/scene/resolve.py``),
+and traces the exact SDF.
+"""
+
+import functools
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_sdf.core import meshing
+from mi_sdf.core.primitives import Box, Sphere
+from mi_sdf.core.node import normalize_or
+from mi_sdf.core.transforms import placed_leaf
+
+#: Cells along the longest side of the bounds. Measured on scenes/default.xml's
+#: CSG part (benchmarks/proxy_cost.py): 32 cells mesh in 0.14-0.24 s into
+#: 14.7 k triangles, faces at most 5e-4 of the bounding-box diagonal off the
+#: surface (16: 0.07 s, 1.2e-3; 64: 0.3 s, 2.3e-4).
+DEFAULT_RESOLUTION = 32
+
+#: After parameter changes a dual-contoured proxy is refit (its vertices
+#: projected onto the new surface); once its faces lie farther off than this
+#: many times the fresh mesh's error, a warning suggests meshing it anew.
+#: (Measured on the CSG part: a refit after a 0.1 % change of its sphere's
+#: radius keeps the fresh error, 1e-3 of it; after 1 %, 5.3x.)
+REFIT_TOLERANCE = 2.0
+
+
+def check_resolution(value):
+    """``proxy_resolution`` as an int: 0 or a mesher resolution; else one
+    ValueError line naming the parameter."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, np.integer))
+    if ok and (value == 0 or meshing.MIN_RESOLUTION <= value <= meshing.MAX_RESOLUTION):
+        return int(value)
+    raise ValueError(f"parameter 'proxy_resolution' must be 0 (no mesh: the shape "
+                     f"is invisible to Mitsuba's own integrators) or an integer number of "
+                     f"cells between {meshing.MIN_RESOLUTION} and {meshing.MAX_RESOLUTION}, "
+                     f"got {value!r}")
+
+
+class Proxy:
+    """A proxy mesh as Dr.Jit arrays (so that updates never go through numpy
+    buffers, whose alignment Dr.Jit specialises kernels on): ``points``
+    (``mi.Point3f``), unit ``normals`` (``mi.Vector3f``), ``faces``
+    (``mi.Vector3u``, outward), how it was made (``kind``) and ``error``, in
+    world units: the largest |f| at its face centroids (a sphere's: its
+    faces' largest depth inside it; 0 where exact)."""
+
+    def __init__(self, points, normals, faces, kind, error):
+        self.points, self.normals, self.faces = points, normals, faces
+        self.kind, self.error = kind, float(error)
+
+    @property
+    def has_area(self):
+        return self.kind != "bounds"
+
+    @property
+    def triangle_count(self):
+        return dr.width(self.faces)
+
+
+def _aligned(a, dtype):
+    """``a`` as a contiguous numpy array whose data starts on 64 bytes: Dr.Jit
+    maps numpy memory without copying and specialises its kernels on the
+    alignment of their inputs, so an array at a random address would
+    compile new kernels now and then."""
+    a = np.asarray(a, dtype=dtype).ravel()
+    buffer = np.empty(a.size + 64 // a.itemsize, dtype=dtype)
+    start = (-buffer.ctypes.data % 64) // a.itemsize
+    out = buffer[start:start + a.size]
+    out[...] = a
+    return out
+
+
+def _columns(cls, a, dtype=np.float32):
+    """The three columns of the numpy array ``a`` as a ``cls`` (a Dr.Jit
+    3-vector type) of aligned copies."""
+    return cls(*[_aligned(a[:, k], dtype) for k in range(3)])
+
+
+def _from_numpy(vertices, normals, faces, kind, root, error=None):
+    """A :class:`Proxy` of numpy arrays; its ``error`` measured (one kernel)
+    unless given."""
+    points, faces = _columns(mi.Point3f, vertices), _columns(mi.Vector3u, faces, np.uint32)
+    if error is None:
+        error = _face_error(root, points, faces)
+    return Proxy(points, _columns(mi.Vector3f, normals), faces, kind, error)
+
+
+def _face_error(root, points, faces):
+    """The largest |f| at the centroids of ``faces``: one kernel."""
+    flat = dr.ravel(points)
+    centroid = sum(dr.gather(mi.Point3f, flat, faces[k]) for k in range(3)) / 3.0
+    return dr.max(dr.abs(root.eval(centroid)))[0]
+
+
+def _placed(vertices, normals, m):
+    """Points and normals mapped by the affine ``m`` (normals by the inverse
+    transpose)."""
+    v = vertices @ m[:3, :3].T + m[:3, 3]
+    n = normals @ np.linalg.inv(m[:3, :3])
+    return v, n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+#: The frequency of a sphere's geodesic mesh per cell of ``resolution``:
+#: at 3/8 its faces lie no deeper inside the sphere than those of the
+#: latitude-longitude mesh of ``resolution`` bands it replaced (2.0e-3 of
+#: the radius at 32 against 2.4e-3; within 2.5 / resolution² throughout),
+#: in 27 % fewer triangles (2880 against 3968 at 32): what Embree's build
+#: at load time costs grows with them, and it is most of what loading many
+#: spheres costs (README.md, "Many SDF shapes").
+GEODESIC_PER_CELL = 3 / 8
+
+
+def _icosahedron():
+    """The unit icosahedron: 12 vertices, 20 faces counter-clockwise seen
+    from outside."""
+    t = (1.0 + 5.0 ** 0.5) / 2.0
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+                 dtype=float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
+                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
+                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
+                  [8, 6, 7], [9, 8, 1]])
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
+@functools.lru_cache(maxsize=8)
+def _sphere(resolution):
+    """The unit sphere as a geodesic mesh: each face of an icosahedron cut
+    into frequency² triangles (frequency: GEODESIC_PER_CELL x
+    ``resolution``, rounded up), their vertices projected onto the sphere:
+    about equal triangles everywhere, none of the slivers a
+    latitude-longitude mesh crowds at its poles. Returns vertices, normals
+    (the same), faces (outward) and the faces' largest depth inside it."""
+    freq = max(2, int(np.ceil(GEODESIC_PER_CELL * resolution)))
+    corners, ico_faces = _icosahedron()
+    # Barycentric lattice points (i, j) of one face, i + j <= freq, and the
+    # triangles between them: "up" ones at every (i, j) with i + j < freq,
+    # "down" ones where i + j < freq - 1.
+    i, j = (a.ravel() for a in np.meshgrid(np.arange(freq + 1), np.arange(freq + 1),
+                                            indexing="ij"))
+    keep = i + j <= freq
+    i, j = i[keep], j[keep]
+    at = -np.ones((freq + 1, freq + 1), dtype=np.int64)
+    at[i, j] = np.arange(len(i))
+    up, down = i + j < freq, i + j < freq - 1
+    local = np.concatenate([
+        np.stack([at[i[up], j[up]], at[i[up] + 1, j[up]], at[i[up], j[up] + 1]], axis=1),
+        np.stack([at[i[down] + 1, j[down]], at[i[down] + 1, j[down] + 1],
+                  at[i[down], j[down] + 1]], axis=1)])
+    a, b = i[:, None] / freq, j[:, None] / freq
+    points = np.concatenate([c0 * (1 - a - b) + c1 * a + c2 * b
+                             for c0, c1, c2 in corners[ico_faces]])
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    faces = np.concatenate([local + k * len(i) for k in range(len(ico_faces))])
+    # Lattice points on the icosahedron's edges and corners come once per
+    # face they bound: one vertex each (a closed mesh).
+    _, first, same = np.unique(np.round(points, 9), axis=0, return_index=True,
+                               return_inverse=True)
+    v, faces = points[first], same.ravel()[faces]
+    # (Counter-clockwise seen from outside, as the icosahedron's faces.)
+    normal = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    # (Its faces' largest depth inside the unit sphere: where the plane of a
+    # face is nearest the centre, the foot of the perpendicular.)
+    plane = np.abs(np.einsum("ij,ij->i", normal, v[faces[:, 0]])) / np.linalg.norm(normal, axis=1)
+    return v, v.copy(), faces, 1.0 - plane.min()
+
+
+def _box():
+    """The box [-1, 1]³: 4 vertices per face (flat normals), 12 triangles."""
+    v, n, faces = [], [], []
+    for axis in range(3):
+        for side in (-1.0, 1.0):
+            b, c = (axis + 1) % 3, (axis + 2) % 3
+            base = len(v)
+            for u, w in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                p = [0.0, 0.0, 0.0]
+                p[axis], p[b], p[c] = side, u, w
+                v.append(p)
+                n.append([side if k == axis else 0.0 for k in range(3)])
+            # (b, c, axis) is right-handed: counter-clockwise seen from +axis.
+            quad = (0, 1, 2, 3) if side > 0 else (0, 3, 2, 1)
+            faces += [(base + quad[0], base + quad[1], base + quad[2]),
+                      (base + quad[0], base + quad[2], base + quad[3])]
+    return np.array(v), np.array(n), np.array(faces, dtype=np.int64), 0.0
+
+
+def build(root, resolution):
+    """The :class:`Proxy` of the tree ``root`` at ``resolution`` cells."""
+    with dr.suspend_grad():  # (no gradients to record)
+        if resolution == 0:
+            b = root.bbox()
+            lo, hi = np.array(b.min, dtype=float), np.array(b.max, dtype=float)
+            return _from_numpy(np.array([lo, hi, lo]), np.tile([0.0, 0.0, 1.0], (3, 1)),
+                               np.array([[0, 1, 2]]), "bounds", root, 0.0)
+        leaf, m, _ = placed_leaf(root)
+        if isinstance(leaf, (Sphere, Box)):
+            # (Closed forms: their error too, with no kernel: 256 spheres
+            # load in a few seconds.)
+            v, n, f, depth = _sphere(resolution) if isinstance(leaf, Sphere) else _box()
+            size = leaf.p["radius"] if isinstance(leaf, Sphere) else leaf.p["half_extents"]
+            local = np.diag(list(np.broadcast_to(np.asarray(size, dtype=float), 3)) + [1.0])
+            local[:3, 3] = leaf.p["center"]
+            v, n = _placed(v, n, m @ local)
+            stretch = float(np.linalg.norm((m @ local)[:3, :3], 2))
+            return _from_numpy(v, n, f, "sphere" if isinstance(leaf, Sphere) else "box", root,
+                               depth * stretch)
+        v, f, _ = meshing.contour(root, resolution)
+        if len(f) == 0:
+            raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
+                             f"smaller than a cell, its mesh has no triangles (raise it, or "
+                             f"0: no mesh)")
+        # (Made with the projection and normals that a refit computes, in
+        # its kernel, so that the first refit after a change compiles
+        # nothing; the mesher's vertices, projected already, move by float
+        # rounding only.)
+        return _projected(root, _columns(mi.Point3f, v), _columns(mi.Vector3u, f, np.uint32),
+                          resolution)
+
+
+def _normals(root, points):
+    return normalize_or(root.eval_grad(points)[1], mi.Vector3f(0, 0, 1))
+
+
+def refit(proxy, root, resolution, moved=None):
+    """``proxy`` after a change of ``root``'s parameters (``params.update()``):
+    a sphere's or a box's made anew (closed form); a dual-contoured mesh
+    refit: its vertices moved onto the new surface by Newton steps along
+    the gradient (as the mesher projects its own, each at most a cell),
+    the same triangles, its ``error`` measured anew. Never meshed anew here:
+    an optimisation or animation loop then pays two kernels a frame, and
+    compiles nothing after its first frame (dual contouring costs 0.1-0.3 s
+    and, its numpy arrays at varying addresses, compiles kernels now and
+    then). :meth:`SDFShape.remesh_proxy` meshes anew. ``moved``: the 4x4
+    map by which the whole part moved (only its placement changed), which
+    moves the mesh exactly."""
+    if proxy.kind != "dual contouring":
+        return build(root, resolution)
+    with dr.suspend_grad():
+        if moved is not None:
+            return _moved(proxy, moved)  # (its fresh error scaled with it)
+        refit = _projected(root, proxy.points, proxy.faces, resolution)
+    refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
+    return refit
+
+
+def _projected(root, points, faces, resolution):
+    """The dual-contoured proxy of ``faces`` over ``points`` projected onto
+    the surface of ``root`` (:func:`mi_sdf.core.meshing.project`, steps of at
+    most a cell), with the normals there (one kernel) and its error
+    measured anew."""
+    b = root.bbox()
+    cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
+    p = meshing.project(root, mi.Point3f(points), cell)
+    n = _normals(root, p)
+    dr.eval(p, n)
+    return Proxy(p, n, faces, "dual contouring", _face_error(root, p, faces))
+
+
+def _moved(proxy, m):
+    """``proxy`` mapped by the affine 4x4 ``m`` (normals by the inverse
+    transpose), its error scaled by the map's largest stretch."""
+    matrix = mi.Matrix4f(m)
+    dr.make_opaque(matrix)  # (a kernel input: a new move compiles nothing)
+    to = mi.Transform4f(matrix)
+    p, n = to @ proxy.points, dr.normalize(to @ mi.Normal3f(proxy.normals))
+    dr.eval(p, n)
+    stretch = float(np.linalg.norm(m[:3, :3], 2))
+    moved = Proxy(mi.Point3f(p), mi.Vector3f(n), proxy.faces, proxy.kind, proxy.error * stretch)
+    moved.fresh_error = getattr(proxy, "fresh_error", proxy.error) * stretch
+    return moved
+
+
+def drifted(proxy):
+    """Has a refit left ``proxy`` more than REFIT_TOLERANCE times its fresh
+    mesh's error off the surface?"""
+    return proxy.error > REFIT_TOLERANCE * getattr(proxy, "fresh_error", proxy.error)
+
+
+def describe(proxy):
+    """'N triangles (how, error)': what Mitsuba's integrators see."""
+    return (f"{proxy.triangle_count} triangles ({proxy.kind}"
+            + (", exact)" if proxy.error == 0 else f", faces up to {proxy.error:.2g} off "
+                                                   f"the surface)"))
+
+
+# --- the warning ------------------------------------------------------------------------
+
+MITSUBA_INTEGRATORS = "path, volpath, aov, direct, prb, ptracer, ..."
+SDF_INTEGRATORS = "sdf_path, sdf_volpath, sdf_prb and sdf_aov"
+_state = {"warned": False, "quiet": 0}
+
+
+def log_loaded(shape):
+    """Say, when a shape is loaded, what Mitsuba's own integrators will see of
+    it: at load time the shape cannot know the scene's integrator (Mitsuba
+    tells a shape nothing of its scene), so the line says what is true for
+    any: Warn for the first shape of the process, Info for the others."""
+    level = mi.LogLevel.Info if _state["warned"] else mi.LogLevel.Warn
+    if _state["quiet"] or level < mi.logger().log_level():
+        return  # (not shown: not made either, which costs a 256-shape scene 1 s)
+    name = f"sdf shape '{shape.id()}'" if shape.id() else "sdf shape"
+    if shape.proxy.has_area:
+        message = (f"{name}: Mitsuba's own integrators ({MITSUBA_INTEGRATORS}) render an "
+                   f"approximate mesh of it, {describe(shape.proxy)}; the exact surface is "
+                   f"traced by {SDF_INTEGRATORS}")
+    else:
+        message = (f"{name}: proxy_resolution=0: invisible to Mitsuba's own integrators "
+                   f"({MITSUBA_INTEGRATORS}); only {SDF_INTEGRATORS} render it")
+    mi.Log(level, message)
+    _state["warned"] = True
+
+
+class quiet:
+    """Within: no load-time line (the ``mi-sdf`` command, which knows the
+    integrator, says what applies itself)."""
+
+    def __enter__(self):
+        _state["quiet"] += 1
+
+    def __exit__(self, *exc):
+        _state["quiet"] -= 1

@@ -1,0 +1,394 @@
+"""The ``sdf`` shape plugin.
+
+.. list-table::
+   :widths: 20 15 65
+
+   * - (nested node)
+     - ``sdf_*``
+     - Exactly one SDF node element: the root of the CSG tree.
+   * - bsdf
+     - BSDF
+     - Any Mitsuba BSDF (default: diffuse).
+   * - emitter
+     - emitter
+     - An ``area`` emitter: the surface emits; ``sdf_path`` and ``sdf_prb``
+       sample it (:mod:`.lights`). (Default: none)
+   * - interior, exterior
+     - medium
+     - Participating media inside and outside the surface, as on Mitsuba's
+       shapes (rendered by ``sdf_volpath``; a ``null`` BSDF makes the
+       surface an index-matched boundary).
+   * - to_world
+     - transform
+     - Places the whole tree (composed with the nodes' own ``to_world``).
+   * - eps
+     - float
+     - Convergence threshold of sphere tracing, in world units. (Default:
+       4e-6 x the diagonal of the tree's bounding box, so that hits are
+       rendering-grade, below 1e-4 of the object's size, at any scale)
+   * - max_iter
+     - integer
+     - Distance evaluations per ray before giving up; only rays crawling
+       along a surface (grazing, or inside near-tangent chords) come near it.
+       (Default: 1024)
+   * - method
+     - string
+     - Tracing strategy: ``hart`` (the paper's Figure 1), ``relaxed``
+       (over-relaxation with a safe fallback), ``local`` (steps by local
+       distance bounds: longer where a warp's global bound is loose), ``csg``
+       (set operations decided on the ray, closed-form convex primitives,
+       other subtrees traced on their own bound) or ``auto``: ``csg`` for
+       trees with set operations or closed-form primitives on top, ``local``
+       for warps, else ``hart`` (``mi-sdf render --explain`` says which and
+       why). (Default: ``auto``)
+   * - omega
+     - float
+     - Over-relaxation factor of ``relaxed``, in [1, 2). (Default: 1.6)
+   * - relative
+     - boolean
+     - Threshold eps·t instead of eps (a cone of half-angle eps). (Default: false)
+   * - refine
+     - boolean
+     - Refine hits by bracketing and regula falsi, below eps. (Default: false)
+   * - proxy_resolution
+     - integer
+     - Cells, along the longest side of the bounds, of the mesh that
+       Mitsuba's own integrators see (below); 0: no mesh, the shape is
+       invisible to them. Spheres and boxes (placed by any affine map) get a
+       closed-form mesh instead (a box's is exact). (Default: 32)
+
+Mitsuba 3.9.1 cannot run Python intersection code inside its own ray
+traversal, so the shape hands Mitsuba a *proxy* (:mod:`.proxy`): a closed
+mesh of the part carrying its BSDF, area emitter, media and id. Mitsuba's
+own integrators (``path``, ``volpath``, ``aov``, ``direct``, ``prb``,
+``ptracer``, ...) render that mesh: the shape is approximate to them (its
+faces up to about 5e-4 of the part's size off the surface at the default,
+shading normals interpolated across CSG creases), and an area emitter on it
+lights through Mitsuba's sampling of the triangles. The first shape loaded
+in a process logs a warning saying so and naming the exact integrators.
+The integrators of this package (``sdf_path``, ``sdf_volpath``,
+``sdf_prb``, ``sdf_aov``) never see the proxy: their tracer
+(:mod:`.resolve`) asks a scene of the other shapes for mesh hits and finds
+SDF hits by sphere tracing; :mod:`.lights` samples SDF emitters exactly.
+After ``params.update()`` the proxy follows the new surface
+(:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
+moved with its placement or its vertices projected onto the surface; a
+warning when that leaves it more than twice as far off as a fresh mesh,
+:meth:`SDFShape.remesh_proxy` meshes anew). While the parameters carry
+gradients (an optimisation loop) it is left as it was: Mitsuba would
+rebuild its BVH every step for integrators that cannot use them.
+"""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_sdf.core import tracing, values
+from mi_sdf.core.node import TINY, normalize_or, opaque
+from mi_sdf.core.transforms import Transform
+from mi_sdf.plugins.shape import load_nesting, proxy
+from mi_sdf.plugins.shape.nodes import NodePlugin, SceneError
+
+
+#: Re-attached hits: |∇f·d| is floored at this fraction of |∇f| (a grazing
+#: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
+COS_FLOOR = 1e-2
+
+
+class SDFShape(mi.Mesh):
+    def __init__(self, props):
+        where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
+        roots, mesh_props = [], mi.Properties()
+        settings = dict(tracing.DEFAULTS)  # the defaults trace() has
+        to_world, resolution = None, proxy.DEFAULT_RESOLUTION
+        for key in props.keys():
+            value = props[key]
+            if isinstance(value, NodePlugin):
+                roots.append(value.node)
+            elif isinstance(value, (mi.BSDF, mi.Emitter)):
+                # (An area emitter attaches to the proxy as to any shape: hits
+                # read it through si.emitter(); plugins/scene/lights.py samples it.)
+                mesh_props[key] = value
+            elif isinstance(value, mi.Medium) and key in ("interior", "exterior"):
+                # The proxy holds them as Mitsuba's shapes do, so that an
+                # SDF hit's si.target_medium() reports them (its normal
+                # points outward).
+                mesh_props[key] = value
+            elif isinstance(value, mi.Object):
+                raise SceneError(f"{where}: unexpected child '{key}' "
+                                 f"({value.class_name()}); expected SDF nodes (sdf_*), "
+                                 f"a BSDF, an area emitter and 'interior'/'exterior' media")
+            elif key == "to_world":
+                to_world = value
+            elif key == "proxy_resolution":
+                resolution = value
+            elif key in settings:
+                settings[key] = value
+            else:
+                raise SceneError(f"{where}: unknown parameter '{key}'; expected "
+                                 f"{sorted(settings) + ['to_world', 'proxy_resolution', 'bsdf']}")
+        if len(roots) != 1:
+            raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
+                             f"got {len(roots)}")
+        try:
+            self.root = roots[0] if to_world is None else roots[0].transform(to_world)
+            bounds = tracing.bounded_box(self.root, "sdf")
+            #: Size of the part (the bounding-box diagonal, at load time): the
+            #: unit of the default eps and of the silhouette band of sdf_prb.
+            self.diagonal = tracing.bbox_diagonal(bounds)
+            if settings["eps"] is None:
+                settings["eps"] = tracing.default_eps(self.root, "sdf")
+            self.eps, self.max_iter, method = tracing.check_settings(
+                "sdf", settings["eps"], settings["max_iter"], settings["method"],
+                settings["omega"])
+            for flag in ("relative", "refine"):
+                if not isinstance(settings[flag], bool):
+                    raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
+                                    f"got {settings[flag]!r}")
+            self.settings = {"eps": self.eps, "max_iter": self.max_iter,
+                             "omega": float(settings["omega"]),
+                             "relative": settings["relative"], "refine": settings["refine"]}
+            self.set_method(method, "set in the scene")
+        except (TypeError, ValueError) as e:
+            raise SceneError(f"{where}: {e}") from None
+        try:
+            #: Cells of the proxy mesh along the longest side (0: no mesh).
+            self.proxy_resolution = proxy.check_resolution(resolution)
+            self.proxy = proxy.build(self.root, self.proxy_resolution)
+            self._proxy_stale = False
+        except ValueError as e:
+            raise SceneError(f"{where}: {e}") from None
+
+        super().__init__(props.id() or "sdf", dr.width(self.proxy.points),
+                         self.proxy.triangle_count, mesh_props, has_vertex_normals=True)
+        self.set_id(props.id())
+        # Mitsuba's scene loader merges plain meshes that share a BSDF into one
+        # mesh, which would replace the proxies by a single C++ Mesh. Meshes
+        # with attributes are never merged: mark the proxy with one.
+        self.add_attribute("face_sdf_proxy", 1, [1.0] * self.proxy.triangle_count)
+        self._update_proxy()
+        proxy.log_loaded(self)
+
+    def set_method(self, method, reason):
+        """Use tracing strategy ``method`` (``auto``: the one the tree calls
+        for); ``reason`` is what ``--explain`` reports for an explicit one."""
+        tracing.check_settings("sdf", self.eps, self.max_iter, method)
+        if method == "auto":
+            method, reason = tracing.choose_method(self.root)
+            reason = "auto: " + reason
+        self.method, self.method_reason = method, reason
+        self.settings["method"] = method
+
+    # ---------------------------------------------------------------- proxy
+    def _update_proxy(self):
+        """Write ``self.proxy`` (:mod:`.proxy`) into the mesh Mitsuba sees."""
+        self._own_traversal = False
+        params = mi.traverse(self)
+        params["vertex_positions"] = dr.ravel(self.proxy.points)
+        params["vertex_normals"] = dr.ravel(self.proxy.normals)
+        params["faces"] = dr.ravel(self.proxy.faces)
+        params["face_sdf_proxy"] = dr.full(mi.Float, 1.0, self.proxy.triangle_count)
+        params.update()
+        self._own_traversal = True
+
+    def proxy_has_area(self):
+        """Do Mitsuba's own integrators see this shape (a proxy mesh)?"""
+        return self.proxy.has_area
+
+    # ----------------------------------------------------- scene parameters
+    def traverse(self, callback):
+        if not self._own_traversal:
+            return super().traverse(callback)
+        callback.put("bsdf", self.bsdf(), mi.ParamFlags.Differentiable)
+        # Every node parameter, as the kernel value its node reads: a value
+        # written here is what the next render uses, gradients included.
+        for path, node in self.root.walk("root"):
+            for name, value in node.v.items():
+                differentiable = values.kind_of(node.PARAMS[name][0]).differentiable
+                callback.put(f"{path}.{name}", value, mi.ParamFlags.Differentiable
+                             if differentiable else mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys=()):
+        if not self._own_traversal:
+            return super().parameters_changed(keys)
+        # Mitsuba passes only the last component of each key ('radius'),
+        # which is ambiguous in a tree, and has already written the new
+        # values into the nodes' kernel values. Re-validate every node,
+        # children before parents (parents derive bounds from children);
+        # on an error restore every node as it was, so nothing is applied.
+        tree = list(self.root.walk("root"))
+        saved = [(node, dict(node.p)) for _, node in tree]
+        try:
+            for path, node in reversed(tree):
+                self._refuse_gradients(path, node)
+                try:
+                    node.set_params(dict(node.v))
+                except (TypeError, ValueError) as e:
+                    raise SceneError(f"sdf shape '{self.id()}': {self._changed_keys(f'{self.id()}.{path}', node)}"
+                                     f"{e}") from None
+            tracing.bounded_box(self.root, f"sdf shape '{self.id()}'")
+        except ValueError:
+            for node, host in reversed(saved):
+                for name, value in node.v.items():
+                    kind = values.kind_of(node.PARAMS[name][0])
+                    mi.set_property(value, kind.kernel(host[name]))
+                node.set_params(dict(node.v))
+            raise
+        changed = [node for node, host in saved if not _same(host, node.p)]
+        if not changed:
+            return  # (a BSDF parameter, or the same values: the surface did not move)
+        # Only the placement of the whole part changed: its proxy moves with it.
+        placed = len(changed) == 1 and changed[0] is self.root and isinstance(self.root, Transform)
+        self._proxy_moved = (self.root.matrix() @ np.linalg.inv(
+            np.array(saved[0][1]["to_world"]).reshape(4, 4))) if placed else None
+        if self.root.requires_grad():
+            # An optimisation loop (params.update(opt)): refreshing the proxy
+            # would cost Mitsuba a BVH rebuild per step (0.1 s at 15 k
+            # triangles), for integrators that cannot use the gradients.
+            if not self._proxy_stale:
+                mi.Log(mi.LogLevel.Info, f"sdf shape '{self.id()}': its parameters carry "
+                       f"gradients: its proxy mesh (what Mitsuba's own integrators see) "
+                       f"follows at the next update without them, or shape.refresh_proxy()")
+            self._proxy_stale, self._proxy_moved = True, None
+        else:
+            self.refresh_proxy()
+
+    def refresh_proxy(self):
+        """Make the proxy follow the parameters (:func:`.proxy.refit`: a
+        sphere's or box's anew, a meshed part's vertices projected onto the
+        new surface); ``params.update()`` calls it unless the parameters
+        carry gradients."""
+        was_drifted = proxy.drifted(self.proxy)
+        self.proxy = proxy.refit(self.proxy, self.root, self.proxy_resolution,
+                                 getattr(self, "_proxy_moved", None))
+        self._proxy_moved = None
+        self._update_proxy()
+        self._proxy_stale = False
+        if proxy.drifted(self.proxy) and not was_drifted:
+            mi.Log(mi.LogLevel.Warn, f"sdf shape '{self.id()}': its proxy mesh, refit after "
+                   f"parameter changes, now lies up to {self.proxy.error:.2g} off the surface "
+                   f"({self.proxy.fresh_error:.2g} when meshed): Mitsuba's own integrators "
+                   f"see it so (this package's trace the exact surface); "
+                   f"shape.remesh_proxy() meshes it anew")
+
+    def remesh_proxy(self):
+        """Mesh the proxy anew at ``proxy_resolution`` (parameter changes
+        only refit it: see :func:`.proxy.refit`)."""
+        self.proxy = proxy.build(self.root, self.proxy_resolution)
+        self._update_proxy()
+        self._proxy_stale = False
+
+    def _refuse_gradients(self, path, node):
+        """A gradient enabled on a parameter that cannot have one (integer
+        counts) is an error naming its key, not a silent zero."""
+        with dr.resume_grad():
+            for name, value in node.v.items():
+                kind = values.kind_of(node.PARAMS[name][0])
+                if not kind.differentiable and dr.grad_enabled(value):
+                    raise SceneError(f"sdf shape '{self.id()}': parameter "
+                                     f"'{self.id()}.{path}.{name}' cannot have a gradient "
+                                     f"(it holds {kind.name}, integers)")
+
+    @staticmethod
+    def _changed_keys(prefix, node):
+        """'key = value: ' for the parameters of ``node`` whose written value
+        differs from the one it holds (what the error is about)."""
+        changed = []
+        for name, value in node.v.items():
+            kind = values.kind_of(node.PARAMS[name][0])
+            host = kind.host(value)
+            if not np.array_equal(np.ravel(np.asarray(host, dtype=float)),
+                                  np.ravel(np.asarray(node.p[name], dtype=float))):
+                changed.append(f"parameter '{prefix}.{name}' = {host}")
+        return ", ".join(changed) + ": " if changed else ""
+
+    def requires_grad(self):
+        """Does a node parameter of this shape carry a gradient?"""
+        return self.root.requires_grad()
+
+    # ------------------------------------------------- surface interaction
+    def kernel_bounds(self):
+        """The tree's bounding box as kernel inputs (``mi.BoundingBox3f``)."""
+        def make():
+            b = self.root.bbox()
+            return mi.BoundingBox3f(opaque(list(b.min), mi.Point3f),
+                                    opaque(list(b.max), mi.Point3f))
+        return self.root.derived("shape_bounds", make)
+
+    def prepare(self):
+        """Kernel constants of tracing and shading this shape, made before
+        any kernel is traced (see :meth:`mi_sdf.core.node.Node.prepare`)."""
+        tracing.prepare(self.root)
+        self.kernel_bounds()
+
+    def interaction(self, ray, t, active=True, shading=True):
+        """Complete ``SurfaceInteraction3f`` of a hit at ``t`` along ``ray``,
+        so that every Mitsuba BSDF, texture and emitter query works unchanged;
+        ``shading=False``: only its distance, point and normal (no texture
+        coordinates, tangents, shading frame or ``wi``), for the derivative
+        passes' queries that move a point or find a distance, where tracing
+        the rest cost Python time even though its kernel code is dropped.
+
+        The point and the normal are evaluated in the frame the march runs
+        in, centred on the bounds (:func:`mi_sdf.core.tracing.prepare`): far from
+        the origin, world float32 coordinates cannot resolve the surface,
+        the centred ones can.
+
+        When the node parameters carry gradients (under ``dr.resume_grad``),
+        the hit is re-attached to them by the implicit function theorem:
+        the march is detached, and t = t* - f_θ(x*)/(∇f·d) moves with the
+        surface along the ray (only the derivative of f_θ(x*) enters; its
+        value is the march's residual). The denominator is kept at least
+        COS_FLOOR·|∇f| away from zero: at grazing hits the derivative of t
+        grows as 1/cos, which the floor bounds (the silhouette itself is the
+        boundary term's job). The normal then carries the derivative of the
+        gradient at the moving point, curvature terms included. (Derivatives
+        come from the tree in world coordinates, which carries every
+        parameter, the shape's placement too; values from the centred frame.)"""
+        frame = tracing.prepare(self.root)
+        q = (ray.o - frame.centre) + ray.d * t
+        g = frame.local.grad(q)
+        p = frame.centre + q
+        if self.root.requires_grad():
+            f_world = self.root.eval(ray(t))
+            if dr.grad_enabled(f_world):
+                g0 = dr.detach(g)
+                cos = dr.dot(g0, ray.d)
+                floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
+                den = dr.select(cos < 0, dr.minimum(cos, -floor), dr.maximum(cos, floor))
+                t = t - (f_world - dr.detach(f_world)) / den
+                p = dr.replace_grad(dr.detach(p), ray(t))
+                g = dr.replace_grad(dr.detach(g), self.root.grad(p))
+        n = normalize_or(g, -ray.d)
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(t))
+        si.t = t
+        si.p = p
+        si.n = n
+        si.time = ray.time
+        si.wavelengths = ray.wavelengths
+        si.shape = mi.ShapePtr(self)
+        if not shading:
+            return si
+        # The primitive the hit lies on textures it, and its tangents orient
+        # the shading frame, as Mitsuba's shapes do (initialize_sh_frame).
+        si.uv, si.dp_du, si.dp_dv = frame.local.tex_frame(dr.detach(q))
+        si.sh_frame = mi.Frame3f(n)
+        si.initialize_sh_frame()
+        si.wi = si.to_local(-ray.d)
+        return si
+
+    def to_string(self):
+        return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _same(a, b):
+    """Do two nodes' host parameters hold the same values, as the kernels
+    read them? (The first update rounds the host values to float32.)"""
+    return all(np.array_equal(np.asarray(a[k], dtype=np.float32),
+                              np.asarray(b[k], dtype=np.float32)) for k in a)
+
+
+def register():
+    # (bounded: Mitsuba's parallel loader would nest the constructors, see
+    # .load_nesting)
+    mi.register_shape("sdf", load_nesting.bounded(SDFShape))
