@@ -9,10 +9,14 @@ those before it:
   ``sdf_prb`` over one path sampler.
 
 Mitsuba keeps a plugin registry per variant, so registration runs for the
-current variant and again whenever a JIT variant is set later.
+current variant and again whenever a JIT variant is set later: every module
+that binds Mitsuba classes is reloaded first, so that its classes derive
+from the new variant's. A plugin that cannot be registered is reported on
+stderr in one line, naming it and the variant.
 """
 
 import importlib
+import sys
 
 import mitsuba as mi
 
@@ -20,12 +24,21 @@ import mitsuba as mi
 # when it is (re)loaded.
 _MODULES = (
     "shape.nodes", "shape.proxy", "shape.sdf_shape",
-    "scene.instances", "scene.mesh_scene", "scene.lights", "scene.plan", "scene.resolve", "scene.prepared",
+    "scene.instances", "scene.mesh_scene", "scene.lights", "scene.plan", "scene.resolve",
+    "scene.prepared",
     "integrators.paths", "integrators.sdf_path", "integrators.sdf_aov",
     "integrators.sdf_prb", "integrators.sdf_volpath",
 )
-_REGISTERING = ("shape.nodes", "shape.sdf_shape", "integrators.sdf_path", "integrators.sdf_aov",
-                "integrators.sdf_prb", "integrators.sdf_volpath")
+#: The modules that register plugins: (module, its plugin class, the Mitsuba base it must
+#: derive from in the current variant, the plugin names it registers).
+_PLUGINS = (
+    ("shape.nodes", "NodePlugin", "Texture", "the sdf_* node plugins"),
+    ("shape.sdf_shape", "SDFShape", "Shape", "sdf"),
+    ("integrators.sdf_path", "SDFPathIntegrator", "Integrator", "sdf_path"),
+    ("integrators.sdf_aov", "SDFAOVIntegrator", "Integrator", "sdf_aov"),
+    ("integrators.sdf_prb", "SDFPRBIntegrator", "Integrator", "sdf_prb"),
+    ("integrators.sdf_volpath", "SDFVolpathIntegrator", "Integrator", "sdf_volpath"),
+)
 
 
 def _register_for_current_variant():
@@ -34,8 +47,15 @@ def _register_for_current_variant():
         return  # the plugins build Dr.Jit kernels: JIT variants only
     for name in _MODULES:
         importlib.reload(importlib.import_module(f"{__name__}.{name}"))
-    for name in _REGISTERING:
-        importlib.import_module(f"{__name__}.{name}").register()
+    for name, cls, base, plugin in _PLUGINS:
+        module = importlib.import_module(f"{__name__}.{name}")
+        try:
+            if not issubclass(getattr(module, cls), getattr(mi, base)):
+                raise TypeError(f"{cls} derives from another variant's mitsuba.{base}")
+            module.register()
+        except Exception as e:  # (one line, and the other plugins still register)
+            print(f"mi_sdf: could not register {plugin} for variant {variant}: {e}",
+                  file=sys.stderr)
 
 
 def _on_variant_change(old, new):

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-from mitsuba.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
+from mitsuba.python.ad.integrators.common import mis_weight, solid_angle_to_area_jacobian
 
 from mi_sdf.core.node import normalize_or
 

@@ -7,7 +7,9 @@ import threading
 
 import drjit as dr
 import mitsuba as mi
-from mitsuba.ad.integrators.common import RBIntegrator
+# (Mitsuba reloads mitsuba.python.ad for each variant it sets; the alias
+# mitsuba.ad.integrators keeps the classes of the variant first imported.)
+from mitsuba.python.ad.integrators.common import RBIntegrator
 
 from mi_sdf.plugins.integrators.hit_record import HitRecord
 from mi_sdf.plugins.integrators.paths import Paths, RandomStream

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-from mitsuba.ad.integrators.common import mis_weight
-from mitsuba.ad.integrators.prbvolpath import index_spectrum
+from mitsuba.python.ad.integrators.common import mis_weight
+from mitsuba.python.ad.integrators.prbvolpath import index_spectrum
 
 from mi_sdf.plugins.scene.prepared import for_render
 from mi_sdf.plugins.scene.resolve import Hit
