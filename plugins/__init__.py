@@ -20,14 +20,16 @@ import sys
 
 import mitsuba as mi
 
-# In import order: each module binds the current variant's Mitsuba classes
-# when it is (re)loaded.
-_MODULES = (
-    "shape.nodes", "shape.proxy", "shape.sdf_shape",
-    "scene.instances", "scene.mesh_scene", "scene.lights", "scene.plan", "scene.resolve",
-    "scene.prepared",
-    "integrators.paths", "integrators.sdf_path", "integrators.sdf_aov",
-    "integrators.sdf_prb", "integrators.sdf_volpath",
+# Every module of this layer, in import order: each binds the current
+# variant's Mitsuba classes (base classes, Dr.Jit structs) when it is
+# (re)loaded, and must find the classes of the modules it imports reloaded.
+MODULES = (
+    "shape.nodes", "shape.load_nesting", "shape.proxy", "shape.sdf_shape",
+    "scene.instances", "scene.groups", "scene.bvh", "scene.placements", "scene.mesh_scene",
+    "scene.lights", "scene.plan", "scene.resolve", "scene.prepared",
+    "integrators.integrator_settings", "integrators.hit_record", "integrators.paths",
+    "integrators.sdf_path", "integrators.sdf_aov", "integrators.sdf_prb",
+    "integrators.sdf_volpath",
 )
 #: The modules that register plugins: (module, its plugin class, the Mitsuba base it must
 #: derive from in the current variant, the plugin names it registers).
@@ -45,7 +47,7 @@ def _register_for_current_variant():
     variant = mi.variant()
     if variant is None or variant.startswith("scalar"):
         return  # the plugins build Dr.Jit kernels: JIT variants only
-    for name in _MODULES:
+    for name in MODULES:
         importlib.reload(importlib.import_module(f"{__name__}.{name}"))
     for name, cls, base, plugin in _PLUGINS:
         module = importlib.import_module(f"{__name__}.{name}")

@@ -73,3 +73,12 @@ def test_every_module_lies_in_a_layer():
     stray = [str(p.relative_to(ROOT)) for p in _sources() if _layer(_module_name(p)) is None
              and p.name != "__init__.py" and p.name != "llvm.py"]
     assert not stray, f"modules outside the layers: {stray}"
+
+
+def test_variant_registration_reloads_every_plugin_module():
+    """Each module of the Mitsuba layer binds the variant's classes when it
+    is loaded: one left out of the reload keeps the first variant's."""
+    from mi_sdf import plugins
+    on_disk = {str(p.relative_to(ROOT / "plugins").with_suffix("")).replace("/", ".")
+               for p in (ROOT / "plugins").rglob("*.py") if p.name != "__init__.py"}
+    assert set(plugins.MODULES) == on_disk

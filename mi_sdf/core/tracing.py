@@ -35,6 +35,7 @@ import numpy as np
 
 from mi_sdf.core import raycsg
 from mi_sdf.core.node import is_finite_box, opaque
+from mi_sdf.core.raybox import ray_box
 
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
 #: over-relaxed sphere tracing with a safe fallback (Keinert et al. 2014);
@@ -263,7 +264,7 @@ class _RayState:
         self.o = ray.o - frame.centre
         self.d = ray.d / self.scale_t
         maxt = ray.maxt * self.scale_t
-        in_box, t0, t1 = frame.box.ray_intersect(mi.Ray3f(self.o, self.d))
+        in_box, t0, t1 = ray_box(frame.box, self.o, self.d)
         t_start = dr.maximum(t0, 0.0)
         self.t_end = dr.minimum(t1, maxt)
         self.active = mi.Bool(active) & valid_dir & in_box & (t_start <= self.t_end)
@@ -469,7 +470,7 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     local, inv_l = frame.local, frame.inv_l
     o = ray.o - frame.centre
     d = ray.d
-    in_box, t0, t1 = prepare_approach(node, band).ray_intersect(mi.Ray3f(o, d))
+    in_box, t0, t1 = ray_box(prepare_approach(node, band), o, d)
     t_start = dr.maximum(t0, 0.0)
     t_stop = dr.minimum(t1, ray.maxt)
     active = mi.Bool(active) & in_box & (t_start < t_stop)

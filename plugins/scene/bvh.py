@@ -19,6 +19,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from mi_sdf.core.raybox import ray_box
+
 #: ``leaf`` of an inner node.
 INNER = 0xFFFFFFFF
 #: Inner boxes are widened by this fraction of their size (plus a float32
@@ -130,7 +132,7 @@ class PlacementBVH:
             live = active & ~found & (cursor < end)
             box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._lo, cursor, live),
                                    dr.gather(mi.Point3f, self._hi, cursor, live))
-            hit, t0, t1 = box.ray_intersect(ray)
+            hit, t0, t1 = ray_box(box, ray.o, ray.d)
             t0 = dr.maximum(t0, 0.0)
             enter = live & hit & (t1 >= 0) & (t0 < t_best)
             leaf = dr.gather(mi.UInt32, self._leaf, cursor, live)

@@ -16,6 +16,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_sdf.core.node import normalize_or
+from mi_sdf.core.raybox import ray_box
 from mi_sdf.core.tracing import closest_approach, prepare_approach, trace
 from mi_sdf.plugins.scene.plan import ScenePlan, sdf_shapes  # noqa: F401  (sdf_shapes: used by the CLI, tests)
 
@@ -322,7 +323,7 @@ class SceneTracer:
         """Where ``ray`` enters the bounds of placement ``j`` (inf: never)."""
         box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._box_min, j, active),
                                dr.gather(mi.Point3f, self._box_max, j, active))
-        hit, t0, t1 = box.ray_intersect(ray)
+        hit, t0, t1 = ray_box(box, ray.o, ray.d)
         return dr.select(hit & (t1 >= 0), dr.maximum(t0, 0.0), dr.inf)
 
     def _placement_scan(self, ray, active):
