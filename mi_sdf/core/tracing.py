@@ -433,84 +433,76 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     closer than ``band`` without reaching it: the first local minimum of
     f / L along the ray below ``band``, before any point where f <= 0.
 
-    Returns (found, t): ``t`` is the minimum's distance along the ray. These
-    are the rays next to a silhouette, outside it (differentiable
-    rendering's boundary band). The march steps by f / L, never by less than
-    APPROACH_MIN_STEP band widths (a step that reaches the solid ends the
-    search). Callers clip ``ray`` to its first hit, so that the two shortcuts
-    below cannot carry the search through the solid. Both are approximations
-    for speed, counted in a reverse pass of benchmarks/differentiable.py's
-    CSG configuration (scenes/default.xml), where they found the same band
-    lanes (within 0.0003 per sample) in 32 % (bounce rays) and 40 % (shadow
-    rays) fewer steps as 16-lane SIMD packets run them:
+    Returns (found, t): ``t`` is the minimum's distance along the ray (0
+    where none is found). These are the rays next to a silhouette, outside
+    it (differentiable rendering's boundary band). The march
+    (:func:`_approach_march`) steps by f / L, never by less than
+    APPROACH_MIN_STEP band widths; a step that reaches the solid ends the
+    search. Callers clip ``ray`` to its first hit, so that the two
+    shortcuts below, approximations for speed, cannot carry the search
+    through the solid:
 
     - A ray that starts within the smallest step of the surface (or inside
-      it) starts its search one band along: bounce and shadow rays spawned
-      at a hit of this SDF, also rays leaving a mesh or another SDF that
-      touches it, and camera rays starting that close. The moved start is
-      not a minimum either, so a minimum within about a band of the start is
-      not found: near contacts and thin gaps narrower than a band, where
-      the band is biased anyway (README, "Known limits"). Stepping out of
-      f = 0 took 7 of the 20 steps of the average shadow ray the search
-      marched (6 of 15.5 of a bounce ray's), and found no minimum there.
+      it) starts its search one band along (:func:`_approach_ray`): bounce
+      and shadow rays spawned at a hit of this SDF, also rays leaving a mesh
+      or another SDF that touches it, and camera rays starting that close.
+      Stepping out of f = 0 would spend steps where no minimum is to be
+      found. The moved start is not a minimum either, so a minimum within
+      about a band of the start is not found: near contacts and thin gaps
+      narrower than a band, where the band is biased anyway (README,
+      "Known limits").
     - After APPROACH_PATIENCE steps the smallest step doubles every
       APPROACH_DOUBLING_STEPS, up to one band: a ray crawling along a
       surface (leaving a wall at a grazing angle) would otherwise step by a
       thirty-second of a band for up to max_iter steps, and every ray in its
-      SIMD packet waits for it (13 % of the shadow rays the search marched
-      took more than 32 steps, 0.4 % all 256).
-
-    A local minimum of the iterates below APPROACH_CANDIDATE bands
-    is narrowed down by golden-section search between the iterates around
-    it: next to a crease, where f is V-shaped along the ray, the nearest
-    iterate can lie twice as high as the minimum. A minimum that is not in
-    the band does not end the search (a ray may pass a first rim at two
-    band widths and a second one inside the band)."""
+      SIMD packet would wait for it."""
     frame = prepare(node)
+    field, t_start, t_stop, active = _approach_ray(node, frame, ray, band, active)
+    found, t_min = _approach_march(field, t_start, t_stop, active, band, max_iter)
+    # (A narrowing bracket may reach past the ray's end.)
+    found &= active & (t_min <= t_stop)
+    return found, dr.select(found, t_min, 0.0)
+
+
+def _approach_ray(node, frame, ray, band, active):
+    """The ray of :func:`closest_approach` in the frame's centred
+    coordinates: (f / L along it, where its search starts, where it stops,
+    the lanes to search). It is clipped to :func:`prepare_approach`'s
+    bounds; a start within the smallest step of the surface, or inside the
+    solid, moves one band along (no further than the stop)."""
     local, inv_l = frame.local, frame.inv_l
     o = ray.o - frame.centre
     d = ray.d
-    in_box, t0, t1 = ray_box(prepare_approach(node, band), o, d)
+    in_box, t0, t1 = prepare_approach(node, band).ray_intersect(mi.Ray3f(o, d))
     t_start = dr.maximum(t0, 0.0)
     t_stop = dr.minimum(t1, ray.maxt)
     active = mi.Bool(active) & in_box & (t_start < t_stop)
     t_start = dr.select(active, t_start, 0.0)
-    floor = band * APPROACH_MIN_STEP
-    ratio = (5 ** 0.5 - 1) / 2
-    growth = 2.0 ** (1.0 / APPROACH_DOUBLING_STEPS)
 
     def field(t):
         return local.eval(o + d * t) * inv_l
 
-    leaving = active & (field(t_start) < floor)
+    leaving = active & (field(t_start) < band * APPROACH_MIN_STEP)
     t_start = dr.select(leaving, dr.minimum(t_start + band, t_stop), t_start)
+    return field, t_start, t_stop, active
+
+
+def _approach_march(field, t_start, t_stop, active, band, max_iter):
+    """The search of :func:`closest_approach`: march from ``t_start`` by
+    ``field`` (f / L), at least by the smallest step, until a minimum in the
+    band is found, f <= 0, ``t_stop`` or ``max_iter``; returns (found, t of
+    the minimum).
+
+    A local minimum of the iterates below APPROACH_CANDIDATE bands is
+    narrowed down by golden-section search between the iterates around it
+    (:func:`_narrow_approach`): next to a crease, where f is V-shaped along
+    the ray, the nearest iterate can lie twice as high as the minimum. A
+    minimum that is not in the band does not end the search (a ray may pass
+    a first rim at two band widths and a second one inside the band)."""
+    growth = 2.0 ** (1.0 / APPROACH_DOUBLING_STEPS)
 
     def narrow(a, b):
-        """Golden-section search for the minimum in [a, b] (unimodal). Each
-        step keeps one inner point and its value for the next, so it
-        evaluates the field once. A loop, not unrolled: the field is traced
-        once for all the steps (Python tracing is a derivative pass's fixed
-        cost, and this search runs at three places in it)."""
-        x1, x2 = b - ratio * (b - a), a + ratio * (b - a)
-
-        def step(a, b, x1, x2, f1, f2, i):
-            left = f1 < f2  # (the minimum is in [a, x2]: x1 is its upper inner point)
-            a, b = dr.select(left, a, x1), dr.select(left, x2, b)
-            kept, f_kept = dr.select(left, x1, x2), dr.select(left, f1, f2)
-            new = dr.select(left, b - ratio * (b - a), a + ratio * (b - a))
-            f_new = field(new)
-            return (a, b, dr.select(left, new, kept), dr.select(left, kept, new),
-                    dr.select(left, f_new, f_kept), dr.select(left, f_kept, f_new), i + 1)
-
-        a, b, x1, x2, f1, f2, _ = dr.while_loop(
-            (a, b, x1, x2, field(x1), field(x2), mi.UInt32(0)),
-            lambda *state: state[-1] < APPROACH_REFINE_STEPS - 1, step,
-            labels=("a", "b", "x1", "x2", "f1", "f2", "i"), label="narrow_approach")
-        # (The last step narrows the bracket only: its new point is never read.)
-        left = f1 < f2
-        a, b = dr.select(left, a, x1), dr.select(left, x2, b)
-        t = 0.5 * (a + b)
-        return t, field(t)
+        return _narrow_approach(field, a, b)
 
     def cond(t_lo, t, f, f_lo, found, t_min, step, i, marching):
         return marching & ~found & (i < max_iter)
@@ -529,14 +521,46 @@ def closest_approach(node, ray, band, active=True, max_iter=256):
     # (f_lo starts at -inf: the start itself is never a minimum, so rays
     # leaving a surface they start on are not near a silhouette.)
     state = (t_start, t_start, field(t_start), mi.Float(-dr.inf), mi.Bool(False), t_start,
-             dr.full(mi.Float, floor, dr.width(t_start)), mi.UInt32(0), mi.Bool(active))
+             dr.full(mi.Float, band * APPROACH_MIN_STEP, dr.width(t_start)), mi.UInt32(0),
+             mi.Bool(active))
     _, _, _, _, found, t_min, _, _, _ = dr.while_loop(
         state, cond, body,
         labels=("t_lo", "t", "f", "f_lo", "found", "t_min", "step", "i", "marching"),
         label="closest_approach")
-    # (A narrowing bracket may reach past the ray's end.)
-    found &= active & (t_min <= t_stop)
-    return found, dr.select(found, t_min, 0.0)
+    return found, t_min
+
+
+#: The golden ratio's inverse: the inner points of a golden-section search.
+_GOLDEN = (5 ** 0.5 - 1) / 2
+
+
+def _narrow_approach(field, a, b):
+    """Golden-section search for the minimum of ``field`` in [a, b]
+    (unimodal); returns (t, field(t)). Each step keeps one inner point and
+    its value for the next, so it evaluates the field once. A loop, not
+    unrolled: the field is traced once for all the steps (Python tracing is
+    a fixed cost of a derivative pass, and this search runs at three places
+    in it)."""
+    x1, x2 = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+
+    def step(a, b, x1, x2, f1, f2, i):
+        left = f1 < f2  # (the minimum is in [a, x2]: x1 is its upper inner point)
+        a, b = dr.select(left, a, x1), dr.select(left, x2, b)
+        kept, f_kept = dr.select(left, x1, x2), dr.select(left, f1, f2)
+        new = dr.select(left, b - _GOLDEN * (b - a), a + _GOLDEN * (b - a))
+        f_new = field(new)
+        return (a, b, dr.select(left, new, kept), dr.select(left, kept, new),
+                dr.select(left, f_new, f_kept), dr.select(left, f_kept, f_new), i + 1)
+
+    a, b, x1, x2, f1, f2, _ = dr.while_loop(
+        (a, b, x1, x2, field(x1), field(x2), mi.UInt32(0)),
+        lambda *state: state[-1] < APPROACH_REFINE_STEPS - 1, step,
+        labels=("a", "b", "x1", "x2", "f1", "f2", "i"), label="narrow_approach")
+    # (The last step narrows the bracket only: its new point is never read.)
+    left = f1 < f2
+    a, b = dr.select(left, a, x1), dr.select(left, x2, b)
+    t = 0.5 * (a + b)
+    return t, field(t)
 
 
 def _hart(field, tolerance, t_end, max_iter, start, omega, label):
