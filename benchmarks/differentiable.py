@@ -492,7 +492,7 @@ def measure_callgrind(parts):
 
 
 # ------------------------------------------------------------------ report
-def main():
+def parse_args():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 rounds, smaller images")
     ap.add_argument("--rounds", type=int, default=None, help="interleaved rounds (default 7)")
@@ -508,35 +508,30 @@ def main():
     args = ap.parse_args()
     if args.parts and not (args.callgrind or args.callgrind_child):
         ap.error("--parts counts instructions: it goes with --callgrind")
-    mi.set_log_level(mi.LogLevel.Error)  # (prb_projective's sample_border advice)
+    return args
 
-    if args.callgrind_child:
-        callgrind_child(args.callgrind_child, args.parts)
-        return
-    if args.callgrind:
-        rows = measure_callgrind(args.parts)
-        if args.csv:
-            path = args.csv.replace(".csv", "_callgrind.csv")
-            with open(path, "w", newline="") as fh:
-                csv.writer(fh).writerows([("table", "config", "metric", "value"), *rows])
-            print(f"wrote {os.path.relpath(path)}")
-        return
 
-    if args.child:
-        kind, name, mode, size = args.child
-        size = tuple(int(x) for x in size.split(","))
-        result = (child_memory if kind == "memory" else child_compile)(name, mode, size)
-        print(json.dumps(result))
-        return
+def write_csv(path, rows):
+    """The long-format table (table, config, metric, value)."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(("table", "config", "metric", "value"))
+        w.writerows(rows)
+    print(f"wrote {os.path.relpath(path)}")
 
-    rounds = args.rounds or (3 if args.quick else 7)
-    # (height of the CSG image or side of the Cornell box, spp)
-    size = (64, 4) if args.quick else (120, 16)
+
+def child_main(child):
+    """Inside a fresh process (``--child``): one measurement, as JSON."""
+    kind, name, mode, size = child
+    size = tuple(int(x) for x in size.split(","))
+    result = (child_memory if kind == "memory" else child_compile)(name, mode, size)
+    print(json.dumps(result))
+
+
+def measure_all(size, rounds):
+    """(a, b), (e), (c) and (d): (samples, frozen, memory, compile_)."""
     size_arg = f"{size[0]},{size[1]}"
-    print(f"{mi.variant()}, Dr.Jit {dr.__version__}, Mitsuba {mi.__version__}, "
-          f"{os.cpu_count()} CPUs; CSG part {size[0] * 4 // 3}x{size[0]}, Cornell box "
-          f"{size[0]}x{size[0]}, {size[1]} spp; {rounds} rounds", flush=True)
-
     print("\n(a, b) primal render against a gradient pass, interleaved rounds:", flush=True)
     samples = measure_times(list(CONFIGS), size, rounds)
 
@@ -553,7 +548,11 @@ def main():
           "before each) ...", flush=True)
     compile_ = {(n, m): run_child(["compile", n, m, size_arg], cold_cache=True)
                 for n, m in COMPILE}
+    return samples, frozen, memory, compile_
 
+
+def report_times(samples, memory):
+    """The table of (a, b) and (c); returns its CSV rows."""
     rows = []
     print("\n| configuration | gradient w.r.t. | primal (s) | gradient pass (s) | "
           "ratio (median, range) | CPU-time ratio | reverse-mode pass: ratio, CPU-time ratio | "
@@ -583,7 +582,12 @@ def main():
                               ("jit_peak_primal_mib", mp["jit_peak_mib"]),
                               ("jit_peak_grad_mib", mg["jit_peak_mib"])):
             rows.append(("time_memory", n, metric, f"{value:.4g}"))
+    return rows
 
+
+def report_frozen(frozen):
+    """The table of (e); returns its CSV rows."""
+    rows = []
     print("\n| configuration (frozen) | primal (s) | gradient step (s) | step / primal "
           "(median, range) | CPU-time ratio | step / primal - 1 (the reverse pass) |")
     print("|---|---|---|---|---|---|")
@@ -598,7 +602,12 @@ def main():
                               ("ratio_median", ratio),
                               ("cpu_ratio_median", statistics.median(d["cpu_ratio"]))):
             rows.append(("frozen", n, metric, f"{value:.4g}"))
+    return rows
 
+
+def report_compile(compile_):
+    """The table of (d); returns its CSV rows."""
+    rows = []
     print("\n| configuration | pass | frame | kernels | compiled | from disk | "
           "LLVM compile (ms) | IR codegen (ms) | wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -611,7 +620,12 @@ def main():
                            "wall_s"):
                 rows.append(("compile", f"{n} {m}", f"frame{i + 1}_{metric}",
                              f"{f[metric]:.4g}"))
+    return rows
 
+
+def report_targets(samples, compile_):
+    """Whether sdf_prb's targets are met: the reverse-mode pass within 3x the
+    primal, and no LLVM compilation after the first frame."""
     worst = max(statistics.median(samples[n]["reverse_ratio"]) for n in samples
                 if "sdf" in n)
     later = [f for (n, _m), frames in compile_.items() if "sdf_prb" in n for f in frames[1:]]
@@ -620,13 +634,35 @@ def main():
           f"first: max {max(f['backend_ms'] for f in later):.0f} ms, "
           f"{max(f['compiled'] for f in later)} kernels compiled "
           f"({'met' if max(f['backend_ms'] for f in later) == 0 else 'MISSED'})")
+
+
+def main():
+    args = parse_args()
+    mi.set_log_level(mi.LogLevel.Error)  # (prb_projective's sample_border advice)
+
+    if args.callgrind_child:
+        callgrind_child(args.callgrind_child, args.parts)
+        return
+    if args.callgrind:
+        rows = measure_callgrind(args.parts)
+        if args.csv:
+            write_csv(args.csv.replace(".csv", "_callgrind.csv"), rows)
+        return
+    if args.child:
+        child_main(args.child)
+        return
+
+    rounds = args.rounds or (3 if args.quick else 7)
+    # (height of the CSG image or side of the Cornell box, spp)
+    size = (64, 4) if args.quick else (120, 16)
+    print(f"{mi.variant()}, Dr.Jit {dr.__version__}, Mitsuba {mi.__version__}, "
+          f"{os.cpu_count()} CPUs; CSG part {size[0] * 4 // 3}x{size[0]}, Cornell box "
+          f"{size[0]}x{size[0]}, {size[1]} spp; {rounds} rounds", flush=True)
+    samples, frozen, memory, compile_ = measure_all(size, rounds)
+    rows = report_times(samples, memory) + report_frozen(frozen) + report_compile(compile_)
+    report_targets(samples, compile_)
     if args.csv:
-        os.makedirs(os.path.dirname(args.csv), exist_ok=True)
-        with open(args.csv, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(("table", "config", "metric", "value"))
-            w.writerows(rows)
-        print(f"wrote {os.path.relpath(args.csv)}")
+        write_csv(args.csv, rows)
 
 
 if __name__ == "__main__":
