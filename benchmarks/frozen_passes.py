@@ -67,7 +67,7 @@ def main():
     mi.set_variant("llvm_ad_rgb")
     import sys
     sys.path.insert(0, HERE)
-    from mi_sdf.apps.cli import load_scene
+    from mi_sdf.apps.scenes import load_scene
     from many_sdfs import scene as many
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     print(f"{args.spp} spp per pass, median of {args.passes} interleaved passes "

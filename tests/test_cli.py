@@ -10,7 +10,7 @@ import OpenEXR
 import pytest
 
 from conftest import SCENES
-from mi_sdf.apps import cli
+from mi_sdf.apps import cli, errors, scenes
 
 SCENE = os.path.join(SCENES, "default.xml")
 
@@ -68,11 +68,11 @@ def test_more_spp_than_one_pass_averages_passes(tmp_path):
     noise. (Summing them is 40x too bright; keeping one pass has the noise
     of 8-16 spp: 2.5-5x the squared error.)"""
     out = tmp_path / "img.exr"
-    assert cli.PASS_SPP < 40
+    assert errors.PASS_SPP < 40
     assert cli.main(["render", SCENE, "-o", str(out), "--spp", "40", "--resolution", "16x16",
                      "-q"]) == 0
     img = np.asarray(_exr(out), dtype=np.float64)
-    scene = cli.load_scene(SCENE, "llvm_ad_rgb", (16, 16), quiet=True)
+    scene = scenes.load_scene(SCENE, "llvm_ad_rgb", (16, 16), quiet=True)
     reference = np.array(mi.render(scene, spp=1024, seed=7), dtype=np.float64)
     single = [np.array(mi.render(scene, spp=40, seed=s), dtype=np.float64) for s in (8, 9)]
     assert abs(img.mean() / reference.mean() - 1) < 0.05
@@ -88,7 +88,7 @@ def test_resolution_and_spp_override_a_scene_without_parameters(tmp_path):
                          '<integer name="height" value="8"/><integer name="crop_width" '
                          'value="4"/><integer name="crop_height" value="4"/>')
     scene = _scene(tmp_path, body=body)
-    scene_obj = cli.load_scene(str(scene), "llvm_ad_rgb", (20, 12), quiet=True, spp=5)
+    scene_obj = scenes.load_scene(str(scene), "llvm_ad_rgb", (20, 12), quiet=True, spp=5)
     film = scene_obj.sensors()[0].film()
     assert tuple(film.size()) == (20, 12) and tuple(film.crop_size()) == (20, 12)
     assert scene_obj.sensors()[0].sampler().sample_count() == 5
@@ -100,7 +100,7 @@ def test_resolution_adds_a_film_to_a_sensor_without_one(tmp_path):
     body = FIXED.replace('<film type="hdrfilm"><integer name="width" value="8"/>'
                          '<integer name="height" value="8"/></film>', "")
     scene = _scene(tmp_path, body=body)
-    scene_obj = cli.load_scene(str(scene), "llvm_ad_rgb", (6, 4), quiet=True, spp=3)
+    scene_obj = scenes.load_scene(str(scene), "llvm_ad_rgb", (6, 4), quiet=True, spp=3)
     assert tuple(scene_obj.sensors()[0].film().size()) == (6, 4)
     assert scene_obj.sensors()[0].sampler().sample_count() == 3
 
@@ -422,7 +422,7 @@ def test_a_ctrl_c_whose_exception_was_lost_still_stops_the_render(tmp_path, monk
 
     def render_and_lose_the_interrupt(*args, **kwargs):
         passes.append(1)
-        cli._Interrupt.active.hit = True  # the handler ran; its exception was lost
+        errors.Interrupt.active.hit = True  # the handler ran; its exception was lost
         return real_render(*args, **kwargs)
 
     monkeypatch.setattr(mi, "render", render_and_lose_the_interrupt)
@@ -439,18 +439,18 @@ def test_a_pass_holds_what_one_mitsuba_render_can(tmp_path):
     more than 2^32 / PASS_SPP pixels renders fewer spp per pass (the film is
     only loaded here, never rendered)."""
     scene = _scene(tmp_path)
-    for size, per_pass in [((64, 48), cli.PASS_SPP), ((16384, 16384), 16),
+    for size, per_pass in [((64, 48), errors.PASS_SPP), ((16384, 16384), 16),
                            ((20000, 16000), 13), ((65536, 65536), 1)]:
-        loaded = cli.load_scene(str(scene), "llvm_ad_rgb", size, quiet=True)
-        assert cli.pass_spp(loaded) == per_pass, size
+        loaded = scenes.load_scene(str(scene), "llvm_ad_rgb", size, quiet=True)
+        assert scenes.pass_spp(loaded) == per_pass, size
     # 13 spp per pass: the most spp would take more passes than a seed has (refused at once).
-    loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (20000, 16000), quiet=True)
-    with pytest.raises(cli.CLIError, match=r"1048576 spp at 13 spp per pass is 80660 passes, "
+    loaded = scenes.load_scene(str(scene), "llvm_ad_rgb", (20000, 16000), quiet=True)
+    with pytest.raises(errors.CLIError, match=r"1048576 spp at 13 spp per pass is 80660 passes, "
                                            r"more than a seed's 65536"):
-        cli.render_passes(loaded, cli.MAX_SPP, 0, progress=False)
-    loaded = cli.load_scene(str(scene), "llvm_ad_rgb", (65536, 65537), quiet=True)
-    with pytest.raises(cli.CLIError, match=r"the film is 65536x65537 pixels"):
-        cli.pass_spp(loaded)
+        scenes.render_passes(loaded, errors.MAX_SPP, 0, progress=False)
+    loaded = scenes.load_scene(str(scene), "llvm_ad_rgb", (65536, 65537), quiet=True)
+    with pytest.raises(errors.CLIError, match=r"the film is 65536x65537 pixels"):
+        scenes.pass_spp(loaded)
 
 
 @pytest.mark.parametrize("command, option, message", [

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.apps import cli
+from mi_sdf.apps import cli, scenes
 from mi_sdf.apps.sweep import Sweep, SweepError, render_frame
 from sweep_scene import exr, tree, write_scene
 from test_parameters import kernel_hashes
@@ -25,9 +25,9 @@ def _reference(scene, values, spp, seed):
     """The scene loaded with the values in the file ($radius, $colour),
     rendered by the CLI's render path: what the frame should show."""
     colour = ", ".join(map(str, values[COLOUR]))
-    loaded = cli.load_scene(str(scene), "llvm_ad_rgb", quiet=True, spp=spp,
+    loaded = scenes.load_scene(str(scene), "llvm_ad_rgb", quiet=True, spp=spp,
                             params=[("radius", str(values[RADIUS])), ("colour", colour)])
-    return cli.render_passes(loaded, spp, seed, progress=False)
+    return scenes.render_passes(loaded, spp, seed, progress=False)
 
 
 def test_a_grid_sweep_writes_ordered_frames_a_manifest_and_the_values_it_names(tmp_path):
@@ -248,7 +248,7 @@ def test_a_frame_that_fails_to_render_is_named_in_one_line(tmp_path, monkeypatch
     """Mitsuba's and Dr.Jit's errors span several lines, with source tags:
     the sweep names the frame and words the error as the CLI does."""
     scene = write_scene(tmp_path)
-    render = cli.render_passes
+    render = scenes.render_passes
 
     def second_frame_fails(loaded, spp, seed, **kwargs):
         if not second_frame_fails.calls:
@@ -257,7 +257,7 @@ def test_a_frame_that_fails_to_render_is_named_in_one_line(tmp_path, monkeypatch
         raise RuntimeError('[integrator.cpp:412] drjit.eval(): the kernel failed:\n'
                            '  - while rendering: out of memory\n  - (see above)')
     second_frame_fails.calls = []
-    monkeypatch.setattr(cli, "render_passes", second_frame_fails)
+    monkeypatch.setattr(scenes, "render_passes", second_frame_fails)
     with pytest.raises(RuntimeError) as error:
         mi_sdf.sweep(scene, {RADIUS: (0.4, 0.8, 3)}, tmp_path / "api", spp=4)
     assert str(error.value) == ("frame 1 (ball.root.radius=0.6): drjit.eval(): the kernel "

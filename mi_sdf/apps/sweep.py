@@ -2,7 +2,7 @@
 
 A sweep loads a scene once, sets ``mi.traverse`` keys (``ball.root.radius``)
 to each frame's values and renders each frame through the CLI's render path
-(:func:`mi_sdf.apps.cli.render_passes`), into ``DIR/NAME_0000.exr`` (and its PNG),
+(:func:`mi_sdf.apps.scenes.render_passes`), into ``DIR/NAME_0000.exr`` (and its PNG),
 with a manifest ``DIR/NAME_sweep.json`` that maps each frame to its values,
 seed and spp. ``SceneParameters.update()`` evaluates the values it is given,
 so they are kernel inputs and the kernels compiled for the first frame
@@ -47,6 +47,10 @@ import uuid
 
 import numpy as np
 
+from mi_sdf.apps import scenes
+from mi_sdf.apps.errors import (CLIError, check_integer, check_seed, check_spp, explain_error,
+                                one_line_error)
+
 #: Seconds to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT_S = 5
 #: Seconds to wait for a worker when the scheduler has none (default of
@@ -83,7 +87,6 @@ class Setting:
     count: int
 
     def __post_init__(self):
-        from mi_sdf.apps.cli import check_integer
         where = f"--set {self.key}"
         try:
             check_integer(self.count, f"{where}: COUNT", 1)
@@ -197,11 +200,10 @@ class SceneSpec:
     defines: tuple = ()
 
     def load(self):
-        from mi_sdf.apps import cli
         try:
-            return cli.load_scene(self.path, self.variant, self.resolution, quiet=True,
-                                  method=self.method, spp=self.spp, params=self.defines)
-        except cli.CLIError as e:
+            return scenes.load_scene(self.path, self.variant, self.resolution, quiet=True,
+                                     method=self.method, spp=self.spp, params=self.defines)
+        except CLIError as e:
             raise SweepError(str(e)) from None
 
 
@@ -283,7 +285,6 @@ class LoadedScene:
         """ValueError for a value the scene's loader would refuse
         (:data:`LOADER_CHECKS`), in the words the CLI gives loader errors."""
         import mitsuba as mi
-        from mi_sdf.apps.cli import explain_error
         for key, value in values.items():
             node = self.params.properties[key][2]
             make = LOADER_CHECKS.get((node.class_name(), key.rsplit(".", 1)[-1]))
@@ -373,13 +374,13 @@ def render_frame(spec, frame, spp, seed, threads=None):
     """Render ``frame`` of the scene ``spec`` in this process and write its
     EXR and PNG; return (the EXR's path, seconds). ``threads``: the size of
     Dr.Jit's thread pool (a worker's one thread)."""
-    from mi_sdf.apps import cli, output
+    from mi_sdf.apps import output
     with _LOCK, _frame_errors(frame):
         start = time.perf_counter()
         scene = loaded(spec)
         scene.apply(frame.values)  # (checked before the sweep: this fails for an edited file)
         with _jit_threads(threads):
-            image = cli.render_passes(scene.scene, spp, seed, progress=False)
+            image = scenes.render_passes(scene.scene, spp, seed, progress=False)
         if not np.all(np.isfinite(image)):
             raise RuntimeError("the render produced non-finite pixels; nothing was written "
                                "for it")
@@ -397,7 +398,6 @@ def _frame_errors(frame):
     try:
         yield
     except Exception as e:
-        from mi_sdf.apps.cli import one_line_error
         what = f"frame {frame.index} ({describe(frame.values)}){_on_worker()}"
         kind = SweepError if isinstance(e, ValueError) else RuntimeError
         raise kind(f"{what}: {one_line_error(e)}") from None
@@ -421,10 +421,9 @@ class Sweep:
 
     def __init__(self, scene, settings, output, *, spp=None, seed=0, zipped=False,
                  resolution=None, variant="auto", method=None, defines=()):
-        from mi_sdf.apps import cli
         try:
-            seed = cli.check_seed(seed, "seed")
-            spp = spp if spp is None else cli.check_spp(spp, "spp")
+            seed = check_seed(seed, "seed")
+            spp = spp if spp is None else check_spp(spp, "spp")
         except ValueError as e:
             raise SweepError(str(e)) from None
         settings = _settings(settings)
@@ -453,13 +452,13 @@ class Sweep:
         if not scene_here.scene.sensors():
             raise SweepError(f"{path}: the scene has no <sensor> to render from")
         try:
-            cli.check_integrator(scene_here.scene)
-        except cli.CLIError as e:
+            scenes.check_integrator(scene_here.scene)
+        except CLIError as e:
             raise SweepError(f"{path}: {e}") from None
         self.spp = spp or scene_here.scene.sensors()[0].sampler().sample_count()
         try:
-            cli.pass_spp(scene_here.scene)  # (a film too large for a render pass)
-        except cli.CLIError as e:
+            scenes.pass_spp(scene_here.scene)  # (a film too large for a render pass)
+        except CLIError as e:
             raise SweepError(f"{path}: {e}") from None
         scene_here.check_keys([s.key for s in settings], path)
         self._check_values(scene_here)
@@ -613,7 +612,6 @@ class FrameLog:
 
 
 def check_engine(workers, cluster, worker_timeout=WORKER_TIMEOUT_S):
-    from mi_sdf.apps.cli import check_integer
     if workers is not None and cluster is not None:
         raise SweepError("give --workers or --cluster, not both")
     try:
@@ -676,7 +674,6 @@ def _connect(workers, address, worker_timeout, log):
         flag = "--workers" if workers is not None else "--cluster"
         raise SweepError(f"{flag} {MISSING_EXTRA}") from None
     if address is not None:
-        from mi_sdf.apps.cli import one_line_error
         failed = None
         try:
             client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S)
@@ -729,7 +726,6 @@ def _run_on_dask(engine, sweep, frames, log):
                 try:
                     _, seconds = _result(engine, future, written)
                 except distributed.KilledWorker as e:
-                    from mi_sdf.apps.cli import one_line_error
                     raise RuntimeError(f"frame {frame.index} ({describe(frame.values)}): the "
                                        f"workers rendering it died too often "
                                        f"({one_line_error(e)})") from None
@@ -738,7 +734,6 @@ def _run_on_dask(engine, sweep, frames, log):
                 written += 1
             last_look = time.monotonic()
     except (OSError, concurrent.futures.CancelledError) as e:  # (the scheduler is gone)
-        from mi_sdf.apps.cli import one_line_error
         raise RuntimeError(f"{engine.where}: lost the scheduler ({one_line_error(e)}); the "
                            f"{written} frames this run wrote are kept: run the sweep again "
                            f"to resume") from None
