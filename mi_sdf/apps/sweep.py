@@ -29,6 +29,8 @@ scheduler without workers is waited on for ``worker_timeout`` seconds (at
 the start, and whenever every worker has left), then the sweep fails.
 """
 
+from __future__ import annotations
+
 import collections
 import concurrent.futures
 import contextlib
@@ -44,6 +46,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -452,7 +455,7 @@ class Sweep:
         if not scene_here.scene.sensors():
             raise SweepError(f"{path}: the scene has no <sensor> to render from")
         try:
-            scenes.check_integrator(scene_here.scene)
+            approximate = scenes.check_integrator(scene_here.scene)
         except CLIError as e:
             raise SweepError(f"{path}: {e}") from None
         self.spp = spp or scene_here.scene.sensors()[0].sampler().sample_count()
@@ -461,12 +464,18 @@ class Sweep:
         except CLIError as e:
             raise SweepError(f"{path}: {e}") from None
         scene_here.check_keys([s.key for s in settings], path)
-        self._check_values(scene_here)
+        self._check_values(scene_here, approximate)
         self.check_manifest()
 
-    def _check_values(self, scene):
+    def _check_values(self, scene, approximate=False):
         """Every frame's values through the scene's own checks, then the
-        scene as it was loaded."""
+        scene as it was loaded. ``approximate``: the scene's integrator sees
+        the sdf shapes' proxy meshes, so a frame whose values leave one far
+        off its surface (refit, :func:`~mi_sdf.plugins.shape.proxy.drifted`)
+        is warned of, once per shape."""
+        from mi_sdf.plugins.shape import proxy
+        from mi_sdf.plugins.scene.plan import sdf_shapes
+        unwarned = sdf_shapes(scene.scene) if approximate else []
         try:
             for frame in self.frames:
                 try:
@@ -477,6 +486,11 @@ class Sweep:
                 except ValueError as e:
                     raise SweepError(f"frame {frame.index} ({describe(frame.values)}): "
                                      f"{e}") from None
+                for shape in [s for s in unwarned if proxy.drifted(s.proxy)]:
+                    unwarned.remove(shape)
+                    scenes.warn(f"from frame {frame.index} ({describe(frame.values)}) on: "
+                                f"{proxy.drift_note(shape)}, and the scene's integrator "
+                                f"renders that mesh")
         finally:
             with contextlib.suppress(ValueError):
                 scene.apply({})
@@ -762,9 +776,12 @@ def _result(engine, future, written):
             engine.need_a_worker(written)
 
 
-def sweep(scene, settings, output, *, spp=None, seed=0, zipped=False, workers=None,
-          cluster=None, worker_timeout=WORKER_TIMEOUT_S, resolution=None, variant="auto",
-          method=None, defines=(), progress=False):
+def sweep(scene: str | os.PathLike, settings: dict[str, Sequence] | str | Sequence[str],
+          output: str | os.PathLike, *, spp: int | None = None, seed: int = 0,
+          zipped: bool = False, workers: int | None = None, cluster: str | None = None,
+          worker_timeout: float = WORKER_TIMEOUT_S, resolution: Sequence[int] | None = None,
+          variant: str = "auto", method: str | None = None,
+          defines: Sequence[tuple[str, str]] = (), progress: bool = False) -> list[str]:
     """Render one frame per value of scene parameters; return the EXR paths
     in frame order (each with its PNG beside it).
 
