@@ -473,7 +473,7 @@ def _approach_ray(node, frame, ray, band, active):
     local, inv_l = frame.local, frame.inv_l
     o = ray.o - frame.centre
     d = ray.d
-    in_box, t0, t1 = prepare_approach(node, band).ray_intersect(mi.Ray3f(o, d))
+    in_box, t0, t1 = ray_box(prepare_approach(node, band), o, d)
     t_start = dr.maximum(t0, 0.0)
     t_stop = dr.minimum(t1, ray.maxt)
     active = mi.Bool(active) & in_box & (t_start < t_stop)
