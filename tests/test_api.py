@@ -5,6 +5,7 @@ and quick start."""
 import inspect
 import os
 import re
+import typing
 
 import drjit as dr
 import mitsuba as mi
@@ -187,6 +188,20 @@ def test_every_public_callable_has_a_docstring_naming_its_parameters(name, obj):
     assert doc, f"{name} has no docstring"
     for param in _parameters(obj):
         assert re.search(rf"\b{param}\b", doc), f"{name}: docstring does not mention {param!r}"
+
+
+@pytest.mark.parametrize("name,obj", _public_callables(), ids=lambda x: x if isinstance(x, str) else "")
+def test_every_public_callable_annotates_its_parameters_and_return_type(name, obj):
+    """Annotated parameters and return type, and annotations that name real
+    types (``typing.get_type_hints`` evaluates them in their module)."""
+    target = obj.__init__ if inspect.isclass(obj) else obj
+    signature = inspect.signature(target)
+    bare = [p.name for p in signature.parameters.values()
+            if p.name != "self" and p.annotation is inspect.Parameter.empty]
+    assert not bare, f"{name}: parameter(s) without an annotation: {bare}"
+    assert signature.return_annotation is not inspect.Signature.empty, \
+        f"{name}: no return annotation"
+    typing.get_type_hints(target)
 
 
 def _catalogue_factories():

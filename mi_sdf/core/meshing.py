@@ -31,13 +31,19 @@ mesh does not depend on thread timing.
 reference the comparison in the README measures against).
 """
 
+from __future__ import annotations
+
 import numbers
+from typing import TYPE_CHECKING
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core.tracing import bounded_box
+
+if TYPE_CHECKING:  # (annotations only: the node module imports this one's users)
+    from mi_sdf.core.node import Node
 
 METHODS = ("dual_contouring", "marching_cubes")
 MIN_RESOLUTION, MAX_RESOLUTION = 4, 4096
@@ -710,7 +716,8 @@ def marching_cubes(node, grid):
 # --- the mesh ----------------------------------------------------------------------
 
 
-def to_mesh(node, resolution=None, max_error=None, method="dual_contouring", name="sdf"):
+def to_mesh(node: Node, resolution: int | None = None, max_error: float | None = None,
+            method: str = "dual_contouring", name: str = "sdf") -> mi.Mesh:
     """The node's surface as a closed, outward-oriented, indexed ``mi.Mesh``
     with vertex normals from the analytic gradient (see :meth:`Node.to_mesh`)."""
     vertices, triangles, _ = contour(node, resolution, max_error, method)

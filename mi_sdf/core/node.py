@@ -13,8 +13,12 @@ gradients keep creases, centres and axes NaN-free by construction, which
 automatic differentiation of ``sqrt(0)`` would not.
 """
 
+from __future__ import annotations
+
 import itertools
 import math
+from collections.abc import Callable, Hashable, Iterator, Mapping, Sequence
+from typing import Any, TypeVar
 
 import drjit as dr
 import mitsuba as mi
@@ -24,6 +28,8 @@ from mi_sdf.core import validate, values
 #: Denominator floor for normalisations: small enough not to matter for any
 #: distance the tracer resolves, large enough that 1/TINY is finite in float32.
 TINY = 1e-18
+
+_T = TypeVar("_T")
 
 
 def root(x):
@@ -72,13 +78,18 @@ class Node:
     """
 
     #: Name of the node in the scene format (``<texture type="sdf_NAME">``).
-    TYPE = None
-    PARAMS = {}
+    TYPE: str | None = None
+    PARAMS: dict[str, tuple[Callable, Any]] = {}
     #: (min, max) number of child nodes; max None means unlimited.
-    ARITY = (0, 0)
+    ARITY: tuple[int, int | None] = (0, 0)
     REQUIRED = object()
 
-    def __init__(self, children=(), **params):
+    exact: bool
+    lipschitz: float
+    p: dict[str, Any]
+    children: list[Node]
+
+    def __init__(self, children: Sequence[Node] = (), **params: Any) -> None:
         func = self.TYPE
         unknown = set(params) - set(self.PARAMS)
         if unknown:
@@ -98,7 +109,8 @@ class Node:
         self.set_params(given)
 
     # ------------------------------------------------------------------ params
-    def set_params(self, values_, kernel=None):
+    def set_params(self, values_: Mapping[str, Any],
+                   kernel: Mapping[str, Any] | None = None) -> None:
         """Validate and assign parameters (construction and scene updates).
 
         ``values_``: parameter name -> new value; names not given keep their
@@ -132,7 +144,7 @@ class Node:
         if mi.variant() is not None and not mi.variant().startswith("scalar"):
             self.v  # kernel values now, outside any kernel
 
-    def prepare(self):
+    def prepare(self) -> None:
         """Make the kernel values of the whole tree, and the constants that
         its nodes derive from them, before a kernel is traced (inside a
         symbolic loop or call they could only be literals). No parameters;
@@ -151,7 +163,7 @@ class Node:
         if not in_symbolic_code():  # (else nothing was kept)
             self._prepared = made_for
 
-    def inv_lipschitz(self):
+    def inv_lipschitz(self) -> mi.Float:
         """1/L as a kernel value (the step scale of sphere tracing); no
         parameters.
 
@@ -162,7 +174,7 @@ class Node:
         """Make this node's derived kernel constants (:meth:`derived`)."""
 
     @property
-    def v(self):
+    def v(self) -> dict[str, Any]:
         """Kernel values of the parameters (opaque Dr.Jit arrays of their
         natural types), created from the host values on first use.
 
@@ -190,7 +202,7 @@ class Node:
         self._kernel.update(made)
         return self._kernel
 
-    def derived(self, key, make):
+    def derived(self, key: Hashable, make: Callable[[], _T]) -> _T:
         """A kernel value computed from the host parameters (``make()``),
         kept under ``key`` until they change: host-derived constants stay
         kernel inputs.
@@ -211,7 +223,7 @@ class Node:
             self._derived[key] = value
         return self._derived[key]
 
-    def stamp(self):
+    def stamp(self) -> int:
         """A number that changes whenever a parameter of this subtree is set
         (:meth:`set_params`): what caches of values derived from it compare.
         No parameters.
@@ -225,7 +237,7 @@ class Node:
             self._subtree_stamp = (latest, max(n._stamp for _, n in self.walk()))
         return self._subtree_stamp[1]
 
-    def requires_grad(self):
+    def requires_grad(self) -> bool:
         """Does any parameter of this subtree carry a gradient? (Whether or
         not gradient tracking is suspended where it is asked.) No parameters.
 
@@ -242,14 +254,14 @@ class Node:
         raise NotImplementedError
 
     # ------------------------------------------------------------- evaluation
-    def eval_grad(self, p):
+    def eval_grad(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
         """Signed distance (or bound) at ``p`` (``mi.Point3f``) and its
         analytic gradient, as (``mi.Float``, ``mi.Vector3f``).
 
         Example: ``d, g = mi_sdf.sphere().eval_grad(mi.Point3f(0, 0, 2))``"""
         raise NotImplementedError
 
-    def eval(self, p):
+    def eval(self, p: mi.Point3f) -> mi.Float:
         """Signed distance at ``p`` (``mi.Point3f`` or anything it takes),
         negative inside, as ``mi.Float``; a lower bound of it where the node
         is not ``exact``.
@@ -257,7 +269,7 @@ class Node:
         Example: ``mi_sdf.sphere().eval(mi.Point3f(0, 0, 2))`` is [1]"""
         return self.eval_grad(mi.Point3f(p))[0]
 
-    def step(self, p, radius):
+    def step(self, p: mi.Point3f, radius: float | mi.Float) -> mi.Float:
         """A signed lower bound of the distance to the surface that holds
         wherever it is at most ``radius`` (|step| <= distance when |step| <=
         radius): the step of local-bound tracing. The default divides by the
@@ -269,7 +281,8 @@ class Node:
         Example: ``mi_sdf.twist(mi_sdf.box(), 90).step(mi.Point3f(0, 0, 2), 0.5)``"""
         return self.eval(p) / self.lipschitz
 
-    def ray_interval(self, o, d):
+    def ray_interval(self, o: mi.Point3f,
+                     d: mi.Vector3f) -> tuple[mi.Float, mi.Float] | None:
         """(t_in, t_out) with o + t·d inside the solid exactly for t_in <= t <
         t_out, in closed form, for convex primitives that have one (the
         leaves of ray-CSG tracing); None where there is none, and the tracer
@@ -279,7 +292,7 @@ class Node:
         Example: ``mi_sdf.sphere().ray_interval(mi.Point3f(0, 0, -3), mi.Vector3f(0, 0, 1))``"""
         return None
 
-    def crease(self, p):
+    def crease(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f, mi.Vector3f]:
         """The nearest crease that a set operation below this node makes at
         the surface point ``p``: (margin, gradient of the competing operand,
         gradient of the margin); an infinite margin where there is none (see
@@ -289,21 +302,22 @@ class Node:
         Example: ``(mi_sdf.box() - mi_sdf.sphere(radius=1.2)).crease(mi.Point3f(1, 0.6, 0.6))``"""
         return mi.Float(dr.inf), mi.Vector3f(0.0), mi.Vector3f(0.0)
 
-    def grad(self, p):
+    def grad(self, p: mi.Point3f) -> mi.Vector3f:
         """Gradient of :meth:`eval` at ``p`` (analytic, NaN-free); zero only
         where the field is singular.
 
         Example: ``mi_sdf.sphere().grad(mi.Point3f(0, 0, 2))``"""
         return self.eval_grad(mi.Point3f(p))[1]
 
-    def normal(self, p, fallback=(0.0, 0.0, 1.0)):
+    def normal(self, p: mi.Point3f,
+               fallback: Sequence[float] = (0.0, 0.0, 1.0)) -> mi.Vector3f:
         """Unit outward normal at ``p``: the normalised gradient, or
         ``fallback`` (default (0, 0, 1)) where the gradient vanishes.
 
         Example: ``mi_sdf.box().normal(mi.Point3f(2, 0, 0))``"""
         return normalize_or(self.grad(p), mi.Vector3f(fallback))
 
-    def tex_frame(self, p):
+    def tex_frame(self, p: mi.Point3f) -> tuple[mi.Point2f, mi.Vector3f, mi.Vector3f]:
         """Texture coordinates and tangents at the surface point ``p``:
         (uv as ``mi.Point2f``, dp_du, dp_dv as ``mi.Vector3f``), in the
         conventions of Mitsuba's own shapes where it has this one (see
@@ -326,7 +340,7 @@ class Node:
             return opaque(centre, mi.Vector3f), opaque(half, mi.Vector3f)
         return self.derived("tex_box", make)
 
-    def bbox(self, dilation=0.0):
+    def bbox(self, dilation: float = 0.0) -> mi.ScalarBoundingBox3f:
         """Conservative ``mi.ScalarBoundingBox3f`` of the solid {f <= dilation}
         (infinite where unbounded). Dilation lets offsets and smooth blends
         bound their children without assuming the children are exact.
@@ -335,14 +349,14 @@ class Node:
         Example: ``mi_sdf.sphere().bbox()``"""
         raise NotImplementedError
 
-    def is_bounded(self):
+    def is_bounded(self) -> bool:
         """Is the bounding box finite (can the tree be traced)? No parameters.
 
         Example: ``mi_sdf.plane().is_bounded()`` is False"""
         return is_finite_box(self.bbox())
 
-    def to_mesh(self, resolution=None, max_error=None, method="dual_contouring",
-                name="sdf"):
+    def to_mesh(self, resolution: int | None = None, max_error: float | None = None,
+                method: str = "dual_contouring", name: str = "sdf") -> mi.Mesh:
         """The surface as a closed, outward-oriented, indexed ``mi.Mesh`` with
         vertex normals from the analytic gradient (:mod:`mi_sdf.core.meshing`).
 
@@ -359,7 +373,7 @@ class Node:
         return to_mesh(self, resolution, max_error, method, name)
 
     # ---------------------------------------------------------- tree building
-    def __or__(self, other):
+    def __or__(self, other: Node) -> Node:
         """``a | other``: :func:`mi_sdf.union` (a bound, exact outside for
         exact operands; Lipschitz bound the larger of the two).
 
@@ -367,7 +381,7 @@ class Node:
         from mi_sdf.core.operations import union
         return union(self, other)
 
-    def __and__(self, other):
+    def __and__(self, other: Node) -> Node:
         """``a & other``: :func:`mi_sdf.intersection` (a bound; Lipschitz
         bound the larger of the two).
 
@@ -375,7 +389,7 @@ class Node:
         from mi_sdf.core.operations import intersection
         return intersection(self, other)
 
-    def __sub__(self, other):
+    def __sub__(self, other: Node) -> Node:
         """``a - other``: :func:`mi_sdf.difference` (a bound; Lipschitz bound
         the larger of the two).
 
@@ -383,7 +397,7 @@ class Node:
         from mi_sdf.core.operations import difference
         return difference(self, other)
 
-    def __neg__(self):
+    def __neg__(self) -> Node:
         """``-a``: :func:`mi_sdf.complement`, everything outside (exact where
         ``a`` is, same Lipschitz bound; unbounded). No parameters.
 
@@ -391,7 +405,7 @@ class Node:
         from mi_sdf.core.operations import complement
         return complement(self)
 
-    def translate(self, offset):
+    def translate(self, offset: Sequence[float] | mi.Vector3f) -> Node:
         """This node moved by ``offset`` (3 numbers): :func:`mi_sdf.translate`,
         exact where the node is, same Lipschitz bound.
 
@@ -399,7 +413,7 @@ class Node:
         from mi_sdf.core.transforms import translate
         return translate(self, offset)
 
-    def rotate(self, axis, angle):
+    def rotate(self, axis: Sequence[float], angle: float | mi.Float) -> Node:
         """This node rotated by ``angle`` degrees around ``axis`` (3 numbers)
         through the origin: :func:`mi_sdf.rotate`, exact where the node is,
         same Lipschitz bound.
@@ -408,7 +422,7 @@ class Node:
         from mi_sdf.core.transforms import rotate
         return rotate(self, axis, angle)
 
-    def scale(self, factor):
+    def scale(self, factor: float | Sequence[float] | mi.Float | mi.Vector3f) -> Node:
         """This node scaled about the origin by ``factor`` (a number: exact
         where the node is; 3 numbers: a bound): :func:`mi_sdf.scale`, same
         Lipschitz bound.
@@ -417,7 +431,8 @@ class Node:
         from mi_sdf.core.transforms import scale
         return scale(self, factor)
 
-    def transform(self, to_world):
+    def transform(self, to_world: mi.ScalarTransform4f | mi.Transform4f
+                  | Sequence[Sequence[float]]) -> Node:
         """This node placed by the affine 4x4 ``to_world``:
         :func:`mi_sdf.transform` (exact for similarities of an exact node,
         a bound otherwise; same Lipschitz bound).
@@ -426,7 +441,7 @@ class Node:
         from mi_sdf.core.transforms import transform
         return transform(self, to_world)
 
-    def offset(self, radius):
+    def offset(self, radius: float | mi.Float) -> Node:
         """f - ``radius``: :func:`mi_sdf.offset` (dilate for radius > 0, erode
         for radius < 0; a bound, same Lipschitz bound).
 
@@ -434,7 +449,7 @@ class Node:
         from mi_sdf.core.operations import offset
         return offset(self, radius)
 
-    def shell(self, thickness):
+    def shell(self, thickness: float | mi.Float) -> Node:
         """|f| - ``thickness``: :func:`mi_sdf.shell`, a hollow layer (a bound,
         same Lipschitz bound).
 
@@ -443,7 +458,7 @@ class Node:
         return shell(self, thickness)
 
     # ----------------------------------------------------------- description
-    def walk(self, prefix=""):
+    def walk(self, prefix: str = "") -> Iterator[tuple[str, Node]]:
         """Yield (path, node) for this node and all descendants; paths are
         the dotted names used in ``mi.traverse`` (``root``, ``root.0``...),
         under ``prefix`` (default "": this node's own path is "").
@@ -453,7 +468,7 @@ class Node:
         for i, c in enumerate(self.children):
             yield from c.walk(f"{prefix}.{i}" if prefix else str(i))
 
-    def structure(self):
+    def structure(self) -> Hashable:
         """What this subtree's kernel code depends on besides its kernel
         values (hashable): the node types and the host decisions that
         choose code paths (:meth:`_structure`). Frozen renders re-trace
@@ -465,7 +480,7 @@ class Node:
         """Host decisions of this node that choose its code (none here)."""
         return None
 
-    def to_node_dict(self):
+    def to_node_dict(self) -> dict[str, Any]:
         """This subtree in Mitsuba's dict scene format (``{"type": "sdf_…",
         parameters, "child_0": …}``); no parameters.
 
@@ -477,7 +492,7 @@ class Node:
             d[f"child_{i}"] = c.to_node_dict()
         return d
 
-    def to_dict(self, **shape_params):
+    def to_dict(self, **shape_params: Any) -> dict[str, Any]:
         """Dict for a ``type: sdf`` shape holding this tree; extra keyword
         arguments ``shape_params`` (``eps``, ``max_iter``, ``method``,
         ``bsdf``...) are added.
@@ -485,7 +500,7 @@ class Node:
         Example: ``mi.load_dict(mi_sdf.sphere().to_dict(bsdf={"type": "diffuse"}))``"""
         return {"type": "sdf", "root": self.to_node_dict(), **shape_params}
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.p.items())
         kids = ", ".join(repr(c) for c in self.children)
         inner = ", ".join(x for x in (kids, args) if x)

@@ -7,6 +7,8 @@ never oversteps. Smooth operations use Quilez's quadratic polynomial blend,
 whose gradient is a convex combination of the children's.
 """
 
+from __future__ import annotations
+
 import functools
 
 import drjit as dr
@@ -318,7 +320,7 @@ class SmoothDifference(_Smooth):
         return self.children[0].bbox(dilation)
 
 
-def union(*nodes):
+def union(*nodes: Node) -> Node:
     """Union of two or more nodes: min of their fields (``sdf_union``; also
     ``a | b``).
 
@@ -333,7 +335,7 @@ def union(*nodes):
     return Union(*nodes)
 
 
-def intersection(*nodes):
+def intersection(*nodes: Node) -> Node:
     """Intersection of two or more nodes: max of their fields
     (``sdf_intersection``; also ``a & b``).
 
@@ -348,7 +350,7 @@ def intersection(*nodes):
     return Intersection(*nodes)
 
 
-def difference(a, *subtract):
+def difference(a: Node, *subtract: Node) -> Node:
     """``a`` minus the union of the ``subtract`` nodes: max(a, -b)
     (``sdf_difference``; also ``a - b``).
 
@@ -364,7 +366,7 @@ def difference(a, *subtract):
     return Difference(a, *subtract)
 
 
-def complement(a):
+def complement(a: Node) -> Node:
     """Everything outside ``a``: -f (``sdf_complement``; also ``-a``).
     Unbounded: intersect it with a bounded shape to trace it.
 
@@ -379,7 +381,7 @@ def complement(a):
 
 
 @defaults_from(Offset)
-def offset(a, radius):
+def offset(a: Node, radius: float | mi.Float) -> Node:
     """f - radius: dilates ``a`` (radius > 0) or erodes it (radius < 0)
     (``sdf_offset``; also ``a.offset(radius)``).
 
@@ -395,7 +397,7 @@ def offset(a, radius):
 
 
 @defaults_from(Shell)
-def shell(a, thickness):
+def shell(a: Node, thickness: float | mi.Float) -> Node:
     """|f| - thickness: a hollow layer of width 2·thickness around ``a``'s
     surface (``sdf_shell``; also ``a.shell(thickness)``).
 
@@ -419,7 +421,7 @@ def _smooth(cls, plain, a, b, k):
 
 
 @defaults_from(SmoothUnion)
-def smooth_union(a, b, k):
+def smooth_union(a: Node, b: Node, k: float | mi.Float) -> Node:
     """Union of ``a`` and ``b`` blended over a width of about ``k``
     (Quilez's quadratic smooth minimum; ``sdf_smooth_union``).
 
@@ -436,7 +438,7 @@ def smooth_union(a, b, k):
 
 
 @defaults_from(SmoothIntersection)
-def smooth_intersection(a, b, k):
+def smooth_intersection(a: Node, b: Node, k: float | mi.Float) -> Node:
     """Intersection of ``a`` and ``b`` blended over a width of about ``k``
     (``sdf_smooth_intersection``).
 
@@ -452,7 +454,7 @@ def smooth_intersection(a, b, k):
 
 
 @defaults_from(SmoothDifference)
-def smooth_difference(a, b, k):
+def smooth_difference(a: Node, b: Node, k: float | mi.Float) -> Node:
     """``a`` minus ``b``, the cut blended over a width of about ``k``
     (``sdf_smooth_difference``).
 

@@ -6,7 +6,10 @@ surface, Lipschitz constant 1). Every primitive takes a ``center``; rotate or
 transform it with the node methods.
 """
 
+from __future__ import annotations
+
 import inspect
+from collections.abc import Callable, Sequence
 
 import drjit as dr
 import mitsuba as mi
@@ -468,7 +471,7 @@ class Ellipsoid(Node):
         return _around(self.p["center"], [x * grow for x in self.p["radii"]], 0.0)
 
 
-def defaults_from(cls):
+def defaults_from(cls: type[Node]) -> Callable[[Callable], Callable]:
     """Decorator: a factory's defaults are those of ``cls.PARAMS``, the table
     the scene format reads too, so a default changed there changes Python
     and XML alike. Every parameter of ``cls`` must be a parameter of the
@@ -499,7 +502,7 @@ def defaults_from(cls):
 
 
 @defaults_from(Sphere)
-def sphere(radius, center):
+def sphere(radius: float | mi.Float, center: Sequence[float] | mi.Point3f) -> Node:
     """Ball of ``radius`` around ``center`` (scene format: ``sdf_sphere``).
 
     Parameters:
@@ -514,7 +517,7 @@ def sphere(radius, center):
 
 
 @defaults_from(Box)
-def box(half_extents, center):
+def box(half_extents: Sequence[float] | mi.Vector3f, center: Sequence[float] | mi.Point3f) -> Node:
     """Axis-aligned box of ``half_extents`` around ``center`` (``sdf_box``).
 
     Parameters:
@@ -530,7 +533,8 @@ def box(half_extents, center):
 
 
 @defaults_from(RoundedBox)
-def rounded_box(half_extents, radius, center):
+def rounded_box(half_extents: Sequence[float] | mi.Vector3f, radius: float | mi.Float,
+                center: Sequence[float] | mi.Point3f) -> Node:
     """Box with edges and corners rounded by ``radius`` (``sdf_rounded_box``);
     the outer size stays ``half_extents``.
 
@@ -547,7 +551,8 @@ def rounded_box(half_extents, radius, center):
 
 
 @defaults_from(Torus)
-def torus(major_radius, minor_radius, center):
+def torus(major_radius: float | mi.Float, minor_radius: float | mi.Float,
+          center: Sequence[float] | mi.Point3f) -> Node:
     """Ring in the xz-plane around the y axis (``sdf_torus``).
 
     Parameters:
@@ -564,7 +569,8 @@ def torus(major_radius, minor_radius, center):
 
 
 @defaults_from(Capsule)
-def capsule(a, b, radius):
+def capsule(a: Sequence[float] | mi.Point3f, b: Sequence[float] | mi.Point3f,
+            radius: float | mi.Float) -> Node:
     """The segment from ``a`` to ``b`` dilated by ``radius`` (``sdf_capsule``).
 
     Parameters:
@@ -580,7 +586,8 @@ def capsule(a, b, radius):
 
 
 @defaults_from(CappedCylinder)
-def capped_cylinder(radius, half_height, center):
+def capped_cylinder(radius: float | mi.Float, half_height: float | mi.Float,
+                    center: Sequence[float] | mi.Point3f) -> Node:
     """Cylinder along the y axis, from y = -half_height to +half_height
     (``sdf_capped_cylinder``).
 
@@ -597,7 +604,7 @@ def capped_cylinder(radius, half_height, center):
 
 
 @defaults_from(InfiniteCylinder)
-def infinite_cylinder(radius, center):
+def infinite_cylinder(radius: float | mi.Float, center: Sequence[float] | mi.Point3f) -> Node:
     """Cylinder of infinite length along the y axis through ``center``
     (``sdf_infinite_cylinder``). Unbounded: intersect it with a bounded
     shape, or subtract it from one, to trace it.
@@ -614,7 +621,8 @@ def infinite_cylinder(radius, center):
 
 
 @defaults_from(CappedCone)
-def capped_cone(half_height, bottom_radius, top_radius, center):
+def capped_cone(half_height: float | mi.Float, bottom_radius: float | mi.Float,
+                top_radius: float | mi.Float, center: Sequence[float] | mi.Point3f) -> Node:
     """Frustum along the y axis: ``bottom_radius`` at y = -half_height and
     ``top_radius`` at y = +half_height (``sdf_capped_cone``).
 
@@ -633,7 +641,7 @@ def capped_cone(half_height, bottom_radius, top_radius, center):
 
 
 @defaults_from(Plane)
-def plane(normal, offset):
+def plane(normal: Sequence[float] | mi.Vector3f, offset: float | mi.Float) -> Node:
     """The half-space {{p : dot(p, normal / |normal|) <= offset}} (``sdf_plane``).
     Unbounded: intersect it with a bounded shape to trace it.
 
@@ -651,7 +659,7 @@ def plane(normal, offset):
 
 
 @defaults_from(Octahedron)
-def octahedron(size, center):
+def octahedron(size: float | mi.Float, center: Sequence[float] | mi.Point3f) -> Node:
     """Regular octahedron with its vertices at distance ``size`` from
     ``center`` on each axis (``sdf_octahedron``).
 
@@ -667,7 +675,7 @@ def octahedron(size, center):
 
 
 @defaults_from(Ellipsoid)
-def ellipsoid(radii, center):
+def ellipsoid(radii: Sequence[float] | mi.Vector3f, center: Sequence[float] | mi.Point3f) -> Node:
     """Axis-aligned ellipsoid with semi-axes ``radii`` (``sdf_ellipsoid``).
 
     Parameters:

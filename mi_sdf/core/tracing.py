@@ -27,6 +27,8 @@ normalised and clipped to them (``_RayState``), the tolerance, the march
 (which returns the sign it marched on), the refinement and the result.
 """
 
+from __future__ import annotations
+
 import math
 
 import drjit as dr
@@ -34,7 +36,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core import raycsg
-from mi_sdf.core.node import is_finite_box, opaque
+from mi_sdf.core.node import Node, is_finite_box, opaque
 from mi_sdf.core.raybox import ray_box
 
 #: Tracing strategies: ``hart`` is the paper's Figure 1; ``relaxed`` is
@@ -96,13 +98,24 @@ class TraceResult:
     mi.Vector3f(0, 0, 1))); r.t, r.hit, r.iterations, r.method``
     """
 
-    def __init__(self, t, hit, iterations, exhausted, inside, residual, t_last, method=None,
-                 eps=None):
+    t: mi.Float
+    hit: mi.Bool
+    iterations: mi.UInt32 | mi.Float
+    exhausted: mi.Bool
+    inside: mi.Bool
+    residual: mi.Float
+    t_last: mi.Float
+    method: str | None
+    eps: float | mi.Float | None
+
+    def __init__(self, t: mi.Float, hit: mi.Bool, iterations: mi.UInt32 | mi.Float,
+                 exhausted: mi.Bool, inside: mi.Bool, residual: mi.Float, t_last: mi.Float,
+                 method: str | None = None, eps: float | mi.Float | None = None) -> None:
         self.t, self.hit, self.iterations = t, hit, iterations
         self.exhausted, self.inside, self.residual = exhausted, inside, residual
         self.t_last, self.method, self.eps = t_last, method, eps
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"TraceResult(t={self.t}, hit={self.hit}, iterations={self.iterations}, "
                 f"exhausted={self.exhausted}, method={self.method!r})")
 
@@ -162,9 +175,11 @@ def default_eps(node, func="trace"):
     return DEFAULT_RELATIVE_EPS * bbox_diagonal(bounded_box(node, func))
 
 
-def trace(node, ray, eps=DEFAULTS["eps"], max_iter=DEFAULTS["max_iter"],
-          method=DEFAULTS["method"], relative=DEFAULTS["relative"], refine=DEFAULTS["refine"],
-          omega=DEFAULTS["omega"], two_sided=True, active=True):
+def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["eps"],
+          max_iter: int = DEFAULTS["max_iter"], method: str = DEFAULTS["method"],
+          relative: bool = DEFAULTS["relative"], refine: bool = DEFAULTS["refine"],
+          omega: float = DEFAULTS["omega"], two_sided: bool = True,
+          active: bool | mi.Bool = True) -> TraceResult:
     """Sphere-trace ``node`` along ``ray`` and return a :class:`TraceResult`.
 
     The defaults are those of the ``sdf`` shape (:data:`DEFAULTS`), so a

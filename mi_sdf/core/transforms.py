@@ -5,7 +5,10 @@ that the Lipschitz bound stays the child's: f(p) = child(q(p)) / ||Dq||.
 Similarities (rotation, translation, uniform scale) keep exact SDFs exact.
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
 
 import drjit as dr
 import mitsuba as mi
@@ -233,7 +236,8 @@ def _kernel_matrix(value, make):
 
 
 @defaults_from(Transform)
-def transform(node, to_world):
+def transform(node: Node, to_world: mi.ScalarTransform4f | mi.Transform4f
+              | Sequence[Sequence[float]]) -> Node:
     """``node`` placed by the affine map ``to_world`` (``sdf_transform``, or
     ``to_world`` on any node; also ``node.transform(to_world)``). Consecutive
     transforms fold into one node, in double precision.
@@ -255,7 +259,7 @@ def transform(node, to_world):
                  _kernel_matrix(to_world, lambda t: mi.Transform4f(t.matrix)))
 
 
-def translate(node, offset):
+def translate(node: Node, offset: Sequence[float] | mi.Vector3f) -> Node:
     """``node`` moved by ``offset`` (also ``node.translate(offset)``).
 
     Parameters:
@@ -274,7 +278,7 @@ def translate(node, offset):
                  _kernel_matrix(offset, lambda x: mi.Transform4f().translate(mi.Vector3f(x))))
 
 
-def rotate(node, axis, angle):
+def rotate(node: Node, axis: Sequence[float], angle: float | mi.Float) -> Node:
     """``node`` rotated by ``angle`` degrees around ``axis`` through the
     origin, like ``mi.ScalarTransform4f().rotate`` (also
     ``node.rotate(axis, angle)``).
@@ -297,7 +301,7 @@ def rotate(node, axis, angle):
                  _kernel_matrix(angle, lambda a: mi.Transform4f().rotate(mi.Vector3f(axis), a)))
 
 
-def scale(node, factor):
+def scale(node: Node, factor: float | Sequence[float] | mi.Float | mi.Vector3f) -> Node:
     """``node`` scaled about the origin (also ``node.scale(factor)``).
 
     Parameters:
@@ -598,7 +602,7 @@ class Repeat(Node):
 
 
 @defaults_from(Twist)
-def twist(node, rate):
+def twist(node: Node, rate: float | mi.Float) -> Node:
     """``node`` twisted around the y axis by ``rate`` degrees per unit of y
     (``sdf_twist``). ``node`` must be bounded around the y axis.
 
@@ -616,7 +620,7 @@ def twist(node, rate):
 
 
 @defaults_from(Bend)
-def bend(node, rate):
+def bend(node: Node, rate: float | mi.Float) -> Node:
     """``node`` bent in the xy-plane: (x, y) rotated by ``rate`` degrees per
     unit of x (``sdf_bend``). ``node`` must be bounded around the z axis.
 
@@ -633,7 +637,7 @@ def bend(node, rate):
 
 
 @defaults_from(Elongate)
-def elongate(node, amount):
+def elongate(node: Node, amount: Sequence[float] | mi.Vector3f) -> Node:
     """``node`` stretched by inserting a slab of half-width ``amount[i]`` at
     each centre plane (Quilez's elongation: q = p - clamp(p, -h, h);
     ``sdf_elongate``).
@@ -650,7 +654,7 @@ def elongate(node, amount):
 
 
 @defaults_from(Repeat)
-def repeat(node, spacing, count):
+def repeat(node: Node, spacing: Sequence[float] | mi.Vector3f, count: Sequence[int]) -> Node:
     """2·count[i] + 1 copies of ``node`` per axis, ``spacing[i]`` apart and
     centred on the origin (``sdf_repeat``). ``node`` must fit in its cell
     (its bounds within ±spacing/2 on every repeated axis).
