@@ -5,6 +5,8 @@ import math
 import pytest
 
 import mi_sdf
+from mi_sdf.core import validate
+from mi_sdf.plugins.shape.nodes import NODE_TYPES
 
 BAD = [
     (lambda: mi_sdf.sphere(radius=-1), ValueError, r"sphere\(\).*'radius'.*> 0"),
@@ -60,3 +62,13 @@ def test_valid_values_are_kept_exactly():
     s = mi_sdf.sphere(radius=0.25, center=[1, 2, 3])
     assert s.p == {"radius": 0.25, "center": (1.0, 2.0, 3.0)}
     assert mi_sdf.offset(s, -0.1).p["radius"] == -0.1  # erosion is legal, not clamped
+
+
+@pytest.mark.parametrize("type_name", sorted(NODE_TYPES))
+def test_every_node_parameter_is_checked_in_core_validate(type_name):
+    """One place checks node parameters: every validator in a node's PARAMS
+    is a function of :mod:`mi_sdf.core.validate` (the scene format and the
+    factories go through the same ones)."""
+    for name, (check, _) in NODE_TYPES[type_name].PARAMS.items():
+        assert getattr(validate, check.__name__, None) is check, \
+            f"{type_name}: parameter {name!r} is checked by {check.__module__}.{check.__name__}"

@@ -22,34 +22,6 @@ from mi_sdf.core.primitives import defaults_from
 
 
 # --------------------------------------------------------------------- affine
-def matrix4(func, name, value):
-    """A finite, affine, invertible 4x4 matrix (``mi.ScalarTransform4f``,
-    ``ScalarAffineTransform4d``, nested lists or numpy) -> tuple of 16 floats."""
-    m = value.matrix if values.is_transform(value) else value
-    try:
-        m = np.array(m, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{func}(): parameter '{name}' must be a 4x4 transform, "
-                        f"got {type(value).__name__}") from None
-    if m.shape == (16,):  # a host value, as matrix4 returns it
-        m = m.reshape(4, 4)
-    if m.shape != (4, 4):
-        raise ValueError(f"{func}(): parameter '{name}' must be 4x4, got shape {m.shape}")
-    if not np.all(np.isfinite(m)):
-        raise ValueError(f"{func}(): parameter '{name}' has non-finite entries")
-    if not np.allclose(m[3], (0, 0, 0, 1)):
-        raise ValueError(f"{func}(): parameter '{name}' must be affine "
-                         f"(last row 0 0 0 1), got {m[3].tolist()}")
-    sv = np.linalg.svd(m[:3, :3], compute_uv=False)
-    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
-        raise ValueError(f"{func}(): parameter '{name}' is singular (not invertible): "
-                         f"singular values {sv.tolist()}")
-    return tuple(float(x) for x in m.ravel())
-
-
-values.register(matrix4, MATRIX)
-
-
 class Transform(Node):
     """Child placed by an affine ``to_world`` matrix.
 
@@ -58,7 +30,7 @@ class Transform(Node):
     """
     TYPE = "transform"
     ARITY = (1, 1)
-    PARAMS = {"to_world": (matrix4, tuple(float(x) for x in np.eye(4).ravel()))}
+    PARAMS = {"to_world": (v.matrix4, tuple(float(x) for x in np.eye(4).ravel()))}
 
     def __init__(self, child, **params):
         super().__init__(children=(child,), **params)
@@ -254,7 +226,7 @@ def transform(node: Node, to_world: mi.ScalarTransform4f | mi.Transform4f
 
     Example: ``mi_sdf.transform(mi_sdf.box(), mi.ScalarTransform4f().rotate([0, 1, 0], 45))``
     """
-    m = np.array(matrix4("transform", "to_world", MATRIX.host(to_world))).reshape(4, 4)
+    m = np.array(v.matrix4("transform", "to_world", MATRIX.host(to_world))).reshape(4, 4)
     return _then(v.node("transform", "node", node), m,
                  _kernel_matrix(to_world, lambda t: mi.Transform4f(t.matrix)))
 

@@ -9,6 +9,8 @@ Nothing is clamped or repaired.
 import math
 import numbers
 
+import numpy as np
+
 
 def _is_number(x):
     return isinstance(x, numbers.Real) and not isinstance(x, bool)
@@ -94,6 +96,32 @@ def count3(func, name, value):
             raise ValueError(f"{func}(): parameter '{name}[{i}]' must be an integer >= 0, "
                              f"got {x}")
     return tuple(int(x) for x in v)
+
+
+def matrix4(func, name, value):
+    """A finite, affine, invertible 4x4 matrix (``mi.ScalarTransform4f``,
+    ``ScalarAffineTransform4d``, nested lists or numpy) -> tuple of 16 floats."""
+    from mi_sdf.core.values import is_transform
+    m = value.matrix if is_transform(value) else value
+    try:
+        m = np.array(m, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{func}(): parameter '{name}' must be a 4x4 transform, "
+                        f"got {type(value).__name__}") from None
+    if m.shape == (16,):  # a host value, as matrix4 returns it
+        m = m.reshape(4, 4)
+    if m.shape != (4, 4):
+        raise ValueError(f"{func}(): parameter '{name}' must be 4x4, got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{func}(): parameter '{name}' has non-finite entries")
+    if not np.allclose(m[3], (0, 0, 0, 1)):
+        raise ValueError(f"{func}(): parameter '{name}' must be affine "
+                         f"(last row 0 0 0 1), got {m[3].tolist()}")
+    sv = np.linalg.svd(m[:3, :3], compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        raise ValueError(f"{func}(): parameter '{name}' is singular (not invertible): "
+                         f"singular values {sv.tolist()}")
+    return tuple(float(x) for x in m.ravel())
 
 
 def node(func, name, value):

@@ -123,17 +123,13 @@ _KINDS = {
     validate.positive_vector3: VECTOR, validate.non_negative_vector3: VECTOR,
     validate.nonzero_vector3: VECTOR,
     validate.count3: COUNTS,
+    validate.matrix4: MATRIX,
 }
 
 
 def kind_of(check):
-    """The kind of the parameters a validator checks (transforms register
-    their matrix validator with :func:`register`)."""
+    """The kind of the parameters a validator checks."""
     return _KINDS[check]
-
-
-def register(check, kind):
-    _KINDS[check] = kind
 
 
 def attach(host_kernel, source):
