@@ -40,6 +40,7 @@ PARAMETRISED = FIXED.format(
     node='\n    <texture type="sdf_sphere"><float name="radius" value="$radius"/></texture>\n  ')
 
 
+@pytest.mark.slow
 def test_render_any_scene_with_overrides_and_piped_progress(tmp_path):
     # No $resx in the scene, -D for its parameter, the output beside the scene,
     # and a log-friendly progress: one plain line per pass on a pipe.
@@ -57,6 +58,7 @@ def test_render_any_scene_with_overrides_and_piped_progress(tmp_path):
     assert "ETA" in lines[0] and "20/20 spp" in lines[1]
 
 
+@pytest.mark.slow
 def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
     master, slave = pty.openpty()
     proc = subprocess.Popen(_command() + ["render", SCENE, "-o", str(tmp_path / "x.exr"),
@@ -81,6 +83,7 @@ def test_progress_on_a_terminal_is_one_updating_line(tmp_path):
     assert last.startswith("rendering: pass 2/2, 32/32 spp") and "ETA" not in last, repr(text)
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_render_exits_130_in_one_line_and_leaves_nothing(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen(_command() + ["render", SCENE, "-o", str(out / "x.exr"),
@@ -138,6 +141,7 @@ def _no_llvm_env(tmp_path):
     return env
 
 
+@pytest.mark.slow
 def test_import_works_without_libllvm_and_llvm_variants_say_why(tmp_path):
     code = ("import mi_sdf, mitsuba as mi\n"
             "print('imported', mi_sdf.LIBLLVM_PATH)\n"
@@ -168,6 +172,7 @@ def test_import_works_without_libllvm_and_llvm_variants_say_why(tmp_path):
     assert _tree(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_run_sh_render_takes_a_scene(tmp_path):
     scene = tmp_path / "ball.xml"
     scene.write_text(PARAMETRISED)

@@ -48,7 +48,8 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("name", [n if n in ("sphere", "box") else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(CASES)])
 def test_distance_equals_brute_force_distance_to_surface(name, rng):
     make, sampler, inside = CASES[name]
     node = make()

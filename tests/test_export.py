@@ -127,6 +127,7 @@ def test_unknown_extension_is_refused_and_writes_nothing(tmp_path):
 # --- mi-sdf mesh -------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_mesh_command_writes_one_file_per_sdf_shape(tmp_path):
     out = tmp_path / "meshes" / "deep"
     result = _run(["mesh", os.path.join(SCENES, "smooth_blend.xml"), "-o", str(out),
@@ -144,6 +145,7 @@ def test_mesh_command_writes_one_file_per_sdf_shape(tmp_path):
     (["--resolution", "1.5"], "integer", 2),
     (["--format", "step"], "invalid choice", 2),
 ])
+@pytest.mark.slow
 def test_mesh_command_refuses_bad_options(tmp_path, args, words, status):
     result = _run(["mesh", os.path.join(SCENES, "default.xml"), "-o", str(tmp_path / "m")]
                   + args)
@@ -168,6 +170,7 @@ def test_mesh_command_on_a_scene_without_sdf_shapes(tmp_path, capsys):
 @pytest.mark.parametrize("route, resolution, shape_type", [
     ("mesh", 48, "ply"), ("sdfgrid", 128, "sdfgrid"),
 ])
+@pytest.mark.slow
 def test_baked_scene_renders_in_plain_mitsuba_like_the_sdf(tmp_path, route, resolution,
                                                            shape_type):
     scene = _scene(tmp_path)
@@ -191,6 +194,7 @@ def test_baked_scene_renders_in_plain_mitsuba_like_the_sdf(tmp_path, route, reso
     assert baked == pytest.approx(reference, rel=0.01)
 
 
+@pytest.mark.slow
 def test_bake_maps_sdf_aov_to_mitsubas_aov(tmp_path):
     scene = tmp_path / "aov.xml"
     scene.write_text(SCENE.format(integrator="sdf_aov").replace(
@@ -206,6 +210,7 @@ def test_bake_maps_sdf_aov_to_mitsubas_aov(tmp_path):
     assert name == "AOVIntegrator"
 
 
+@pytest.mark.slow
 def test_bake_refuses_bad_input(tmp_path):
     scene = _scene(tmp_path)
     result = _run(["bake", str(scene), "-o", str(tmp_path / "out.txt")])
@@ -249,6 +254,7 @@ def test_mesh_command_refuses_two_scenes_writing_one_file(tmp_path, capsys):
     assert os.listdir(tmp_path / "m") == ["part.ply"]  # the first scene's, not overwritten
 
 
+@pytest.mark.slow
 def test_bake_keeps_an_sdf_area_light(tmp_path):
     """An emitting sdf ball over a floor: the baked mesh keeps the emitter
     and lights the floor as the sdf shape does; sdfgrid (which Mitsuba does
@@ -296,6 +302,7 @@ FOG = '''<scene version="3.0.0">
 </scene>'''
 
 
+@pytest.mark.slow
 def test_bake_keeps_the_medium_of_an_sdf_fog_ball(tmp_path):
     """A fog ball baked as a mesh keeps its interior medium, and sdf_volpath
     becomes volpath with the same (default) depth: plain Mitsuba renders it

@@ -74,6 +74,7 @@ def settle(render):
 
 
 @pytest.mark.parametrize("make", [part_scene, balls_scene])
+@pytest.mark.slow
 def test_frozen_renders_equal_plain_renders_bit_for_bit(make):
     scene = make()
     render = FrozenRender(scene)
@@ -93,6 +94,7 @@ def test_later_calls_trace_no_python(monkeypatch):
     assert np.array_equal(images[2], plain(scene, 2, 4))
 
 
+@pytest.mark.slow
 def test_structural_changes_retrace_and_stay_correct(monkeypatch):
     scene = part_scene()
     render = FrozenRender(scene)
@@ -118,6 +120,7 @@ def test_structural_changes_retrace_and_stay_correct(monkeypatch):
     assert frozen.recordings <= 4
 
 
+@pytest.mark.slow
 def test_a_parameter_that_picks_other_code_retraces():
     """A capsule whose ends meet is a ball (its code has no side): an update
     that joins them changes the tree's structure, and so re-traces."""
@@ -140,6 +143,7 @@ def test_a_parameter_that_picks_other_code_retraces():
     (balls_scene, "a.root.radius", 0.55),     # the dispatch's bounds grow
     (balls_scene, "b.root.radius", 0.2),      # the emitter's bounding cone shrinks
 ])
+@pytest.mark.slow
 def test_a_parameter_update_reaches_the_replay(monkeypatch, make, key, value):
     scene = make()
     render = FrozenRender(scene)
@@ -159,6 +163,7 @@ def test_a_parameter_update_reaches_the_replay(monkeypatch, make, key, value):
     assert not np.array_equal(after, before)
 
 
+@pytest.mark.slow
 def test_a_frozen_optimisation_step_has_the_plain_gradients():
     """sdf_prb under freeze: the gradient of a loss reaches the parameter
     as it does without freezing, on every step of an Adam loop."""
@@ -210,6 +215,7 @@ def test_what_the_function_raises_reaches_the_caller():
         freeze(refuse)(scene)
 
 
+@pytest.mark.slow
 def test_a_shapegroup_of_sdf_and_mesh_shapes_replays():
     """A shapegroup holding an sdf shape (its proxy mesh has area) and one
     of Mitsuba's: the tracer's own scene of the meshes rebuilds the group
@@ -236,6 +242,7 @@ def row_scene(n):
                   "bsdf": BSDFS["diffuse"]} for k in range(n)})
 
 
+@pytest.mark.slow
 def test_grouped_shapes_are_inputs_through_their_group_only():
     """The kernel inputs of a frozen render do not grow with the members of a
     group: only the representative's own values are passed, the others
@@ -252,6 +259,7 @@ def test_grouped_shapes_are_inputs_through_their_group_only():
     assert counts[0] == counts[1]
 
 
+@pytest.mark.slow
 def test_a_grouped_members_update_reaches_the_replay(monkeypatch):
     """A member that is not its group's representative (its own values are
     no input of the frozen render) changes radius: the replay renders the

@@ -27,6 +27,7 @@ def _boundary(rng, keep_a, keep_b, n=100_000):
     return np.concatenate([sa[keep_b(in_b(sa))], sb[keep_a(in_a(sb))]])
 
 
+@pytest.mark.slow
 def test_union_of_exact_sdfs_is_exact_outside_and_a_bound_inside(rng):
     a, b = _sphere_pair()
     node = a | b
@@ -44,6 +45,7 @@ def test_union_of_exact_sdfs_is_exact_outside_and_a_bound_inside(rng):
     ("intersection", lambda inside: inside, lambda inside: inside),
     ("difference", lambda inside: inside, lambda inside: ~inside),
 ])
+@pytest.mark.slow
 def test_intersection_and_difference_are_lower_bounds(rng, op, keep_a, keep_b):
     a, b = _sphere_pair()
     node = a & b if op == "intersection" else a - b
@@ -66,6 +68,7 @@ def _project_to_surface(node, p, steps=30):
 
 @pytest.mark.parametrize("name", ["smooth_union", "smooth_intersection", "smooth_difference",
                                   "ellipsoid", "twist", "bend", "nonuniform_scale", "shear"])
+@pytest.mark.slow
 def test_estimates_are_lower_bounds_of_the_distance(rng, name):
     node = CATALOGUE[name]()
     assert not node.exact

@@ -83,7 +83,8 @@ def kernel_hashes(work):
 
 
 @pytest.mark.parametrize("integrator, max_depth", [("sdf_path", 2), ("sdf_path", 4),
-                                                  ("sdf_prb", 2), ("sdf_prb", 4)])
+                                                  pytest.param("sdf_prb", 2, marks=pytest.mark.slow),
+                                                  pytest.param("sdf_prb", 4, marks=pytest.mark.slow)])
 def test_changing_a_parameter_four_times_compiles_nothing_new(integrator, max_depth):
     """Every frame after the first launches the first frame's kernels: the
     changed size (and the bounds, centre and constants derived from it)
@@ -190,6 +191,7 @@ def test_a_childs_change_reaches_its_ancestors_constants():
     assert mi_sdf.trace(tree, ray).t[0] == pytest.approx(2.0, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_prepare_makes_the_constants_again_after_a_variant_round_trip():
     """A node used in another variant drops its kernel values and constants;
     back in the first, prepare() must make them again (kernel inputs), not

@@ -73,6 +73,7 @@ def _random_rays(seed, node, n=256):
 
 @SETTINGS
 @given(tree=trees, seed=st.integers(0, 2 ** 16), method=st.sampled_from(["hart", "relaxed", "local", "csg"]))
+@pytest.mark.slow
 def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, method):
     if not tree.is_bounded():
         # (A half-space, or a union with one: trace refuses it, never
@@ -106,6 +107,7 @@ def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, me
 
 @SETTINGS
 @given(tree=trees, seed=st.integers(0, 2 ** 16))
+@pytest.mark.slow
 def test_fields_and_normals_are_finite_everywhere(tree, seed):
     rng = np.random.default_rng(seed)
     b = tree.bbox()

@@ -113,7 +113,13 @@ MIXED["bend_minus_sphere"] = lambda: mi_sdf.bend(
 TREES = {**CATALOGUE, **MIXED}
 
 
-@pytest.mark.parametrize("name", sorted(TREES))
+#: The trees of the fast subset (-m "not slow"): a closed-form leaf, the
+#: catalogue's CSG part, marched leaves among closed forms, a warp.
+FAST_TREES = ("box", "csg_part", "torus_minus_box", "bend_minus_sphere")
+
+
+@pytest.mark.parametrize("name", [n if n in FAST_TREES else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(TREES)])
 def test_csg_agrees_with_dense_sampling_and_with_hart(rng, name):
     node = TREES[name]()
     o, d = _rays(rng, 800, target=0.7)
@@ -137,6 +143,7 @@ def test_csg_agrees_with_dense_sampling_and_with_hart(rng, name):
 
 
 @pytest.mark.parametrize("name", sorted(MIXED))
+@pytest.mark.slow
 def test_csg_with_few_iterations_stays_before_the_surface(rng, name):
     node = MIXED[name]()
     o, d = _rays(rng, 600, target=0.7)

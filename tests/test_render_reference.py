@@ -91,6 +91,7 @@ MORE_BSDFS = {
 
 
 @pytest.mark.parametrize("name", sorted(MORE_BSDFS))
+@pytest.mark.slow
 def test_every_bsdf_on_an_sdf_sphere_matches_the_analytic_sphere(name):
     bsdf = MORE_BSDFS[name]
     ref = studio({"type": "sphere", "radius": 1.0, "bsdf": bsdf}, integrator="path")
@@ -126,6 +127,7 @@ def _emitters(kind, tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["point", "spot", "directional", "envmap"])
+@pytest.mark.slow
 def test_every_emitter_lights_sdfs_like_analytic_shapes(kind, tmp_path):
     extra = _emitters(kind, tmp_path)
     ref = studio({"type": "sphere", "bsdf": BSDFS["roughconductor"]}, integrator="path",

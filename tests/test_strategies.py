@@ -29,6 +29,7 @@ def _rays(rng, n=2000, target=0.7):
 
 
 @pytest.mark.parametrize("opts", STRATEGIES, ids=IDS)
+@pytest.mark.slow
 def test_no_step_ever_passes_the_surface(rng, opts):
     """The march after k evaluations (k from 1 to 40) lies before the first
     surface crossing (ground truth: dense sampling of the exact CSG)."""
@@ -117,6 +118,7 @@ WARPED = {
 
 
 @pytest.mark.parametrize("name", sorted(WARPED))
+@pytest.mark.slow
 def test_local_bounds_never_pass_the_surface_of_warped_shapes(rng, name):
     """Ground truth from the sign of the field on 6000 samples per ray (the
     sign is exact for bounds too): after every evaluation count k the local

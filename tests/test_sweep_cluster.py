@@ -48,6 +48,7 @@ def _bytes(paths):
     return [open(p, "rb").read() for p in paths]
 
 
+@pytest.mark.slow
 def test_frames_are_the_same_bits_on_one_worker_or_two(tmp_path, cluster, scene):
     two = tmp_path / "two"
     run = subprocess.run([MI_SDF, "sweep", str(scene), "--set", f"{RADIUS}=0.4:0.8:4",
@@ -64,6 +65,7 @@ def test_frames_are_the_same_bits_on_one_worker_or_two(tmp_path, cluster, scene)
                                                      ).read_text()
 
 
+@pytest.mark.slow
 def test_a_worker_killed_in_the_middle_of_a_sweep_costs_nothing_but_time(tmp_path, cluster,
                                                                         scene):
     out = tmp_path / "frames"
@@ -103,6 +105,7 @@ def test_a_worker_killed_in_the_middle_of_a_sweep_costs_nothing_but_time(tmp_pat
                                + ["ball_sweep.json"])
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_fails_within_seconds_and_writes_nothing(tmp_path, scene):
     import socket
     with socket.socket() as s:  # a port nobody listens on
@@ -121,6 +124,7 @@ def test_an_unreachable_scheduler_fails_within_seconds_and_writes_nothing(tmp_pa
     assert not (tmp_path / "frames").exists()
 
 
+@pytest.mark.slow
 def test_without_the_extra_the_command_names_it(tmp_path, scene):
     blocker = tmp_path / "no_dask" / "distributed"
     blocker.mkdir(parents=True)
@@ -167,6 +171,7 @@ def empty():
         yield c
 
 
+@pytest.mark.slow
 def test_a_scheduler_without_workers_fails_after_the_timeout_and_writes_nothing(tmp_path,
                                                                                scene, empty):
     start = time.time()
@@ -185,6 +190,7 @@ def test_a_scheduler_without_workers_fails_after_the_timeout_and_writes_nothing(
     assert not (tmp_path / "frames").exists()
 
 
+@pytest.mark.slow
 def test_a_sweep_whose_workers_all_leave_fails_after_the_timeout_keeping_its_frames(
         tmp_path, scene, empty):
     empty.scale(1)
@@ -209,6 +215,7 @@ def test_a_sweep_whose_workers_all_leave_fails_after_the_timeout_keeping_its_fra
                                + ["ball_sweep.json"])  # complete frames, nothing partial
 
 
+@pytest.mark.slow
 def test_a_worker_that_leaves_after_its_frame_finished_ends_the_sweep_too(
         tmp_path, scene, empty, monkeypatch):
     """The worker holding a finished frame's result leaves before the
@@ -237,6 +244,7 @@ def test_a_worker_that_leaves_after_its_frame_finished_ends_the_sweep_too(
     assert "the scheduler lost every worker, and none joined within 2 s" in str(result["error"])
 
 
+@pytest.mark.slow
 def test_a_frame_that_fails_on_a_worker_names_frame_worker_and_file(tmp_path, cluster):
     """A worker loads the scene itself (and keeps it; an edited file it
     loads again): its loader error comes back as one line naming the frame,
@@ -287,6 +295,7 @@ def test_a_client_that_failed_to_start_is_not_left_for_the_garbage_collector(tmp
     assert not left, left
 
 
+@pytest.mark.slow
 def test_a_sweep_that_loses_its_scheduler_says_so_and_keeps_its_frames(tmp_path, scene):
     out = tmp_path / "frames"
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,

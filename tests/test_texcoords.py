@@ -68,6 +68,7 @@ def _sdf_hits(scene, ray):
 
 
 @pytest.mark.parametrize("name", sorted(SHAPES))
+@pytest.mark.slow
 def test_frames_match_mitsubas_shape(name, rng):
     ref_shape, sdf_shape = SHAPES[name]
     ref_scene = mi.load_dict({"type": "scene", "s": ref_shape})
@@ -178,6 +179,7 @@ RENDERS = {
 
 
 @pytest.mark.parametrize("name", sorted(RENDERS))
+@pytest.mark.slow
 def test_textured_render_matches_mitsubas_shape(name):
     ref_shape, sdf_shape, bsdf = RENDERS[name]
     ref = studio({**ref_shape, "bsdf": bsdf()}, integrator="path", spp=64)
