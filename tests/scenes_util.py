@@ -1,8 +1,9 @@
 """Small comparison scenes: the same camera, lights and BSDF around either an
-SDF or Mitsuba's analytic counterpart; rendering them, and reading the
-kernels a render generates."""
+SDF or Mitsuba's analytic counterpart; rendering them, and noting which
+loops, conditionals and Mitsuba queries a render records."""
 
-import re
+import contextlib
+import dataclasses
 
 import drjit as dr
 import mitsuba as mi
@@ -66,25 +67,87 @@ def noise_ratio(test, ref_a, ref_b, cap=0.99):
             / np.minimum(noise, limit).mean())
 
 
-def kernel_ir(scene, integrator=None):
-    """The IR text of the JIT kernels that one render of ``scene`` launches
-    (Dr.Jit's kernel history). In the LLVM backend's IR a symbolic loop shows
-    as ``Symbolic loop: <label>`` (see :func:`loops`), a virtual call as
-    ``Call: <Class>::<method>()`` and an Embree ray query as ``Ray trace``."""
-    was = dr.flag(dr.JitFlag.KernelHistory)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
+#: Mitsuba's methods whose calls :func:`recording` notes: Embree's ray
+#: queries, emitter sampling, and the media's and phase functions' virtual calls.
+RECORDED_CALLS = (("Scene", "ray_intersect"), ("Scene", "ray_intersect_preliminary"),
+                  ("Scene", "ray_test"), ("Scene", "sample_emitter_direction"),
+                  ("MediumPtr", "sample_interaction"), ("PhaseFunctionPtr", "sample"))
+
+
+@dataclasses.dataclass
+class Recording:
+    """What the code run under :func:`recording` put into its kernels:
+    the labels of its symbolic loops and conditionals (``dr.while_loop``,
+    ``dr.if_stmt``: a ``while``/``if`` under ``@dr.syntax`` too), those
+    recorded inside each loop's body (``inside[label]``: what runs in that
+    loop's kernel), and its calls of :data:`RECORDED_CALLS` as
+    (``"Class.method"``, Embree's coherence hint: True or False as a
+    literal, ``"by lane"`` for a mask)."""
+    loops: set = dataclasses.field(default_factory=set)
+    conditionals: set = dataclasses.field(default_factory=set)
+    inside: dict = dataclasses.field(default_factory=dict)
+    calls: list = dataclasses.field(default_factory=list)
+
+    def called(self, name):
+        return [hint for method, hint in self.calls if method == name]
+
+
+def _coherence(method, args, kwargs):
+    """The ``coherent`` argument of a ray query: ``ray_intersect(ray,
+    flags, coherent, active)``, ``ray_test(ray, coherent, active)``; the
+    overloads without it (``(ray, active)``) are incoherent."""
+    position = {"ray_intersect": 2, "ray_intersect_preliminary": 2, "ray_test": 1}.get(method)
+    if position is None:
+        return None
+    coherent = kwargs.get("coherent", args[position] if len(args) >= 3 else False)
+    if isinstance(coherent, bool):
+        return coherent
+    return bool(coherent[0]) if coherent.state == dr.VarState.Literal else "by lane"
+
+
+@contextlib.contextmanager
+def recording():
+    """Note what the code in the ``with`` block records (a :class:`Recording`):
+    Dr.Jit's loop and conditional constructs and Mitsuba's methods are
+    wrapped for the block's duration, and called through unchanged."""
+    found, saved, enclosing = Recording(), [], []
+
+    def wrap(owner, name, note, nests=False):
+        real = getattr(owner, name)
+        saved.append((owner, name, real))
+
+        def noted(*args, **kwargs):
+            note(args, kwargs)
+            if not nests:
+                return real(*args, **kwargs)
+            enclosing.append(kwargs.get("label"))
+            try:
+                return real(*args, **kwargs)  # (which traces the body)
+            finally:
+                enclosing.pop()
+        setattr(owner, name, noted)
+
+    def construct(labels):
+        def note(args, kwargs):
+            labels.add(kwargs.get("label"))
+            for outer in enclosing:
+                found.inside.setdefault(outer, set()).add(kwargs.get("label"))
+        return note
+    wrap(dr, "while_loop", construct(found.loops), nests=True)
+    wrap(dr, "if_stmt", construct(found.conditionals))
+    for cls, name in RECORDED_CALLS:
+        wrap(getattr(mi, cls), name, lambda a, k, name=f"{cls}.{name}": found.calls.append(
+            (name, _coherence(name.split(".")[1], a[1:], k))))
     try:
-        dr.kernel_history()  # clear
-        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=0))
-        history = dr.kernel_history([dr.KernelType.JIT])
+        yield found
     finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, was)
-    return "\n".join(k["ir"].getvalue() for k in history)
+        for owner, name, real in reversed(saved):
+            setattr(owner, name, real)
 
 
-def loops(ir, conditionals=False):
-    """The labels of the symbolic loops (and with ``conditionals``, of the
-    symbolic conditionals) in kernel ``ir``: exact names, so that
-    ``sphere_trace_hart`` is not mistaken for ``sphere_trace_hart_two_sided``."""
-    kinds = "loop|conditional" if conditionals else "loop"
-    return set(re.findall(rf"Symbolic (?:{kinds}): (.+?)\s*$", ir, flags=re.MULTILINE))
+def recorded(scene, integrator=None):
+    """The :class:`Recording` of one render of ``scene`` (one sample per
+    pixel), its kernels evaluated."""
+    with recording() as found:
+        dr.eval(mi.render(scene, integrator=integrator, spp=1, seed=0))
+    return found

@@ -133,6 +133,7 @@ BANDS = {"radius of a spherical dent (its rim hides the wall behind)": 0.0025}
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow
 def test_gradients_match_finite_differences(case):
     part, key, make, x0, h, sun, *camera = CASES[case]
     sc = scene(part, sun=sun, **({"origin": camera[0]} if camera else {}))
@@ -143,6 +144,7 @@ def test_gradients_match_finite_differences(case):
     assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
 
 
+@pytest.mark.slow
 def test_silhouette_only_gradient_comes_from_the_boundary_term():
     """A black sphere on a constant sky, max_depth 1: the image changes only
     through the silhouette. Mitsuba's prb (no visibility terms) gets 0 on
@@ -200,6 +202,7 @@ def test_forward_and_reverse_mode_agree():
     assert forward == pytest.approx(reverse, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_mode_agree_with_two_sdf_shapes():
     """Two sdf shapes, the second's radius: forward mode runs the queries
     over the shapes as a loop, not a dr.switch, through which Dr.Jit could
@@ -224,6 +227,7 @@ def test_a_parameter_nothing_sees_has_zero_gradient():
     assert grad == 0.0
 
 
+@pytest.mark.slow
 def test_bsdf_and_emitter_gradients_on_an_sdf():
     """Gradients reach the SDF's BSDF and the emitters (interior terms)."""
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65))
@@ -237,11 +241,10 @@ def test_bsdf_and_emitter_gradients_on_an_sdf():
 
 def reverse_pass(sc, key, make, x0, monkeypatch):
     """One reverse-mode pass (``dr.backward``) of a render of ``sc`` with a
-    gradient on ``key``: (the labels of the symbolic loops and conditionals
-    in the kernels it launches, how often it traced a silhouette band, the
-    labels of each kernel)."""
+    gradient on ``key``: (what it records, a scenes_util.Recording; how
+    often it traced a silhouette band)."""
     from mi_sdf.plugins.scene import resolve
-    from scenes_util import loops
+    from scenes_util import recording
     traced = []
 
     def counted(*args, **kwargs):
@@ -253,24 +256,18 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
     dr.enable_grad(x)
     params[key] = make(x)
     params.update()
-    # (The history must be on from the render: the reverse pass's kernels
-    # are only recorded then.)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         img = mi.render(sc, params, spp=1, seed=0)
         dr.eval(img)
-        dr.kernel_history()  # clear
         monkeypatch.setattr(resolve, "closest_approach", counted)
-        dr.backward(loss(img))
-        dr.eval(dr.grad(x))
-        kernels = [loops(k["ir"].getvalue(), conditionals=True)
-                   for k in dr.kernel_history([dr.KernelType.JIT])]
+        with recording() as found:
+            dr.backward(loss(img))
+            dr.eval(dr.grad(x))
     finally:
         monkeypatch.undo()
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
         params[key] = make(x0)
         params.update()
-    return set().union(*kernels), len(traced), kernels
+    return found, len(traced)
 
 
 def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
@@ -280,13 +277,15 @@ def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     of 1.9x on the CSG part.) A node parameter brings the bands of the
     camera, shadow and bounce rays back."""
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
-    labels, bands, _ = reverse_pass(sc, "obj.bsdf.reflectance.value",
-                                    lambda x: mi.Color3f(x), 0.5, monkeypatch)
-    assert "sdf_prb (Backward)" in labels  # (the replay was read)
+    found, bands = reverse_pass(sc, "obj.bsdf.reflectance.value",
+                                lambda x: mi.Color3f(x), 0.5, monkeypatch)
+    assert "sdf_prb (Backward)" in found.loops  # (the replay was read)
     assert bands == 0
     band_code = {"closest_approach", "sdf_prb_incoming_boundary", "sdf_prb_crease_band",
                  "sdf_prb_shadow_boundary"}
-    labels, bands, _ = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    assert not band_code & (found.loops | found.conditionals)
+    found, bands = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    labels = found.loops | found.conditionals
     assert bands > 0
     assert band_code <= labels, band_code - labels
 
@@ -302,13 +301,13 @@ def test_the_paths_just_inside_silhouettes_are_traced_apart_from_the_replay(
     the replay traces them."""
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
     sc.integrator().record_hits = record_hits
-    _, bands, kernels = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
+    found, bands = reverse_pass(sc, "obj.root.1.radius", same, 0.65, monkeypatch)
     assert bands > 0
-    replay = [k for k in kernels if "sdf_prb (Backward)" in k]
-    inside = [k for k in kernels if "sdf_prb_inside_ray" in k]
-    assert len(replay) == 1 and len(inside) == 1, kernels
-    assert "sdf_prb_incoming_boundary" in replay[0]
-    assert (inside == replay) != record_hits, kernels
+    replay = found.inside["sdf_prb (Backward)"]
+    own = found.inside.get("sdf_prb_band_entries", set())
+    assert "sdf_prb_incoming_boundary" in replay and "sdf_prb_inside_ray" in found.loops
+    assert ("sdf_prb_inside_ray" in own) == record_hits, found.inside
+    assert ("sdf_prb_inside_ray" in replay) != record_hits, found.inside
 
 
 #: The replays ``gradients_with_and_without_the_hit_record`` compares: the
@@ -359,6 +358,7 @@ def assert_replays_agree(out):
 
 
 @pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
+@pytest.mark.slow
 def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_traces(
         max_depth, mode, monkeypatch):
     """The replay rebuilds each vertex from its primal pass's record
@@ -378,6 +378,7 @@ def test_a_replay_that_reads_the_recorded_hits_gets_the_gradients_of_one_that_tr
     assert_replays_agree(out)
 
 
+@pytest.mark.slow
 def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette(monkeypatch):
     """Vertices on either of two SDF shapes (the record's placement index
     above 0), paths that Russian roulette ends from their second vertex:
@@ -392,6 +393,7 @@ def test_the_hit_record_of_two_sdf_shapes_under_russian_roulette(monkeypatch):
     assert_replays_agree(out)
 
 
+@pytest.mark.slow
 def test_the_band_entries_of_an_emitting_dent_that_sees_its_own_rim(monkeypatch):
     """Bounce rays from inside an emitting part's dent pass its rim and,
     just inside, meet its own light, whose share of the boundary term is
@@ -408,6 +410,7 @@ def test_the_band_entries_of_an_emitting_dent_that_sees_its_own_rim(monkeypatch)
 
 
 @pytest.mark.parametrize("mode, max_depth", [("reverse", 2), ("forward", 4)])
+@pytest.mark.slow
 def test_the_hit_record_of_a_scene_without_sdfs(mode, max_depth, monkeypatch):
     """No SDF anywhere: the record holds meshes and shadow rays only, and
     the gradients are those of a replay that traces."""
@@ -472,6 +475,7 @@ def test_record_hits_must_be_a_boolean():
 
 @pytest.mark.parametrize("emitting", [False, True])
 @pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
+@pytest.mark.slow
 def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin, emitting):
     """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
     image of a box minus a sphere seen edge-on, every pixel finite; also
@@ -525,6 +529,7 @@ FLOOR = {"type": "rectangle",
 
 
 @pytest.mark.parametrize("indirect_boundary", [True, False])
+@pytest.mark.slow
 def test_gradient_through_interreflection(indirect_boundary):
     """A white sphere just above a white floor, max_depth 4: most of the
     radius's gradient comes from light between the two (the floor seeing
@@ -549,6 +554,7 @@ SIDE_LIGHT = {"type": "rectangle",
 
 
 @pytest.mark.parametrize("indirect_boundary", [True, False])
+@pytest.mark.slow
 def test_the_shadow_of_an_area_light_with_and_without_bounce_ray_terms(indirect_boundary):
     """A black sphere's shadow on a floor from an area light (not a delta
     light: both of MIS's strategies reach it). Shadow rays carry their
@@ -588,6 +594,7 @@ EMITTING = {
 
 
 @pytest.mark.parametrize("case", EMITTING)
+@pytest.mark.slow
 def test_gradient_of_an_emitting_sdf_on_the_floor_it_lights(case):
     """As the light grows or moves, the floor's light changes mostly
     through the light's silhouette as the floor sees it. Emitter sampling
@@ -602,6 +609,7 @@ def test_gradient_of_an_emitting_sdf_on_the_floor_it_lights(case):
     assert ad == pytest.approx(fd, rel=0.1), (ad, fd)
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_mode_agree_on_an_emitting_sdf():
     sc = emitting_sphere_above_a_floor(mi_sdf.sphere(0.5))
     reverse, forward = reverse_and_forward(sc, "obj.root.radius", same, 0.5, spp=32)

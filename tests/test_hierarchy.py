@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from scenes_util import kernel_ir, loops, noise_ratio, render, studio
+from scenes_util import noise_ratio, recorded, render, studio
 
 T = mi.ScalarTransform4f
 RNG = np.random.default_rng(7)
@@ -50,6 +50,7 @@ def _rays(n=4000):
 
 
 @pytest.mark.parametrize("instanced", [False, True])
+@pytest.mark.slow
 def test_walked_hits_are_the_scanned_hits(monkeypatch, instanced):
     """Nearest hits and shadow-ray tests through the hierarchy equal those
     of the scan over every box, for rays starting inside boxes too;
@@ -99,22 +100,22 @@ def test_the_nearest_placement_is_traced_first_and_the_rest_skipped(monkeypatch,
     assert ref.iterations[0] >= 2 and hit.iterations[0] == ref.iterations[0]
 
 
-def _ir_loops(n):
-    """The kernels' loop labels for a scene of ``n`` spheres, and whether
-    ``--explain`` says it walks a hierarchy."""
+def _recorded_loops(n):
+    """The loop labels a render of a scene of ``n`` spheres records, and
+    whether ``--explain`` says it walks a hierarchy."""
     from mi_sdf.plugins.scene.plan import ScenePlan
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.1, center=(0.3 * k - 1.0, 0.0, 0.0)).to_dict()
                for k in range(n)}
     scene = studio(None, size=8, spp=1, max_depth=2, extra=spheres)
     explained = "walking a hierarchy over their bounds" in "\n".join(ScenePlan(scene).explain())
-    return loops(kernel_ir(scene)), explained
+    return recorded(scene).loops, explained
 
 
 def test_the_hierarchy_is_walked_from_bvh_min_placements_on():
     from mi_sdf.plugins.scene.placements import BVH_MIN_PLACEMENTS
-    walked, explained = _ir_loops(BVH_MIN_PLACEMENTS)
+    walked, explained = _recorded_loops(BVH_MIN_PLACEMENTS)
     assert "sdf_bvh" in walked and explained
-    scanned, explained = _ir_loops(BVH_MIN_PLACEMENTS - 1)
+    scanned, explained = _recorded_loops(BVH_MIN_PLACEMENTS - 1)
     assert "sdf_bvh" not in scanned and "sdf_dispatch" in scanned and not explained
 
 
@@ -209,6 +210,7 @@ def _traced(monkeypatch, scene):
     return len(calls), image
 
 
+@pytest.mark.slow
 def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypatch):
     """The mixed scene's 16 shapes form 5 groups (spheres, boxes, each
     capsule alone, glass spheres): each call site traces 5 tracers instead

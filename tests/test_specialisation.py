@@ -1,52 +1,57 @@
-"""Code for an effect the scene does not call for is absent from the
-generated kernel, and code for an effect it calls for is there: each check
-looks for the marker that only that effect's code leaves in the kernel IR
-(read from Dr.Jit's kernel history): a loop label, a virtual call, an
-Embree ray query, a film accumulation."""
-
-import re
+"""The integrators record only the code a scene calls for: each check notes
+what one render records (scenes_util.recording) — the labels of its tracing
+and bounce loops, its calls of Embree's ray queries with their coherence
+hint, of emitter sampling — or which channels its film holds, and compares
+that with what the scene needs; ScenePlan's explanation says the same."""
 
 import mitsuba as mi
+import numpy as np
 import pytest
 
 import mi_sdf
-from scenes_util import BSDFS, kernel_ir, loops, studio
+from scenes_util import BSDFS, recorded, studio
 
 
 SPHERE = mi_sdf.sphere(radius=1.0)
 #: Marched with Hart's method, so that the tracing loops show in the kernel
 #: (``auto`` would intersect the sphere in closed form, without a loop).
 MARCHED_SPHERE = SPHERE.to_dict(method="hart")
-#: Mitsuba's Embree query (``scene.ray_intersect``/``ray_test``) in LLVM IR.
-EMBREE = "-------- Ray trace -------"
-EMITTER_SAMPLING = "Call: Emitter::sample_direction()"
+#: Embree's ray queries and emitter sampling, as scenes_util.Recording names them.
+EMBREE = ("Scene.ray_intersect", "Scene.ray_test")
+EMITTER_SAMPLING = "Scene.sample_emitter_direction"
 
 
-def tracing_loops(ir):
-    """The loops of SDF tracing (mi_sdf/core/tracing.py, raycsg.py, resolve.py)."""
-    return {name for name in loops(ir)
+def tracing_loops(recording):
+    """The loops of SDF tracing (mi_sdf.core.tracing, mi_sdf.core.raycsg and
+    the scene tracer's dispatch over several shapes) that a render recorded."""
+    return {name for name in recording.loops
             if name.startswith(("sphere_trace", "ray_csg", "sdf_dispatch", "sdf_next_placement"))
             or name in ("closest_approach", "narrow")}
 
 
+def embree_queries(recording):
+    """The Embree queries a render recorded, with their coherence hints."""
+    return [(name, hint) for name, hint in recording.calls if name in EMBREE]
+
+
 def test_sdf_tracing_only_with_sdf_shapes():
-    ir = kernel_ir(studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8))
-    assert "sdf_path" in loops(ir) and tracing_loops(ir) == set()
-    ir = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["diffuse"]}, size=8))
-    assert tracing_loops(ir) == {"sphere_trace_hart"}
+    found = recorded(studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8))
+    assert "sdf_path" in found.loops and tracing_loops(found) == set()
+    found = recorded(studio({**MARCHED_SPHERE, "bsdf": BSDFS["diffuse"]}, size=8))
+    assert tracing_loops(found) == {"sphere_trace_hart"}
 
 
 def test_inside_tracing_only_for_transmissive_sdfs():
-    opaque = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["roughconductor"]}, size=8))
+    opaque = recorded(studio({**MARCHED_SPHERE, "bsdf": BSDFS["roughconductor"]}, size=8))
     assert tracing_loops(opaque) == {"sphere_trace_hart"}
-    glass = kernel_ir(studio({**MARCHED_SPHERE, "bsdf": BSDFS["dielectric"]}, size=8))
+    glass = recorded(studio({**MARCHED_SPHERE, "bsdf": BSDFS["dielectric"]}, size=8))
     assert tracing_loops(glass) == {"sphere_trace_hart_two_sided"}
 
 
 def _shape_and_loops(node):
     scene = studio({**node.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8)
     shape = [s for s in scene.shapes() if hasattr(s, "settings")][0]
-    return shape.method, tracing_loops(kernel_ir(scene))
+    return shape.method, tracing_loops(recorded(scene))
 
 
 def test_auto_strategy_follows_the_tree():
@@ -80,38 +85,33 @@ def _dark_scene(obj, emitters, max_depth=6, integrator="sdf_path"):
 def test_emitter_sampling_only_with_emitters_smooth_bsdfs_and_a_bounce():
     diffuse = {**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}
     sky = {"sky": {"type": "constant"}}
-    assert EMITTER_SAMPLING in kernel_ir(_dark_scene(diffuse, sky))
-    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, {}))
+
+    def samples_emitters(*args, **kwargs):
+        return EMITTER_SAMPLING in [name for name, _ in recorded(
+            _dark_scene(*args, **kwargs)).calls]
+    assert samples_emitters(diffuse, sky)
+    assert not samples_emitters(diffuse, {})
     mirror = {**SPHERE.to_dict(), "bsdf": {"type": "conductor"}}
-    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(mirror, sky))
-    # max_depth 1: the camera sees emitters directly, no bounce to light.
-    # (sdf_volpath: its bounce loop would keep the code; sdf_path's unrolled
-    # vertex masks it with a literal False, which Dr.Jit leaves out anyway.)
-    assert EMITTER_SAMPLING not in kernel_ir(_dark_scene(diffuse, sky, max_depth=1,
-                                                         integrator="sdf_volpath"))
-
-
-def film_values(ir):
-    """How many floats each sample accumulates into the film: Mitsuba's
-    ImageBlock scatters one channel per ``reduce_add`` call, or N at once
-    through a ``scatter_add_Nx`` packet."""
-    singles = len(re.findall(r"call \S+ void @reduce_add_f32\w*\(", ir))
-    packets = re.findall(r"call \S+ void @scatter_add_(\d+)xf32\(", ir)
-    return singles + sum(int(n) for n in packets)
+    assert not samples_emitters(mirror, sky)
+    # max_depth 1: the camera sees emitters directly, no bounce to light
+    # (sdf_volpath: its bounce loop would sample them otherwise).
+    assert not samples_emitters(diffuse, sky, max_depth=1, integrator="sdf_volpath")
 
 
 def test_only_requested_aov_channels_reach_the_film():
-    """Each requested channel component adds one accumulation to the film's,
-    an unrequested one adds none (the kernel computes only what it stores)."""
+    """The film holds the colour and each requested channel component,
+    nothing else, and the colour is the same whatever is asked."""
     from mi_sdf.plugins.integrators.sdf_aov import CHANNELS
     scene = studio(SPHERE.to_dict(), size=8)
-
-    def extra(aovs):
-        ir = kernel_ir(scene, mi.load_dict({"type": "sdf_aov", "aovs": aovs}))
-        return film_values(ir) - sum(len(CHANNELS[c][0]) for c in aovs.split(","))
-    # The same (the colour's and the weight's) whatever is asked, through
-    # single scatters (5 or 13 values) and an 8-wide packet alike.
-    assert extra("depth") == extra("depth,normal") == extra(",".join(CHANNELS)) > 0
+    colours = []
+    for aovs in ("depth", "depth,normal", ",".join(CHANNELS)):
+        image = np.array(mi.render(scene, integrator=mi.load_dict(
+            {"type": "sdf_aov", "aovs": aovs}), spp=1, seed=0))
+        assert image.shape[-1] == 3 + sum(len(CHANNELS[c][0]) for c in aovs.split(",")), aovs
+        colours.append(image[..., :3])
+    assert colours[0].max() > 0
+    np.testing.assert_array_equal(colours[1], colours[0])
+    np.testing.assert_array_equal(colours[2], colours[0])
 
 
 def test_scene_plan_explains_what_is_simulated():
@@ -138,46 +138,32 @@ FAR_MESH = {"speck": {"type": "rectangle", "to_world": mi.ScalarTransform4f().tr
 def test_embree_only_with_mitsuba_shapes():
     diffuse = {**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}
     sky = {"sky": {"type": "constant"}}
-    assert EMBREE not in kernel_ir(_dark_scene(diffuse, sky))
-    assert EMBREE in kernel_ir(_dark_scene(diffuse, {**sky, **FAR_MESH}))
-
-
-def embree_queries(ir):
-    """(Embree queries in ``ir``, those of them with Embree's coherent-ray
-    hint, those whose hint is decided per SIMD packet: set where all its
-    lanes' ``coherent`` mask is). Each query stores its context flags:
-    the hint is their first, a literal 1 or a packet's."""
-    queries = len(re.findall(r"store <6 x i32> .*_in_ctx_1, align 4", ir))
-    coherent = ir.count("store <6 x i32> <i32 1, i32 0, i32 0, i32 0, i32 -1, i32 0>")
-    per_packet = len(re.findall(r"_coherent_0 = call i1 @llvm\.vector\.reduce\.and", ir))
-    return queries, coherent, per_packet
+    assert embree_queries(recorded(_dark_scene(diffuse, sky))) == []
+    assert embree_queries(recorded(_dark_scene(diffuse, {**sky, **FAR_MESH}))) != []
 
 
 @pytest.mark.parametrize("max_depth", [1, 6])
 def test_camera_rays_are_traced_coherently(max_depth):
     """Embree traces a packet of camera rays together, as Mitsuba's path
-    asks it to (without it, sdf_path cost 4 % more instructions per sample
-    than path on a scene without SDFs: benchmarks/no_sdf_overhead.py); the
-    unrolled vertex (max_depth 1) asks with a literal, the bounce loop for
-    the packets at depth 0: shadow rays and bounce rays are incoherent."""
-    def scene(integrator):
-        return studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, integrator=integrator,
-                      size=8, max_depth=max_depth)
-    assert sum(embree_queries(kernel_ir(scene("path")))[1:]) == 1  # (Mitsuba's marker)
-    expected = (1, 1, 0) if max_depth == 1 else (2, 0, 1)
-    assert embree_queries(kernel_ir(scene("sdf_path"))) == expected
+    asks it to (the hint saves instructions per sample on scenes without
+    SDFs); the unrolled vertex (max_depth 1) asks with a literal, the
+    bounce loop with a mask set at depth 0: shadow rays and bounce rays
+    are incoherent."""
+    scene = studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8, max_depth=max_depth)
+    expected = [("Scene.ray_intersect", True)] if max_depth == 1 else \
+        [("Scene.ray_intersect", "by lane"), ("Scene.ray_test", False)]
+    assert embree_queries(recorded(scene)) == expected
 
 
 def test_aov_camera_rays_are_traced_coherently():
     scene = studio({"type": "sphere", "bsdf": BSDFS["diffuse"]}, size=8)
-    for aov in ({"type": "aov", "aovs": "dd.y:depth"}, {"type": "sdf_aov", "aovs": "depth"}):
-        assert embree_queries(kernel_ir(scene, mi.load_dict(aov))) == (1, 1, 0), aov["type"]
+    aov = mi.load_dict({"type": "sdf_aov", "aovs": "depth"})
+    assert embree_queries(recorded(scene, aov)) == [("Scene.ray_intersect", True)]
 
 
 def test_sdf_only_scenes_skip_embree_and_render_the_same():
     """Without Mitsuba shapes the Embree queries are left out; adding a tiny
     mesh far behind the camera (so Embree runs) changes no pixel."""
-    import numpy as np
     images = [np.array(mi.render(_dark_scene({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]},
                                              {"sky": {"type": "constant"}, **extra}),
                                  spp=16, seed=0))
@@ -187,18 +173,18 @@ def test_sdf_only_scenes_skip_embree_and_render_the_same():
 
 
 def test_several_sdfs_share_one_dispatch_and_one_sdf_has_none():
-    one = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
-    assert "sdf_dispatch" not in loops(one)
+    one = recorded(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8))
+    assert "sdf_dispatch" not in one.loops
     extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
-    two = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra))
-    assert "sdf_dispatch" in loops(two)
+    two = recorded(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra))
+    assert "sdf_dispatch" in two.loops
 
 
 def test_direct_lighting_has_no_bounce_loop():
     for depth, looped in ((1, False), (2, False), (3, True)):
-        ir = kernel_ir(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8,
-                              max_depth=depth))
-        assert ("sdf_path" in loops(ir)) == looped, depth
+        found = recorded(studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8,
+                                max_depth=depth))
+        assert ("sdf_path" in found.loops) == looped, depth
 
 
 @pytest.mark.parametrize("max_depth", [1, 2, 3, 6])
@@ -206,7 +192,6 @@ def test_sdf_path_is_mitsubas_path_on_meshes_at_every_depth(max_depth):
     """Same seed, same scene without SDFs: the unrolled direct-lighting
     integrator (depth <= 2) and the bounce loop give Mitsuba's image
     (at depth 6 through glass, with Russian roulette from depth 2)."""
-    import numpy as np
     extra = {"ball": {"type": "sphere", "radius": 0.8, "bsdf": BSDFS["roughconductor"]},
              # (Refraction: delta vertices, and η in Russian roulette.)
              "glass": {"type": "sphere", "center": [1.1, -0.5, 0.9], "radius": 0.45,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from scenes_util import blocks, kernel_ir, studio
+from scenes_util import blocks, recorded, studio
 
 
 T = mi.ScalarTransform4f
@@ -111,6 +111,7 @@ CASES = {"coloured_glass": ("glass", "haze", False), "rough_glass": ("rough_glas
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.slow
 def test_sdf_media_match_volpath_on_mitsubas_sphere(case):
     assert mean_z2(case_scene(case, True, "sdf_volpath"), case) < MAX_MEAN_Z2
 
@@ -130,6 +131,7 @@ def test_sdf_sphere_takes_the_paths_of_mitsubas_sphere(case, method):
     assert a.mean() > 0.05 and np.mean(parted) < 0.02
 
 
+@pytest.mark.slow
 def test_sdf_area_light_seen_through_fog_matches_volpath():
     """An emitting SDF sphere beside the fog (sampled by plugins/scene/lights.py:
     from surfaces and from scattering events in the fog), against Mitsuba's
@@ -147,6 +149,7 @@ def test_sdf_area_light_seen_through_fog_matches_volpath():
 
 
 @pytest.mark.parametrize("change", ["denser", "larger"])
+@pytest.mark.slow
 def test_comparison_detects_a_small_change(change):
     """The statistic fails a fog 10 % denser, or a sphere 2 % larger."""
     if change == "denser":
@@ -177,11 +180,15 @@ def test_same_seed_same_image_as_volpath_without_sdfs(case, max_depth, hide):
 
 
 def test_medium_code_only_for_scenes_with_media():
+    """A render samples media and phase functions only in a scene with a
+    medium."""
     sphere = {**mi_sdf.sphere(radius=1.0).to_dict(), "bsdf": NULL}
-    plain = kernel_ir(studio(sphere, integrator="sdf_volpath", size=8))
-    assert "Symbolic loop: sdf_volpath" in plain and "Medium::" not in plain
-    hazy = kernel_ir(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8))
-    assert "Medium::sample_interaction" in hazy and "PhaseFunction::sample" in hazy
+    media_calls = ("MediumPtr.sample_interaction", "PhaseFunctionPtr.sample")
+    plain = recorded(studio(sphere, integrator="sdf_volpath", size=8))
+    assert "sdf_volpath" in plain.loops
+    assert not any(plain.called(name) for name in media_calls)
+    hazy = recorded(studio({**sphere, "interior": HAZE}, integrator="sdf_volpath", size=8))
+    assert all(hazy.called(name) for name in media_calls)
 
 
 def test_plan_reports_the_media():
