@@ -28,7 +28,7 @@ its quad in another. Sums are gathered, never accumulated by atomics, so the
 mesh does not depend on thread timing.
 
 ``method="marching_cubes"`` meshes a dense grid with scikit-image instead (the
-reference the comparison in the README measures against).
+reference that dual contouring is compared with).
 """
 
 from __future__ import annotations
@@ -60,9 +60,8 @@ QEF_CUTOFF = 0.1
 #: the grid axes passes beside cells whose crossings see both of its
 #: planes, and a corner of a rotated box pokes into cells with no grid
 #: point inside (no vertex of their own): their QEF minimum lies outside
-#: the cell, and clipped into it the vertex fell onto one face, so that the
-#: triangles across the crease cut it (rotated boxes: face centres p99.9
-#: 0.10 cells at 32 cells, a corner 0.155 at 24; 0.000 now). A crease
+#: the cell, and a vertex clipped into the cell would fall onto one face,
+#: so that the triangles across the crease would cut it. A crease
 #: vertex (two singular values kept) always may. A corner (three) only where
 #: its QEF minimum lies within the margin, on the surface (|f| <= ON_SURFACE
 #: cells), and the point clipped into the cell does not: near a curved
@@ -77,11 +76,11 @@ JACOBI_SWEEPS = 5
 BISECTIONS = 8
 #: The band level (blocks of PREDICT_AT^3 cells) whose blocks predict the
 #: mesh's size (a surface crossing a block of s^3 cells crosses about s^2
-#: of them, each about two triangles; 0.8 of that on the default part at
-#: every level) and the memory it needs, before the finer levels take it.
+#: of them, each about two triangles) and the memory it needs, before the
+#: finer levels take it.
 PREDICT_AT = 16
-#: Peak memory of dual contouring per triangle (61 measured on the default
-#: part at 512 cells, in the measurements of benchmarks/mesh_scaling.py).
+#: Peak memory of dual contouring per triangle, in bytes (at least what
+#: benchmarks/mesh_scaling.py finds, so that the check errs on the safe side).
 BYTES_PER_TRIANGLE = 64
 #: Cells along each side of a block of the cell index (a power of two: the
 #: index's dense table has one entry per BLOCK^3 cells, each block that
@@ -372,8 +371,8 @@ class CellIndex:
     bits) with the prefix sum of its words' bit counts. A lookup is three
     gathers and a bit count (no sort, no hash), and the ranks number the
     cells block by block (blocks in grid order, cells in grid order inside
-    their block). A flat bitmap of the grid took 8 bytes per 32 cells:
-    2.2 GB at 2048 cells, 17 GB at 4096."""
+    their block). (A flat bitmap of the grid would take 8 bytes per 32
+    cells: 17 GB at 4096 cells.)"""
 
     def __init__(self, grid, cells):
         blocks = [-(-int(d) // BLOCK) for d in grid.dims]
@@ -584,7 +583,7 @@ def dual_contour(node, grid):
 def _release():
     """Hands Dr.Jit's cache of freed buffers back to the system: each stage
     makes arrays of other sizes than the last, so the cache would only add
-    to the peak (at 512 cells 454 MB above the start, 229 MB with this)."""
+    to the peak memory."""
     dr.flush_malloc_cache()
 
 
@@ -746,8 +745,8 @@ def contour(node, resolution=None, max_error=None, method="dual_contouring"):
             return vertices, triangles, resolution
         needed = _needed_resolution(resolution, errors, max_error)
         if needed > MAX_RESOLUTION:
-            # (Refused before meshing a grid that cannot reach it: at 4096
-            # cells the default part's mesh takes 15 GB and 3 minutes.)
+            # (Refused before meshing a grid that cannot reach it: the
+            # finest grids take gigabytes of memory and minutes.)
             raise ValueError(f"to_mesh(): max_error={max_error} is not reached at resolution "
                              f"{resolution} (error {errors[-1]:.3g}); about {needed:.0f} cells "
                              f"would be needed, the largest is {MAX_RESOLUTION}")

@@ -152,7 +152,7 @@ class Node:
 
         Example: ``mi_sdf.sphere().prepare()``"""
         # (Once per state of the tree: kernels call it for every query they
-        # trace, and each walk cost Python time.)
+        # trace, and each walk costs Python time.)
         made_for = (mi.variant(), self.stamp())
         if self._prepared == made_for:
             return
@@ -230,8 +230,8 @@ class Node:
 
         Example: ``s = mi_sdf.sphere(); a = s.stamp(); s.set_params({}); s.stamp() != a``"""
         # (Asked for each derived constant as kernels are traced: kept while
-        # no parameter anywhere was set since, as walking the tree each
-        # time was about 9 % of a derivative pass's Python time, cProfile.)
+        # no parameter anywhere was set since, so that the tree is not
+        # walked for each one, a cost a derivative pass would pay in Python.)
         latest = _Changes.latest  # (read before the walk)
         if self._subtree_stamp[0] != latest:
             self._subtree_stamp = (latest, max(n._stamp for _, n in self.walk()))
@@ -242,7 +242,7 @@ class Node:
         not gradient tracking is suspended where it is asked.) No parameters.
 
         Example: ``mi_sdf.sphere().requires_grad()`` is False"""
-        with dr.resume_grad():  # (once for the tree: 64 shapes ask every render)
+        with dr.resume_grad():  # (once for the tree: every shape asks at every render)
             return any(value is not None and dr.grad_enabled(value)
                        for _, n in self.walk() for value in n._kernel.values())
 

@@ -61,10 +61,10 @@ REFINE_STEPS = 8
 #: 8 float32 ulps, relative: the finest resolvable distance at a coordinate.
 FLOAT_REL_EPS = 8 * 2.0 ** -24
 
-#: Default eps as a fraction of the bounding-box diagonal. The accuracy-
-#: versus-time benchmark finds Hart at eps ~ 4e-6 of the scene size the
-#: cheapest setting whose 99th-percentile hit error stays below 1e-4 of the
-#: size on every scene (grazing hits, error eps/cos, set the 99th percentile).
+#: Default eps as a fraction of the bounding-box diagonal: the cheapest
+#: setting of Hart's method whose 99th-percentile hit error stays below 1e-4
+#: of the size on every scene of benchmarks/accuracy_vs_time.py (grazing
+#: hits, whose error is eps / cos, set the 99th percentile).
 DEFAULT_RELATIVE_EPS = 4e-6
 
 #: The tracer settings and their defaults: the one source for :func:`trace`
@@ -193,8 +193,8 @@ def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["ep
         eps: convergence threshold on f / L, in world units (default None:
             :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the node's
             bounding box, :func:`default_eps`, rendering-grade at any scale).
-            Never below what float32 resolves at the ray's coordinates A Dr.Jit
-            ``Float`` is taken as a kernel input, unchecked.
+            Never below what float32 resolves at the ray's coordinates. A
+            Dr.Jit ``Float`` is taken as a kernel input, unchecked.
         max_iter: distance evaluations per ray before the ray is reported
             ``exhausted`` (default 1024).
         method: ``hart``, ``relaxed``, ``local``, ``csg`` (:data:`METHODS`)

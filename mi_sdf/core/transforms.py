@@ -511,7 +511,8 @@ class Repeat(Node):
     (distance to the shared cell face + clearance) away, where clearance is
     the gap between the child's bounding box and its cell, so
     f = min(child(q), d_face + clearance) never oversteps. The child must
-    fit in its cell; otherwise the nearest-copy rule is wrong and we refuse.
+    fit in its cell; otherwise the nearest-copy rule is wrong, so that
+    construction refuses it.
     """
     TYPE = "repeat"
     ARITY = (1, 1)
