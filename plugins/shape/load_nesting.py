@@ -8,9 +8,8 @@ proxy mesh's update reduces the vertices to the bounds) runs other queued
 tasks meanwhile, and the loader's tasks are queued ahead of the kernel: the
 waiting constructor runs the next shape's constructor, which waits in turn.
 With N shapes queued the constructors nest about N / threads deep on one
-thread's stack (measured on 2 cores: 132 deep for 256 spheres; 1024 spheres
-raised ``RecursionError``; 4096, with Python's limit raised, overflowed the
-C stack).
+thread's stack: a thousand shapes on a few threads pass Python's recursion
+limit (``RecursionError``), and with that limit raised, the C stack.
 
 :func:`bounded` cuts that chain every :data:`NESTING_LIMIT` levels: the
 constructor at that depth runs on a thread of its own, and the waiting one

@@ -14,8 +14,7 @@ approximately: the proxy is a closed, outward-oriented mesh of the part,
   CSG edges kept sharp, vertex normals from the analytic gradient).
 
 ``resolution`` 0 keeps the zero-area triangle of the bounds that Embree never
-hits: the shape is then invisible to Mitsuba's integrators (as before the
-proxy had area).
+hits: the shape is then invisible to Mitsuba's integrators.
 
 The integrators of this package never hit the proxy: their tracer queries a
 scene of the other shapes (:func:`tracer_shapes`, ``plugins/scene/resolve.py``),
@@ -33,17 +32,16 @@ from mi_sdf.core.primitives import Box, Sphere
 from mi_sdf.core.node import normalize_or
 from mi_sdf.core.transforms import placed_leaf
 
-#: Cells along the longest side of the bounds. Measured on scenes/default.xml's
-#: CSG part (benchmarks/proxy_cost.py): 32 cells mesh in 0.14-0.24 s into
-#: 14.7 k triangles, faces at most 5e-4 of the bounding-box diagonal off the
-#: surface (16: 0.07 s, 1.2e-3; 64: 0.3 s, 2.3e-4).
+#: Cells along the longest side of the bounds: fine enough that the faces
+#: lie within a small fraction of a percent of the part's size off its
+#: surface, coarse enough that a part meshes in a fraction of a second at
+#: load (benchmarks/proxy_cost.py measures both against the resolution).
 DEFAULT_RESOLUTION = 32
 
 #: After parameter changes a dual-contoured proxy is refit (its vertices
 #: projected onto the new surface); once its faces lie farther off than this
 #: many times the fresh mesh's error, a warning suggests meshing it anew.
-#: (Measured on the CSG part: a refit after a 0.1 % change of its sphere's
-#: radius keeps the fresh error, 1e-3 of it; after 1 %, 5.3x.)
+#: (Small changes keep about the fresh error; larger ones let it grow.)
 REFIT_TOLERANCE = 2.0
 
 
@@ -124,12 +122,11 @@ def _placed(vertices, normals, m):
 
 
 #: The frequency of a sphere's geodesic mesh per cell of ``resolution``:
-#: at 3/8 its faces lie no deeper inside the sphere than those of the
-#: latitude-longitude mesh of ``resolution`` bands it replaced (2.0e-3 of
-#: the radius at 32 against 2.4e-3; within 2.5 / resolution² throughout),
-#: in 27 % fewer triangles (2880 against 3968 at 32): what Embree's build
-#: at load time costs grows with them, and it is most of what loading many
-#: spheres costs (README.md, "Many SDF shapes").
+#: at 3/8 its faces lie within 2.5 / resolution² of the radius inside the
+#: sphere, no deeper than those of a latitude-longitude mesh of
+#: ``resolution`` bands, in fewer triangles: what Embree's build at load
+#: time costs grows with them, and it is most of what loading many spheres
+#: costs.
 GEODESIC_PER_CELL = 3 / 8
 
 
@@ -218,8 +215,8 @@ def build(root, resolution):
                                np.array([[0, 1, 2]]), "bounds", root, 0.0)
         leaf, m, _ = placed_leaf(root)
         if isinstance(leaf, (Sphere, Box)):
-            # (Closed forms: their error too, with no kernel: 256 spheres
-            # load in a few seconds.)
+            # (Closed forms: their error too, with no kernel, so that scenes
+            # of many spheres load quickly.)
             v, n, f, depth = _sphere(resolution) if isinstance(leaf, Sphere) else _box()
             size = leaf.p["radius"] if isinstance(leaf, Sphere) else leaf.p["half_extents"]
             local = np.diag(list(np.broadcast_to(np.asarray(size, dtype=float), 3)) + [1.0])
@@ -252,11 +249,11 @@ def refit(proxy, root, resolution, moved=None):
     the gradient (as the mesher projects its own, each at most a cell),
     the same triangles, its ``error`` measured anew. Never meshed anew here:
     an optimisation or animation loop then pays two kernels a frame, and
-    compiles nothing after its first frame (dual contouring costs 0.1-0.3 s
-    and, its numpy arrays at varying addresses, compiles kernels now and
-    then). :meth:`SDFShape.remesh_proxy` meshes anew. ``moved``: the 4x4
-    map by which the whole part moved (only its placement changed), which
-    moves the mesh exactly."""
+    compiles nothing after its first frame (dual contouring takes a good
+    part of a second and, its numpy arrays at varying addresses, compiles
+    kernels now and then). :meth:`SDFShape.remesh_proxy` meshes anew.
+    ``moved``: the 4x4 map by which the whole part moved (only its
+    placement changed), which moves the mesh exactly."""
     if proxy.kind != "dual contouring":
         return build(root, resolution)
     with dr.suspend_grad():

@@ -12,7 +12,7 @@
    * - emitter
      - emitter
      - An ``area`` emitter: the surface emits; ``sdf_path`` and ``sdf_prb``
-       sample it (:mod:`.lights`). (Default: none)
+       sample it (:mod:`mi_sdf.plugins.scene.lights`). (Default: none)
    * - interior, exterior
      - medium
      - Participating media inside and outside the surface, as on Mitsuba's
@@ -62,18 +62,19 @@ traversal, so the shape hands Mitsuba a *proxy* (:mod:`.proxy`): a closed
 mesh of the part carrying its BSDF, area emitter, media and id. Mitsuba's
 own integrators (``path``, ``volpath``, ``aov``, ``direct``, ``prb``,
 ``ptracer``, ...) render that mesh: the shape is approximate to them (its
-faces up to about 5e-4 of the part's size off the surface at the default,
-shading normals interpolated across CSG creases), and an area emitter on it
-lights through Mitsuba's sampling of the triangles. The first shape loaded
-in a process logs a warning saying so and naming the exact integrators.
-The integrators of this package (``sdf_path``, ``sdf_volpath``,
-``sdf_prb``, ``sdf_aov``) never see the proxy: their tracer
-(:mod:`.resolve`) asks a scene of the other shapes for mesh hits and finds
-SDF hits by sphere tracing; :mod:`.lights` samples SDF emitters exactly.
-After ``params.update()`` the proxy follows the new surface
+faces a small fraction of a percent of the part's size off the surface at
+the default resolution, shading normals interpolated across CSG creases),
+and an area emitter on it lights through Mitsuba's sampling of the
+triangles. A shape logs, when it is loaded, what those integrators see of
+it (:func:`.proxy.log_loaded`). The integrators of this package
+(``sdf_path``, ``sdf_volpath``, ``sdf_prb``, ``sdf_aov``) never see the
+proxy: their tracer (:mod:`mi_sdf.plugins.scene.resolve`) asks a scene of
+the other shapes for mesh hits and finds SDF hits by sphere tracing;
+:mod:`mi_sdf.plugins.scene.lights` samples SDF emitters exactly. After
+``params.update()`` the proxy follows the new surface
 (:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
-moved with its placement or its vertices projected onto the surface; a
-warning when that leaves it more than twice as far off as a fresh mesh,
+moved with its placement or its vertices projected onto the surface; it
+is logged when that leaves it more than twice as far off as a fresh mesh,
 :meth:`SDFShape.remesh_proxy` meshes anew). While the parameters carry
 gradients (an optimisation loop) it is left as it was: Mitsuba would
 rebuild its BVH every step for integrators that cannot use them.
@@ -96,6 +97,10 @@ COS_FLOOR = 1e-2
 
 
 class SDFShape(mi.Mesh):
+    """The ``sdf`` shape (parameters: the module's docstring): the tree
+    ``root``, the tracer ``settings`` that :func:`mi_sdf.trace` takes, and,
+    as the ``mi.Mesh`` Mitsuba sees, its ``proxy``."""
+
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
         roots, mesh_props = [], mi.Properties()
@@ -243,8 +248,8 @@ class SDFShape(mi.Mesh):
             np.array(saved[0][1]["to_world"]).reshape(4, 4))) if placed else None
         if self.root.requires_grad():
             # An optimisation loop (params.update(opt)): refreshing the proxy
-            # would cost Mitsuba a BVH rebuild per step (0.1 s at 15 k
-            # triangles), for integrators that cannot use the gradients.
+            # would cost Mitsuba a BVH rebuild per step, for integrators that
+            # cannot use the gradients.
             if not self._proxy_stale:
                 mi.Log(mi.LogLevel.Info, f"sdf shape '{self.id()}': its parameters carry "
                        f"gradients: its proxy mesh (what Mitsuba's own integrators see) "
