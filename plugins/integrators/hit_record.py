@@ -85,6 +85,12 @@ class BandEntry:
         self.prev_si, self.prev_bsdf_pdf = s.prev_si, s.prev_bsdf_pdf
         self.prev_bsdf_delta = s.prev_bsdf_delta
 
+    @property
+    def band(self):
+        """(found, index, t, width): the band as the tracer's silhouette
+        search returns it."""
+        return self.found, self.index, self.t, self.width
+
 
 class HitRecord:
     """Per lane and path vertex (the depth it was found at): the distance

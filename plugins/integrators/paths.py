@@ -5,11 +5,16 @@ replayed derivative passes of path replay backpropagation).
 It follows Mitsuba's ``path`` and ``prb``: emission with MIS, emitter
 sampling with a shadow ray that sees SDFs, BSDF sampling, Russian roulette,
 random numbers drawn in ``path``'s order (so that the same seed gives the
-same image). Only the effects the scene plan calls for are traced; direct
-lighting (max_depth <= 2) is unrolled, without a loop.
+same image). Each vertex runs in those phases, shared by primal and
+derivative passes through one :class:`Pass` (its ``mode``, the prepared
+scene, the sampler, the hit record). Only the effects the scene plan calls
+for are traced; direct lighting (max_depth <= 2) is unrolled, without a
+loop.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import drjit as dr
 import mitsuba as mi
@@ -91,8 +96,8 @@ class RandomStream:
         """The lanes' seeds: from a copy of the pass's sampler (which that
         copy's draw leaves untouched), so that they change with the seed
         and are the same in a primal pass and its replay, hashed with the
-        lane's index (a float sample has 2^23 values: 3.6 % of 300 k lanes
-        shared one)."""
+        lane's index (a float sample has only 2^23 values: in a render of
+        many lanes, many would share one, and draw the same paths)."""
         draw = dr.reinterpret_array(mi.UInt32, sampler.clone().next_1d())
         return mi.sample_tea_32(draw, dr.arange(mi.UInt32, size))[0]
 
@@ -101,6 +106,87 @@ class RandomStream:
 
     def next_2d(self, active=True):
         return mi.Point2f(self.rng.next_float32(active), self.rng.next_float32(active))
+
+
+@dataclasses.dataclass(eq=False)
+class Pass:
+    """One pass of the path sampler over a prepared scene: what every phase
+    of a vertex reads, shared by primal and derivative passes through one
+    ``mode``, as in Mitsuba's ``prb``.
+
+    ``scene``, ``tracer``, ``lights`` (:class:`~.lights.SDFLights`, made
+    outside any loop, as its kernel inputs must be) and ``plan``: the
+    prepared scene's (:mod:`~mi_sdf.plugins.scene.prepared`). ``sampler``:
+    the pass's random numbers. ``seeds`` (the lanes'
+    :meth:`RandomStream.seeds`): in a derivative pass, the boundary terms
+    of SDF silhouettes and creases are searched and traced in the replay's
+    loop; in its primal pass, searched and written into ``record``.
+    ``record`` (a :class:`~.hit_record.HitRecord`): the primal pass of a
+    derivative pass writes each vertex's hit into it, and that pass's replay
+    reads them back instead of tracing.
+
+    A dataclass, so that a loop whose body reads it carries its Dr.Jit
+    fields (the sampler's state above all) as loop state."""
+    mode: dr.ADMode
+    scene: mi.Scene
+    tracer: object
+    lights: object
+    plan: object
+    sampler: object
+    seeds: object = None
+    record: object = None
+
+    @classmethod
+    def of(cls, mode, prepared, sampler, seeds=None, record=None):
+        """The pass of ``mode`` over ``prepared`` (a
+        :class:`~mi_sdf.plugins.scene.prepared.PreparedScene`)."""
+        return cls(mode, prepared.scene, prepared.tracer, prepared.lights, prepared.plan,
+                   sampler, seeds, record)
+
+    @property
+    def primal(self):
+        """A primal pass: radiance only, nothing propagated."""
+        return self.mode == dr.ADMode.Primal
+
+    @property
+    def recording(self):
+        """The primal pass of a derivative pass, writing its record."""
+        return self.record is not None and self.primal
+
+    @property
+    def replay(self):
+        """The replay of a derivative pass, reading its primal pass's record."""
+        return self.record is not None and not self.primal
+
+    @property
+    def recorded_bands(self):
+        """The record, where the replay reads the band entries from it."""
+        return self.record if self.replay and self.record.bands else None
+
+    def inside(self, sampler):
+        """The primal pass of a path traced just inside a silhouette (or
+        across a crease) with random numbers of its own (``sampler``)."""
+        return Pass(dr.ADMode.Primal, self.scene, self.tracer, self.lights, self.plan, sampler)
+
+
+class _Vertex:
+    """What the phases of one path vertex hand on to each other (within one
+    loop iteration: no loop state). ``si``: the hit's interaction, attached
+    in derivative passes; ``hit.si`` stays detached."""
+
+    def __init__(self, hit, si, blocked_before=None):
+        self.hit, self.si = hit, si
+        #: The replay: whether the primal pass found this vertex's shadow ray blocked.
+        self.blocked_before = blocked_before
+        #: The primal pass of a derivative pass: whether it wrote a band entry.
+        self.in_band = mi.Bool(False)
+        #: Emission here, with its MIS weight and the path's throughput.
+        self.Le = None
+        self.active_next = self.bsdf = self.bsdf_ctx = None
+        #: Emitter sampling: the light it brings, whether its shadow ray is blocked.
+        self.Lr_dir, self.blocked = mi.Spectrum(0.0), mi.Bool(False)
+        #: (BSDF sample, weight), where emitter sampling drew them already.
+        self.sampled = None
 
 
 class Paths:
@@ -126,65 +212,74 @@ class Paths:
         self.indirect_boundary = getattr(integrator, "indirect_boundary", True)
 
     @dr.syntax
-    def trace(self, mode, scene, tracer, plan, sampler, ray, L, δL, active, depth=0,
-              seeds=None, after=None, record=None, *, lights):
+    def trace(self, ctx, ray, L, δL, active, depth=0, after=None):
         """Trace one path per lane from ``ray`` (its first vertex at
-        ``depth``); returns its final :class:`PathState`. In a derivative
-        pass, ``seeds`` (the lanes' :meth:`RandomStream.seeds`) switches on
-        the boundary terms of SDF silhouettes and creases seen along camera
-        rays, and along bounce rays where ``indirect_boundary``: searched
-        and traced in the replay's loop, or, where ``record`` has room for
-        them (``record.bands``), searched in the primal pass and written
-        into the record (:meth:`trace_band_entries`). ``after``: the
-        state of a path whose vertex ``ray`` leaves, whose BSDF sample
-        weighs emission at the first hit (MIS) as it does for ``after``'s
-        own next vertex. ``lights``: the scene's :class:`~.lights.SDFLights`
-        (the prepared scene's: made outside any loop, as its kernel inputs
-        must be). ``record`` (a :class:`~.hit_record.HitRecord`): the
-        primal pass of a derivative pass writes each vertex's hit into it,
-        and that pass's replay reads them back instead of tracing."""
+        ``depth``) in the pass ``ctx`` (:class:`Pass`); returns its final
+        :class:`PathState`. In a derivative pass, boundary terms of SDF
+        silhouettes and creases are propagated along camera rays, and along
+        bounce rays where ``indirect_boundary`` (see :class:`Pass` for where
+        they are searched). ``after``: the state of a path whose vertex
+        ``ray`` leaves, whose BSDF sample weighs emission at the first hit
+        (MIS) as it does for ``after``'s own next vertex."""
         state = PathState(ray, L, δL, active, depth)
         if after is not None:
             state.prev_si, state.prev_bsdf_pdf = after.prev_si, after.prev_bsdf_pdf
             state.prev_bsdf_delta = after.prev_bsdf_delta
-        if dr.hint(plan.unrolled and mode == dr.ADMode.Primal, mode="scalar"):
+        if dr.hint(ctx.plan.unrolled and ctx.primal, mode="scalar"):
             # Direct lighting: at most two vertices, unrolled (no loop). Not
             # in derivative passes: outside a symbolic loop, each gradient
             # reaching a parameter is summed over the lanes at once, and
             # each such sum launches a kernel that re-runs the whole path.
             for k in range(self.max_depth):
-                state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                     last=k == self.max_depth - 1, seeds=seeds,
-                                     record=record)
+                state = self._vertex(ctx, state, last=k == self.max_depth - 1)
         else:
             # Dr.Jit's loop optimisation records a loop body a second time
             # when a state variable comes out unchanged (here the rays'
             # time, samplers' stream constants, and in a pass's mode what
-            # it does not update), and every loop nested in it with it:
-            # that doubled the Python tracing of every render and
-            # quadrupled it in the nested paths of a derivative pass.
-            # (Unchanged variables then stay in the loop's state, where
-            # LLVM's own optimiser sees them unchanged; kernel times were
-            # the same within this machine's noise.)
+            # it does not update), and every loop nested in it with it: the
+            # Python tracing of every render would double, and grow four
+            # times in the nested paths of a derivative pass. (Unchanged
+            # variables then stay in the loop's state, where LLVM's own
+            # optimiser sees them unchanged.)
             with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
                 while dr.hint(state.active, max_iterations=self.max_depth,
-                              label=self.name if mode == dr.ADMode.Primal else
-                              f"{self.name} ({mode.name})"):
-                    state = self._vertex(mode, scene, tracer, lights, plan, sampler, state,
-                                         last=False, seeds=seeds, record=record)
+                              label=self.name if ctx.primal else
+                              f"{self.name} ({ctx.mode.name})"):
+                    state = self._vertex(ctx, state, last=False)
         return state
 
-    def _vertex(self, mode, scene, tracer, lights, plan, sampler, s, last, seeds=None,
-                record=None):
-        """One path vertex, as in Mitsuba's ``prb``: emission, emitter
-        sampling with a shadow ray that sees SDFs (SDF emitters sampled by
-        ``lights``, :class:`~.lights.SDFLights`), BSDF sampling, Russian
-        roulette; in a derivative pass, the adjoint of this vertex's
-        contribution, and the shadow ray's boundary term."""
-        primal = mode == dr.ADMode.Primal
-        replay = record is not None and not primal
-        if replay:
-            found, index, t, blocked_before = record.read(s.depth, s.active)
+    def _vertex(self, ctx, s, last):
+        """One path vertex, in the phases of Mitsuba's ``prb``: the hit
+        (:meth:`_intersection`), the boundary terms of the ray arriving
+        at it (:meth:`_boundary_terms`), emission (:meth:`_emission_at`),
+        emitter sampling with a shadow ray that sees SDFs and its boundary
+        term (:meth:`_emitter_sampling`), BSDF sampling with the adjoint of
+        the vertex's contribution (:meth:`_bsdf_sampling`), Russian
+        roulette (:meth:`_russian_roulette`). ``last``: the unrolled
+        path's last vertex, which emits only."""
+        v = self._intersection(ctx, s)
+        self._boundary_terms(ctx, s, v)
+        self._emission_at(ctx, s, v)
+        if last:
+            return self._last_vertex(ctx, s, v)
+        v.active_next = s.active & v.si.is_valid() & (s.depth + 1 < self.max_depth)
+        v.bsdf, v.bsdf_ctx = v.si.bsdf(s.ray), mi.BSDFContext()
+        self._emitter_sampling(ctx, s, v)
+        if ctx.recording:
+            ctx.record.write(s.depth, v.hit, v.blocked, s.active, v.in_band)
+        self._bsdf_sampling(ctx, s, v)
+        self._russian_roulette(ctx, s, v)
+        return s
+
+    # --------------------------------------------------- vertex phases
+    @staticmethod
+    def _intersection(ctx, s):
+        """The vertex's hit: traced, or in a replay rebuilt from its record
+        (re-attached as it is built, the shadow ray's outcome read too); in
+        the other derivative passes re-attached after tracing."""
+        tracer, blocked_before = ctx.tracer, None
+        if ctx.replay:
+            found, index, t, blocked_before = ctx.record.read(s.depth, s.active)
             with dr.resume_grad():
                 hit = tracer.recorded_hit(s.ray, t, index, found, s.active,
                                           coherent=s.depth == 0)
@@ -195,130 +290,150 @@ class Paths:
             # a packet of them together.)
             hit = tracer.ray_intersect(s.ray, s.active, coherent=s.depth == 0)
             si = hit.si
-        if not primal and not replay:
+        if not ctx.primal and not ctx.replay:
             with dr.resume_grad():
                 si = tracer.reattach(hit, s.ray)
-        in_band = mi.Bool(False)
-        recorded_bands = record if replay and record.bands else None
-        if primal and seeds is not None:
-            in_band = self._record_bands(tracer, s, hit, record, seeds)
-        elif seeds is not None or recorded_bands is not None:
-            # (Derivative passes where SDFs move. After the hit is
-            # re-attached: what the node parameters derive lazily for it
-            # must not first be made inside a conditional.)
-            self._incoming_boundary(mode, scene, tracer, lights, plan, seeds, s, hit,
-                                    recorded_bands)
-        with dr.resume_grad(when=not primal):
-            Le, mis = self.emission(scene, lights, si, s,
+        return _Vertex(hit, si, blocked_before)
+
+    def _boundary_terms(self, ctx, s, v):
+        """Where SDFs move: the primal pass of a derivative pass writes the
+        bands the arriving ray meets into its record (:meth:`_record_bands`);
+        a derivative pass propagates their terms (:meth:`_incoming_boundary`).
+        (After the hit is re-attached: what the node parameters derive
+        lazily for it must not first be made inside a conditional.)"""
+        if ctx.primal and ctx.seeds is not None:
+            v.in_band = self._record_bands(ctx, s, v.hit)
+        elif ctx.seeds is not None or ctx.recorded_bands is not None:
+            self._incoming_boundary(ctx, s, v.hit)
+
+    def _emission_at(self, ctx, s, v):
+        """The radiance emitted at the hit towards the path, weighted by MIS
+        and the path's throughput (attached in derivative passes)."""
+        with dr.resume_grad(when=not ctx.primal):
+            Le, mis = self.emission(ctx, v.si, s,
                                     s.active & ~(self.hide_emitters & (s.depth == 0)))
-            Le = s.β * mis * Le
+            v.Le = s.β * mis * Le
 
-        if last:
-            if record is not None and primal:
-                record.write(s.depth, hit, mi.Bool(False), s.active, in_band)
-            s.valid |= s.active & si.is_valid()
-            s.L = (s.L + Le) if primal else (s.L - Le)
-            self.backpropagate(mode, s, Le)
-            s.active = mi.Bool(False)
-            return s
+    def _last_vertex(self, ctx, s, v):
+        """The unrolled path's last vertex: its emission, and the path ends."""
+        if ctx.recording:
+            ctx.record.write(s.depth, v.hit, mi.Bool(False), s.active, v.in_band)
+        s.valid |= s.active & v.si.is_valid()
+        s.L = (s.L + v.Le) if ctx.primal else (s.L - v.Le)
+        self.backpropagate(ctx.mode, s, v.Le)
+        s.active = mi.Bool(False)
+        return s
 
-        active_next = s.active & si.is_valid() & (s.depth + 1 < self.max_depth)
-        bsdf = si.bsdf(s.ray)
-        ctx = mi.BSDFContext()
+    def _emitter_sampling(self, ctx, s, v):
+        """Emitter sampling where the plan calls for it (SDF emitters sampled
+        by ``ctx.lights``), with a shadow ray that sees SDFs (not traced in
+        a replay: its outcome is recorded), MIS against BSDF sampling, and
+        in derivative passes the sample seen from the moving shading point
+        and the shadow ray's boundary term (:meth:`_shadow_boundary`)."""
+        if not ctx.plan.emitter_sampling:
+            return
+        tracer, sampler, si = ctx.tracer, ctx.sampler, v.si
+        active_em = v.active_next & mi.has_flag(v.bsdf.flags(), mi.BSDFFlags.Smooth)
+        ds, em_weight, target = ctx.lights.sample_direction(v.hit, sampler.next_2d(), active_em)
+        active_em &= ds.pdf != 0.0
+        shadow = tracer.spawn_ray_to(v.hit, target)
+        v.blocked = v.blocked_before if ctx.replay else tracer.ray_test(shadow, active_em)
+        active_em &= ~v.blocked
+        with dr.resume_grad(when=not ctx.primal):
+            if not ctx.primal:
+                ds, em_weight = self._attach_emitter_sample(ctx.scene, si, ds, em_weight,
+                                                            active_em)
+            wo = si.to_local(ds.d)
+            if ctx.primal:
+                # One BSDF call evaluates the light sample and samples the
+                # next direction, as Mitsuba's path does (two virtual calls
+                # cost more per sample). Derivative passes evaluate attached
+                # and sample detached: two calls there.
+                bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = v.bsdf.eval_pdf_sample(
+                    v.bsdf_ctx, si, wo, sampler.next_1d(), sampler.next_2d(), v.active_next)
+                v.sampled = bsdf_sample, bsdf_weight
+            else:
+                bsdf_val, bsdf_pdf = v.bsdf.eval_pdf(v.bsdf_ctx, si, wo, active_em)
+            mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
+            v.Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
+            if not ctx.primal and tracer.moving:
+                # The light this unoccluded shadow ray delivers is what an
+                # SDF silhouette next to it would take away: with its MIS
+                # weight where BSDF-sampled rays carry boundary terms too
+                # (``indirect_boundary``), else without (the light samples
+                # alone estimate the whole shadow boundary).
+                weight = mis_em if self.indirect_boundary else 1.0
+                delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
+                self._shadow_boundary(ctx, s, v.hit, shadow, ds, delivered, active_em)
 
-        Lr_dir = mi.Spectrum(0.0)
-        blocked = mi.Bool(False)
-        if plan.emitter_sampling:
-            active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            ds, em_weight, target = lights.sample_direction(hit, sampler.next_2d(), active_em)
-            active_em &= ds.pdf != 0.0
-            shadow = tracer.spawn_ray_to(hit, target)
-            blocked = blocked_before if replay else tracer.ray_test(shadow, active_em)
-            active_em &= ~blocked
-            with dr.resume_grad(when=not primal):
-                if not primal:
-                    ds, em_weight = self._attach_emitter_sample(scene, si, ds, em_weight,
-                                                                active_em)
-                wo = si.to_local(ds.d)
-                if primal:
-                    # One BSDF call evaluates the light sample and samples
-                    # the next direction, as Mitsuba's path does (two
-                    # virtual calls cost 1.3 % more instructions per sample
-                    # on a scene without SDFs, benchmarks/no_sdf_overhead.py).
-                    # Derivative passes evaluate attached and sample
-                    # detached: two calls there.
-                    bsdf_val, bsdf_pdf, bsdf_sample, bsdf_weight = bsdf.eval_pdf_sample(
-                        ctx, si, wo, sampler.next_1d(), sampler.next_2d(), active_next)
-                else:
-                    bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, wo, active_em)
-                mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
-                Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
-                if not primal and tracer.moving:
-                    # The light this unoccluded shadow ray delivers is what
-                    # an SDF silhouette next to it would take away: with
-                    # its MIS weight where BSDF-sampled rays carry boundary
-                    # terms too (``indirect_boundary``), else without (the light
-                    # samples alone estimate the whole shadow boundary).
-                    weight = mis_em if self.indirect_boundary else 1.0
-                    delivered = dr.detach(s.β * weight * bsdf_val * em_weight)
-                    band = self.band(tracer, shadow, active_em)
+    def _shadow_boundary(self, ctx, s, hit, shadow, ds, delivered, active):
+        """The boundary term of the unoccluded ``shadow`` ray (lanes
+        ``active``) towards the emitter sample ``ds``: -``delivered`` where
+        it passes within the band of an SDF silhouette, the ray leaving the
+        moving shading point ``hit``."""
+        tracer = ctx.tracer
+        band = self.band(tracer, shadow, active)
 
-                    def shadow_term():
-                        # (The moving shading point is attached again in
-                        # here: AD edges must not leave the conditional.)
-                        with dr.resume_grad():
-                            p = tracer.moving_point(s.ray, hit.sdf_t, hit.sdf_index,
-                                                    hit.sdf_found)
-                            return self.band_term(tracer, _moving(shadow, p, ds),
-                                                  -delivered, *band)
-                    self._propagate_where(mode, s, band[0], shadow_term,
-                                          "sdf_prb_shadow_boundary")
+        def shadow_term():
+            # (The moving shading point is attached again in here: AD edges
+            # must not leave the conditional.)
+            with dr.resume_grad():
+                p = tracer.moving_point(s.ray, hit.sdf_t, hit.sdf_index, hit.sdf_found)
+                return self.band_term(tracer, _moving(shadow, p, ds), -delivered, *band)
+        self._propagate_where(ctx, s, band[0], shadow_term, "sdf_prb_shadow_boundary")
 
-        if record is not None and primal:
-            record.write(s.depth, hit, blocked, s.active, in_band)
-
-        if not (primal and plan.emitter_sampling):
-            bsdf_sample, bsdf_weight = bsdf.sample(ctx, dr.detach(si), sampler.next_1d(),
-                                                   sampler.next_2d(), active_next)
+    def _bsdf_sampling(self, ctx, s, v):
+        """BSDF sampling (unless emitter sampling drew the sample already):
+        the vertex's radiance added to the path's, in derivative passes its
+        adjoint with that of the radiance arriving through the BSDF from
+        further along the path; then the path's next ray, throughput and
+        MIS state."""
+        si, bsdf, bsdf_ctx = v.si, v.bsdf, v.bsdf_ctx
+        if v.sampled is None:
+            v.sampled = bsdf.sample(bsdf_ctx, dr.detach(si), ctx.sampler.next_1d(),
+                                    ctx.sampler.next_2d(), v.active_next)
+        bsdf_sample, bsdf_weight = v.sampled
         wo_world = dr.detach(si).to_world(bsdf_sample.wo)
 
-        s.L = (s.L + Le + Lr_dir) if primal else (s.L - Le - Lr_dir)
-        if not primal:
+        s.L = (s.L + v.Le + v.Lr_dir) if ctx.primal else (s.L - v.Le - v.Lr_dir)
+        if not ctx.primal:
             with dr.resume_grad():
                 # Radiance arriving from further along the path, through
                 # this vertex's BSDF (the sampled world direction is held
                 # fixed while the surface and its frame move).
-                bsdf_val_next = bsdf.eval(ctx, si, si.to_local(wo_world), active_next)
+                bsdf_val_next = bsdf.eval(bsdf_ctx, si, si.to_local(wo_world), v.active_next)
                 Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
-                self.backpropagate(mode, s, Le + Lr_dir + Lr_ind)
+                self.backpropagate(ctx.mode, s, v.Le + v.Lr_dir + Lr_ind)
 
-        if not primal and tracer.moving:  # (what the boundary terms read)
-            s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), hit.sdf_t
-            s.prev_sdf_index, s.prev_sdf_found = hit.sdf_index, hit.sdf_found
-        s.ray = tracer.spawn_ray(hit, wo_world)
+        if not ctx.primal and ctx.tracer.moving:  # (what the boundary terms read)
+            s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), v.hit.sdf_t
+            s.prev_sdf_index, s.prev_sdf_found = v.hit.sdf_index, v.hit.sdf_found
+        s.ray = ctx.tracer.spawn_ray(v.hit, wo_world)
         s.η *= bsdf_sample.eta
         s.β *= bsdf_weight
         s.valid |= s.active & si.is_valid() & \
             ~mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Null)
         # Only what emission's MIS at the next vertex reads (as Mitsuba's
-        # path keeps): a whole surface interaction in the loop state cost
-        # 1.5 % more instructions per sample (benchmarks/no_sdf_overhead.py).
+        # path keeps): a whole surface interaction in the loop state costs
+        # instructions in every sample.
         done = dr.detach(si, True)
         s.prev_si = mi.Interaction3f(done.t, done.time, done.wavelengths, done.p, done.n)
         s.prev_bsdf_pdf = bsdf_sample.pdf
         s.prev_bsdf_delta = mi.has_flag(bsdf_sample.sampled_type, mi.BSDFFlags.Delta)
-
         s.depth = s.depth + dr.select(si.is_valid(), 1, 0)
+
+    def _russian_roulette(self, ctx, s, v):
+        """Russian roulette from ``rr_depth`` on; the path goes on where it
+        survives, has a next vertex and carries light."""
         β_max = dr.max(mi.unpolarized_spectrum(s.β))
         rr_active = s.depth >= self.rr_depth
         rr_prob = dr.minimum(β_max * dr.square(s.η), 0.95)
-        rr_continue = sampler.next_1d() < rr_prob
+        rr_continue = ctx.sampler.next_1d() < rr_prob
         s.β = dr.select(rr_active, s.β * dr.rcp(dr.maximum(rr_prob, 1e-30)), s.β)
-        s.active = active_next & (~rr_active | rr_continue) & (β_max != 0.0)
-        return s
+        s.active = v.active_next & (~rr_active | rr_continue) & (β_max != 0.0)
 
-    def _incoming_boundary(self, mode, scene, tracer, lights, plan, seeds, s, hit,
-                           record=None):
+    # ------------------------------------------ boundary terms of rays
+    def _incoming_boundary(self, ctx, s, hit):
         """The boundary terms of what the ray arriving at this vertex sees:
         SDF silhouettes that it passes within the band (camera rays, and
         bounce rays where ``indirect_boundary``), and at the camera's first
@@ -333,12 +448,11 @@ class Paths:
         where the ray is in a band only (about 1 % of rays): in the
         replay's loop, so that camera and bounce rays share one kernel.
 
-        ``record`` (the :class:`~.hit_record.HitRecord` of the primal pass,
-        which found the bands and whose inside paths
-        :meth:`trace_band_entries` traced in dense packets): read there.
-        Else (``seeds``: the lanes' :meth:`RandomStream.seeds`) searched and
-        traced here, each inside path in the packet of its lane, whose other
-        lanes wait for it.
+        Where the pass reads band entries (``ctx.recorded_bands``: the
+        primal pass found the bands, and :meth:`trace_band_entries` traced
+        their inside paths in dense packets): read there. Else (``ctx.seeds``)
+        searched and traced here, each inside path in the packet of its
+        lane, whose other lanes wait for it.
 
         Emission on the silhouette's own surface, just inside, is weighted
         by MIS against emitter sampling at the previous vertex. For the
@@ -347,13 +461,15 @@ class Paths:
         needs no term) and carries the rest. For the silhouette itself
         moving (an emitting SDF's own radius or place) it is not: emitter
         sampling never sees its light move, so that part of the miss
-        distance's change weighs the emission 1 (weighting it by MIS, an
-        emitting sphere's radius lost 24 % of its gradient on the floor it
-        lit; weighting all of it 1, a ball lit by an SDF light got +0.0075
-        against a finite difference of -0.033)."""
+        distance's change weighs the emission 1 (weighted by MIS, the
+        gradient of an emitting SDF's own size on what it lights would
+        lose the share MIS gives emitter sampling; weighted 1 throughout,
+        the origin's motion would count light that emitter sampling
+        carries already)."""
+        tracer, record = ctx.tracer, ctx.recorded_bands
         near = tracer.clipped(s.ray, hit.si.t)
         if record is None:
-            band, on_crease, beyond = self._bands_met(tracer, s, hit, near)
+            band, on_crease, beyond = self._bands_met(ctx, s, hit, near)
             where = band[0] | on_crease
         else:
             where, slot = record.band_at(s.depth, s.active)
@@ -361,103 +477,105 @@ class Paths:
         def term():
             if record is None:
                 at, crease = band, on_crease
-                light, own_light = self._inside_light(scene, tracer, plan, lights, s.ray, band,
-                                                      on_crease, beyond, s, s.depth, seeds)
+                light, own_light = self._inside_light(
+                    ctx, BandEntry(s.ray, band, beyond, s, ctx.seeds), on_crease)
             else:
                 entry, light, own_light = record.band_entry(slot, where)
-                at = (entry.found, entry.index, entry.t, entry.width)
+                at = entry.band
                 crease = where & ~entry.found
-            found = at[0]
             delta = s.β * light - s.L
             with dr.resume_grad():
                 p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
-                                        found & s.prev_sdf_found)
+                                        at[0] & s.prev_sdf_found)
                 moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
                                   near.wavelengths)
                 result = self.band_term(tracer, moving, delta, *at)
-                # (The crease margin attached again in here: AD edges must
-                # not leave the conditional.)
-                h, _, _ = tracer.crease(tracer.placement_interaction(
-                    s.ray, hit.sdf_t, hit.sdf_index, crease, shading=False),
-                    hit.sdf_index, crease, self.band_fraction)
-                crease_width = tracer.band_width(self.band_fraction, hit.sdf_index, crease)
-                result += dr.select(crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
-                if lights.lights:  # (SDF emitters: else nothing emits on an SDF)
+                result += self._crease_term(ctx, s, hit, crease, delta)
+                if ctx.lights.lights:  # (SDF emitters: else nothing emits on an SDF)
                     # (band_term is linear in the change of the miss
                     # distance: along the fixed ray, the silhouette's own.)
                     result += self.band_term(tracer, near, s.β * own_light, *at)
             return result
-        self._propagate_where(mode, s, where, term, "sdf_prb_incoming_boundary")
+        self._propagate_where(ctx, s, where, term, "sdf_prb_incoming_boundary")
 
-    def _bands_met(self, tracer, s, hit, near):
+    def _crease_term(self, ctx, s, hit, crease, delta):
+        """The boundary term of the camera's first hit ``hit`` within the
+        band of a crease (lanes ``crease``): ``delta`` times -∂h/∂θ / band,
+        h the crease margin. (Attached again in here: AD edges must not
+        leave the conditional.)"""
+        tracer = ctx.tracer
+        h, _, _ = tracer.crease(tracer.placement_interaction(
+            s.ray, hit.sdf_t, hit.sdf_index, crease, shading=False),
+            hit.sdf_index, crease, self.band_fraction)
+        crease_width = tracer.band_width(self.band_fraction, hit.sdf_index, crease)
+        return dr.select(crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
+
+    def _bands_met(self, ctx, s, hit, near):
         """Where the ray arriving at this vertex (``near``: up to its hit)
         passes next to an SDF silhouette (:meth:`band`: found, index, t,
         width) or, at the camera's first hit, next to a crease
         (:meth:`_crease_band`: on the crease, and the point across it that
         a camera ray aims at)."""
         camera = s.depth == 0
-        band = self.band(tracer, near,
+        band = self.band(ctx.tracer, near,
                          s.active if self.indirect_boundary else s.active & camera)
         first = s.active & camera & hit.sdf_found
-        on_crease, beyond = self._crease_band(tracer, s.ray, hit, first, band[0])
+        on_crease, beyond = self._crease_band(ctx, s.ray, hit, first, band[0])
         return band, on_crease, beyond
 
-    def _inside_light(self, scene, tracer, plan, lights, ray, band, on_crease, beyond, after,
-                      depth, seeds):
-        """What a path just across the silhouette that ``ray`` passes in
-        ``band`` (:func:`silhouette_inside_ray`), or just across the crease
-        at ``beyond``, brings (traced with :class:`RandomStream` (``seeds``,
-        ``depth``), its first vertex at ``depth``, after ``after``'s vertex);
-        and the share of the silhouette's own emission there that MIS gave
-        emitter sampling, which never sees it move (see
+    def _inside_light(self, ctx, entry, on_crease):
+        """What a path just across the silhouette that ``entry``'s ray passes
+        in its band (:func:`silhouette_inside_ray`), or, where
+        ``on_crease``, just across the crease at ``entry.beyond``, brings
+        (a :class:`~.hit_record.BandEntry`: traced with
+        :class:`RandomStream` (``entry.seed``, ``entry.depth``), its first
+        vertex at that depth, after the vertex whose MIS state the entry
+        holds); and the share of the silhouette's own emission there that
+        MIS gave emitter sampling, which never sees it move (see
         :meth:`_incoming_boundary`). Detached."""
+        ray, band = entry.ray, entry.band
         found, index = band[0], band[1]
+        after = PathState()
+        after.prev_si, after.prev_bsdf_pdf = entry.prev_si, entry.prev_bsdf_pdf
+        after.prev_bsdf_delta = entry.prev_bsdf_delta
         with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
-            inside_ray, t_own = self.inside_ray(tracer, ray, band)
-            across_ray = mi.Ray3f(ray.o, dr.normalize(beyond - ray.o), ray.maxt, ray.time,
+            inside_ray, t_own = self.inside_ray(ctx.tracer, ray, band)
+            across_ray = mi.Ray3f(ray.o, dr.normalize(entry.beyond - ray.o), ray.maxt, ray.time,
                                   ray.wavelengths)
-            inside = self.trace(dr.ADMode.Primal, scene, tracer, plan,
-                                RandomStream(seeds, depth),
+            inside = self.trace(ctx.inside(RandomStream(entry.seed, entry.depth)),
                                 dr.select(found, inside_ray, across_ray),
                                 mi.Spectrum(0.0), mi.Spectrum(0.0), found | on_crease,
-                                depth=depth, after=after, lights=lights)
+                                depth=entry.depth, after=after)
             own_light = mi.Spectrum(0.0)
-            if lights.lights:
+            if ctx.lights.lights:
                 own = found & (t_own < dr.inf)
-                si_own = tracer.placement_interaction(
+                si_own = ctx.tracer.placement_interaction(
                     inside_ray, dr.select(own, t_own, 0.0), index, own)
-                Le_own, mis_own = self.emission(scene, lights, si_own, after, own)
+                Le_own, mis_own = self.emission(ctx, si_own, after, own)
                 own_light = (1.0 - mis_own) * Le_own
         return inside.L, own_light
 
-    def _record_bands(self, tracer, s, hit, record, seeds):
+    def _record_bands(self, ctx, s, hit):
         """The primal pass of a derivative pass: the bands the ray arriving
-        at this vertex meets (:meth:`_bands_met`), written into ``record``
+        at this vertex meets (:meth:`_bands_met`), written into the record
         for :meth:`trace_band_entries` to trace densely and the replay to
         read. Returns the lanes that met one."""
-        band, on_crease, beyond = self._bands_met(tracer, s, hit,
-                                                  tracer.clipped(s.ray, hit.si.t))
+        band, on_crease, beyond = self._bands_met(ctx, s, hit,
+                                                  ctx.tracer.clipped(s.ray, hit.si.t))
         where = band[0] | on_crease
-        record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, seeds), where)
+        ctx.record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, ctx.seeds), where)
         return where
 
-    def trace_band_entries(self, scene, tracer, plan, lights, record):
+    def trace_band_entries(self, ctx):
         """Trace the paths just inside the silhouettes (and across the
-        creases) that ``record``'s primal pass met, in packets of their
-        own: one entry per lane, all of them busy (traced in the replay's
-        loop instead, each held the 15 other lanes of its packet; see
+        creases) that the primal pass of ``ctx`` (a replay) met, written
+        into its record, in packets of their own: one entry per lane, all
+        of them busy (traced in the replay's loop, each would hold the
+        other lanes of its SIMD packet for its whole length; see
         :mod:`~.hit_record`)."""
-        def trace(entry):
-            after = PathState()
-            after.prev_si, after.prev_bsdf_pdf = entry.prev_si, entry.prev_bsdf_pdf
-            after.prev_bsdf_delta = entry.prev_bsdf_delta
-            return self._inside_light(scene, tracer, plan, lights, entry.ray,
-                                      (entry.found, entry.index, entry.t, entry.width),
-                                      ~entry.found, entry.beyond, after, entry.depth,
-                                      entry.seed)
-        record.band_entries(trace)
+        ctx.record.band_entries(lambda entry: self._inside_light(ctx, entry, ~entry.found))
 
-    def _crease_band(self, tracer, ray, hit, first, silhouette):
+    def _crease_band(self, ctx, ray, hit, first, silhouette):
         """Where the camera's first SDF hit (lanes ``first``, not in a
         ``silhouette`` band) lies within the band of a set-operation crease
         between two faces the camera sees: (on the crease, the point just
@@ -466,6 +584,8 @@ class Paths:
         as the surface moves (hits on the other move as 1/cos along the
         ray). Searched in a symbolic conditional: in the replay's loop only
         the packets holding a camera ray's hit run it."""
+        tracer = ctx.tracer
+
         def test(ray):
             width = tracer.band_width(self.band_fraction, hit.sdf_index, first)
             h, other, beyond = tracer.crease(hit.si, hit.sdf_index, first, self.band_fraction)
@@ -479,28 +599,29 @@ class Paths:
         return dr.if_stmt((ray,), first, test, none, mode="symbolic",
                           label="sdf_prb_crease_band")
 
-    def _propagate_where(self, mode, s, where, term, label):
+    def _propagate_where(self, ctx, s, where, term, label):
         """Propagate the contribution ``term()`` (built inside) of the lanes
         ``where``, in a symbolic conditional: the lanes of a boundary band
         are a few %, and the work of building the term and of its adjoint
         then runs only in the SIMD packets that hold one."""
         def attach(δL):
             t = PathState(); t.δL = δL
-            self.backpropagate(mode, t, term())
+            self.backpropagate(ctx.mode, t, term())
             return t.δL
         s.δL = dr.if_stmt((s.δL,), where, attach, lambda δL: δL, mode="symbolic",
                           label=label)
 
+    # ---------------------------------------------------------- shared
     @staticmethod
-    def emission(scene, lights, si, s, active):
+    def emission(ctx, si, s, active):
         """The radiance emitted at ``si``, reached by the BSDF sample of the
         vertex that path state ``s`` leaves, and its MIS weight against
         emitter sampling there (1 after a delta BSDF)."""
-        emitter = si.emitter(scene)
+        emitter = si.emitter(ctx.scene)
         # Masks keep the emitter's virtual calls off lanes that hit none.
         active = active & (emitter != None)  # noqa: E711
-        ds = mi.DirectionSample3f(scene, si, s.prev_si)
-        em_pdf = lights.pdf_direction(s.prev_si, ds, active & ~s.prev_bsdf_delta)
+        ds = mi.DirectionSample3f(ctx.scene, si, s.prev_si)
+        em_pdf = ctx.lights.pdf_direction(s.prev_si, ds, active & ~s.prev_bsdf_delta)
         mis = dr.select(s.prev_bsdf_delta, 1.0, mis_weight(s.prev_bsdf_pdf, em_pdf))
         return dr.select(active, emitter.eval(si, active & (s.prev_bsdf_pdf > 0)), 0.0), mis
 
@@ -592,12 +713,12 @@ def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
     2δ beyond: the silhouette's own surface. At a smooth silhouette
     k = 0 does (it meets the surface sqrt(2·inset·radius) before the
     tangent point, where the normal is tilted by a fraction of a degree;
-    aiming a band width inside tilted it 10° and made edges 13 % too
-    bright); a face seen head-on across a hole's rim is met about g
+    aiming a whole band width inside would tilt it by degrees and brighten
+    the edges); a face seen head-on across a hole's rim is met about g
     beyond. Next to a CSG crease, where g underestimates the distance to
     the crease, a few doublings reach the visible face. (Accepting any
-    hit nearer than ``ray``'s own took the wall just behind a dent's
-    rim, seen nearly edge-on, for the face across the rim: AD/FD 0.2.)"""
+    hit nearer than ``ray``'s own would take the wall just behind a dent's
+    rim, seen nearly edge-on, for the face across the rim.)"""
     n_perp = n - ray.d * dr.dot(n, ray.d)
     length = dr.maximum(dr.norm(n_perp), MIN_PERP)
     inset = g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)

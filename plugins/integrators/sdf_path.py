@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_sdf.plugins.integrators.integrator_settings import path_settings, refuse_gradients
-from mi_sdf.plugins.integrators.paths import Paths
+from mi_sdf.plugins.integrators.paths import Pass, Paths
 from mi_sdf.plugins.scene.prepared import for_render
 from mi_sdf.plugins.scene.placements import TableCache
 
@@ -51,9 +51,8 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
         prepared = for_render(scene, self)
         plan = prepared.plan
         refuse_gradients(plan, "sdf_path")
-        state = self.paths.trace(dr.ADMode.Primal, scene, prepared.tracer, plan, sampler, ray,
-                                 mi.Spectrum(0.0), mi.Spectrum(0.0), active,
-                                 lights=prepared.lights)
+        state = self.paths.trace(Pass.of(dr.ADMode.Primal, prepared, sampler), ray,
+                                 mi.Spectrum(0.0), mi.Spectrum(0.0), active)
         return state.L, state.valid, []
 
     def aov_names(self):

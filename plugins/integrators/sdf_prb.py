@@ -12,7 +12,7 @@ import mitsuba as mi
 from mitsuba.python.ad.integrators.common import RBIntegrator
 
 from mi_sdf.plugins.integrators.hit_record import HitRecord
-from mi_sdf.plugins.integrators.paths import Paths, RandomStream
+from mi_sdf.plugins.integrators.paths import Pass, Paths, RandomStream
 from mi_sdf.plugins.scene.prepared import for_render
 from mi_sdf.plugins.scene.placements import TableCache
 
@@ -173,7 +173,7 @@ class SDFPRBIntegrator(RBIntegrator):
         primal = mode == dr.ADMode.Primal
         self.paths.configure(self)
         prepared = for_render(scene, self)
-        plan, tracer, lights = prepared.plan, prepared.tracer, prepared.lights
+        tracer = prepared.tracer
         # (The record holds band entries where SDF surfaces move.)
         state_in, record = self._hit_record(primal, ray, state_in, tracer.moving)
         bands = record is not None and record.bands
@@ -190,16 +190,15 @@ class SDFPRBIntegrator(RBIntegrator):
         boundaries = not primal and tracer.moving
         seeds = RandomStream.seeds(sampler, dr.width(ray.o)) \
             if (primal and bands) or (boundaries and not bands) else None
+        ctx = Pass.of(mode, prepared, sampler, seeds, record)
         if boundaries and bands:
-            self.paths.trace_band_entries(scene, tracer, plan, lights, record)
+            self.paths.trace_band_entries(ctx)
         # (Forward mode: queries over several moving shapes as a loop, see
         # SceneTracer._by_shape.)
         tracer.shapes_unrolled = mode == dr.ADMode.Forward and tracer.moving
         try:
-            state = self.paths.trace(mode, scene, tracer, plan, sampler, ray,
-                                     mi.Spectrum(0.0 if primal else state_in),
-                                     mi.Spectrum(δL if δL is not None else 0.0), active,
-                                     seeds=seeds, lights=lights, record=record)
+            state = self.paths.trace(ctx, ray, mi.Spectrum(0.0 if primal else state_in),
+                                     mi.Spectrum(δL if δL is not None else 0.0), active)
         finally:
             tracer.shapes_unrolled = False
         state_out = (state.L, record) if primal and record is not None else state.L
