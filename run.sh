@@ -3,6 +3,7 @@
 #   ./run.sh render [SCENE ...] [options]   mi-sdf render; without a scene it renders
 #                                           scenes/default.xml -> out/default.exr + .png
 #   ./run.sh test   [pytest options]        run the test suite (the CI command: .ci/run)
+#   ./run.sh help                           the usage (exit 0; none or an unknown job: exit 2)
 # Set-up: a virtual environment in .venv with the package and its pinned
 # dependencies (PyPI), and libLLVM 19 for Dr.Jit (apt-get, when run as root).
 # Afterwards the command line is .venv/bin/mi-sdf (or: source .venv/bin/activate).
@@ -70,8 +71,25 @@ ensure_venv() {
     fi
 }
 
+usage() {
+    cat <<'EOF'
+usage: ./run.sh render [SCENE ...] [mi-sdf render options]
+       ./run.sh test   [pytest options]
+       ./run.sh help
+  render  set up, then mi-sdf render; without a scene it renders
+          scenes/default.xml -> out/default.exr + .png
+  test    set up, then run the test suite (the CI command: .ci/run)
+Set-up (once): .venv with the package and its dependencies, and libLLVM for
+Dr.Jit; afterwards the command line is .venv/bin/mi-sdf.
+EOF
+}
+
 job="${1:-}"; shift || true
 case "$job" in
+    help|-h|--help)
+        usage; exit 0 ;;
+    "")
+        usage >&2; exit 2 ;;
     render)
         ensure_llvm; ensure_venv
         if [ $# -eq 0 ] || [ "${1#-}" != "$1" ]; then
@@ -87,5 +105,5 @@ case "$job" in
         ensure_llvm; ensure_venv
         exec .venv/bin/python -m pytest -q "$@" ;;
     *)
-        die "usage: ./run.sh render [SCENE ...] [mi-sdf render options] | ./run.sh test [pytest options]" ;;
+        say "unknown job '$job'"; usage >&2; exit 2 ;;
 esac

@@ -213,3 +213,17 @@ def test_run_sh_probes_interpreters_quietly(tmp_path, found):
         assert run.returncode == 1
         assert run.stderr == ("run.sh: needs CPython 3.10-3.13 (Mitsuba 3.9.1 has wheels "
                               "for those only)\n")
+
+
+@pytest.mark.parametrize("args, status", [(["--help"], 0), (["-h"], 0), (["help"], 0),
+                                          ([], 2), (["rendr"], 2)])
+def test_run_sh_help_prints_the_usage(args, status):
+    """Asked for: the usage on stdout, status 0; no job or an unknown one:
+    the usage on stderr, status 2 (a command-line error, as mi-sdf's)."""
+    run = subprocess.run([os.path.join(REPO, "run.sh")] + args, capture_output=True,
+                         text=True, timeout=TIMEOUT)
+    assert run.returncode == status, run.stderr
+    usage, other = (run.stdout, run.stderr) if status == 0 else (run.stderr, run.stdout)
+    assert "usage: ./run.sh render [SCENE ...]" in usage and "./run.sh test" in usage
+    assert other == ""
+    assert ("unknown job 'rendr'" in usage) == (args == ["rendr"])
