@@ -2,6 +2,7 @@
 factories, the scene format and trace(); docstrings; the README's catalogue
 and quick start."""
 
+import ast
 import inspect
 import os
 import re
@@ -226,14 +227,102 @@ def test_factory_docstrings_give_defaults_exactness_lipschitz_and_an_example(nam
 
 
 def _examples():
+    """(name, example, the result its docstring states after ``is``, or None)."""
     for name, obj in _public_callables():
-        for example in re.findall(r"Example: ``(.+?)``", inspect.getdoc(obj) or "", re.S):
-            yield name, " ".join(example.split())
+        doc = " ".join((inspect.getdoc(obj) or "").split())
+        for example, result in re.findall(r"Example: ``(.+?)``(?: is (\S+?)\.?(?= |$))?", doc):
+            yield name, example, ast.literal_eval(result) if result else None
 
 
-@pytest.mark.parametrize("name,example", list(_examples()), ids=lambda x: x if isinstance(x, str) else "")
-def test_docstring_examples_run(name, example):
-    exec(example, {"mi": mi, "mi_sdf": mi_sdf, "dr": dr})
+def _run(example):
+    """The value of the example's last expression (its namespace where it
+    ends with an assignment), and its namespace."""
+    namespace = {"mi": mi, "mi_sdf": mi_sdf, "dr": dr}
+    tree = ast.parse(example)
+    last = tree.body.pop() if isinstance(tree.body[-1], ast.Expr) else None
+    exec(compile(tree, "<example>", "exec"), namespace)
+    value = eval(compile(ast.Expression(last.value), "<example>", "eval"), namespace) \
+        if last else namespace
+    return value, namespace
+
+
+def _near(value, expected):
+    return np.allclose(np.array(value, dtype=np.float64).ravel(), np.ravel(expected), atol=1e-5)
+
+
+def _classes(node):
+    return {type(n) for _, n in node.walk()}
+
+
+#: What the examples that state no result give, as their docstrings' text
+#: has it (mi_sdf.sphere() is the unit ball, mi_sdf.box() the cube of half
+#: extent 1): a check of (value, namespace).
+CLAIMS = {
+    # A difference: a bound, Lipschitz bound the larger of its operands'.
+    "Node": lambda v, ns: v == (False, 1.0),
+    "Node.set_params": lambda v, ns: _near(ns["s"].eval(mi.Point3f(0, 0, 2)), 0.0),
+    "Node.prepare": lambda v, ns: v is None,
+    "Node.inv_lipschitz": lambda v, ns: _near(v, 1.0),
+    "Node.v": lambda v, ns: _near(v, 1.0),
+    "Node.stamp": lambda v, ns: v is True,
+    "Node.eval_grad": lambda v, ns: _near(v["d"], 1.0) and _near(v["g"], (0, 0, 1)),
+    # |step| <= distance (1, to the face z = 1, which the twist leaves in place at y = 0).
+    "Node.step": lambda v, ns: 0 < v[0] <= 1.0,
+    "Node.ray_interval": lambda v, ns: _near(v, (2.0, 4.0)),
+    # The competing operand -sphere(1.2) at p: its margin |p| - 1.2, its gradient -p / |p|.
+    "Node.crease": lambda v, ns: _near(v[0], np.sqrt(1.72) - 1.2)
+    and _near(v[1], -np.array([1, 0.6, 0.6]) / np.sqrt(1.72)),
+    "Node.grad": lambda v, ns: _near(v, (0, 0, 1)),
+    "Node.normal": lambda v, ns: _near(v, (1, 0, 0)),
+    # Tangents of the surface point (1, 0, 0): both orthogonal to its normal, neither zero.
+    "Node.tex_frame": lambda v, ns: all(_near(np.array(d)[0], 0) and np.linalg.norm(d) > 0
+                                        for d in (v["dp_du"], v["dp_dv"])),
+    "Node.bbox": lambda v, ns: np.all(np.array(v.min) <= -1) and np.all(np.array(v.max) >= 1),
+    "Node.to_mesh": lambda v, ns: isinstance(v, mi.Mesh) and v.face_count() > 0,
+    "Node.__or__": lambda v, ns: isinstance(v, operations.Union) and v.lipschitz == 1,
+    "Node.__and__": lambda v, ns: isinstance(v, operations.Intersection) and v.lipschitz == 1,
+    "Node.__sub__": lambda v, ns: isinstance(v, operations.Difference) and not v.exact,
+    "Node.__neg__": lambda v, ns: operations.Complement in _classes(v),
+    # Rigid motions and a uniform scale of an exact node: exact, same Lipschitz bound.
+    "Node.translate": lambda v, ns: v.exact and v.lipschitz == 1,
+    "Node.rotate": lambda v, ns: v.exact and v.lipschitz == 1,
+    "Node.scale": lambda v, ns: v.exact and v.lipschitz == 1,
+    "Node.transform": lambda v, ns: v.exact and v.lipschitz == 1,
+    "Node.offset": lambda v, ns: not v.exact and v.lipschitz == 1,
+    "Node.shell": lambda v, ns: not v.exact and v.lipschitz == 1,
+    "Node.walk": lambda v, ns: v == ["root", "root.0", "root.1"],
+    "Node.to_node_dict": lambda v, ns: v["type"] == "sdf_sphere" and v["radius"] == 0.5,
+    "Node.to_dict": lambda v, ns: isinstance(v, mi.Shape),
+    "TraceResult": lambda v, ns: _near(v[0], 2.0) and v[1][0] and v[3] == "csg",
+}
+
+
+def _made_by(name):
+    """The node class that the catalogue factory ``name`` makes."""
+    factory = getattr(mi_sdf, name)
+    return getattr(factory, "node_class", None) or getattr(operations, name.capitalize(),
+                                                           transforms.Transform)
+
+
+@pytest.mark.parametrize("name,example,result", list(_examples()),
+                         ids=lambda x: x if isinstance(x, str) else "")
+def test_docstring_examples_give_what_their_docstrings_say(name, example, result):
+    """An example that states its result (``...`` is [1]) gives it; the
+    others give what their docstring's text says (CLAIMS), or, for a
+    catalogue factory, a tree holding the node it makes."""
+    value, namespace = _run(example)
+    if result is not None:
+        assert (value is result) if isinstance(result, bool) else _near(value, result), value
+    elif name in CLAIMS:
+        assert CLAIMS[name](value, namespace), value
+    else:
+        assert _made_by(name) in _classes(value), (name, value)
+
+
+def test_every_claim_is_of_an_example_that_states_no_result():
+    stated = {name: result for name, _, result in _examples()}
+    assert all(name in stated and stated[name] is None for name in CLAIMS), \
+        [name for name in CLAIMS if stated.get(name, 0) is not None]
 
 
 def test_help_lists_the_catalogue():
