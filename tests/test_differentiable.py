@@ -243,14 +243,14 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
     """One reverse-mode pass (``dr.backward``) of a render of ``sc`` with a
     gradient on ``key``: (what it records, a scenes_util.Recording; how
     often it traced a silhouette band)."""
-    from mi_sdf.plugins.scene import resolve
+    from mi_sdf.plugins.scene import boundary
     from scenes_util import recording
     traced = []
 
     def counted(*args, **kwargs):
         traced.append(1)
         return closest_approach(*args, **kwargs)
-    closest_approach = resolve.closest_approach
+    closest_approach = boundary.closest_approach
     params = mi.traverse(sc)
     x = mi.Float(x0)
     dr.enable_grad(x)
@@ -259,7 +259,7 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
     try:
         img = mi.render(sc, params, spp=1, seed=0)
         dr.eval(img)
-        monkeypatch.setattr(resolve, "closest_approach", counted)
+        monkeypatch.setattr(boundary, "closest_approach", counted)
         with recording() as found:
             dr.backward(loss(img))
             dr.eval(dr.grad(x))
@@ -435,18 +435,18 @@ def test_a_replay_with_recorded_hits_traces_no_ray(monkeypatch):
     """A reverse pass (BSDF gradient: no boundary terms, whose paths are
     traced) asks the tracer for hits and shadow rays once, in its primal
     pass; without the record its replay asks again."""
-    from mi_sdf.plugins.scene import resolve
+    from mi_sdf.plugins.scene import queries
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
     params = mi.traverse(sc)
     key = "obj.bsdf.reflectance.value"
     calls = []
     for name in ("ray_intersect", "ray_test"):
-        original = getattr(resolve.SceneTracer, name)
+        original = getattr(queries.SceneQueries, name)
 
         def counted(self, *args, _original=original, _name=name, **kwargs):
             calls.append(_name)
             return _original(self, *args, **kwargs)
-        monkeypatch.setattr(resolve.SceneTracer, name, counted)
+        monkeypatch.setattr(queries.SceneQueries, name, counted)
     traced = {}
     for record in (True, False, "over its limit"):
         if record == "over its limit":  # (a render too large to record is traced again)
@@ -473,14 +473,24 @@ def test_record_hits_must_be_a_boolean():
         mi.load_dict({"type": "sdf_prb", "record_hits": 2})
 
 
+#: The grazing test's parameters: (key, parameter -> scene value, value,
+#: the sign of the loss's derivative: the sphere growing into the box takes
+#: lit faces away, the box growing adds them).
+GRAZING = (("obj.root.1.radius", same, 0.8, -1.0),
+           ("obj.root.0.half_extents", lambda x: mi.Vector3f(x, x, x), 0.6, 1.0))
+
+
 @pytest.mark.parametrize("emitting", [False, True])
 @pytest.mark.parametrize("origin", [[3, 0.05, 0.1], [0.6, 0.61, 4]])
 @pytest.mark.slow
-def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin, emitting):
-    """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a gradient
-    image of a box minus a sphere seen edge-on, every pixel finite; also
-    with the part emitting over a floor (the bounce rays' terms weigh its
-    own emission apart)."""
+def test_gradients_at_grazing_silhouettes_and_csg_edges(origin, emitting):
+    """Rays grazing faces and edges (∇f·d -> 0) and CSG creases: a box minus
+    a sphere seen edge-on, also emitting over a floor (the bounce rays'
+    terms weigh its own emission apart). The gradient image is finite in
+    every pixel; the loss's derivative has the finite difference's sign and
+    is within a factor 2 of it (a face seen edge-on, thinner on screen than
+    the band, biases it by up to a third: see CASES), forward mode's the
+    same as reverse mode's."""
     part = mi_sdf.box((0.6, 0.6, 0.6)) - mi_sdf.sphere(0.8)
     lamp = {"obj": {**part.to_dict(), "emitter": EMITTER}, "floor": FLOOR} if emitting else {}
     sc = scene(part, extra={**lamp, "sensor": {
@@ -488,17 +498,19 @@ def test_gradients_are_finite_at_grazing_silhouettes_and_csg_edges(origin, emitt
         "to_world": T().look_at(origin=origin, target=[0, 0, 0], up=[0, 1, 0]),
         "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE}}})
     params = mi.traverse(sc)
-    for key in ("obj.root.1.radius", "obj.root.0.half_extents"):
+    for key, make, x0, sign in GRAZING:
         value = params[key]
         dr.enable_grad(value)
         params.update()
         img = mi.render(sc, params, spp=8, seed=1)
         dr.forward(value)
-        grad = np.array(dr.grad(img))
-        assert np.all(np.isfinite(grad)), key
-        assert np.abs(grad).max() > 0, key
+        assert np.all(np.isfinite(np.array(dr.grad(img)))), key
         dr.disable_grad(value)
         params.update()
+        fd = finite_difference(sc, key, make, x0, 0.01)
+        reverse, forward = reverse_and_forward(sc, key, make, x0)
+        assert np.sign(fd) == sign and 0.5 < reverse / fd < 2, (key, reverse, fd)
+        assert forward == pytest.approx(reverse, rel=1e-3), key
 
 
 def test_sdf_path_refuses_parameters_with_gradients():

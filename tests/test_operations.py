@@ -186,8 +186,16 @@ def test_smooth_union_approaches_union_as_k_shrinks(rng):
 
 
 def test_large_k_stays_a_finite_bound(rng):
+    """k far beyond the operands' size: the field stays finite, within k/4
+    below the hard union, and 1-Lipschitz as its bound says (between
+    pairs of points, float32 rounding of values near -k/4 aside)."""
     a, b = _sphere_pair()
-    node = mi_sdf.smooth_union(a, b, k=1e4)
+    k = 1e4
+    node = mi_sdf.smooth_union(a, b, k=k)
     q = rng.uniform(-2, 2, size=(500, 3))
-    f = evaluate(node, q)
+    f, hard = evaluate(node, q), evaluate(a | b, q)
     assert np.all(np.isfinite(f)) and node.lipschitz == 1.0
+    assert np.all(f <= hard + 1e-6) and np.all(hard - f <= k / 4 * (1 + 1e-6))
+    i, j = rng.integers(0, len(q), size=(2, 4000))
+    rounding = 4 * np.spacing(np.float32(k / 4))
+    assert np.all(np.abs(f[i] - f[j]) <= np.linalg.norm(q[i] - q[j], axis=1) + rounding)

@@ -1,6 +1,6 @@
 """Properties over random trees and rays (hypothesis): no NaN or Inf,
-reported hits within tolerance and within [0, maxt], unit normals, and
-deterministic results."""
+fields within their Lipschitz bound, reported hits within tolerance and
+within [0, maxt], unit normals, deterministic results, and lit renders."""
 
 import functools
 
@@ -108,7 +108,7 @@ def test_tracing_random_trees_is_finite_bounded_and_deterministic(tree, seed, me
 @SETTINGS
 @given(tree=trees, seed=st.integers(0, 2 ** 16))
 @pytest.mark.slow
-def test_fields_and_normals_are_finite_everywhere(tree, seed):
+def test_fields_are_finite_and_within_their_lipschitz_bound_normals_unit(tree, seed):
     rng = np.random.default_rng(seed)
     b = tree.bbox()
     lo = np.where(np.isfinite(b.min), b.min, -2.0) - 0.5
@@ -120,6 +120,11 @@ def test_fields_and_normals_are_finite_everywhere(tree, seed):
     n = normal(tree, p)
     assert np.all(np.isfinite(f)) and np.all(np.isfinite(n))
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    # The field changes no faster than its Lipschitz bound (float32 rounding aside).
+    i, j = rng.integers(0, len(p), size=(2, 4096))
+    rounding = 1e-5 * (1 + np.abs(f).max())
+    assert np.all(np.abs(f[i] - f[j])
+                  <= tree.lipschitz * np.linalg.norm(p[i] - p[j], axis=1) * (1 + 1e-5) + rounding)
 
 
 @settings(max_examples=6, deadline=None, derandomize=True,
