@@ -417,9 +417,9 @@ def switched_off(part):
     share the silhouettes' conditional); None, nothing. The two differ by
     the silhouette searches and by the crease terms."""
     from mi_sdf.plugins.integrators import paths
-    from mi_sdf.plugins.scene import resolve
+    from mi_sdf.plugins.scene import boundary
     saved = (paths.Paths._propagate_where, paths.Paths.trace_band_entries,
-             resolve.closest_approach)
+             boundary.closest_approach)
 
     def no_terms(self, mode, s, where, term, label):
         if label not in BOUNDARY_LABELS:
@@ -433,12 +433,12 @@ def switched_off(part):
         # (The paths just inside the silhouettes, traced apart from the replay.)
         paths.Paths.trace_band_entries = lambda *args: None
     elif part == "searches":
-        resolve.closest_approach = no_search
+        boundary.closest_approach = no_search
     try:
         yield
     finally:
         (paths.Paths._propagate_where, paths.Paths.trace_band_entries,
-         resolve.closest_approach) = saved
+         boundary.closest_approach) = saved
 
 
 def callgrind_configs(parts):

@@ -57,10 +57,10 @@ def measure(kind, n, res, spp, render):
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     import mi_sdf  # noqa: F401  (registers the plugins)
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     start = time.perf_counter()
     scene = mi.load_dict(scene_dict(kind, n, res, spp))
-    SceneTracer(scene)  # (the plan and the placement records, made per render)
+    SceneQueries(scene)  # (the plan and the placement records, made per render)
     r = {"load_s": time.perf_counter() - start, "loaded_mib": _peak_mib()}
     if render:
         times = []

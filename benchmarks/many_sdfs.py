@@ -135,9 +135,9 @@ class EmbreeCandidates:
 
 
 def use_embree_candidates():
-    """Make every SceneTracer find the next box with :class:`EmbreeCandidates`."""
-    from mi_sdf.plugins.scene import resolve
-    tracer_init = resolve.SceneTracer.__init__
+    """Make every SceneQueries find the next box with :class:`EmbreeCandidates`."""
+    from mi_sdf.plugins.scene import queries
+    tracer_init = queries.SceneQueries.__init__
 
     def init(self, scene, plan=None):
         tracer_init(self, scene, plan)
@@ -146,8 +146,8 @@ def use_embree_candidates():
             if not hasattr(table, "embree"):
                 table.embree = EmbreeCandidates(table)
             self._placement_walk = functools.partial(table.embree.walk, self)
-    resolve.SceneTracer.__init__ = init
-    return lambda: setattr(resolve.SceneTracer, "__init__", tracer_init)
+    queries.SceneQueries.__init__ = init
+    return lambda: setattr(queries.SceneQueries, "__init__", tracer_init)
 
 
 # ---------------------------------------------------------- timing

@@ -99,13 +99,13 @@ def main():
     args = ap.parse_args()
     from mi_sdf.core import meshing
     from mi_sdf.plugins.shape import proxy  # (after the variant)
-    from mi_sdf.plugins.scene import resolve
+    from mi_sdf.plugins.scene.plan import sdf_shapes
     default = proxy.DEFAULT_RESOLUTION
 
     print("(a) scenes/default.xml: load time and proxy error per proxy_resolution")
     for resolution in (0, 8, 16, 32, 64) if not args.quick else (0, default):
         t = median_time(lambda: default_scene(resolution), args.repeats)
-        shape = resolve.sdf_shapes(default_scene(resolution))[0]
+        shape = sdf_shapes(default_scene(resolution))[0]
         print(f"  {resolution:3d} cells: load {t * 1e3:7.1f} ms, {shape.face_count():6d} "
               f"triangles, error {shape.proxy.error / shape.diagonal:.2e} of the diagonal")
 
@@ -136,7 +136,7 @@ def main():
     scene = mi.load_dict({"type": "scene", "ball": mi_sdf.sphere(radius=0.5).to_dict(),
                           "part": csg_part().to_dict()})
     params = mi.traverse(scene)
-    part = resolve.sdf_shapes(scene)[1]
+    part = sdf_shapes(scene)[1]
     values = iter(0.5 + 0.001 * k for k in range(1000))
 
     def update(key):

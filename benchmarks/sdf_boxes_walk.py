@@ -1,5 +1,5 @@
 """The next-box walk alone, hierarchy (plugins/scene/bvh.py) against the Embree
-prototype of benchmarks/many_sdfs.py: kernel time of SceneTracer.ray_intersect
+prototype of benchmarks/many_sdfs.py: kernel time of SceneQueries.ray_intersect
 for camera rays onto N spheres and for rays leaving their surfaces (which
 start inside a box), medians of --repeats, both walks side by side per N.
 
@@ -43,7 +43,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     rng = np.random.default_rng(0)
     print(f"kernel ms for {args.rays} rays (median of {args.repeats}): hierarchy, Embree, ratio")
     for n in args.n:
@@ -52,7 +52,7 @@ def main():
         out = {}
         for walk in ("hierarchy", "embree"):
             restore = many_sdfs.use_embree_candidates() if walk == "embree" else None
-            tracer = SceneTracer(scene)
+            tracer = SceneQueries(scene)
             hit = tracer.ray_intersect(camera)
             # Rays leaving the hits into the upper hemisphere of their normals.
             d = mi.warp.square_to_uniform_hemisphere(mi.Point2f(

@@ -4,7 +4,8 @@ those before it:
 - :mod:`.shape`: the ``sdf`` shape (:mod:`.shape.sdf_shape`), its node
   plugins ``sdf_<node>`` and its proxy mesh;
 - :mod:`.scene`: what a scene holds for the SDF-aware integrators (the
-  plan, the placement tables and hierarchy, the lights) and its ray queries;
+  plan, the placement tables and hierarchy, the lights), its exact ray
+  queries and the boundary geometry of gradients;
 - :mod:`.integrators`: ``sdf_path``, ``sdf_volpath``, ``sdf_aov`` and
   ``sdf_prb`` over one path sampler.
 
@@ -26,7 +27,8 @@ import mitsuba as mi
 MODULES = (
     "shape.nodes", "shape.load_nesting", "shape.proxy", "shape.sdf_shape",
     "scene.instances", "scene.groups", "scene.bvh", "scene.placements", "scene.mesh_scene",
-    "scene.lights", "scene.plan", "scene.resolve", "scene.prepared",
+    "scene.lights", "scene.plan", "scene.dispatch", "scene.queries", "scene.boundary",
+    "scene.prepared",
     "integrators.integrator_settings", "integrators.hit_record", "integrators.paths",
     "integrators.sdf_path", "integrators.sdf_aov", "integrators.sdf_prb",
     "integrators.sdf_volpath",

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.plugins.scene.resolve import SceneTracer
+from mi_sdf.plugins.scene.queries import SceneQueries
 from scenes_util import noise_ratio, render
 
 #: Noise units an SDF render may differ by (as in test_render_reference).
@@ -81,7 +81,7 @@ def test_normals_far_away_are_resolved_in_the_centred_frame(distance, part):
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     ray = mi.Ray3f(mi.Point3f(*(float(np.float32(origin[i])) for i in range(3))),
                    mi.Vector3f(*(d[:, i].astype(np.float32) for i in range(3))))
-    hit = SceneTracer(scene).ray_intersect(ray)
+    hit = SceneQueries(scene).ray_intersect(ray)
     assert np.all(np.array(hit.si.is_valid()))
     # The exact normal where this float32 ray meets the sphere, in float64.
     o = np.array([float(dr.slice(ray.o[i], 0)) for i in range(3)]) - c

@@ -252,7 +252,7 @@ def test_grouped_shapes_are_inputs_through_their_group_only():
     for n in (3, 6):  # (both below BVH_MIN_PLACEMENTS: no hierarchy arrays)
         scene = row_scene(n)
         ready = p.PreparedScene(scene, scene.integrator())
-        assert ready.tracer._grouped is not None and len(ready.tracer.shapes_read()) == 1
+        assert ready.queries.dispatch.groups is not None and len(ready.queries.shapes_read()) == 1
         counts.append(len(p.kernel_inputs(ready)))
         del scene, ready
         gc.collect()
@@ -264,9 +264,9 @@ def test_a_grouped_members_update_reaches_the_replay(monkeypatch):
     """A member that is not its group's representative (its own values are
     no input of the frozen render) changes radius: the replay renders the
     new radius, as a plain render does."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     scene = row_scene(3)
-    representative = SceneTracer(scene)._grouped[0][0].representative.id()
+    representative = SceneQueries(scene).dispatch.groups[0][0].representative.id()
     member = next(s.id() for s in scene.shapes()
                   if hasattr(s, "root") and s.id() != representative)
     render = FrozenRender(scene)

@@ -29,9 +29,9 @@ def _cluster():
 
 def _tracer(scene, bvh_min, monkeypatch):
     from mi_sdf.plugins.scene import placements
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     monkeypatch.setattr(placements, "BVH_MIN_PLACEMENTS", bvh_min)
-    tracer = SceneTracer(scene)
+    tracer = SceneQueries(scene)
     assert (tracer._bvh is not None) == (len(tracer.placements) >= bvh_min)
     return tracer
 
@@ -201,12 +201,12 @@ def _mixed():
 
 def _traced(monkeypatch, scene):
     """How many tracers a render traces (calls of tracing.trace)."""
-    from mi_sdf.plugins.scene import resolve
+    from mi_sdf.plugins.scene import queries
     calls = []
-    real = resolve.trace
-    monkeypatch.setattr(resolve, "trace", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = queries.trace
+    monkeypatch.setattr(queries, "trace", lambda *a, **k: calls.append(1) or real(*a, **k))
     image = render(scene, seed=3)
-    monkeypatch.setattr(resolve, "trace", real)
+    monkeypatch.setattr(queries, "trace", real)
     return len(calls), image
 
 
@@ -217,14 +217,14 @@ def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypa
     of 16, and the image is the one each shape traced by its own code
     gives."""
     from mi_sdf.plugins.scene import groups
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     scene = studio(None, size=24, spp=4, max_depth=3, extra=_mixed())
-    found = SceneTracer(scene)._grouped[0]
+    found = SceneQueries(scene).dispatch.groups[0]
     assert sorted(len(g.members) for g in found) == [1, 1, 2, 3, 9]
     grouped_calls, grouped = _traced(monkeypatch, scene)
     monkeypatch.setattr(groups, "GROUP_MIN_SHAPES", 10 ** 9)
     scene = studio(None, size=24, spp=4, max_depth=3, extra=_mixed())
-    assert SceneTracer(scene)._grouped is None
+    assert SceneQueries(scene).dispatch.groups is None
     own_calls, own = _traced(monkeypatch, scene)
     assert grouped_calls * 16 == own_calls * 5
     assert grouped.max() > 0
@@ -234,11 +234,11 @@ def test_shapes_of_one_structure_share_a_tracer_and_render_as_their_own(monkeypa
 def test_grouped_hits_name_their_own_shape():
     """A hit on a grouped sphere carries that sphere's shape (its BSDF),
     not the representative's."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     extra = _grid(3, False)
     scene = mi.load_dict({"type": "scene", **extra})
-    tracer = SceneTracer(scene)
-    assert len(tracer._grouped[0]) == 1
+    tracer = SceneQueries(scene)
+    assert len(tracer.dispatch.groups[0]) == 1
     ids = {s.id(): s for s in scene.shapes()}
     for name, d in extra.items():
         c = d["root"]["center"]

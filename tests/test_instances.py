@@ -50,9 +50,9 @@ def test_one_instance_is_traced_without_the_dispatch():
 
 
 def test_each_hit_knows_its_instance_and_lies_on_the_placed_surface():
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     scene = studio(None, extra=_instanced())
-    tracer = SceneTracer(scene)
+    tracer = SceneQueries(scene)
     assert len(tracer.placements) == 3 and len(tracer.sdfs) == 1
     instances = {s.id(): s for s in scene.shapes() if s.class_name() == "Instance"}
     for k, to_world in enumerate(PLACES):
@@ -79,10 +79,10 @@ def test_an_instance_far_from_the_origin_is_placed(distance):
     """Mitsuba places an instance's bounds in float32: 1e4 away their
     rounding exceeds any fraction of the part's size, and a copy matched by
     bounds alone was dropped (invisible)."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     to_world = T().translate([distance, 0.0, 0.0]).rotate([0, 1, 0], 30)
     scene = mi.load_dict({"type": "scene", **_instanced([to_world])})
-    tracer = SceneTracer(scene)
+    tracer = SceneQueries(scene)
     assert len(tracer.placements) == 1
     o = to_world @ mi.ScalarPoint3f(0.44, 3.0, 0.41)
     ray = mi.Ray3f(mi.Point3f(*o), mi.Vector3f(to_world @ mi.ScalarVector3f(0, -1, 0)))

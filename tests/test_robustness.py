@@ -102,11 +102,11 @@ def _hits_on(rng, n=4000):
 def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
     """Rays spawned from an SDF hit into the outer hemisphere (down to 1e-3
     from the tangent plane) see no hit on a convex object: no acne."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     node = mi_sdf.sphere(radius=1.0) if name == "sphere" else mi_sdf.box(
         half_extents=(0.8, 0.6, 0.7))
     scene = mi.load_dict({"type": "scene", "obj": node.to_dict()})
-    tracer = SceneTracer(scene)
+    tracer = SceneQueries(scene)
     o, d = _hits_on(rng)
     hit = tracer.ray_intersect(rays(o, d))
     valid = np.array(hit.si.is_valid())
@@ -125,10 +125,10 @@ def test_outgoing_secondary_rays_never_rehit_their_convex_origin(rng, name):
 def test_refracted_rays_find_the_exit(rng):
     """Rays spawned into a transmissive SDF trace its inside and leave where
     the analytic sphere says."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     scene = mi.load_dict({"type": "scene", "obj": mi_sdf.sphere(radius=1.0).to_dict(
         bsdf={"type": "dielectric"})})
-    tracer = SceneTracer(scene)
+    tracer = SceneQueries(scene)
     o, d = _hits_on(rng, 2000)
     hit = tracer.ray_intersect(rays(o, d))
     valid = np.array(hit.si.is_valid())

@@ -34,7 +34,7 @@ def _assert_sdfs_visible(scene):
     (mi_sdf.trace, outside the scene plan) against Embree's meshes, are
     SDF hits of the scene's tracer, at the same distance. (A render's
     mean brightness passes with an invisible SDF: the background shows.)"""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     from mi_sdf.plugins.shape.sdf_shape import SDFShape
     w, h = scene.sensors()[0].film().size()
     x, y = np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h)
@@ -47,7 +47,7 @@ def _assert_sdfs_visible(scene):
         t_sdf = np.minimum(t_sdf, np.array(r.t))
     seen = t_sdf < np.array(scene.ray_intersect(ray).t)
     assert seen.mean() > 0.05  # every scene shows an SDF
-    hit = SceneTracer(scene).ray_intersect(ray)
+    hit = SceneQueries(scene).ray_intersect(ray)
     found, t = np.array(hit.sdf_found), np.array(hit.si.t)
     assert np.mean(found[seen]) > 0.98
     np.testing.assert_allclose(t[seen & found], t_sdf[seen & found], rtol=1e-3)
@@ -193,7 +193,7 @@ def test_sdf_shapes_sharing_a_bsdf_are_not_merged_by_the_loader():
                           "a": {**mi_sdf.sphere().to_dict(), "bsdf": bsdf},
                           "b": {**mi_sdf.box().translate((3, 0, 0)).to_dict(), "bsdf": bsdf},
                           "c": {**mi_sdf.torus().translate((-3, 0, 0)).to_dict(), "bsdf": bsdf}})
-    from mi_sdf.plugins.scene.resolve import sdf_shapes
+    from mi_sdf.plugins.scene.plan import sdf_shapes
     assert sorted(s.id() for s in sdf_shapes(scene)) == ["a", "b", "c"]
 
 
@@ -253,12 +253,12 @@ def test_dispatch_skips_shapes_behind_the_nearest_hit(monkeypatch):
     """Marched spheres one behind another on the view axis, listed far to
     near: the chain traces the far ones first (clipped only by the floor),
     the dispatch traces the near one first and skips boxes behind its hit."""
-    from mi_sdf.plugins.scene.resolve import SceneTracer
+    from mi_sdf.plugins.scene.queries import SceneQueries
     camera = np.array([0.8, 1.6, 4.2])
     spheres = {f"s{k}": mi_sdf.sphere(radius=0.3, center=tuple(s * camera)).to_dict(method="hart")
                for k, s in enumerate((-0.3, 0.0, 0.3))}
     scene = studio(None, extra={**spheres, "integrator": {"type": "sdf_aov", "aovs": "iterations"}})
-    assert [s.id() for s in SceneTracer(scene).sdfs] == ["s0", "s1", "s2"]
+    assert [s.id() for s in SceneQueries(scene).sdfs] == ["s0", "s1", "s2"]
     dispatched = np.array(mi.render(scene, spp=1, seed=0))[..., -1]
     with monkeypatch.context() as m:
         m.setattr(_plan_module(), "DISPATCH_MIN_SHAPES", 10 ** 9)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.plugins.scene.resolve import SceneTracer
+from mi_sdf.plugins.scene.queries import SceneQueries
 from scenes_util import noise_ratio, render, studio
 
 T = mi.ScalarTransform4f
@@ -64,7 +64,7 @@ def _uv_error(a, b):
 
 
 def _sdf_hits(scene, ray):
-    return SceneTracer(scene).ray_intersect(ray).si
+    return SceneQueries(scene).ray_intersect(ray).si
 
 
 @pytest.mark.parametrize("name", sorted(SHAPES))

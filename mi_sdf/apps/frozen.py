@@ -41,10 +41,16 @@ atomic adds, whose order differs from run to run across threads; with a box
 filter, or one thread, they are equal bit for bit.
 """
 
+from __future__ import annotations
+
 import contextlib
 import gc
+from typing import TYPE_CHECKING
 
 import drjit as dr
+
+if TYPE_CHECKING:  # (Mitsuba is imported where the variant is set)
+    import mitsuba as mi
 
 #: How dr.freeze's message begins when the function raised while recording.
 _RECORDING_FAILED = "record(): error encountered while recording"
@@ -55,7 +61,7 @@ WARN_AFTER = 8
 
 def _structure(prepared):
     return tuple((shape.root.structure(), tuple(sorted(shape.settings.items())))
-                 for shape in prepared.tracer.sdfs)
+                 for shape in prepared.queries.sdfs)
 
 
 class Frozen:
@@ -79,7 +85,7 @@ class Frozen:
         prepared = p.PreparedScene(scene, integrator)
         with p.active(prepared), _no_garbage_collection():
             try:
-                return self._frozen(scene, prepared.tracer.mesh_scene,
+                return self._frozen(scene, prepared.queries.mesh_scene,
                                     p.kernel_inputs(prepared), _structure(prepared),
                                     args, kwargs)
             except RuntimeError as e:
@@ -126,7 +132,8 @@ class FrozenRender:
     an opaque Dr.Jit value, so that a new seed replays. The CLI's passes
     and ``mi-sdf sweep`` frames render through it."""
 
-    def __init__(self, scene, sensor=0, integrator=None):
+    def __init__(self, scene: mi.Scene, sensor: int | mi.Sensor = 0,
+                 integrator: mi.Integrator | None = None) -> None:
         import mitsuba as mi
         self.scene, self.sensor = scene, sensor
         self.integrator = integrator or scene.integrator()
@@ -135,7 +142,11 @@ class FrozenRender:
             return mi.render(scene, sensor=sensor, integrator=integrator, seed=seed, spp=spp)
         self._frozen = Frozen(render, self.integrator)
 
-    def __call__(self, spp, seed=0):
+    def __call__(self, spp: int, seed: int | mi.UInt32 = 0) -> mi.TensorXf:
+        """The image ``mi.render`` gives for ``spp`` samples per pixel and
+        ``seed``. A new seed replays the recording; a new ``spp`` (a Python
+        int, part of the recording's key) records anew. ValueError for an
+        ``spp`` that is no integer >= 1."""
         import mitsuba as mi
         if not isinstance(spp, int) or spp < 1:
             raise ValueError(f"FrozenRender: spp must be an integer >= 1, got {spp!r}")
@@ -143,6 +154,6 @@ class FrozenRender:
         return self._frozen(self.scene, self.sensor, self.integrator, seed, spp)
 
     @property
-    def recordings(self):
+    def recordings(self) -> int:
         """How often the render was traced (recorded) so far."""
         return self._frozen.recordings

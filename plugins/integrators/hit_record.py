@@ -87,8 +87,9 @@ class BandEntry:
 
     @property
     def band(self):
-        """(found, index, t, width): the band as the tracer's silhouette
-        search returns it."""
+        """(found, index, t, width): the band as the silhouette search
+        (:meth:`~mi_sdf.plugins.scene.boundary.BoundaryGeometry.silhouette`)
+        returns it."""
         return self.found, self.index, self.t, self.width
 
 

@@ -114,7 +114,9 @@ class Pass:
     of a vertex reads, shared by primal and derivative passes through one
     ``mode``, as in Mitsuba's ``prb``.
 
-    ``scene``, ``tracer``, ``lights`` (:class:`~.lights.SDFLights`, made
+    ``scene``, ``queries`` (:class:`~mi_sdf.plugins.scene.queries.SceneQueries`),
+    ``boundary`` (:class:`~mi_sdf.plugins.scene.boundary.BoundaryGeometry`),
+    ``lights`` (:class:`~mi_sdf.plugins.scene.lights.SDFLights`, made
     outside any loop, as its kernel inputs must be) and ``plan``: the
     prepared scene's (:mod:`~mi_sdf.plugins.scene.prepared`). ``sampler``:
     the pass's random numbers. ``seeds`` (the lanes'
@@ -129,7 +131,8 @@ class Pass:
     fields (the sampler's state above all) as loop state."""
     mode: dr.ADMode
     scene: mi.Scene
-    tracer: object
+    queries: object
+    boundary: object
     lights: object
     plan: object
     sampler: object
@@ -140,8 +143,8 @@ class Pass:
     def of(cls, mode, prepared, sampler, seeds=None, record=None):
         """The pass of ``mode`` over ``prepared`` (a
         :class:`~mi_sdf.plugins.scene.prepared.PreparedScene`)."""
-        return cls(mode, prepared.scene, prepared.tracer, prepared.lights, prepared.plan,
-                   sampler, seeds, record)
+        return cls(mode, prepared.scene, prepared.queries, prepared.boundary, prepared.lights,
+                   prepared.plan, sampler, seeds, record)
 
     @property
     def primal(self):
@@ -166,7 +169,8 @@ class Pass:
     def inside(self, sampler):
         """The primal pass of a path traced just inside a silhouette (or
         across a crease) with random numbers of its own (``sampler``)."""
-        return Pass(dr.ADMode.Primal, self.scene, self.tracer, self.lights, self.plan, sampler)
+        return Pass(dr.ADMode.Primal, self.scene, self.queries, self.boundary, self.lights,
+                    self.plan, sampler)
 
 
 class _Vertex:
@@ -277,22 +281,22 @@ class Paths:
         """The vertex's hit: traced, or in a replay rebuilt from its record
         (re-attached as it is built, the shadow ray's outcome read too); in
         the other derivative passes re-attached after tracing."""
-        tracer, blocked_before = ctx.tracer, None
+        queries, blocked_before = ctx.queries, None
         if ctx.replay:
             found, index, t, blocked_before = ctx.record.read(s.depth, s.active)
             with dr.resume_grad():
-                hit = tracer.recorded_hit(s.ray, t, index, found, s.active,
-                                          coherent=s.depth == 0)
+                hit = queries.recorded_hit(s.ray, t, index, found, s.active,
+                                           coherent=s.depth == 0)
             si, hit.si = hit.si, dr.detach(hit.si)
             hit.spawn_offset = dr.detach(hit.spawn_offset)
         else:
             # (Camera rays are coherent, as in Mitsuba's path: Embree traces
             # a packet of them together.)
-            hit = tracer.ray_intersect(s.ray, s.active, coherent=s.depth == 0)
+            hit = queries.ray_intersect(s.ray, s.active, coherent=s.depth == 0)
             si = hit.si
         if not ctx.primal and not ctx.replay:
             with dr.resume_grad():
-                si = tracer.reattach(hit, s.ray)
+                si = ctx.boundary.reattach(hit, s.ray)
         return _Vertex(hit, si, blocked_before)
 
     def _boundary_terms(self, ctx, s, v):
@@ -332,12 +336,12 @@ class Paths:
         and the shadow ray's boundary term (:meth:`_shadow_boundary`)."""
         if not ctx.plan.emitter_sampling:
             return
-        tracer, sampler, si = ctx.tracer, ctx.sampler, v.si
+        queries, sampler, si = ctx.queries, ctx.sampler, v.si
         active_em = v.active_next & mi.has_flag(v.bsdf.flags(), mi.BSDFFlags.Smooth)
         ds, em_weight, target = ctx.lights.sample_direction(v.hit, sampler.next_2d(), active_em)
         active_em &= ds.pdf != 0.0
-        shadow = tracer.spawn_ray_to(v.hit, target)
-        v.blocked = v.blocked_before if ctx.replay else tracer.ray_test(shadow, active_em)
+        shadow = queries.spawn_ray_to(v.hit, target)
+        v.blocked = v.blocked_before if ctx.replay else queries.ray_test(shadow, active_em)
         active_em &= ~v.blocked
         with dr.resume_grad(when=not ctx.primal):
             if not ctx.primal:
@@ -356,7 +360,7 @@ class Paths:
                 bsdf_val, bsdf_pdf = v.bsdf.eval_pdf(v.bsdf_ctx, si, wo, active_em)
             mis_em = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, bsdf_pdf))
             v.Lr_dir = dr.select(active_em, s.β * mis_em * bsdf_val * em_weight, 0.0)
-            if not ctx.primal and tracer.moving:
+            if not ctx.primal and ctx.boundary.moving:
                 # The light this unoccluded shadow ray delivers is what an
                 # SDF silhouette next to it would take away: with its MIS
                 # weight where BSDF-sampled rays carry boundary terms too
@@ -371,15 +375,15 @@ class Paths:
         ``active``) towards the emitter sample ``ds``: -``delivered`` where
         it passes within the band of an SDF silhouette, the ray leaving the
         moving shading point ``hit``."""
-        tracer = ctx.tracer
-        band = self.band(tracer, shadow, active)
+        boundary = ctx.boundary
+        band = self.band(boundary, shadow, active)
 
         def shadow_term():
             # (The moving shading point is attached again in here: AD edges
             # must not leave the conditional.)
             with dr.resume_grad():
-                p = tracer.moving_point(s.ray, hit.sdf_t, hit.sdf_index, hit.sdf_found)
-                return self.band_term(tracer, _moving(shadow, p, ds), -delivered, *band)
+                p = boundary.moving_point(s.ray, hit.sdf_t, hit.sdf_index, hit.sdf_found)
+                return self.band_term(boundary, _moving(shadow, p, ds), -delivered, *band)
         self._propagate_where(ctx, s, band[0], shadow_term, "sdf_prb_shadow_boundary")
 
     def _bsdf_sampling(self, ctx, s, v):
@@ -405,10 +409,10 @@ class Paths:
                 Lr_ind = s.L * dr.relative_grad(bsdf_val_next)
                 self.backpropagate(ctx.mode, s, v.Le + v.Lr_dir + Lr_ind)
 
-        if not ctx.primal and ctx.tracer.moving:  # (what the boundary terms read)
+        if not ctx.primal and ctx.boundary.moving:  # (what the boundary terms read)
             s.prev_ray, s.prev_sdf_t = mi.Ray3f(s.ray), v.hit.sdf_t
             s.prev_sdf_index, s.prev_sdf_found = v.hit.sdf_index, v.hit.sdf_found
-        s.ray = ctx.tracer.spawn_ray(v.hit, wo_world)
+        s.ray = ctx.queries.spawn_ray(v.hit, wo_world)
         s.η *= bsdf_sample.eta
         s.β *= bsdf_weight
         s.valid |= s.active & si.is_valid() & \
@@ -466,8 +470,8 @@ class Paths:
         lose the share MIS gives emitter sampling; weighted 1 throughout,
         the origin's motion would count light that emitter sampling
         carries already)."""
-        tracer, record = ctx.tracer, ctx.recorded_bands
-        near = tracer.clipped(s.ray, hit.si.t)
+        boundary, record = ctx.boundary, ctx.recorded_bands
+        near = ctx.queries.clipped(s.ray, hit.si.t)
         if record is None:
             band, on_crease, beyond = self._bands_met(ctx, s, hit, near)
             where = band[0] | on_crease
@@ -485,16 +489,16 @@ class Paths:
                 crease = where & ~entry.found
             delta = s.β * light - s.L
             with dr.resume_grad():
-                p = tracer.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
-                                        at[0] & s.prev_sdf_found)
+                p = boundary.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
+                                          at[0] & s.prev_sdf_found)
                 moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
                                   near.wavelengths)
-                result = self.band_term(tracer, moving, delta, *at)
+                result = self.band_term(boundary, moving, delta, *at)
                 result += self._crease_term(ctx, s, hit, crease, delta)
                 if ctx.lights.lights:  # (SDF emitters: else nothing emits on an SDF)
                     # (band_term is linear in the change of the miss
                     # distance: along the fixed ray, the silhouette's own.)
-                    result += self.band_term(tracer, near, s.β * own_light, *at)
+                    result += self.band_term(boundary, near, s.β * own_light, *at)
             return result
         self._propagate_where(ctx, s, where, term, "sdf_prb_incoming_boundary")
 
@@ -503,11 +507,11 @@ class Paths:
         band of a crease (lanes ``crease``): ``delta`` times -∂h/∂θ / band,
         h the crease margin. (Attached again in here: AD edges must not
         leave the conditional.)"""
-        tracer = ctx.tracer
-        h, _, _ = tracer.crease(tracer.placement_interaction(
+        boundary = ctx.boundary
+        h, _, _ = boundary.crease(ctx.queries.placement_interaction(
             s.ray, hit.sdf_t, hit.sdf_index, crease, shading=False),
             hit.sdf_index, crease, self.band_fraction)
-        crease_width = tracer.band_width(self.band_fraction, hit.sdf_index, crease)
+        crease_width = boundary.band_width(self.band_fraction, hit.sdf_index, crease)
         return dr.select(crease, delta * (dr.detach(h) - h) / crease_width, 0.0)
 
     def _bands_met(self, ctx, s, hit, near):
@@ -517,7 +521,7 @@ class Paths:
         (:meth:`_crease_band`: on the crease, and the point across it that
         a camera ray aims at)."""
         camera = s.depth == 0
-        band = self.band(ctx.tracer, near,
+        band = self.band(ctx.boundary, near,
                          s.active if self.indirect_boundary else s.active & camera)
         first = s.active & camera & hit.sdf_found
         on_crease, beyond = self._crease_band(ctx, s.ray, hit, first, band[0])
@@ -539,7 +543,7 @@ class Paths:
         after.prev_si, after.prev_bsdf_pdf = entry.prev_si, entry.prev_bsdf_pdf
         after.prev_bsdf_delta = entry.prev_bsdf_delta
         with dr.suspend_grad():  # (a primal path: nothing attached leaves it)
-            inside_ray, t_own = self.inside_ray(ctx.tracer, ray, band)
+            inside_ray, t_own = self.inside_ray(ctx, ray, band)
             across_ray = mi.Ray3f(ray.o, dr.normalize(entry.beyond - ray.o), ray.maxt, ray.time,
                                   ray.wavelengths)
             inside = self.trace(ctx.inside(RandomStream(entry.seed, entry.depth)),
@@ -549,7 +553,7 @@ class Paths:
             own_light = mi.Spectrum(0.0)
             if ctx.lights.lights:
                 own = found & (t_own < dr.inf)
-                si_own = ctx.tracer.placement_interaction(
+                si_own = ctx.queries.placement_interaction(
                     inside_ray, dr.select(own, t_own, 0.0), index, own)
                 Le_own, mis_own = self.emission(ctx, si_own, after, own)
                 own_light = (1.0 - mis_own) * Le_own
@@ -561,7 +565,7 @@ class Paths:
         for :meth:`trace_band_entries` to trace densely and the replay to
         read. Returns the lanes that met one."""
         band, on_crease, beyond = self._bands_met(ctx, s, hit,
-                                                  ctx.tracer.clipped(s.ray, hit.si.t))
+                                                  ctx.queries.clipped(s.ray, hit.si.t))
         where = band[0] | on_crease
         ctx.record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, ctx.seeds), where)
         return where
@@ -584,11 +588,11 @@ class Paths:
         as the surface moves (hits on the other move as 1/cos along the
         ray). Searched in a symbolic conditional: in the replay's loop only
         the packets holding a camera ray's hit run it."""
-        tracer = ctx.tracer
+        boundary = ctx.boundary
 
         def test(ray):
-            width = tracer.band_width(self.band_fraction, hit.sdf_index, first)
-            h, other, beyond = tracer.crease(hit.si, hit.sdf_index, first, self.band_fraction)
+            width = boundary.band_width(self.band_fraction, hit.sdf_index, first)
+            h, other, beyond = boundary.crease(hit.si, hit.sdf_index, first, self.band_fraction)
             facing_other = -dr.dot(normalize_or(other, -ray.d), ray.d)
             on = first & ~silhouette & (h > 0) & (h < width) & (facing_other > 0) & \
                 (-dr.dot(hit.si.n, ray.d) >= facing_other)
@@ -661,28 +665,28 @@ class Paths:
                                          active & is_surface)
         return ds, em_weight * dr.relative_grad(J)
 
-    def band(self, tracer, ray, active):
+    def band(self, boundary, ray, active):
         """Where ``ray`` passes next to an SDF silhouette (detached):
         (found, shape index, t, band width)."""
         with dr.suspend_grad():
-            return tracer.silhouette(ray, self.band_fraction, active)
+            return boundary.silhouette(ray, self.band_fraction, active)
 
     @staticmethod
-    def inside_ray(tracer, ray, band):
+    def inside_ray(ctx, ray, band):
         """The ray just inside the silhouette that ``ray`` passes in
         ``band``, and its distance to the silhouette's own surface
         (:func:`silhouette_inside_ray`)."""
         found, index, t, width = band
         with dr.suspend_grad():
-            g, n = tracer.silhouette_field(ray, t, index, found, width)
-        return silhouette_inside_ray(tracer, ray, t, g, n, index, found)
+            g, n = ctx.boundary.silhouette_field(ray, t, index, found, width)
+        return silhouette_inside_ray(ctx.queries, ray, t, g, n, index, found)
 
     @staticmethod
-    def band_term(tracer, ray, delta, found, index, t, width):
+    def band_term(boundary, ray, delta, found, index, t, width):
         """The boundary term of ``ray``'s visibility: ``delta`` (radiance
         just inside the silhouette minus the ray's own) times -∂g/∂θ /
         band, where the ray misses the SDF by g within the band."""
-        g, _ = tracer.silhouette_field(ray, t, index, found, width)
+        g, _ = boundary.silhouette_field(ray, t, index, found, width)
         g0 = dr.detach(g)
         in_band = found & (g0 > 0) & (g0 < width)
         return dr.select(in_band, delta * (g0 - g) / width, 0.0)
@@ -701,7 +705,7 @@ def _moving(shadow, p, ds):
     return mi.Ray3f(o, d, shadow.maxt, shadow.time, shadow.wavelengths)
 
 
-def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
+def silhouette_inside_ray(queries, ray, t, g, n, index, active):
     """A ray from the camera just across the silhouette that ``ray``
     passes at ray(t), by g: one that meets the silhouette's own surface,
     near ray(t), rather than what lies behind it; and its distance to that
@@ -721,7 +725,7 @@ def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
     rim, seen nearly edge-on, for the face across the rim.)"""
     n_perp = n - ray.d * dr.dot(n, ray.d)
     length = dr.maximum(dr.norm(n_perp), MIN_PERP)
-    inset = g + INSIDE_EPS_FACTOR * tracer.eps_of(index, active)
+    inset = g + INSIDE_EPS_FACTOR * queries.eps_of(index, active)
     step = n_perp * (inset / (length * length))
     x = ray(t)
 
@@ -734,7 +738,7 @@ def silhouette_inside_ray(tracer, ray, t, g, n, index, active):
         return active & ~done & (k < INSIDE_DOUBLINGS)
 
     def body(k, done, t_own):
-        hit = tracer.ray_intersect(aimed(k), active & ~done, shading=False)
+        hit = queries.ray_intersect(aimed(k), active & ~done, shading=False)
         window = 2.0 * inset * dr.power(2.0, mi.Float(k)) / length
         done = hit.si.is_valid() & (hit.si.t < t + window)
         own = done & hit.sdf_found & (hit.sdf_index == index)

@@ -71,7 +71,7 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # (Camera rays: coherent, as Mitsuba's aov traces them.)
-        hit = for_render(scene, self).tracer.ray_intersect(mi.Ray3f(ray), active, coherent=True)
+        hit = for_render(scene, self).queries.ray_intersect(mi.Ray3f(ray), active, coherent=True)
         valid = hit.si.is_valid()
         colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
         if not mi.is_rgb:  # spectral / mono variants: the grey level

@@ -173,34 +173,31 @@ class SDFPRBIntegrator(RBIntegrator):
         primal = mode == dr.ADMode.Primal
         self.paths.configure(self)
         prepared = for_render(scene, self)
-        tracer = prepared.tracer
+        boundary = prepared.boundary
         # (The record holds band entries where SDF surfaces move.)
-        state_in, record = self._hit_record(primal, ray, state_in, tracer.moving)
+        state_in, record = self._hit_record(primal, ray, state_in, boundary.moving)
         bands = record is not None and record.bands
         if not primal or bands:
             # (Made already by the prepared scene, except for instanced
             # scenes, which this refuses: an instance's to_world with a
             # gradient moves SDF surfaces that ``moving`` does not see.)
-            tracer.prepare_silhouettes(self.band)
+            boundary.prepare_silhouettes(self.band)
         ray = mi.Ray3f(dr.detach(ray))
         # The lanes' seeds of the paths traced just inside silhouettes: where
         # the primal pass writes their entries into the record, or where the
         # replay traces them in its loop. Boundary terms where SDF surfaces
         # move (else they are all zero).
-        boundaries = not primal and tracer.moving
+        boundaries = not primal and boundary.moving
         seeds = RandomStream.seeds(sampler, dr.width(ray.o)) \
             if (primal and bands) or (boundaries and not bands) else None
         ctx = Pass.of(mode, prepared, sampler, seeds, record)
         if boundaries and bands:
             self.paths.trace_band_entries(ctx)
         # (Forward mode: queries over several moving shapes as a loop, see
-        # SceneTracer._by_shape.)
-        tracer.shapes_unrolled = mode == dr.ADMode.Forward and tracer.moving
-        try:
+        # ShapeDispatch.unrolled.)
+        with prepared.queries.dispatch.unrolled(mode == dr.ADMode.Forward and boundary.moving):
             state = self.paths.trace(ctx, ray, mi.Spectrum(0.0 if primal else state_in),
                                      mi.Spectrum(δL if δL is not None else 0.0), active)
-        finally:
-            tracer.shapes_unrolled = False
         state_out = (state.L, record) if primal and record is not None else state.L
         return (state.L if primal else state.δL), state.valid, [], state_out
 

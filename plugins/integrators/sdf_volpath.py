@@ -8,7 +8,7 @@ from mitsuba.python.ad.integrators.common import mis_weight
 from mitsuba.python.ad.integrators.prbvolpath import index_spectrum
 
 from mi_sdf.plugins.scene.prepared import for_render
-from mi_sdf.plugins.scene.resolve import Hit
+from mi_sdf.plugins.scene.queries import Hit
 from mi_sdf.plugins.scene.placements import TableCache
 from mi_sdf.plugins.integrators.integrator_settings import path_settings, refuse_gradients
 
@@ -84,12 +84,12 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         prepared = for_render(scene, self)
         plan = prepared.plan
         refuse_gradients(plan, "sdf_volpath")
-        state = self.trace(scene, prepared.tracer, prepared.lights, plan, sampler, ray, medium,
+        state = self.trace(scene, prepared.queries, prepared.lights, plan, sampler, ray, medium,
                            active)
         return state.L, state.valid, []
 
     @dr.syntax
-    def trace(self, scene, tracer, lights, plan, sampler, ray, medium, active):
+    def trace(self, scene, queries, lights, plan, sampler, ray, medium, active):
         """Trace one path per lane from ``ray``, starting in ``medium``;
         returns its final :class:`VolumeState`. ``lights``: the scene's
         :class:`~.lights.SDFLights` (emitters on SDFs sampled too)."""
@@ -102,10 +102,10 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
             n = dr.size_v(mi.Spectrum)
             channel = mi.UInt32(dr.minimum(n * sampler.next_1d(active), n - 1))
         while dr.hint(s.active, label="sdf_volpath"):
-            s = self._event(scene, tracer, lights, plan, sampler, channel, s)
+            s = self._event(scene, queries, lights, plan, sampler, channel, s)
         return s
 
-    def _event(self, scene, tracer, lights, plan, sampler, channel, s):
+    def _event(self, scene, queries, lights, plan, sampler, channel, s):
         """One event of a path, as in Mitsuba's ``volpath``: Russian roulette;
         inside a medium a free-flight sample (scattering, a null collision,
         or the surface ahead); at a surface emission, emitter sampling and
@@ -122,11 +122,11 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         on_surface = s.active & ~in_medium
         scatter = collided = mi.Bool(False)
         if plan.media:
-            mei, collided, scatter, escaped = self._free_flight(tracer, plan, sampler, channel,
+            mei, collided, scatter, escaped = self._free_flight(queries, plan, sampler, channel,
                                                                 s, in_medium)
             on_surface |= escaped
 
-        self._intersect(tracer, s, on_surface & s.needs_intersection)
+        self._intersect(queries, s, on_surface & s.needs_intersection)
 
         # Emitters hit on the way from the last real scattering event.
         emitter = s.si.emitter(scene)
@@ -155,7 +155,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
             s.specular_chain = dr.select(scatter, ~sample_emitters, s.specular_chain)
             nee_medium = scatter & sample_emitters
         if plan.emitter_sampling or plan.medium_emitter_sampling:
-            emitted, ds = self._sample_emitter(tracer, lights, plan, sampler, channel, s,
+            emitted, ds = self._sample_emitter(queries, lights, plan, sampler, channel, s,
                                                mei if plan.media else None, nee_surface,
                                                nee_medium)
             bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, s.si, s.si.to_local(ds.d), nee_surface)
@@ -170,11 +170,11 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         if plan.media:
             self._scatter_in_medium(sampler, phase, phase_ctx, mei, s, scatter)
 
-        self._scatter_at_surface(tracer, sampler, bsdf, ctx, s, on_surface)
+        self._scatter_at_surface(queries, sampler, bsdf, ctx, s, on_surface)
         s.active &= on_surface | collided
         return s
 
-    def _free_flight(self, tracer, plan, sampler, channel, s, in_medium):
+    def _free_flight(self, queries, plan, sampler, channel, s, in_medium):
         """A free-flight distance in the medium of the lanes ``in_medium``
         (their surface ahead found on the way): -> (the medium interaction,
         the lanes that collide before the surface, those of them that
@@ -183,7 +183,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         # A homogeneous medium stops the ray there: trace no further.
         short = in_medium & s.medium.is_homogeneous() & mei.is_valid()
         s.ray.maxt = dr.select(short, mei.t, s.ray.maxt)
-        self._intersect(tracer, s, in_medium & s.needs_intersection)
+        self._intersect(queries, s, in_medium & s.needs_intersection)
         s.needs_intersection &= ~in_medium
         mei.t = dr.select(in_medium & (s.si.t < mei.t), dr.inf, mei.t)
         tr, pdf = s.medium.transmittance_eval_pdf(mei, s.si, in_medium)
@@ -224,7 +224,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         s.β = dr.select(scatter, s.β * weight, s.β)
 
     @staticmethod
-    def _scatter_at_surface(tracer, sampler, bsdf, ctx, s, on_surface):
+    def _scatter_at_surface(queries, sampler, bsdf, ctx, s, on_surface):
         """A new direction from the BSDF at the lanes ``on_surface``; the
         medium the path enters."""
         # (volpath's C++ arguments are evaluated right to left: 2D sample first)
@@ -232,7 +232,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         bs, weight = bsdf.sample(ctx, s.si, sampler.next_1d(on_surface), u2, on_surface)
         s.β = dr.select(on_surface, s.β * weight, s.β)
         s.η = dr.select(on_surface, s.η * bs.eta, s.η)
-        s.ray = dr.select(on_surface, tracer.spawn_ray(_hit(s), s.si.to_world(bs.wo)), s.ray)
+        s.ray = dr.select(on_surface, queries.spawn_ray(_hit(s), s.si.to_world(bs.wo)), s.ray)
         s.needs_intersection |= on_surface
         # A null interface (index-matched boundary) is no scattering event.
         real = on_surface & ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Null)
@@ -246,13 +246,13 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         s.medium = dr.select(crossing, s.si.target_medium(s.ray.d), s.medium)
 
     @staticmethod
-    def _intersect(tracer, s, lanes):
+    def _intersect(queries, s, lanes):
         """The nearest surface (mesh or SDF) along ``s.ray`` for ``lanes``."""
-        hit = tracer.ray_intersect(s.ray, lanes)
+        hit = queries.ray_intersect(s.ray, lanes)
         s.si = dr.select(lanes, hit.si, s.si)
         s.offset = dr.select(lanes, hit.spawn_offset, s.offset)
 
-    def _sample_emitter(self, tracer, lights, plan, sampler, channel, s, mei, surface, medium):
+    def _sample_emitter(self, queries, lights, plan, sampler, channel, s, mei, surface, medium):
         """An emitter sample seen from the surface ``s.si`` (the lanes
         ``surface``) or from the medium interaction ``mei`` (the lanes
         ``medium``), with the transmittance of the media and null interfaces
@@ -269,16 +269,16 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
                       None, None)
         ds, emitted, target = lights.sample_direction(hit, sampler.next_2d(active), active)
         active &= ds.pdf != 0.0
-        ray = tracer.spawn_ray_to(hit, target)
+        ray = queries.spawn_ray_to(hit, target)
         start = s.medium if plan.media else dr.zeros(mi.MediumPtr)
         if plan.media:
             crossing = surface & s.si.is_medium_transition()
             start = dr.select(crossing, s.si.target_medium(ds.d), start)
-        tr = self._transmittance(tracer, plan, sampler, channel, ray, target, start, active)
+        tr = self._transmittance(queries, plan, sampler, channel, ray, target, start, active)
         return dr.select(active, emitted * tr, 0.0), ds
 
     @dr.syntax
-    def _transmittance(self, tracer, plan, sampler, channel, ray, target, medium, active):
+    def _transmittance(self, queries, plan, sampler, channel, ray, target, medium, active):
         """Transmittance along the shadow ``ray`` towards ``target``, which
         starts in ``medium``: through null interfaces (their null
         transmission), homogeneous media (closed form, segment by segment)
@@ -290,7 +290,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         needs_intersection = mi.Bool(True)
         while dr.hint(active, label="sdf_volpath_shadow"):
             lanes = active & needs_intersection
-            hit = tracer.ray_intersect(ray, lanes)
+            hit = queries.ray_intersect(ray, lanes)
             si, offset = dr.select(lanes, hit.si, si), dr.select(lanes, hit.spawn_offset, offset)
             needs_intersection = mi.Bool(False)
             collided = mi.Bool(False)
@@ -308,7 +308,7 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
             tr = dr.select(at_surface, tr * bsdf.eval_null_transmission(si, at_surface), tr)
             # On through the null interface, towards the target.
             surface_hit = Hit(si, offset, None, None)
-            ray = dr.select(at_surface, tracer.spawn_ray_to(surface_hit, target), ray)
+            ray = dr.select(at_surface, queries.spawn_ray_to(surface_hit, target), ray)
             needs_intersection = at_surface
             if dr.hint(plan.media, mode="scalar"):
                 crossing = at_surface & si.is_medium_transition()

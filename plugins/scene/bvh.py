@@ -1,5 +1,5 @@
 """A bounding-volume hierarchy over the placed SDFs' boxes, built per scene
-on the host and walked inside the dispatch loop of :mod:`.resolve`.
+on the host and walked inside the dispatch loop of :mod:`.queries`.
 
 The tree is binary (median split of the box centres along their widest
 axis, one placement per leaf) and *threaded*: its nodes are stored in

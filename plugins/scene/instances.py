@@ -9,7 +9,7 @@ effective primitive count is its shapegroup's primitive count. A scene where two
 holding SDFs cannot be told apart that way is refused, naming them.
 
 The result is a list of :class:`Placement` records, (shape, transform): the
-records the tracer iterates over (``plugins/scene/resolve.py``).
+records the ray queries iterate over (:mod:`.queries`).
 """
 
 import mitsuba as mi

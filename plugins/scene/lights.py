@@ -86,12 +86,12 @@ class _Cone:
         cos_max = dr.select(dist2 > r2, dr.safe_sqrt(1.0 - r2 / dr.maximum(dist2, r2)), -1.0)
         return mi.Frame3f(normalize_or(to_centre, mi.Vector3f(0, 0, 1))), cos_max
 
-    def sample(self, tracer, k, hit, si, sample, active):
+    def sample(self, queries, k, hit, si, sample, active):
         """(ray, hit distance, found, solid-angle pdf, None)."""
         frame, cos_max = self._cone(si.p)
         local = mi.warp.square_to_uniform_cone(sample, cos_max)
-        ray = tracer.spawn_ray(hit, frame.to_world(local))
-        t, found, _, _ = tracer.trace_placement(ray, k, active)
+        ray = queries.spawn_ray(hit, frame.to_world(local))
+        t, found, _, _ = queries.trace_placement(ray, k, active)
         return ray, t, found & active, mi.warp.square_to_uniform_cone_pdf(local, cos_max), None
 
     def pdf(self, ref, ds):
@@ -134,7 +134,7 @@ class _BoxFaces:
         q = [x - self.centre[i] for i, x in enumerate(self._apply(self.inv_rows, p))]
         return q, [dr.select(dr.abs(q[i]) > self.h[i], self.area[i], 0.0) for i in range(3)]
 
-    def sample(self, tracer, k, hit, si, sample, active):
+    def sample(self, queries, k, hit, si, sample, active):
         """(ray from ``si.p`` to the sampled point, its distance, found,
         None, area pdf): the solid-angle pdf needs the point's normal."""
         q_ref, area = self._facing(si.p)
@@ -164,7 +164,7 @@ class _BoxFaces:
 
 
 class _Light:
-    """One SDF emitter: its placement in the tracer, its index among the
+    """One SDF emitter: its placement in the scene's queries, its index among the
     scene's emitters, and how it is sampled (kernel inputs made now)."""
 
     def __init__(self, placement, emitter, index, root):
@@ -173,15 +173,15 @@ class _Light:
 
 
 class SDFLights:
-    """Emitter sampling for ``scene`` through ``tracer``
-    (:class:`~.resolve.SceneTracer`): Mitsuba's for its emitters, the
+    """Emitter sampling for ``scene`` through ``queries``
+    (:class:`~.queries.SceneQueries`): Mitsuba's for its emitters, the
     bounding-cone method above for emitters on SDF shapes."""
 
-    def __init__(self, scene, tracer):
-        self.scene, self.tracer = scene, tracer
+    def __init__(self, scene, queries):
+        self.scene, self.queries = scene, queries
         emitters = scene.emitters()
         self.lights = []
-        for k, placement in enumerate(tracer.placements):
+        for k, placement in enumerate(queries.placements):
             emitter = placement.shape.emitter()
             if emitter is not None:
                 index = next(i for i, e in enumerate(emitters) if e is emitter)
@@ -195,7 +195,7 @@ class SDFLights:
 
     # ---------------------------------------------------- emitter sampling
     def sample_direction(self, hit, sample, active):
-        """Next-event estimation from ``hit`` (:class:`~.resolve.Hit`), as
+        """Next-event estimation from ``hit`` (:class:`~.queries.Hit`), as
         ``scene.sample_emitter_direction`` without a visibility test:
         (direction sample, emitted radiance / pdf, the point shadow rays aim
         at). The pdf includes the choice of the emitter."""
@@ -220,9 +220,9 @@ class SDFLights:
 
     def _sample_light(self, light, hit, si, sample, active):
         k = mi.UInt32(light.placement)
-        ray, t, found, pdf, pdf_area = light.method.sample(self.tracer, k, hit, si, sample,
+        ray, t, found, pdf, pdf_area = light.method.sample(self.queries, k, hit, si, sample,
                                                             active)
-        point = self.tracer.placement_interaction(ray, dr.select(found, t, 0.0), k, found)
+        point = self.queries.placement_interaction(ray, dr.select(found, t, 0.0), k, found)
         ds = dr.zeros(mi.DirectionSample3f)
         ds.p, ds.n, ds.uv, ds.time = point.p, point.n, point.uv, si.time
         to_point = point.p - si.p
@@ -243,7 +243,7 @@ class SDFLights:
         # Shadow rays end just off the emitting surface, on the side they
         # arrive from: the emitter's own march never reaches its eps there.
         side = dr.select(dr.dot(point.n, ds.d) < 0, 1.0, -1.0)
-        offset = self.tracer.spawn_offset(point.p, k, found)
+        offset = self.queries.spawn_offset(point.p, k, found)
         target = point.p + point.n * (side * offset)
         return ds, weight, target
 

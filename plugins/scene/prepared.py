@@ -1,10 +1,11 @@
 """What one render of a scene reads besides the scene itself: the plan, the
-tracer and the SDF lights, made on the host before any kernel is traced.
+ray queries, the boundary geometry of gradients and the SDF lights, made on
+the host before any kernel is traced.
 
 The integrators make them in ``sample()`` (:func:`for_render`), once per
 render. A frozen render (:mod:`mi_sdf.apps.frozen`) makes them *outside* its
 frozen function instead and hands their Dr.Jit arrays (node parameters,
-constants derived from them, the tracer's per-placement arrays, the lights'
+constants derived from them, the queries' per-placement arrays, the lights'
 bounding cones) to ``dr.freeze`` as inputs (:func:`kernel_inputs`): a replay
 then reads this call's values, not the recorded call's. (Inside a frozen
 function, arrays made from host data cannot be recorded: Dr.Jit refuses
@@ -16,9 +17,10 @@ import contextlib
 import drjit as dr
 import mitsuba as mi
 
+from mi_sdf.plugins.scene.boundary import BoundaryGeometry
 from mi_sdf.plugins.scene.lights import SDFLights
 from mi_sdf.plugins.scene.plan import ScenePlan
-from mi_sdf.plugins.scene.resolve import SceneTracer
+from mi_sdf.plugins.scene.queries import SceneQueries
 
 #: The scenes prepared for the frozen call in progress: (scene, integrator)
 #: -> PreparedScene.
@@ -26,19 +28,21 @@ _ACTIVE = {}
 
 
 class PreparedScene:
-    """The plan, tracer and lights of rendering ``scene`` with
-    ``integrator``, their kernel inputs made now."""
+    """The plan, ray queries (:class:`~.queries.SceneQueries`), boundary
+    geometry (:class:`~.boundary.BoundaryGeometry`) and lights of
+    rendering ``scene`` with ``integrator``, their kernel inputs made now."""
 
     def __init__(self, scene, integrator):
         self.scene, self.integrator = scene, integrator
         self.plan = ScenePlan(scene, getattr(integrator, "max_depth", None),
                               getattr(integrator, "tables", None))
-        self.tracer = SceneTracer(scene, self.plan)
-        self.lights = SDFLights(scene, self.tracer)
+        self.queries = SceneQueries(scene, self.plan)
+        self.boundary = BoundaryGeometry(self.queries)
+        self.lights = SDFLights(scene, self.queries)
         band = getattr(integrator, "band", None)
         if band is not None and not self.plan.instanced:
             # sdf_prb's derivative passes: the silhouettes' constants too.
-            self.tracer.prepare_silhouettes(band)
+            self.boundary.prepare_silhouettes(band)
 
 
 def for_render(scene, integrator):
@@ -62,19 +66,20 @@ def active(prepared):
 
 
 def kernel_inputs(prepared):
-    """Every Dr.Jit array that ``prepared``'s tracer and lights read, found
-    by walking their attributes (node trees, their kernel values and derived
-    constants, the tracer's arrays), in a stable order: the inputs that
+    """Every Dr.Jit array that ``prepared``'s queries, boundary geometry and
+    lights read, found by walking their attributes (node trees, their kernel
+    values and derived constants, the queries' arrays), in a stable order:
+    the inputs that
     ``dr.freeze`` cannot see through the scene (Python objects that are no
     Dr.Jit trees). Mitsuba's own objects are left out: freeze traverses
     them through the scene. So are the shapes whose values reach the
     kernels through their group's arrays only
-    (:meth:`~.resolve.SceneTracer.shapes_read`): as inputs they would be
-    read by no kernel, and each costs every frozen call (64 grouped spheres:
-    1708 inputs, 25 ms to find and as much for ``dr.freeze`` to check)."""
-    read = {id(shape) for shape in prepared.tracer.shapes_read()}
+    (:meth:`~.queries.SceneQueries.shapes_read`): as inputs they would be
+    read by no kernel, and each costs every frozen call its share of finding
+    and checking the inputs."""
+    read = {id(shape) for shape in prepared.queries.shapes_read()}
     found = []
-    seen = {id(shape): shape for shape in prepared.tracer.sdfs if id(shape) not in read}
+    seen = {id(shape): shape for shape in prepared.queries.sdfs if id(shape) not in read}
 
     def walk(x):
         if id(x) in seen or x is None or isinstance(x, (bool, int, float, str)):
@@ -100,7 +105,8 @@ def kernel_inputs(prepared):
         elif hasattr(x, "__dict__"):
             walk(vars(x))
 
-    walk(prepared.tracer.sdfs)
-    walk(vars(prepared.tracer))
+    walk(prepared.queries.sdfs)
+    walk(vars(prepared.queries))
+    walk(vars(prepared.boundary))
     walk(prepared.lights.lights)
     return found
