@@ -1,8 +1,12 @@
 """The mi-sdf command as a user meets it: a separate process, a piped or
 terminal stderr, a real Ctrl-C (SIGINT), run.sh, and no libLLVM."""
 
+import glob
 import os
 import pty
+import re
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -12,7 +16,7 @@ import OpenEXR
 import pytest
 
 from conftest import REPO, SCENES
-from test_cli import FIXED
+from test_cli import FIXED, SPHERE
 
 SCENE = os.path.join(SCENES, "default.xml")
 MI_SDF = os.path.join(os.path.dirname(sys.executable), "mi-sdf")
@@ -215,6 +219,120 @@ def test_run_sh_probes_interpreters_quietly(tmp_path, found):
                               "for those only)\n")
 
 
+#: The 8x8 scene of test_cli.py with a torus: Mitsuba's own integrators see
+#: it as a dual-contoured proxy mesh (a torus has no closed-form one), which
+#: a parameter change refits.
+TORUS = FIXED.format(node='<texture type="sdf_torus"/>')
+NO_ESCAPES = "\x1b"  # (Mitsuba's logger colours its WARN lines, into pipes too)
+
+
+def test_a_script_that_loads_changes_and_renders_a_scene_prints_nothing(tmp_path):
+    """With sdf_path the proxy meshes are never seen: a script hears nothing
+    of them, neither when the scene loads nor when a change of a parameter
+    leaves the refit mesh far off the surface."""
+    scene = tmp_path / "torus.xml"
+    scene.write_text(TORUS)
+    code = ("import mitsuba as mi\n"
+            "mi.set_variant('llvm_ad_rgb')\n"
+            "import mi_sdf\n"
+            f"scene = mi.load_file({str(scene)!r})\n"
+            "params = mi.traverse(scene)\n"
+            "params['ball.root.major_radius'] = 0.5\n"
+            "params.update()\n"
+            "assert mi_sdf.plugins.shape.proxy.drifted(scene.shapes()[0].proxy)\n"
+            "mi.render(scene, spp=1)\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=TIMEOUT, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert (run.stdout, run.stderr) == ("", "")
+
+
+def test_mitsubas_own_integrator_is_warned_of_in_plain_lines(tmp_path):
+    """Rendered by Mitsuba's path, the proxy mesh is what is seen: the
+    command and the sweep say so in plain lines, the sweep also from which
+    frame on the refit mesh lies far off; with sdf_path the sweep says
+    nothing of proxies."""
+    scene = tmp_path / "torus.xml"
+    scene.write_text(TORUS.replace('"sdf_path"', '"path"'))
+    render = _run(["render", str(scene), "--spp", "1", "-q"])
+    assert render.returncode == 0, render.stderr
+    lines = render.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        "mi-sdf: warning: the scene's integrator (PathIntegrator) renders its sdf shapes "
+        "approximately, as proxy meshes ('ball': "), render.stderr
+    sweep = ["sweep", str(scene), "--set", "ball.root.major_radius=0.5:0.6:2", "--spp", "1",
+             "-q", "-o"]
+    path_sweep = _run(sweep + [str(tmp_path / "path")])
+    assert path_sweep.returncode == 0, path_sweep.stderr
+    lines = path_sweep.stderr.splitlines()
+    assert len(lines) == 2 and lines[0] == render.stderr.strip(), path_sweep.stderr
+    assert lines[1].startswith("mi-sdf: warning: from frame 0 (ball.root.major_radius=0.5) on: "
+                               "sdf shape 'ball': its proxy mesh, refit after parameter "
+                               "changes, now lies up to "), lines[1]
+    scene.write_text(TORUS)
+    sdf_sweep = _run(sweep + [str(tmp_path / "sdf")])
+    assert sdf_sweep.returncode == 0 and sdf_sweep.stderr == "", sdf_sweep.stderr
+    for run in (render, path_sweep, sdf_sweep):
+        assert NO_ESCAPES not in run.stdout + run.stderr
+
+
+def test_explain_heads_each_scene_and_names_its_integrator_once(tmp_path):
+    """Several scenes explained in one call: each under its file's name; a
+    lone sphere is traced in closed form, with no set operation to speak of."""
+    ball, path = tmp_path / "ball.xml", tmp_path / "path.xml"
+    ball.write_text(FIXED.format(node=SPHERE))
+    path.write_text(TORUS.replace('"sdf_path"', '"path"'))
+    run = _run(["render", str(ball), str(path), "--explain"])
+    assert run.returncode == 0, run.stderr
+    blocks = run.stdout.split("\n\n")
+    assert len(blocks) == 2, run.stdout
+    for block, scene, integrator in zip(blocks, (ball, path),
+                                        ("SDFPathIntegrator", "PathIntegrator")):
+        lines = block.splitlines()
+        assert lines[0] == f"{scene}:" and lines[1].startswith("variant: "), block
+        assert lines[2] == f"integrator: {integrator}", block
+    sphere = [line for line in blocks[0].splitlines() if "sdf 'ball'" in line]
+    assert len(sphere) == 1 and "set operation" not in sphere[0], blocks[0]
+    assert "csg tracing (auto: a closed-form primitive" in sphere[0]
+    assert _tree(tmp_path) == ["ball.xml", "path.xml"]
+
+
+def _help_examples():
+    """[command, what it says] of each example in ``mi-sdf --help``."""
+    text = _run(["--help"]).stdout
+    examples = []
+    for line in text.split("examples:\n", 1)[1].split("\n\n", 1)[0].splitlines():
+        if line.startswith("  mi-sdf "):
+            command, _, says = line.strip().partition("  ")
+            examples.append([command, says.strip()])
+        else:  # (what the example above says, on a line of its own)
+            examples[-1][1] += line.strip()
+    return examples
+
+
+#: Options that make an example quick, given after its own (the last wins).
+QUICK = {"render": ["--resolution", "8x6", "--spp", "1", "-q"],
+         "aov": ["--resolution", "8x6", "--spp", "1", "-q"],
+         "sweep": ["--resolution", "8x6", "--spp", "1", "-q"],
+         "mesh": ["--resolution", "16"], "bake": ["--resolution", "16"]}
+
+
+@pytest.mark.slow
+def test_every_example_in_the_help_works_on_the_shipped_scenes(tmp_path):
+    """Run in a folder holding a copy of scenes/, each writes what it says."""
+    shutil.copytree(SCENES, tmp_path / "scenes")
+    examples = _help_examples()
+    assert len(examples) >= 9 and {shlex.split(c)[1] for c, _ in examples} == set(QUICK)
+    for command, says in examples:
+        args = []
+        for arg in shlex.split(command)[1:]:
+            args += sorted(glob.glob(arg, root_dir=tmp_path)) if "*" in arg else [arg]
+        run = _run(args + QUICK[args[0]], cwd=tmp_path)
+        assert run.returncode == 0, f"{command}: {run.stderr}"
+        for written in re.findall(r"writes (\S+)", says):
+            assert (tmp_path / written).is_file(), f"{command}: no {written}"
+
+
 @pytest.mark.parametrize("args, status", [(["--help"], 0), (["-h"], 0), (["help"], 0),
                                           ([], 2), (["rendr"], 2)])
 def test_run_sh_help_prints_the_usage(args, status):
@@ -227,3 +345,16 @@ def test_run_sh_help_prints_the_usage(args, status):
     assert "usage: ./run.sh render [SCENE ...]" in usage and "./run.sh test" in usage
     assert other == ""
     assert ("unknown job 'rendr'" in usage) == (args == ["rendr"])
+
+
+def test_a_cuda_variant_without_a_gpu_is_one_line(tmp_path):
+    import drjit as dr
+    if dr.has_backend(dr.JitBackend.CUDA):
+        pytest.skip("this machine has a CUDA device")
+    run = _run(["render", SCENE, "--variant", "cuda_ad_rgb", "-o", str(tmp_path / "x.exr")])
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr, run.stderr
+    assert run.stderr.startswith(f"mi-sdf: error: {SCENE}: --variant cuda_ad_rgb: no CUDA "
+                                 f"device is present"), run.stderr
+    assert "--variant llvm_ad_rgb" in run.stderr and "jit_init" not in run.stderr
+    assert _tree(tmp_path) == []

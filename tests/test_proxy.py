@@ -212,12 +212,22 @@ def _vertex_distance(shape):
     return np.abs(proxy.meshing.evaluate(shape.root, v)).max()
 
 
-def test_params_update_keeps_the_proxy_on_the_surface(capfd):
+@pytest.fixture
+def info_log():
+    """Mitsuba's log at Info level within the test (the proxy's notes are Info)."""
+    logger = mi.logger()
+    level = logger.log_level()
+    logger.set_log_level(mi.LogLevel.Info)
+    yield
+    logger.set_log_level(level)
+
+
+def test_params_update_keeps_the_proxy_on_the_surface(capfd, info_log):
     """A new radius and a new placement (the shape's to_world, a node
     parameter) move the proxy with the surface: a sphere's anew in closed
     form, the CSG part's refit (its vertices projected onto the new
     surface). A small change keeps the fresh mesh's error; a large one
-    (10 %) is said in a warning, and remesh_proxy() meshes anew."""
+    (10 %) is said in a note, and remesh_proxy() meshes anew."""
     scene = mi.load_dict({"type": "scene", "ball": sdf(mi_sdf.sphere(radius=0.5)),
                           "part": sdf(CSG)})
     ball, part = scene.shapes()
@@ -239,7 +249,7 @@ def test_params_update_keeps_the_proxy_on_the_surface(capfd):
     v, f = _proxy_arrays(part)
     error = proxy.meshing.face_error(part.root, v, f).max()
     assert error == pytest.approx(part.proxy.error, rel=1e-3) and error > 2.0 * fresh_error
-    assert "sdf shape 'part'" in capfd.readouterr().out  # (the warning names remesh_proxy)
+    assert "sdf shape 'part'" in capfd.readouterr().out  # (the note names remesh_proxy)
     part.remesh_proxy()
     v, f = _proxy_arrays(part)
     assert proxy.meshing.face_error(part.root, v, f).max() <= 2.0 * fresh_error
@@ -284,11 +294,10 @@ def test_parameters_with_gradients_leave_the_proxy_until_refreshed():
 
 
 def test_the_load_time_line_names_the_exact_integrators(capfd):
-    """Logged once per process as a warning, then as information; with
-    proxy_resolution 0 it says the shape is invisible to Mitsuba's."""
+    """Logged as information (a shape cannot know the scene's integrator);
+    with proxy_resolution 0 it says the shape is invisible to Mitsuba's."""
     logger = mi.logger()
     level = logger.log_level()
-    proxy._state["warned"] = False
     try:
         logger.set_log_level(mi.LogLevel.Info)
         mi.load_dict({"type": "scene", "part": sdf(CSG)})
@@ -297,7 +306,7 @@ def test_the_load_time_line_names_the_exact_integrators(capfd):
         logger.set_log_level(level)
     lines = [line for line in capfd.readouterr().out.splitlines() if "sdf shape" in line]
     assert len(lines) == 2
-    assert "WARN" in lines[0] and "sdf shape 'part'" in lines[0]
+    assert "INFO" in lines[0] and "sdf shape 'part'" in lines[0]
     assert "approximate mesh" in lines[0] and "dual contouring" in lines[0]
     assert "INFO" in lines[1] and "sdf shape 'ball'" in lines[1] and "invisible" in lines[1]
     for line in lines:

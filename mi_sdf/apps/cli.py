@@ -35,6 +35,8 @@ of errors are :mod:`mi_sdf.apps.errors`, loading and rendering a scene
 :mod:`mi_sdf.apps.scenes`, which the sweeps share.
 """
 
+from __future__ import annotations
+
 import argparse
 import contextlib
 import math
@@ -42,13 +44,14 @@ import os
 import re
 import sys
 import traceback
+from collections.abc import Sequence
 
 import numpy as np
 
 from mi_sdf.core.tracing import METHODS
 from mi_sdf.apps.errors import (MAX_SEED, CLIError, Interrupt, check_seed, check_spp,
                                 one_line_error)
-from mi_sdf.apps.scenes import check_integrator, load_scene, render_passes
+from mi_sdf.apps.scenes import check_integrator, integrator_name, load_scene, render_passes
 
 DEFAULT_VARIANT = "auto"
 DEFAULT_RGB = "llvm_ad_rgb"
@@ -60,7 +63,7 @@ EPILOG = """examples:
   mi-sdf render scenes/default.xml                  writes scenes/default.exr and .png
   mi-sdf render scenes/default.xml -o out/ --spp 256 --resolution 640x480
   mi-sdf render scenes/*.xml -o out/                several scenes: -o is a folder
-  mi-sdf render scene.xml -D radius=0.5             sets $radius in the scene
+  mi-sdf render scenes/default.xml -D spp=16        sets the scene's $spp
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
   mi-sdf sweep scenes/default.xml --set csg_part.root.0.1.radius=0.9:1.1:5 -o frames/
@@ -177,6 +180,11 @@ def _load(args, scene_path, variant):
 
 def render_one(args, scene_path, files):
     from mi_sdf.apps import output
+    if args.explain:  # (a header per scene: several are explained one after another)
+        if vars(args).setdefault("explained", 0):
+            print()
+        args.explained += 1
+        print(f"{scene_path}:")
     scene = _load(args, scene_path, args.variant)
     check_integrator(scene)
     if args.explain:
@@ -214,10 +222,12 @@ def sweep_one(args, scene_path, files):
 
 
 def explain(scene):
+    """Print what a render of ``scene`` would simulate and leave out (its
+    :class:`~mi_sdf.plugins.scene.plan.ScenePlan`), under the integrator's name."""
     from mi_sdf.plugins.scene.plan import ScenePlan
     integrator = scene.integrator()
     plan = ScenePlan(scene, getattr(integrator, "max_depth", None))
-    print(f"integrator: {type(integrator).__name__} ({integrator.to_string().split(chr(91))[0]})")
+    print(f"integrator: {integrator_name(integrator)}")
     for line in plan.explain():
         print(f"  {line}")
 
@@ -478,7 +488,13 @@ def _run(args, interrupt):
     return status
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mi-sdf`` with the arguments ``argv`` (default: the process's);
+    return the exit status (0 success, 1 an error while rendering or
+    writing, 2 an error in the command line or a scene, 130 interrupted).
+    Each scene runs on its own: one that fails is reported in one line on
+    stderr and the others still run. A bad command line exits through
+    argparse (SystemExit 2), as any command's does."""
     args = build_parser().parse_args(argv)
     interrupt = Interrupt()
     with interrupt.installed():

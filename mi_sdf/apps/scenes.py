@@ -26,6 +26,12 @@ def set_variant(variant):
         why = ("mi_sdf's plugins build Dr.Jit kernels, so it needs a JIT variant"
                if variant in mi.variants() else "unknown variant")
         raise CLIError(f"--variant {variant}: {why}; available: {', '.join(jit)}")
+    if variant.startswith("cuda_"):
+        import drjit as dr
+        if not dr.has_backend(dr.JitBackend.CUDA):  # (else Dr.Jit's own words, not the user's)
+            raise CLIError(f"--variant {variant}: no CUDA device is present (Dr.Jit finds no "
+                           f"NVIDIA GPU or driver); the llvm_* variants render on the CPU, "
+                           f"e.g. --variant {variant.replace('cuda_', 'llvm_', 1)}")
     try:
         llvm.check(variant)
         mi.set_variant(variant)
@@ -121,11 +127,30 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
     return scene
 
 
+def warn(message):
+    """A warning as one plain line on stderr (Mitsuba's logger colours its
+    WARN lines with escape codes, into pipes and log files too)."""
+    sys.stdout.flush()
+    sys.stderr.write(f"mi-sdf: warning: {message}\n")
+    sys.stderr.flush()
+
+
+def integrator_name(integrator):
+    """The class of ``integrator``: its Python class for a plugin written in
+    Python (whose ``class_name()`` is the C++ base it derives from, e.g.
+    SamplingIntegrator), else Mitsuba's name for its C++ class."""
+    cls = type(integrator)
+    return integrator.class_name() if cls.__module__ == "mitsuba" else cls.__name__
+
+
 def check_integrator(scene, integrator=None):
-    """SDF shapes with one of Mitsuba's own integrators: they see each shape
+    """Whether ``integrator`` (default: the scene's) renders the scene's sdf
+    shapes approximately: one of Mitsuba's own integrators sees each shape
     through its proxy mesh (``plugins/shape/proxy.py``), so the render is
     approximate (a warning on stderr, naming sdf_path); a shape without one
-    (``proxy_resolution`` 0) would be invisible: refused."""
+    (``proxy_resolution`` 0) would be invisible: refused (CLIError). The
+    shapes cannot say this themselves when they are loaded, not knowing the
+    integrator, so the command line and the sweeps say it here."""
     from mi_sdf.plugins.shape import proxy
     from mi_sdf.plugins.scene.plan import sdf_shapes
     from mi_sdf.plugins.integrators import sdf_aov, sdf_path, sdf_prb, sdf_volpath
@@ -134,8 +159,8 @@ def check_integrator(scene, integrator=None):
     if not shapes or isinstance(integrator, (
             sdf_path.SDFPathIntegrator, sdf_volpath.SDFVolpathIntegrator,
             sdf_aov.SDFAOVIntegrator, sdf_prb.SDFPRBIntegrator)):
-        return
-    name = integrator.class_name()
+        return False
+    name = integrator_name(integrator)
     invisible = [s.id() or "sdf" for s in shapes if not s.proxy_has_area()]
     if invisible:
         raise CLIError(
@@ -143,9 +168,9 @@ def check_integrator(scene, integrator=None):
             f"proxy_resolution 0, so the scene's integrator ({name}) cannot see them; "
             f"use <integrator type=\"sdf_path\"> (or sdf_volpath, sdf_aov)")
     meshes = "; ".join(f"'{s.id() or 'sdf'}': {proxy.describe(s.proxy)}" for s in shapes)
-    sys.stderr.write(f"mi-sdf: warning: the scene's integrator ({name}) renders its sdf "
-                     f"shapes approximately, as proxy meshes ({meshes}); "
-                     f"<integrator type=\"sdf_path\"> traces the exact surfaces\n")
+    warn(f"the scene's integrator ({name}) renders its sdf shapes approximately, as proxy "
+         f"meshes ({meshes}); <integrator type=\"sdf_path\"> traces the exact surfaces")
+    return True
 
 
 # --- rendering -----------------------------------------------------------------------

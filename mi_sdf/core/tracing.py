@@ -123,8 +123,11 @@ class TraceResult:
 def choose_method(node):
     """The strategy the accuracy-versus-time benchmark finds cheapest for a
     tree of this kind, and why (``method="auto"``)."""
+    from mi_sdf.core.operations import Difference, Intersection, Union
     from mi_sdf.core.transforms import WARPS
     if raycsg.decomposes(node):
+        if not any(isinstance(n, (Union, Intersection, Difference)) for _, n in node.walk()):
+            return "csg", "a closed-form primitive: its hit is solved on the ray, no march"
         return "csg", ("set operations and closed-form primitives decided on the ray: "
                        "5-6.5x fewer evaluations than hart on the benchmark's CSG scenes, "
                        "exact hits on closed-form leaves")

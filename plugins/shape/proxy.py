@@ -304,21 +304,31 @@ def describe(proxy):
                                                    f"the surface)"))
 
 
-# --- the warning ------------------------------------------------------------------------
+# --- what Mitsuba's own integrators see, logged ----------------------------------------
+#
+# A shape cannot know the scene's integrator (Mitsuba tells a shape nothing
+# of its scene), and this package's integrators never see the proxy: what
+# the proxy is matters only to Mitsuba's own. So the shape logs it at Info
+# level, which a script shows only after mi.set_log_level(mi.LogLevel.Info);
+# where the integrator is known (the mi-sdf command, sweeps), the caller
+# warns in a plain line of its own (mi_sdf.apps.scenes.check_integrator).
 
 MITSUBA_INTEGRATORS = "path, volpath, aov, direct, prb, ptracer, ..."
 SDF_INTEGRATORS = "sdf_path, sdf_volpath, sdf_prb and sdf_aov"
-_state = {"warned": False, "quiet": 0}
+_state = {"quiet": 0}
+
+
+def _logged():
+    """Would an Info line be shown? (A line not shown is not made either:
+    describing every shape adds up in scenes of many shapes.)"""
+    return not _state["quiet"] and mi.LogLevel.Info >= mi.logger().log_level()
 
 
 def log_loaded(shape):
-    """Say, when a shape is loaded, what Mitsuba's own integrators will see of
-    it: at load time the shape cannot know the scene's integrator (Mitsuba
-    tells a shape nothing of its scene), so the line says what is true for
-    any: Warn for the first shape of the process, Info for the others."""
-    level = mi.LogLevel.Info if _state["warned"] else mi.LogLevel.Warn
-    if _state["quiet"] or level < mi.logger().log_level():
-        return  # (not shown: not made either, which costs a 256-shape scene 1 s)
+    """Log at Info level, when ``shape`` is loaded, what Mitsuba's own
+    integrators will see of it (the approximate mesh, or nothing)."""
+    if not _logged():
+        return
     name = f"sdf shape '{shape.id()}'" if shape.id() else "sdf shape"
     if shape.proxy.has_area:
         message = (f"{name}: Mitsuba's own integrators ({MITSUBA_INTEGRATORS}) render an "
@@ -327,13 +337,28 @@ def log_loaded(shape):
     else:
         message = (f"{name}: proxy_resolution=0: invisible to Mitsuba's own integrators "
                    f"({MITSUBA_INTEGRATORS}); only {SDF_INTEGRATORS} render it")
-    mi.Log(level, message)
-    _state["warned"] = True
+    mi.Log(mi.LogLevel.Info, message)
+
+
+def drift_note(shape):
+    """How far a refit has left the proxy of ``shape`` off its surface, in words."""
+    fresh = getattr(shape.proxy, "fresh_error", shape.proxy.error)
+    return (f"sdf shape '{shape.id()}': its proxy mesh, refit after parameter changes, now "
+            f"lies up to {shape.proxy.error:.2g} off the surface ({fresh:.2g} when meshed)")
+
+
+def log_drifted(shape):
+    """Log at Info level that a refit left the proxy of ``shape`` farther
+    off its surface than REFIT_TOLERANCE allows (:func:`drifted`)."""
+    if _logged():
+        mi.Log(mi.LogLevel.Info, f"{drift_note(shape)}: Mitsuba's own integrators see it so "
+                                 f"(this package's trace the exact surface); "
+                                 f"shape.remesh_proxy() meshes it anew")
 
 
 class quiet:
-    """Within: no load-time line (the ``mi-sdf`` command, which knows the
-    integrator, says what applies itself)."""
+    """Within: nothing logged at load or refit (a caller that knows the
+    integrator says what applies itself)."""
 
     def __enter__(self):
         _state["quiet"] += 1

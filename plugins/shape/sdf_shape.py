@@ -270,11 +270,7 @@ class SDFShape(mi.Mesh):
         self._update_proxy()
         self._proxy_stale = False
         if proxy.drifted(self.proxy) and not was_drifted:
-            mi.Log(mi.LogLevel.Warn, f"sdf shape '{self.id()}': its proxy mesh, refit after "
-                   f"parameter changes, now lies up to {self.proxy.error:.2g} off the surface "
-                   f"({self.proxy.fresh_error:.2g} when meshed): Mitsuba's own integrators "
-                   f"see it so (this package's trace the exact surface); "
-                   f"shape.remesh_proxy() meshes it anew")
+            proxy.log_drifted(self)
 
     def remesh_proxy(self):
         """Mesh the proxy anew at ``proxy_resolution`` (parameter changes
