@@ -430,3 +430,26 @@ def test_rebake_removes_the_files_of_shapes_that_are_gone(tmp_path, capsys):
     assert sorted(os.listdir(files)) == sorted(["ball.ply", "bake-manifest.json", "notes.txt"])
     root = ET.parse(out).getroot()
     assert [e.get("value") for e in root.iter("string")] == ["two_files/ball.ply"]
+
+
+def test_bake_carries_the_comments_over_those_around_the_root_too(tmp_path):
+    """Comments carry over: the description before ``<scene>`` (as the shipped
+    scenes have it), those inside, and one after; the result still loads."""
+    scene = tmp_path / "part.xml"
+    scene.write_text('<?xml version="1.0"?>\n<!-- what the scene shows -->\n<!-- second -->\n'
+                     + SCENE.format(integrator="sdf_path").replace(
+                         '<bsdf type="diffuse" id="red">',
+                         '<!-- the red one --><bsdf type="diffuse" id="red">')
+                     + "\n<!-- after the scene -->\n")
+    out = tmp_path / "baked" / "part.xml"
+    result = _run(["bake", str(scene), "-o", str(out), "--resolution", "16"])
+    assert result.returncode == 0, result.stderr
+    text = out.read_text(encoding="utf-8")
+    assert text.startswith("<!-- what the scene shows -->\n<!-- second -->\n<scene ")
+    assert "<!-- the red one -->" in text and text.endswith("</scene>\n<!-- after the scene -->")
+    assert mi.load_file(str(out)).shapes()  # (plain shapes: no sdf shape left)
+    shipped = os.path.join(SCENES, "default.xml")
+    result = _run(["bake", shipped, "-o", str(tmp_path / "default.xml"), "--resolution", "16"])
+    assert result.returncode == 0, result.stderr
+    head = open(shipped, encoding="utf-8").read().split("<scene ", 1)[0]
+    assert (tmp_path / "default.xml").read_text(encoding="utf-8").startswith(head)

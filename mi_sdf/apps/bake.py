@@ -8,21 +8,25 @@ its media (``interior``/``exterior``) and any other child a Mitsuba shape
 takes; mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``,
 ``sdf_volpath`` -> ``volpath``, ``sdf_prb`` -> ``prb``, ``sdf_aov`` ->
 ``aov``) with the same settings; top-level ``sdf_*`` nodes are dropped;
-everything else (BSDFs, emitters, sensors, media, defaults, comments)
-carries over unchanged, relative file names rewritten to stay valid beside
+everything else (BSDFs, emitters, sensors, media, defaults, comments, those
+before and after the root element too) carries over unchanged, relative file names rewritten to stay valid beside
 the output. Mitsuba loads the result without mi_sdf. Every shape is checked
 before anything is written, and the files appear together or not at all.
 """
+
+from __future__ import annotations
 
 import contextlib
 import json
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator, Mapping, Sequence
 
 import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core import meshing
+from mi_sdf.core.node import Node
 from mi_sdf.apps.mesh_files import file_stems, write_mesh
 from mi_sdf.apps.output import atomic_path, atomic_paths
 
@@ -45,17 +49,18 @@ GRID_PAD = 2
 #: neither the faces of axis-aligned parts (which the bounds touch) nor the
 #: planes through the bounds' centre pass through samples, at any resolution:
 #: Mitsuba 3.9.1's sdfgrid loses hits where the surface goes exactly through
-#: samples (a box baked at 128 samples rendered 6 % darker than the sdf
-#: shape) and on rays running along a line of samples.
+#: samples (a baked box renders darker than the sdf shape) and on rays
+#: running along a line of samples.
 SHIFT = 0.25
 #: In OUT_files/: the file names the last bake wrote there, so that a re-bake
 #: removes those of shapes that are gone (and nothing else).
 MANIFEST = "bake-manifest.json"
 
 
-def shape_ids(tree_root):
-    """The id of every ``sdf`` shape element in document order ('' for
-    none: allowed when it is the only sdf shape, else ValueError)."""
+def shape_ids(tree_root: ET.Element) -> tuple[list[ET.Element], list[str]]:
+    """The ``sdf`` shape elements in document order, and the id of each (''
+    for none: allowed when it is the only sdf shape, since the baked files
+    are named by the ids; else ValueError)."""
     elements = [e for e in tree_root.iter("shape") if e.get("type") == "sdf"]
     if not elements:
         raise ValueError("the scene has no sdf shapes: nothing to bake")
@@ -68,6 +73,31 @@ def shape_ids(tree_root):
 def _parse(path):
     parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
     return ET.parse(path, parser)
+
+
+def _outer_comments(path):
+    """The comments before and after the root element, each list as XML
+    text: ElementTree keeps only those inside the root (a scene file's
+    description usually comes before ``<scene>``)."""
+    before, after, depth, seen_root = [], [], 0, False
+    for event, element in ET.iterparse(path, events=("start", "end", "comment")):
+        if event == "start":
+            depth += 1
+            seen_root = True
+        elif event == "end":
+            depth -= 1
+        elif depth == 0:
+            (after if seen_root else before).append(ET.tostring(element, encoding="unicode"))
+    return before, after
+
+
+def _write_scene(tree, path, comments):
+    """Write ``tree`` to ``path`` with the comments (before, after) around its root."""
+    before, after = comments
+    with open(path, "w", encoding="utf-8") as f:
+        f.writelines(f"{comment}\n" for comment in before)
+        tree.write(f, encoding="unicode", xml_declaration=False)
+        f.writelines(f"\n{comment}" for comment in after)
 
 
 def _relocate_filenames(tree_root, scene_dir, out_dir):
@@ -120,7 +150,7 @@ def _kept_children(element, sdf_ids):
 
 
 @contextlib.contextmanager
-def all_or_none(paths):
+def all_or_none(paths: Sequence[str]) -> Iterator[list[str]]:
     """Yield a temporary path for each of ``paths``, all renamed into place
     when the block succeeds; on any error or interrupt none is left, nor any
     folder made for them."""
@@ -140,7 +170,7 @@ def all_or_none(paths):
         raise
 
 
-def grid_samples(node, resolution):
+def grid_samples(node: Node, resolution: int) -> tuple[np.ndarray, mi.ScalarTransform4f]:
     """(values, to_world) of an sdfgrid of ``resolution`` samples along each
     side of a cube around the bounds (GRID_PAD samples of margin). Mitsuba's
     convention: the grid spans [0,1]^3, mapped by to_world (a uniform scale
@@ -163,7 +193,7 @@ def grid_samples(node, resolution):
     return values.astype(np.float32).reshape(resolution, resolution, resolution, 1), to_world
 
 
-def write_grid(values, path):
+def write_grid(values: np.ndarray, path: str) -> None:
     """Write a (z, y, x, 1) grid as a Mitsuba .vol file, atomically."""
     with atomic_path(path) as tmp:
         mi.VolumeGrid(np.ascontiguousarray(values)).write(tmp)
@@ -174,18 +204,26 @@ def _matrix_text(transform):
     return " ".join(repr(float(v)) for v in m.ravel())
 
 
-def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
+def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: str = "mesh",
+         resolution: int = 256) -> tuple[list[str], list[str]]:
     """Write ``out_xml``, a plain Mitsuba scene of ``scene_path`` whose sdf
     shapes (``shapes``: id -> loaded SDFShape) are baked to meshes or
     sdfgrids in the folder ``<OUT>_files`` beside it, named by the shapes'
     ids (:func:`.mesh_files.file_stems`). Files that an earlier bake listed
     in that folder's MANIFEST and this one does not write are removed once
     the new files are in place. Returns the notes (what the plain scene
-    leaves out) and the files written."""
+    leaves out) and the files written.
+
+    Every shape is checked before anything is written (ValueError naming
+    the shape: one in a shapegroup, one that emits light baked as an
+    sdfgrid), and the meshes or grids, the manifest and the scene file
+    appear together or not at all (:func:`all_or_none`), so a failed bake
+    never leaves a scene that names missing files."""
     if route not in ROUTES:
         raise ValueError(f"bake: route must be one of {ROUTES}, got {route!r}")
     resolution = meshing.check_resolution(resolution, "resolution")
     tree = _parse(scene_path)
+    comments = _outer_comments(scene_path)
     root = tree.getroot()
     elements, ids = shape_ids(root)
     out_dir = os.path.dirname(os.path.abspath(out_xml))
@@ -240,7 +278,7 @@ def bake(scene_path, shapes, out_xml, route="mesh", resolution=256):
         for e in [e for e in root if e.tag == "texture" and e.get("id") in sdf_ids]:
             root.remove(e)
         _map_integrators(root, notes)
-        tree.write(temps[-1], encoding="utf-8", xml_declaration=False)
+        _write_scene(tree, temps[-1], comments)
     for name in set(earlier) - set(names):
         with contextlib.suppress(FileNotFoundError):
             os.remove(os.path.join(out_dir, files_dir, name))
