@@ -23,8 +23,9 @@ silhouettes and shadows, none for the creases of hard set operations
 shading with it), so the gradient of a hard hole's radius misses its
 largest term.
 
-    .venv/bin/python examples/inverse_csg.py            # full run, writes docs/img/inverse_csg.png
+    .venv/bin/python examples/inverse_csg.py            # full run, writes out/inverse_csg.png
     .venv/bin/python examples/inverse_csg.py --quick    # a few iterations (a smoke test), no plot
+    .venv/bin/python examples/inverse_csg.py --plot docs/img/inverse_csg.png   # the README's figure
 
 Prints the loss and parameter errors per iteration, then the iterations,
 the wall time and the final errors.
@@ -43,7 +44,9 @@ mi.set_variant("llvm_ad_rgb")
 import mi_sdf  # noqa: E402  (after the variant: registers the sdf plugins)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-PLOT = os.path.normpath(os.path.join(HERE, "..", "docs", "img", "inverse_csg.png"))
+#: The plot's default place: out/ of the checkout, as ``./run.sh render``'s
+#: (docs/img holds the README's figure, written only when asked by --plot).
+PLOT = os.path.normpath(os.path.join(HERE, "..", "out", "inverse_csg.png"))
 
 # mi.traverse keys of the part's parameters (the tree below: root is the
 # translation, root.0 the smooth union, root.0.0 the bored body,
@@ -138,6 +141,7 @@ def plot(losses, errs, floor, path):
     ax1.set_title("parameter error (%)", fontsize=10)
     ax1.legend(fontsize=7, frameon=False, loc="lower left", ncol=2)
     fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
 
