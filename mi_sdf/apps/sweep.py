@@ -700,9 +700,9 @@ def _connect(workers, address, worker_timeout, log):
         if failed is not None:
             # The Client that failed to start is garbage in a reference
             # cycle: collected here, now that the exception that held it is
-            # gone. Left to a later collection, it was closed from inside the
-            # next Client's start, which holds the lock its closing waits for:
-            # the suite hung so in the next test.
+            # gone. Left to a later collection, it could be closed from inside
+            # the next Client's start, which holds the lock its closing waits
+            # for: a deadlock.
             gc.collect()
             raise failed from None
         return _Engine(client, f"--cluster {address}", "the scheduler", worker_timeout, log)
@@ -768,9 +768,8 @@ def _result(engine, future, written):
             # AllExit")
             distributed.wait(future, timeout=WORKER_POLL_S)
             # The worker holding the result may leave between the wait and
-            # the gather; a gather without a timeout then waited forever for
-            # a worker to render the frame again (a test's sweep hung so,
-            # once in four suite runs).
+            # the gather; a gather without a timeout would then wait forever
+            # for a worker to render the frame again.
             return future.result(timeout=WORKER_POLL_S)
         except (TimeoutError, distributed.TimeoutError):
             engine.need_a_worker(written)
