@@ -17,7 +17,7 @@ approximately: the proxy is a closed, outward-oriented mesh of the part,
 hits: the shape is then invisible to Mitsuba's integrators.
 
 The integrators of this package never hit the proxy: their tracer queries a
-scene of the other shapes (:func:`tracer_shapes`, ``plugins/scene/resolve.py``),
+scene of the other shapes (:func:`tracer_shapes`, ``plugins/scene/queries.py``),
 and traces the exact SDF.
 """
 

@@ -68,7 +68,7 @@ and an area emitter on it lights through Mitsuba's sampling of the
 triangles. A shape logs, when it is loaded, what those integrators see of
 it (:func:`.proxy.log_loaded`). The integrators of this package
 (``sdf_path``, ``sdf_volpath``, ``sdf_prb``, ``sdf_aov``) never see the
-proxy: their tracer (:mod:`mi_sdf.plugins.scene.resolve`) asks a scene of
+proxy: their tracer (:mod:`mi_sdf.plugins.scene.queries`) asks a scene of
 the other shapes for mesh hits and finds SDF hits by sphere tracing;
 :mod:`mi_sdf.plugins.scene.lights` samples SDF emitters exactly. After
 ``params.update()`` the proxy follows the new surface
