@@ -2,6 +2,7 @@
 clear one-line errors. tests/test_cli_process.py runs it as a user does."""
 
 import os
+import re
 import signal
 
 import mitsuba as mi
@@ -181,20 +182,14 @@ def test_failed_render_leaves_no_file(tmp_path, monkeypatch, capsys):
     assert _files(tmp_path) == []
 
 
-@pytest.mark.parametrize("failure", [OSError("disk full"), KeyboardInterrupt()])
-def test_failure_while_writing_leaves_no_partial_file(tmp_path, monkeypatch, capsys, failure):
-    # The EXR is complete when the PNG fails: neither may be left behind.
-    from mi_sdf.apps import output
-    real = output._png
-
-    def broken_png(image, path):
-        real(image, path)
-        raise failure
-    monkeypatch.setattr(output, "_png", broken_png)
+def test_failure_while_writing_leaves_no_partial_file(tmp_path, capsys):
+    # A folder where the PNG goes: the EXR is in place when the PNG cannot
+    # be; neither may be left behind. (Ctrl-C there: the next test.)
+    (tmp_path / "img.png").mkdir()
     rc = cli.main(["render", SCENE, "-o", str(tmp_path / "img.exr"), "--spp", "1",
                    "--resolution", "8x8", "-q"])
-    assert rc == (130 if isinstance(failure, KeyboardInterrupt) else 1)
-    assert _files(tmp_path) == []
+    assert rc == 1 and "Is a directory" in _error_line(capsys)
+    assert _files(tmp_path) == ["img.png"] and not os.listdir(tmp_path / "img.png")
 
 
 def test_interrupt_wrapped_by_drjit_is_still_an_interrupt(tmp_path, monkeypatch, capsys):
@@ -396,14 +391,42 @@ def test_method_overrides_every_shapes_strategy(tmp_path, capsys):
         cli.main(["render", SCENE, "-o", str(tmp_path / "y.exr"), "--method", "magic"])
 
 
+def _help(capsys, *command):
+    """What ``mi-sdf [COMMAND] --help`` prints (and exits 0)."""
+    with pytest.raises(SystemExit) as e:
+        cli.main([*command, "--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+def _arguments(text):
+    """(name, has a description) of each argument a --help text lists under
+    "positional arguments:" and "options:": its entry is indented by 2 (a
+    command's sub-command by 4), its description follows on the line after
+    two spaces or below it, indented further."""
+    found, section = [], None
+    lines = text.splitlines() + [""]
+    for line, below in zip(lines, lines[1:]):
+        if not line.strip() or not line.startswith(" "):
+            section = line.strip() if line.strip() in ("positional arguments:", "options:") else None
+            continue
+        indent = len(line) - len(line.lstrip())
+        if section and indent in (2, 4):
+            entry = line.strip()
+            described = re.search(r"\S {2,}\S", entry) is not None or \
+                len(below) - len(below.lstrip()) > indent + 2
+            found.append((re.split(r" {2,}", entry)[0], described))
+    return found
+
+
 def test_help_describes_every_option_without_markup(capsys):
-    parser = cli.build_parser()
-    subparsers = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
-    for sub in [parser] + list(subparsers[0].choices.values()):
-        for action in sub._actions:
-            assert action.help, (sub.prog, action.option_strings or action.dest)
-        text = sub.format_help()
-        assert "`" not in text, sub.prog
+    top = _help(capsys)
+    commands = [name for name, _ in _arguments(top) if re.fullmatch("[a-z]+", name)]
+    assert commands == ["render", "aov", "sweep", "mesh", "bake"]
+    for command, text in [(None, top)] + [(c, _help(capsys, c)) for c in commands]:
+        arguments = _arguments(text)
+        assert len(arguments) > 2 and all(d for _, d in arguments), (command, arguments)
+        assert "`" not in text, command
     with pytest.raises(SystemExit) as e:
         cli.main(["--version"])
     assert e.value.code == 0
