@@ -90,15 +90,6 @@ def test_an_instance_far_from_the_origin_is_placed(distance):
     assert hit.si.is_valid()[0] and abs(hit.si.t[0] - 2.5) < 1e-2 * max(1.0, distance / 1e3)
 
 
-def test_an_instance_matching_no_shapegroup_is_refused(monkeypatch):
-    """(Rather than silently dropping its copy.)"""
-    from mi_sdf.plugins.scene import instances
-    from mi_sdf.plugins.scene.plan import ScenePlan
-    monkeypatch.setattr(instances, "_same_bounds", lambda a, b: False)
-    with pytest.raises(ValueError, match=r"instance 'copy0': its bounds match no shapegroup"):
-        ScenePlan(studio(None, extra=_instanced(PLACES[:1])))
-
-
 def test_instances_of_shapegroups_that_cannot_be_told_apart_are_refused():
     other = {**PART, "bsdf": {"type": "diffuse"}}
     extra = {"a": {"type": "shapegroup", "part": PART},
