@@ -1,3 +1,8 @@
+"""Set-up shared by the tests: the Mitsuba variant they run in
+(MI_SDF_TEST_VARIANT, default llvm_ad_rgb; mi_sdf is imported first, so that
+Dr.Jit finds libLLVM), this folder on sys.path for the helper modules, the
+repository's paths, and a seeded random generator."""
+
 import os
 import sys
 

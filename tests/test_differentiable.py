@@ -115,20 +115,16 @@ CASES = {
 
 
 #: Seeds of the AD estimate (256 spp each). The boundary terms are noisy: one
-#: seed scatters by up to 16 % (the translation), so 4 seeds passed or failed
-#: a 10 % tolerance by the luck of the random numbers (moving the camera's
-#: terms into the replay's loop drew other ones, and 3 of 8 cases failed with
-#: the same expectation as before). With 16 the mean scatters by 4 % at most.
-#: Crease terms are biased by about 5 % (the band's one side): the chamfer,
-#: 48 seeds, AD -0.0286 ± 0.0007 against FD -0.0300; the box centre, 12
-#: seeds, 0.0286 ± 0.0012 against 0.0300.
+#: seed scatters by up to 16 % (the translation), so that a few seeds would
+#: pass or fail the 10 % tolerance by the luck of the random numbers; the
+#: mean of 16 scatters by 4 % at most. Crease terms are biased by about 5 %
+#: (the band lies on one side of the crease: the chamfer and the box centre).
 SEEDS = 16
 
 #: Bands other than the default 0.005 (a fraction of the part's size). The
 #: band's bias is O(band); at the dent's rim, where the wall just inside is
-#: seen nearly edge-on, it is the largest of these cases (16 seeds: AD/FD
-#: 0.87 at band 0.01, 0.90 at 0.005, 0.95 at 0.0025), so that case runs at
-#: half the default band.
+#: seen nearly edge-on, it is the largest of these cases (AD/FD 0.90 at the
+#: default band), so that case runs at half of it.
 BANDS = {"radius of a spherical dent (its rim hides the wall behind)": 0.0025}
 
 
@@ -272,10 +268,10 @@ def reverse_pass(sc, key, make, x0, monkeypatch):
 
 def test_boundary_terms_are_traced_only_where_an_sdf_moves(monkeypatch):
     """A gradient of a BSDF alone moves no SDF surface: its reverse pass
-    traces no silhouette band. (Dr.Jit would drop the kernel code of those
-    all-zero terms, but tracing them cost CPU time: 2.5x the primal instead
-    of 1.9x on the CSG part.) A node parameter brings the bands of the
-    camera, shadow and bounce rays back."""
+    traces no silhouette band, nor records their code. (Dr.Jit would drop
+    the kernel code of those all-zero terms, but tracing them costs CPU
+    time.) A node parameter brings the bands of the camera, shadow and
+    bounce rays back."""
     sc = scene(mi_sdf.box((0.5, 0.5, 0.5)) - mi_sdf.sphere(0.65), max_depth=3)
     found, bands = reverse_pass(sc, "obj.bsdf.reflectance.value",
                                 lambda x: mi.Color3f(x), 0.5, monkeypatch)
@@ -546,7 +542,7 @@ def test_gradient_through_interreflection(indirect_boundary):
     """A white sphere just above a white floor, max_depth 4: most of the
     radius's gradient comes from light between the two (the floor seeing
     the sphere's silhouette along bounce rays). Without the bounce rays'
-    boundary terms (indirect_boundary=false) AD/FD was 0.41."""
+    boundary terms (indirect_boundary=false) AD misses most of it."""
     sc = scene(mi_sdf.sphere(0.7), max_depth=4, reflectance=0.8, extra={"floor": FLOOR})
     sc.integrator().indirect_boundary = indirect_boundary
     fd = finite_difference(sc, "obj.root.radius", same, 0.7, 0.01)
@@ -572,9 +568,8 @@ def test_the_shadow_of_an_area_light_with_and_without_bounce_ray_terms(indirect_
     light: both of MIS's strategies reach it). Shadow rays carry their
     boundary term with its MIS weight where bounce rays carry theirs
     (``indirect_boundary``), else whole: either way the gradient matches
-    finite differences. (Measured, 8 seeds: AD/FD 0.98 both ways; with the
-    MIS weight also without bounce-ray terms 0.73, with weight 1 also with
-    them 1.24.)"""
+    finite differences. (The MIS weight applied without bounce-ray terms
+    loses a quarter of it; weight 1 with them counts a quarter twice.)"""
     sc = scene(mi_sdf.sphere(0.4), sun=False, sky=0.02, reflectance=0.0,
                extra={"floor": FLOOR, "light": SIDE_LIGHT})
     sc.integrator().indirect_boundary = indirect_boundary

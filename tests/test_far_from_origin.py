@@ -2,9 +2,10 @@
 
 Under a sun, a secondary ray that starts inside the tracer's eps-shell (or,
 far away, inside the rounding of float32 world coordinates) hits the
-surface it leaves: self-shadowing acne, which darkened an SDF sphere 1e4
-from the origin by 40 %. Spawn offsets grow with |p| as Mitsuba's do, and
-hits are shaded in the frame the march runs in."""
+surface it leaves: self-shadowing acne, dark speckles on the lit side.
+Spawn offsets grow with |p| as Mitsuba's do, and hits are shaded in the
+frame the march runs in: the images match within noise, the normals
+are within 1e-4 of the exact ones."""
 
 import drjit as dr
 import mitsuba as mi

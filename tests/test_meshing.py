@@ -1,5 +1,7 @@
 """Node.to_mesh: closed, outward-oriented, sharp at CSG edges and corners,
-within the error targets of issue 11 (small resolutions)."""
+within the distance to the surface each test states per resolution, down to
+grids of a few cells across; max_error picks a resolution that meets it, and
+meshes too large for the grid or the memory are refused before they are made."""
 
 import math
 
