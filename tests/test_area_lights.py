@@ -1,4 +1,6 @@
-"""Area emitters on ``sdf`` shapes against Mitsuba's emitting shapes (``path``)."""
+"""Area emitters on ``sdf`` shapes against Mitsuba's emitting shapes (``path``):
+the same images and gradients, instanced emitters refused as Mitsuba refuses
+them, and the plan naming how each SDF light is sampled."""
 
 import mitsuba as mi
 import pytest

@@ -1,4 +1,8 @@
-"""``sdf`` shapes inside a ``shapegroup``, placed by Mitsuba's ``instance``."""
+"""``sdf`` shapes inside a ``shapegroup``, placed by Mitsuba's ``instance``:
+the copies render as the same shapes placed by hand (through the dispatch or
+alone, scanned or through the hierarchy), each hit names its instance and
+lies on the placed surface, far from the origin too, and instances whose
+shapegroups cannot be told apart are refused in one line."""
 
 import drjit as dr
 import mitsuba as mi

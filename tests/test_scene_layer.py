@@ -1,4 +1,7 @@
-"""The Mitsuba layer: scene format, parameters, AOVs against Mitsuba's own."""
+"""The Mitsuba layer: every shipped scene loads and shows its SDFs where they
+are, the scene format and its errors, parameters through mi.traverse, the
+sdf_aov channels against Mitsuba's aov on its analytic sphere, and several
+SDF shapes traced through one dispatch as a chain of them would be."""
 
 import glob
 import os
