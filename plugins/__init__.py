@@ -29,7 +29,7 @@ MODULES = (
     "scene.instances", "scene.groups", "scene.bvh", "scene.placements", "scene.mesh_scene",
     "scene.lights", "scene.plan", "scene.dispatch", "scene.queries", "scene.boundary",
     "scene.prepared",
-    "integrators.integrator_settings", "integrators.hit_record", "integrators.paths",
+    "integrators.base", "integrators.hit_record", "integrators.paths",
     "integrators.sdf_path", "integrators.sdf_aov", "integrators.sdf_prb",
     "integrators.sdf_volpath",
 )

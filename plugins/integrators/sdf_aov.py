@@ -5,8 +5,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_sdf.plugins.scene.prepared import for_render
-from mi_sdf.plugins.scene.placements import TableCache
+from mi_sdf.plugins.integrators.base import SDFSamplingIntegrator
 
 #: channel name -> (component names, function of (hit, ray) -> list of Floats)
 CHANNELS = {
@@ -35,7 +34,7 @@ def _uv_partials(hit, ray, axis):
     return [dr.select(si.is_valid(), duv[i], 0.0) for i in range(2)]
 
 
-class SDFAOVIntegrator(mi.SamplingIntegrator):
+class SDFAOVIntegrator(SDFSamplingIntegrator):
     r"""
     .. _integrator-sdf_aov:
 
@@ -59,6 +58,12 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
     ray escapes). Only the requested channels are computed.
     """
 
+    NAME = "sdf_aov"
+    PATH_SETTINGS = False
+    # (Its channels are the camera rays' hits, values that parameters with
+    # gradients leave as they are.)
+    REFUSES_GRADIENTS = False
+
     def __init__(self, props):
         super().__init__(props)
         names = [s.strip() for s in props.get("aovs", ",".join(CHANNELS)).split(",") if s.strip()]
@@ -67,11 +72,10 @@ class SDFAOVIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"sdf_aov: parameter 'aovs' has unknown channel(s) {unknown}; "
                              f"choose among {list(CHANNELS)}")
         self.channels = names
-        self.tables = TableCache()  # (the scene's placements, kept between renders)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         # (Camera rays: coherent, as Mitsuba's aov traces them.)
-        hit = for_render(scene, self).queries.ray_intersect(mi.Ray3f(ray), active, coherent=True)
+        hit = self.prepared(scene).queries.ray_intersect(mi.Ray3f(ray), active, coherent=True)
         valid = hit.si.is_valid()
         colour = dr.select(valid, hit.si.sh_frame.n * 0.5 + 0.5, 0.0)
         if not mi.is_rgb:  # spectral / mono variants: the grey level

@@ -5,13 +5,11 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from mi_sdf.plugins.integrators.integrator_settings import path_settings, refuse_gradients
+from mi_sdf.plugins.integrators.base import SDFSamplingIntegrator
 from mi_sdf.plugins.integrators.paths import Pass, Paths
-from mi_sdf.plugins.scene.prepared import for_render
-from mi_sdf.plugins.scene.placements import TableCache
 
 
-class SDFPathIntegrator(mi.SamplingIntegrator):
+class SDFPathIntegrator(SDFSamplingIntegrator):
     r"""
     .. _integrator-sdf_path:
 
@@ -22,8 +20,9 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
 
      * - max_depth
        - |int|
-       - Longest path depth (-1: unbounded). 1 shows only directly visible
-         emitters, 2 direct illumination. (Default: 6)
+       - Longest path depth (-1: unbounded, as in Mitsuba's ``path``). 1
+         shows only directly visible emitters, 2 direct illumination.
+         (Default: 6)
      * - rr_depth
        - |int|
        - Depth at which Russian roulette starts. (Default: 5)
@@ -39,28 +38,17 @@ class SDFPathIntegrator(mi.SamplingIntegrator):
     renders the same image.
     """
 
+    NAME = "sdf_path"
+
     def __init__(self, props):
         super().__init__(props)
-        self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_path", props)
-        self.paths = Paths("sdf_path", self)
-        self.tables = TableCache()  # (the scene's placements, kept between renders)
+        self.paths = Paths(self.NAME, self)
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
         self.paths.configure(self)
-        # Decided per scene before tracing: only the effects it calls for.
-        prepared = for_render(scene, self)
-        plan = prepared.plan
-        refuse_gradients(plan, "sdf_path")
-        state = self.paths.trace(Pass.of(dr.ADMode.Primal, prepared, sampler), ray,
+        state = self.paths.trace(Pass.of(dr.ADMode.Primal, self.prepared(scene), sampler), ray,
                                  mi.Spectrum(0.0), mi.Spectrum(0.0), active)
         return state.L, state.valid, []
-
-    def aov_names(self):
-        return []
-
-    def to_string(self):
-        return (f"SDFPathIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
-                f"hide_emitters={self.hide_emitters}]")
 
 
 def register():

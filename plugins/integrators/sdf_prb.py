@@ -7,16 +7,13 @@ import threading
 
 import drjit as dr
 import mitsuba as mi
-# (Mitsuba reloads mitsuba.python.ad for each variant it sets; the alias
-# mitsuba.ad.integrators keeps the classes of the variant first imported.)
-from mitsuba.python.ad.integrators.common import RBIntegrator
 
+from mi_sdf.plugins.integrators.base import SDFRBIntegrator, checked_flag
 from mi_sdf.plugins.integrators.hit_record import HitRecord
 from mi_sdf.plugins.integrators.paths import Pass, Paths, RandomStream
-from mi_sdf.plugins.scene.prepared import for_render
-from mi_sdf.plugins.scene.placements import TableCache
 
-class SDFPRBIntegrator(RBIntegrator):
+
+class SDFPRBIntegrator(SDFRBIntegrator):
     r"""
     .. _integrator-sdf_prb:
 
@@ -27,7 +24,9 @@ class SDFPRBIntegrator(RBIntegrator):
 
      * - max_depth
        - |int|
-       - Longest path depth (-1: unbounded). (Default: 6)
+       - Longest path depth (-1: unbounded, as in Mitsuba's ``prb``). 1
+         shows only directly visible emitters, 2 direct illumination.
+         (Default: 6)
      * - rr_depth
        - |int|
        - Depth at which Russian roulette starts. (Default: 5)
@@ -55,8 +54,8 @@ class SDFPRBIntegrator(RBIntegrator):
        - Boundary terms also for SDF silhouettes seen along bounce rays
          (interreflection, the sky seen past a rim); without them only the
          camera's silhouettes and shadow rays get one, which is faster
-         (the CSG part's reverse pass: 2.5× the primal instead of 2.9×,
-         benchmarks/differentiable.py) but biased wherever indirect light
+         (no silhouette searches along bounce rays, no paths traced just
+         inside their silhouettes) but biased wherever indirect light
          matters. (Default: |true|)
 
     Path replay backpropagation (Mitsuba's ``prb``) in which every ray query
@@ -91,16 +90,16 @@ class SDFPRBIntegrator(RBIntegrator):
     The estimate is biased by O(band) and its variance grows as 1/band.
     """
 
+    NAME = "sdf_prb"
+    REFUSES_GRADIENTS = False
+    DESCRIBED = ("max_depth", "rr_depth", "band", "indirect_boundary")
+
     def __init__(self, props):
         super().__init__(props)
-        self.tables = TableCache()  # (the scene's placements, kept between renders)
         self.band = props.get("band", 0.005)
         self.indirect_boundary = props.get("indirect_boundary", True)
-        self.paths = Paths("sdf_prb", self)
-        self.record_hits = props.get("record_hits", True)
-        if not isinstance(self.record_hits, bool):
-            raise ValueError(f"sdf_prb: parameter 'record_hits' must be true or false, "
-                             f"got {self.record_hits!r}")
+        self.paths = Paths(self.NAME, self)
+        self.record_hits = checked_flag(self.NAME, "record_hits", props.get("record_hits", True))
         #: ``.on`` while a derivative pass runs its primal pass (whose hits
         #: the replay then reads back: see ``render_backward``); per thread,
         #: so that a plain render beside it records nothing.
@@ -128,10 +127,7 @@ class SDFPRBIntegrator(RBIntegrator):
 
     @indirect_boundary.setter
     def indirect_boundary(self, value):
-        if not isinstance(value, bool):
-            raise ValueError(f"sdf_prb: parameter 'indirect_boundary' must be true or false, "
-                             f"got {value!r}")
-        self._indirect_boundary = value
+        self._indirect_boundary = checked_flag(self.NAME, "indirect_boundary", value)
 
     # Mitsuba's derivative passes run sample() twice: a primal pass, whose
     # last output reaches the replay as its ``state_in``, then the replay.
@@ -160,7 +156,7 @@ class SDFPRBIntegrator(RBIntegrator):
             # Evaluated together, in one kernel: left to the replay, the
             # radiance would be computed a second time there, the whole
             # primal pass fused into the replay's kernel after the one that
-            # wrote the record (+70 % instructions per sample).
+            # wrote the record.
             dr.eval(state_in)
             return state_in
         vertices = HitRecord.vertices_of(self.max_depth, dr.width(ray.o))
@@ -172,7 +168,7 @@ class SDFPRBIntegrator(RBIntegrator):
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         primal = mode == dr.ADMode.Primal
         self.paths.configure(self)
-        prepared = for_render(scene, self)
+        prepared = self.prepared(scene)
         boundary = prepared.boundary
         # (The record holds band entries where SDF surfaces move.)
         state_in, record = self._hit_record(primal, ray, state_in, boundary.moving)
@@ -200,10 +196,6 @@ class SDFPRBIntegrator(RBIntegrator):
                                      mi.Spectrum(δL if δL is not None else 0.0), active)
         state_out = (state.L, record) if primal and record is not None else state.L
         return (state.L if primal else state.δL), state.valid, [], state_out
-
-    def to_string(self):
-        return (f"SDFPRBIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
-                f"band={self.band}, indirect_boundary={self.indirect_boundary}]")
 
 
 def register():

@@ -7,10 +7,8 @@ import mitsuba as mi
 from mitsuba.python.ad.integrators.common import mis_weight
 from mitsuba.python.ad.integrators.prbvolpath import index_spectrum
 
-from mi_sdf.plugins.scene.prepared import for_render
+from mi_sdf.plugins.integrators.base import SDFSamplingIntegrator
 from mi_sdf.plugins.scene.queries import Hit
-from mi_sdf.plugins.scene.placements import TableCache
-from mi_sdf.plugins.integrators.integrator_settings import path_settings, refuse_gradients
 
 
 class VolumeState:
@@ -40,7 +38,7 @@ class VolumeState:
         self.specular_chain = mi.Bool(active) & (not hide_emitters)
 
 
-class SDFVolpathIntegrator(mi.SamplingIntegrator):
+class SDFVolpathIntegrator(SDFSamplingIntegrator):
     r"""
     .. _integrator-sdf_volpath:
 
@@ -51,9 +49,10 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
 
      * - max_depth
        - |int|
-       - Longest path depth (-1: unbounded): surface and medium scattering
-         events count, null interfaces and null collisions do not. 1 shows
-         only directly visible emitters, 2 direct illumination. (Default: 6)
+       - Longest path depth (-1: unbounded, as in Mitsuba's ``volpath``):
+         surface and medium scattering events count, null interfaces and
+         null collisions do not. 1 shows only directly visible emitters, 2
+         direct illumination. (Default: 6)
      * - rr_depth
        - |int|
        - Depth after which Russian roulette starts. (Default: 5)
@@ -75,17 +74,12 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
     shadow-ray transmittance only for homogeneous ones.
     """
 
-    def __init__(self, props):
-        super().__init__(props)
-        self.max_depth, self.rr_depth, self.hide_emitters = path_settings("sdf_volpath", props)
-        self.tables = TableCache()  # (the scene's placements, kept between renders)
+    NAME = "sdf_volpath"
 
     def sample(self, scene, sampler, ray, medium=None, active=True):
-        prepared = for_render(scene, self)
-        plan = prepared.plan
-        refuse_gradients(plan, "sdf_volpath")
-        state = self.trace(scene, prepared.queries, prepared.lights, plan, sampler, ray, medium,
-                           active)
+        prepared = self.prepared(scene)
+        state = self.trace(scene, prepared.queries, prepared.lights, prepared.plan, sampler, ray,
+                           medium, active)
         return state.L, state.valid, []
 
     @dr.syntax
@@ -339,13 +333,6 @@ class SDFVolpathIntegrator(mi.SamplingIntegrator):
         if plan.homogeneous:
             tracked = dr.select(medium.is_homogeneous(), tr, tracked)
         return tracked, collided, mei
-
-    def aov_names(self):
-        return []
-
-    def to_string(self):
-        return (f"SDFVolpathIntegrator[max_depth={self.max_depth}, rr_depth={self.rr_depth}, "
-                f"hide_emitters={self.hide_emitters}]")
 
 
 def _hit(s):
