@@ -247,6 +247,7 @@ def test_a_script_that_loads_changes_and_renders_a_scene_prints_nothing(tmp_path
     assert (run.stdout, run.stderr) == ("", "")
 
 
+@pytest.mark.slow
 def test_mitsubas_own_integrator_is_warned_of_in_plain_lines(tmp_path):
     """Rendered by Mitsuba's path, the proxy mesh is what is seen: the
     command and the sweep say so in plain lines, the sweep also from which

@@ -432,6 +432,7 @@ def test_rebake_removes_the_files_of_shapes_that_are_gone(tmp_path, capsys):
     assert [e.get("value") for e in root.iter("string")] == ["two_files/ball.ply"]
 
 
+@pytest.mark.slow
 def test_bake_carries_the_comments_over_those_around_the_root_too(tmp_path):
     """Comments carry over: the description before ``<scene>`` (as the shipped
     scenes have it), those inside, and one after; the result still loads."""

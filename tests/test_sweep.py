@@ -190,6 +190,7 @@ def test_bad_engine_options_are_one_line(tmp_path, capsys, extra, message):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_the_command_as_a_process_prints_a_line_per_frame(tmp_path):
     scene = write_scene(tmp_path)
     out = tmp_path / "frames"
