@@ -10,11 +10,8 @@ writes down, per path vertex, which SDF placement it hit and at what
 distance (or that the hit was a mesh or nothing) and whether its shadow ray
 was blocked; the replay rebuilds the SDF hits from that record (re-attached
 to the node parameters directly), asks Embree only for the lanes whose
-vertex was no SDF's, and traces no shadow ray at all. On the CSG part of
-scenes/default.xml, whose ray-CSG tracing is cheap, that saves 6 % of the
-reverse pass's instructions per sample (11361 -> 10647: callgrind, the
-record off against on, as ``benchmarks/differentiable.py --callgrind``
-counts them).
+vertex was no SDF's, and traces no shadow ray at all: even where ray-CSG
+tracing is cheap, reading the record costs less than tracing again.
 
 Where SDF surfaces move, the primal pass also searches the silhouette
 bands of camera and bounce rays (and the camera's creases), which the
@@ -22,18 +19,16 @@ replay would search otherwise, and writes each vertex that meets one as a
 :class:`BandEntry`. Between the two passes, the paths traced from just
 inside those silhouettes run in a kernel of their own, one entry per lane
 (:meth:`HitRecord.band_entries`), and the replay reads what they brought.
-Traced in the replay's loop, each of those paths (about 6 of every 100
-samples have one, on the CSG part) held the 15 other lanes of its SIMD
-packet for its whole length: the CSG part's reverse pass, 10089 -> 9592
-instructions per sample (callgrind); in wall time 2.93-2.97 -> 2.86-2.90
-the primal (three runs of benchmarks/reverse_side_by_side.py's method).
+Traced in the replay's loop, each of those paths (a few samples in a
+hundred have one) would hold the other lanes of its SIMD packet for its
+whole length.
 
 Eight bytes per vertex per sample, 12 with the band entries' index: a
 render of 300 k samples at max_depth 6 records 15 MB (22 MB), and about
 130 bytes per entry. Room for an entry at every vertex is reserved
 (``dr.empty``): on the CPU as address space, touched only where written;
-on a GPU (``cuda_*`` variants, not measured here) it is device memory,
-about 240 MB at that size. Paths longer than
+on a GPU (``cuda_*`` variants) it is device memory, about 240 MB at that
+size. Paths longer than
 ``MAX_RECORDED_VERTICES`` (unbounded ``max_depth``), and renders that
 would record more than ``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not
 recorded: their replay traces again. Renders of more than
@@ -178,8 +173,7 @@ class HitRecord:
         blocks, ..., in full SIMD packets: where Dr.Jit hands the threads
         blocks of that size (kernels wider than 2 x threads x LLVM_BLOCK
         lanes) each gets its share; a narrower kernel is split into one
-        part per thread, and the entries fall to the first parts (on 2
-        threads at 160x120, 16 spp, 13.7 -> 8.5 ms for this kernel)."""
+        part per thread, and the entries fall to the first parts."""
         blocks = -(-dr.width(self.lane) // LLVM_BLOCK)
         lane = dr.arange(mi.UInt32, blocks * LLVM_BLOCK)
 
