@@ -226,6 +226,7 @@ TORUS = FIXED.format(node='<texture type="sdf_torus"/>')
 NO_ESCAPES = "\x1b"  # (Mitsuba's logger colours its WARN lines, into pipes too)
 
 
+@pytest.mark.slow
 def test_a_script_that_loads_changes_and_renders_a_scene_prints_nothing(tmp_path):
     """With sdf_path the proxy meshes are never seen: a script hears nothing
     of them, neither when the scene loads nor when a change of a parameter
@@ -277,6 +278,7 @@ def test_mitsubas_own_integrator_is_warned_of_in_plain_lines(tmp_path):
         assert NO_ESCAPES not in run.stdout + run.stderr
 
 
+@pytest.mark.slow
 def test_explain_heads_each_scene_and_names_its_integrator_once(tmp_path):
     """Several scenes explained in one call: each under its file's name; a
     lone sphere is traced in closed form, with no set operation to speak of."""

@@ -117,7 +117,8 @@ def test_sdf_media_match_volpath_on_mitsubas_sphere(case):
 
 
 @pytest.mark.parametrize("case,method", [(c, "auto") for c in sorted(CASES)] +
-                         [("coloured_glass", "hart"), ("fog_in_null", "hart")])
+                         [pytest.param("coloured_glass", "hart", marks=pytest.mark.slow),
+                          pytest.param("fog_in_null", "hart", marks=pytest.mark.slow)])
 def test_sdf_sphere_takes_the_paths_of_mitsubas_sphere(case, method):
     """With the same seed, sdf_volpath draws the same paths through the SDF
     sphere (in closed form, or marched: ``hart``) as through Mitsuba's
@@ -159,7 +160,8 @@ def test_comparison_detects_a_small_change(change):
     assert mean_z2(test, "fog_in_null") > MAX_MEAN_Z2
 
 
-@pytest.mark.parametrize("case,max_depth,hide", [("glass_with_haze", 8, False),
+@pytest.mark.parametrize("case,max_depth,hide", [pytest.param("glass_with_haze", 8, False,
+                                                               marks=pytest.mark.slow),
                                                   ("glass_with_haze", 2, True),
                                                   ("no_media", 8, False)])
 def test_same_seed_same_image_as_volpath_without_sdfs(case, max_depth, hide):
