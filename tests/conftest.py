@@ -16,6 +16,13 @@ mi.set_variant(os.environ.get("MI_SDF_TEST_VARIANT", "llvm_ad_rgb"))
 sys.path.insert(0, os.path.dirname(__file__))
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The suite tests this checkout: an environment whose editable install points
+# at another one would test that one's code instead.
+for _package in (mi_sdf, mi_sdf.plugins):
+    if not os.path.abspath(_package.__file__).startswith(REPO + os.sep):
+        raise pytest.UsageError(f"{_package.__name__} is imported from {_package.__file__}, "
+                                f"not from this checkout ({REPO}): reinstall it here "
+                                f"(pip install -e .)")
 SCENES = os.path.join(REPO, "scenes")
 
 
