@@ -86,7 +86,6 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
     """Set the variant and load ``path`` with scene parameters ``params``
     (key, value) and the film and sampler overrides; return the scene."""
     import mitsuba as mi
-    import mi_sdf  # noqa: F401  (registers the plugins for the variant)
     if not os.path.isfile(path):
         raise CLIError(f"{path}: scene file not found")
     if variant == "auto":
