@@ -67,7 +67,9 @@ class Node:
       same as Dr.Jit kernel values; ``children``: the child nodes;
     - ``TYPE``: the name in the scene format (``sdf_TYPE``); ``PARAMS``:
       parameter name -> (validator, default or ``REQUIRED``), the one table
-      of defaults that the Python factories and the scene format share.
+      of defaults that the Python factories and the scene format share;
+    - ``name``: the node's id (:meth:`named`, or ``id`` in a scene), which
+      names its ``mi.traverse`` keys; None: they are positional.
 
     ``Node(children=(), **params)``, the constructor of the subclasses, takes
     the child nodes and the parameters by name (missing ones take their
@@ -83,6 +85,7 @@ class Node:
     #: (min, max) number of child nodes; max None means unlimited.
     ARITY: tuple[int, int | None] = (0, 0)
     REQUIRED = object()
+    name: str | None = None
 
     exact: bool
     lipschitz: float
@@ -458,15 +461,35 @@ class Node:
         return shell(self, thickness)
 
     # ----------------------------------------------------------- description
+    def named(self, name: str) -> Node:
+        """Give this node the id ``name`` (a string without '.'; ``root``
+        and ``child_N`` are positions) and return it. In an ``sdf`` shape
+        its parameters are then the ``mi.traverse`` keys ``<shape
+        id>.<name>.<param>``, its unnamed descendants' ``<name>.0.<param>``,
+        ...; :meth:`to_dict` writes it under the key ``name``, which the
+        scene loader reads back as its id. Ids are unique within a shape.
+
+        Example: ``[p for p, _ in (mi_sdf.sphere().named("core") | mi_sdf.box()).walk("root")] == ["root", "core", "root.1"]`` is True"""
+        self.name = validate.node_id(self.TYPE, name)
+        return self
+
     def walk(self, prefix: str = "") -> Iterator[tuple[str, Node]]:
         """Yield (path, node) for this node and all descendants; paths are
         the dotted names used in ``mi.traverse`` (``root``, ``root.0``...),
-        under ``prefix`` (default "": this node's own path is "").
+        under ``prefix`` (default "": this node's own path is ""). A named
+        descendant's path is its name (:meth:`named`), and its unnamed
+        descendants' paths continue from it.
 
         Example: ``[path for path, _ in (mi_sdf.sphere() | mi_sdf.box()).walk("root")]``"""
         yield prefix, self
         for i, c in enumerate(self.children):
-            yield from c.walk(f"{prefix}.{i}" if prefix else str(i))
+            yield from c.walk(self._child_path(prefix, i, c))
+
+    def _child_path(self, prefix, i, child):
+        """The path of child ``i`` of a node at ``prefix`` (see :meth:`walk`)."""
+        if child.name is not None:
+            return child.name
+        return f"{prefix}.{i}" if prefix else str(i)
 
     def structure(self) -> Hashable:
         """What this subtree's kernel code depends on besides its kernel
@@ -489,16 +512,26 @@ class Node:
         for name, value in self.p.items():
             d[name] = values.kind_of(self.PARAMS[name][0]).scene(value)
         for i, c in enumerate(self.children):
-            d[f"child_{i}"] = c.to_node_dict()
+            key = c._dict_key(f"child_{i}")
+            if key in d:  # (it would overwrite what is there)
+                raise ValueError(f"{self.TYPE}(): the id '{key}' of child {i} is a key of "
+                                 f"its parent's already; ids are unique within a shape")
+            d[key] = c.to_node_dict()
         return d
 
+    def _dict_key(self, position: str) -> str:
+        """The key this node is written under in a dict scene: its name,
+        else ``position`` (``root``, ``child_N``)."""
+        return position if self.name is None else self.name
+
     def to_dict(self, **shape_params: Any) -> dict[str, Any]:
-        """Dict for a ``type: sdf`` shape holding this tree; extra keyword
-        arguments ``shape_params`` (``eps``, ``max_iter``, ``method``,
+        """Dict for a ``type: sdf`` shape holding this tree (under the key
+        ``root``, or the tree's name); extra keyword arguments
+        ``shape_params`` (``to_world``, ``eps``, ``max_iter``, ``method``,
         ``bsdf``...) are added.
 
         Example: ``mi.load_dict(mi_sdf.sphere().to_dict(bsdf={"type": "diffuse"}))``"""
-        return {"type": "sdf", "root": self.to_node_dict(), **shape_params}
+        return {"type": "sdf", self._dict_key("root"): self.to_node_dict(), **shape_params}
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.p.items())

@@ -31,9 +31,24 @@ class Transform(Node):
     TYPE = "transform"
     ARITY = (1, 1)
     PARAMS = {"to_world": (v.matrix4, tuple(float(x) for x in np.eye(4).ravel()))}
+    #: Made from a scene element's ``to_world`` (``<texture type="sdf_box">
+    #: <transform name="to_world">``): with an id, the element's one set of
+    #: keys (``id.to_world``, ``id.half_extents``) and one dict.
+    places_element = False
 
     def __init__(self, child, **params):
         super().__init__(children=(child,), **params)
+
+    def _child_path(self, prefix, i, child):
+        if self.places_element and self.name is not None and child.name is None:
+            return prefix
+        return super()._child_path(prefix, i, child)
+
+    def to_node_dict(self):
+        if not (self.places_element and self.name is not None):
+            return super().to_node_dict()
+        return {**self.children[0].to_node_dict(),
+                "to_world": MATRIX.scene(self.p["to_world"])}
 
     def _check(self, p):
         m = np.array(p["to_world"]).reshape(4, 4)
@@ -187,10 +202,14 @@ def _then(node, m, m_kernel=None):
     gradient of either placement is carried into the result."""
     inner = node.v["to_world"].matrix if isinstance(node, Transform) else None
     if inner is not None:
+        # (The folded node stands for the inner one: it keeps its id.)
+        named = node
         node, m_host = node.children[0], m @ node.matrix()
     else:
-        m_host = m
+        named, m_host = None, m
     result = Transform(node, to_world=m_host)
+    if named is not None:
+        result.name, result.places_element = named.name, named.places_element
     outer = mi.Matrix4f(m) if m_kernel is None else m_kernel
     source = outer if inner is None else outer @ inner
     if dr.grad_enabled(source):

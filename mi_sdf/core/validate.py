@@ -8,6 +8,7 @@ Nothing is clamped or repaired.
 
 import math
 import numbers
+import re
 
 import numpy as np
 
@@ -130,4 +131,26 @@ def node(func, name, value):
     if not isinstance(value, Node):
         raise TypeError(f"{func}(): parameter '{name}' must be an SDF node, "
                         f"got {type(value).__name__}")
+    return value
+
+
+#: Keys of unnamed nodes in Mitsuba's dict format (``Node.to_dict`` writes
+#: them): positions, never ids.
+POSITIONAL_KEY = re.compile(r"root|child_\d+")
+
+
+def node_id(func, value):
+    """A node's id: a non-empty string without '.' (it is one level of an
+    ``mi.traverse`` key), not a positional key (``root``, ``child_N``) nor
+    ``type`` or ``id`` (keys of Mitsuba's dicts)."""
+    if not isinstance(value, str) or not value:
+        raise TypeError(f"{func}(): a node's id must be a non-empty string, got {value!r}")
+    if "." in value:
+        raise ValueError(f"{func}(): node id {value!r} contains '.': an id is one level "
+                         f"of a parameter key")
+    if POSITIONAL_KEY.fullmatch(value):
+        raise ValueError(f"{func}(): node id {value!r} is the key of an unnamed node's "
+                         f"position (root, child_N)")
+    if value in ("type", "id"):
+        raise ValueError(f"{func}(): node id {value!r} is a key of Mitsuba's dict format")
     return value

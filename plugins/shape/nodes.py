@@ -4,7 +4,9 @@ Every core node type ``T`` is a plugin ``sdf_T`` written as a ``<texture>``
 element (an SDF node is a scalar field over space, like a 3D texture; Mitsuba
 3.9.1 lets Python register textures but no new element kinds). Children are
 nested node elements, taken in the order they appear; any node also accepts
-``to_world``. Example::
+``to_world``. A node's ``id`` (in a dict scene, its key, unless ``root`` or
+``child_N``) names its parameters' keys in ``mi.traverse``: ``<shape
+id>.<node id>.<param>`` (:meth:`mi_sdf.core.node.Node.named`). Example::
 
     <shape type="sdf">
         <texture type="sdf_difference">
@@ -17,7 +19,7 @@ nested node elements, taken in the order they appear; any node also accepts
 
 import mitsuba as mi
 
-from mi_sdf.core import operations, primitives, transforms, values
+from mi_sdf.core import operations, primitives, transforms, validate, values
 from mi_sdf.core.node import Node
 from mi_sdf.core.transforms import Transform
 
@@ -62,6 +64,7 @@ def build_node(type_name, props, where):
         node = cls(*children, **params)
         if to_world is not None:
             node = node.transform(to_world)
+            node.places_element = True
     except (TypeError, ValueError, KeyError) as e:
         raise SceneError(f"{type_name} {where}: {e}") from None
     return node
@@ -76,6 +79,12 @@ class NodePlugin(mi.Texture):
         super().__init__(props)
         where = f"'{props.id()}'" if props.id() else "(unnamed)"
         self.node = build_node(type_name, props, where)
+        # (Mitsuba's dict loader gives a nested dict's key as its id.)
+        if props.id() and not validate.POSITIONAL_KEY.fullmatch(props.id()):
+            try:
+                self.node.named(props.id())
+            except (TypeError, ValueError) as e:
+                raise SceneError(f"{type_name} {where}: {e}") from None
 
     def to_string(self):
         return f"NodePlugin[{self.node!r}]"
