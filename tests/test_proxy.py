@@ -223,8 +223,8 @@ def info_log():
 
 
 def test_params_update_keeps_the_proxy_on_the_surface(capfd, info_log):
-    """A new radius and a new placement (the shape's to_world, a node
-    parameter) move the proxy with the surface: a sphere's anew in closed
+    """A new radius and a new placement (the shape's to_world parameter)
+    move the proxy with the surface: a sphere's anew in closed
     form, the CSG part's refit (its vertices projected onto the new
     surface). A small change keeps the fresh mesh's error; a large one
     (10 %) is said in a note, and remesh_proxy() meshes anew."""
@@ -257,7 +257,7 @@ def test_params_update_keeps_the_proxy_on_the_surface(capfd, info_log):
     # The whole part moved: the proxy follows.
     moved = mi.load_dict({"type": "scene", "part": sdf(CSG, to_world=T().translate([0, 2, 0]))})
     params = mi.traverse(moved)
-    params["part.root.to_world"] = T().translate([1, 0, 0]).matrix
+    params["part.to_world"] = T().translate([1, 0, 0]).matrix
     params.update()
     v, f = _proxy_arrays(moved.shapes()[0])
     assert np.allclose((v.min(axis=0) + v.max(axis=0)) / 2, [1, 0, 0], atol=1e-3)
@@ -265,7 +265,7 @@ def test_params_update_keeps_the_proxy_on_the_surface(capfd, info_log):
     # Scaled 3x as it moves: its error and its fresh mesh's scale together,
     # so a move is never taken for drift (no warning).
     capfd.readouterr()
-    params["part.root.to_world"] = T().scale(3.0).matrix
+    params["part.to_world"] = T().scale(3.0).matrix
     params.update()
     scaled = moved.shapes()[0].proxy
     assert scaled.fresh_error == pytest.approx(3.0 * fresh_error, rel=1e-3)

@@ -20,7 +20,8 @@
        surface an index-matched boundary).
    * - to_world
      - transform
-     - Places the whole tree (composed with the nodes' own ``to_world``).
+     - Places the whole tree (composed with the nodes' own ``to_world``); the
+       parameter ``<id>.to_world``, as on Mitsuba's shapes. (Default: identity)
    * - eps
      - float
      - Convergence threshold of sphere tracing, in world units. (Default:
@@ -78,6 +79,11 @@ is logged when that leaves it more than twice as far off as a fresh mesh,
 :meth:`SDFShape.remesh_proxy` meshes anew). While the parameters carry
 gradients (an optimisation loop) it is left as it was: Mitsuba would
 rebuild its BVH every step for integrators that cannot use them.
+
+Parameters (``mi.traverse``): ``<id>.bsdf...``, ``<id>.to_world``, and every
+node parameter as ``<id>.<path>.<name>``: the path is ``root`` for the top
+node, ``root.0``, ``root.1``... for its children, and a node's id where the
+scene gives it one (its unnamed descendants' paths continue from it).
 """
 
 import drjit as dr
@@ -86,7 +92,7 @@ import numpy as np
 
 from mi_sdf.core import tracing, values
 from mi_sdf.core.node import TINY, normalize_or, opaque
-from mi_sdf.core.transforms import Transform
+from mi_sdf.core.transforms import Transform, transform
 from mi_sdf.plugins.shape import load_nesting, proxy
 from mi_sdf.plugins.shape.nodes import NodePlugin, SceneError
 
@@ -95,11 +101,18 @@ from mi_sdf.plugins.shape.nodes import NodePlugin, SceneError
 #: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
 COS_FLOOR = 1e-2
 
+#: The shape's own keys (``<id>.to_world``, ``<id>.bsdf``...) and parameters,
+#: which no node id may take.
+RESERVED_IDS = frozenset({"to_world", "bsdf", "emitter", "interior", "exterior",
+                          "proxy_resolution", *tracing.DEFAULTS})
+
 
 class SDFShape(mi.Mesh):
-    """The ``sdf`` shape (parameters: the module's docstring): the tree
-    ``root``, the tracer ``settings`` that :func:`mi_sdf.trace` takes, and,
-    as the ``mi.Mesh`` Mitsuba sees, its ``proxy``."""
+    """The ``sdf`` shape (parameters: the module's docstring): its
+    ``placement`` (a transform node holding ``to_world`` over the scene's
+    ``tree``), the tree placed by it, ``root`` (what is traced), the tracer
+    ``settings`` that :func:`mi_sdf.trace` takes, and, as the ``mi.Mesh``
+    Mitsuba sees, its ``proxy``."""
 
     def __init__(self, props):
         where = f"sdf shape '{props.id()}'" if props.id() else "sdf shape"
@@ -136,7 +149,10 @@ class SDFShape(mi.Mesh):
             raise SceneError(f"{where}: expects exactly one SDF node child (sdf_*), "
                              f"got {len(roots)}")
         try:
-            self.root = roots[0] if to_world is None else roots[0].transform(to_world)
+            self.placement = Transform(roots[0], **({} if to_world is None
+                                                    else {"to_world": to_world}))
+            self._check_ids()
+            self.root = self._placed()
             bounds = tracing.bounded_box(self.root, "sdf")
             #: Size of the part (the bounding-box diagonal, at load time): the
             #: unit of the default eps and of the silhouette band of sdf_prb.
@@ -174,6 +190,59 @@ class SDFShape(mi.Mesh):
         self._update_proxy()
         proxy.log_loaded(self)
 
+    # ------------------------------------------------------------ placement
+    @property
+    def tree(self):
+        """The node tree as the scene gives it, below the placement."""
+        return self.placement.children[0]
+
+    def _placed(self):
+        """The tree placed by ``to_world``: the tree itself under the
+        identity (nothing added to what is traced), else with the placement
+        folded into its top transform (:func:`mi_sdf.core.transforms.transform`),
+        carrying the gradient of either."""
+        m = self.placement.v["to_world"]
+        with dr.resume_grad():
+            moving = dr.grad_enabled(m)
+        if not moving and np.array_equal(self.placement.matrix(), np.eye(4)):
+            return self.tree
+        return transform(self.tree, m if moving else self.placement.matrix())
+
+    def _placement_matrix(self):
+        """The host 4x4 map that moves the whole part: ``to_world`` and the
+        tree's top transform, which :meth:`_placed` folds together."""
+        m = self.placement.matrix()
+        return m @ self.tree.matrix() if isinstance(self.tree, Transform) else m
+
+    def _check_ids(self):
+        """Node ids name keys: unique within the shape, none of its own."""
+        seen = {}
+        for _, node in self.tree.walk():
+            if node.name is None:
+                continue
+            if node.name in RESERVED_IDS:
+                raise ValueError(f"node id '{node.name}' is a name of the shape's own "
+                                 f"(its parameters or keys); give the node another id")
+            if seen.get(node.name) is node:
+                raise ValueError(f"node id '{node.name}' names one node at two places of "
+                                 f"the tree (Mitsuba's loader merges identical node "
+                                 f"elements, ids aside: make them differ, or load the "
+                                 f"scene with optimize=False)")
+            if node.name in seen:
+                raise ValueError(f"node id '{node.name}' is given twice; node ids name "
+                                 f"parameter keys and are unique within a shape")
+            seen[node.name] = node
+
+    def _parameter_nodes(self):
+        """(path, node) of the nodes whose parameters are keys: the
+        placement (path '', key ``to_world``), then the tree (``root``, or
+        the top node's id) with its descendants, parents first."""
+        return [("", self.placement), *self.tree.walk(self.tree.name or "root")]
+
+    def _key(self, path, name):
+        """The ``mi.traverse`` key of parameter ``name`` of the node at ``path``."""
+        return f"{self.id()}.{_local_key(path, name)}"
+
     def set_method(self, method, reason):
         """Use tracing strategy ``method`` (``auto``: the one the tree calls
         for); ``reason`` is what ``--explain`` reports for an explicit one."""
@@ -207,11 +276,15 @@ class SDFShape(mi.Mesh):
         callback.put("bsdf", self.bsdf(), mi.ParamFlags.Differentiable)
         # Every node parameter, as the kernel value its node reads: a value
         # written here is what the next render uses, gradients included.
-        for path, node in self.root.walk("root"):
+        # (to_world moves silhouettes: discontinuous, as on Mitsuba's shapes.)
+        for path, node in self._parameter_nodes():
             for name, value in node.v.items():
                 differentiable = values.kind_of(node.PARAMS[name][0]).differentiable
-                callback.put(f"{path}.{name}", value, mi.ParamFlags.Differentiable
-                             if differentiable else mi.ParamFlags.NonDifferentiable)
+                flags = mi.ParamFlags.Differentiable if differentiable \
+                    else mi.ParamFlags.NonDifferentiable
+                if node is self.placement:
+                    flags |= mi.ParamFlags.Discontinuous
+                callback.put(_local_key(path, name), value, flags)
 
     def parameters_changed(self, keys=()):
         if not self._own_traversal:
@@ -221,17 +294,19 @@ class SDFShape(mi.Mesh):
         # values into the nodes' kernel values. Re-validate every node,
         # children before parents (parents derive bounds from children);
         # on an error restore every node as it was, so nothing is applied.
-        tree = list(self.root.walk("root"))
+        tree = self._parameter_nodes()
         saved = [(node, dict(node.p)) for _, node in tree]
+        moved_from = self._placement_matrix()
         try:
             for path, node in reversed(tree):
                 self._refuse_gradients(path, node)
                 try:
                     node.set_params(dict(node.v))
                 except (TypeError, ValueError) as e:
-                    raise SceneError(f"sdf shape '{self.id()}': {self._changed_keys(f'{self.id()}.{path}', node)}"
-                                     f"{e}") from None
-            tracing.bounded_box(self.root, f"sdf shape '{self.id()}'")
+                    raise SceneError(f"sdf shape '{self.id()}': "
+                                     f"{self._changed_keys(path, node)}{e}") from None
+            placed = self._placed()
+            tracing.bounded_box(placed, f"sdf shape '{self.id()}'")
         except ValueError:
             for node, host in reversed(saved):
                 for name, value in node.v.items():
@@ -240,12 +315,18 @@ class SDFShape(mi.Mesh):
                 node.set_params(dict(node.v))
             raise
         changed = [node for node, host in saved if not _same(host, node.p)]
+        if changed or placed.requires_grad() or self.root.requires_grad():
+            # (A folded placement copies the gradient graph of the values it
+            # was made from: a new value with a gradient, equal or not, needs
+            # a new copy.)
+            self.root = placed
         if not changed:
             return  # (a BSDF parameter, or the same values: the surface did not move)
         # Only the placement of the whole part changed: its proxy moves with it.
-        placed = len(changed) == 1 and changed[0] is self.root and isinstance(self.root, Transform)
-        self._proxy_moved = (self.root.matrix() @ np.linalg.inv(
-            np.array(saved[0][1]["to_world"]).reshape(4, 4))) if placed else None
+        placing = {id(self.placement)} | ({id(self.tree)} if isinstance(self.tree, Transform)
+                                          else set())
+        self._proxy_moved = (self._placement_matrix() @ np.linalg.inv(moved_from)) \
+            if {id(node) for node in changed} <= placing else None
         if self.root.requires_grad():
             # An optimisation loop (params.update(opt)): refreshing the proxy
             # would cost Mitsuba a BVH rebuild per step, for integrators that
@@ -287,20 +368,20 @@ class SDFShape(mi.Mesh):
                 kind = values.kind_of(node.PARAMS[name][0])
                 if not kind.differentiable and dr.grad_enabled(value):
                     raise SceneError(f"sdf shape '{self.id()}': parameter "
-                                     f"'{self.id()}.{path}.{name}' cannot have a gradient "
+                                     f"'{self._key(path, name)}' cannot have a gradient "
                                      f"(it holds {kind.name}, integers)")
 
-    @staticmethod
-    def _changed_keys(prefix, node):
-        """'key = value: ' for the parameters of ``node`` whose written value
-        differs from the one it holds (what the error is about)."""
+    def _changed_keys(self, path, node):
+        """'key = value: ' for the parameters of the node at ``path`` whose
+        written value differs from the one it holds (what the error is about)."""
         changed = []
         for name, value in node.v.items():
             kind = values.kind_of(node.PARAMS[name][0])
             host = kind.host(value)
             if not np.array_equal(np.ravel(np.asarray(host, dtype=float)),
                                   np.ravel(np.asarray(node.p[name], dtype=float))):
-                changed.append(f"parameter '{prefix}.{name}' = {host}")
+                shown = host.tolist() if isinstance(host, np.ndarray) else host  # (one line)
+                changed.append(f"parameter '{self._key(path, name)}' = {shown}")
         return ", ".join(changed) + ": " if changed else ""
 
     def requires_grad(self):
@@ -380,6 +461,11 @@ class SDFShape(mi.Mesh):
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _local_key(path, name):
+    """A parameter's key below the shape's id (``to_world``, ``root.0.radius``)."""
+    return f"{path}.{name}" if path else name
 
 
 def _same(a, b):
