@@ -6,6 +6,7 @@
     mi-sdf sweep  SCENE.xml --set KEY=START:STOP:COUNT [--set ...] [--zip] -o DIR
                   [--workers K | --cluster ADDRESS] [--worker-timeout SECONDS]
                   [render's options but --explain]
+    mi-sdf sweep  SCENE.xml --list
     mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N] [--format ply|obj|stl]
                   [--method dual_contouring|marching_cubes]
     mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N]
@@ -17,7 +18,7 @@
 sampler of every sensor are set through Mitsuba's scene parser after the
 file is read (no ``$resx`` needed), and the seed goes to each render pass.
 ``sweep`` renders one frame per value of ``mi.traverse`` parameters into
-DIR (:mod:`mi_sdf.apps.sweep`). ``mesh`` writes one mesh file per ``sdf`` shape
+DIR (:mod:`mi_sdf.apps.sweep`); ``--list`` prints the keys it can set. ``mesh`` writes one mesh file per ``sdf`` shape
 into DIR, named by the shape's id; ``bake`` writes a plain Mitsuba scene (no mi_sdf needed to load
 it) with the sdf shapes as meshes or sdfgrids in OUT_files/ beside it.
 ``--variant auto`` (the default) picks the cheapest variant that represents
@@ -66,6 +67,7 @@ EPILOG = """examples:
   mi-sdf render scenes/default.xml -D spp=16        sets the scene's $spp
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
+  mi-sdf sweep scenes/default.xml --list           the keys a sweep can set
   mi-sdf sweep scenes/default.xml --set csg_part.root.0.1.radius=0.9:1.1:5 -o frames/
                                                     writes frames/default_0000.exr ... _0004
   mi-sdf mesh scenes/default.xml -o meshes/         writes meshes/csg_part.ply
@@ -201,6 +203,8 @@ def render_one(args, scene_path, files):
 
 def sweep_one(args, scene_path, files):
     from mi_sdf.apps.sweep import Sweep, SweepError, check_engine
+    if args.list:
+        return list_one(args, scene_path)
     try:
         # (as given where they are no numbers: refused below, in the sweep's words)
         workers, timeout = args.workers, args.worker_timeout
@@ -219,6 +223,18 @@ def sweep_one(args, scene_path, files):
         raise CLIError(str(e)) from None
     print(f"wrote {len(plan.frames) - before} frames to {args.output} ({before} already "
           f"there) and {plan.manifest_path}")
+
+
+def list_one(args, scene_path):
+    """Print every key a sweep of the scene can set, with its current value."""
+    from mi_sdf.apps.sweep import SweepError, describe, parameters
+    try:
+        found = parameters(scene_path, variant=args.variant, resolution=args.resolution,
+                           method=args.method, defines=args.define)
+    except SweepError as e:
+        raise CLIError(str(e)) from None
+    for key, value in found.items():
+        print(describe({key: value}))
 
 
 def explain(scene):
@@ -311,10 +327,10 @@ def _version():
     return f"mi-sdf {versions[0]} (mitsuba {versions[1]}, drjit {versions[2]})"
 
 
-def _render_options(sp, output_help, spp_default, scenes="+", output="OUT", required=False):
+def _render_options(sp, output_help, spp_default, scenes="+", output="OUT"):
     """The options that render, aov and sweep share."""
     sp.add_argument("scenes", nargs=scenes, metavar="SCENE", help="Mitsuba XML scene file(s)")
-    sp.add_argument("-o", "--output", metavar=output, help=output_help, required=required)
+    sp.add_argument("-o", "--output", metavar=output, help=output_help)
     sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
                     metavar="KEY=VALUE",
                     help="set the scene parameter $KEY (repeatable), as Mitsuba's own "
@@ -377,9 +393,13 @@ def _add_sweep(sub):
                                    "spp. Frames already written are skipped (resume). "
                                    "Several --set form a grid (the last varies fastest), "
                                    "or with --zip one frame per index.")
-    _render_options(w, "folder for the frames and the manifest (created if missing)",
-                    "the scene's sampler", scenes=1, output="DIR", required=True)
-    w.add_argument("--set", dest="settings", action="append", required=True,
+    _render_options(w, "folder for the frames and the manifest (created if missing; "
+                       "required but with --list)", "the scene's sampler", scenes=1,
+                    output="DIR")
+    w.add_argument("--list", action="store_true",
+                   help="print every key a sweep can set, with its current value, one per "
+                        "line; render nothing")
+    w.add_argument("--set", dest="settings", action="append",
                    metavar="KEY=START:STOP:COUNT",
                    help="sweep the scene parameter KEY (an mi.traverse key such as "
                         "ball.root.radius) over COUNT values from START to STOP; vectors "
@@ -397,7 +417,21 @@ def _add_sweep(sub):
                    help="while the scheduler has no workers (at the start, or after all "
                         "left), wait this long for one, then fail (default "
                         f"{WORKER_TIMEOUT_S})")
-    w.set_defaults(func=sweep_one)
+    w.set_defaults(func=sweep_one, check_arguments=_sweep_arguments(w))
+
+
+def _sweep_arguments(parser):
+    """What argparse cannot say of sweep: --set and -o are required, but
+    with --list, which takes neither (argparse's own wording)."""
+    def check(args):
+        given = [name for name, value in (("-o/--output", args.output),
+                                          ("--set", args.settings)) if value]
+        if args.list and given:
+            parser.error(f"argument --list: not allowed with argument {given[0]}")
+        missing = [name for name in ("-o/--output", "--set") if name not in given]
+        if not args.list and missing:
+            parser.error(f"the following arguments are required: {', '.join(missing)}")
+    return check
 
 
 def _add_mesh(sub):
@@ -496,6 +530,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     stderr and the others still run. A bad command line exits through
     argparse (SystemExit 2), as any command's does."""
     args = build_parser().parse_args(argv)
+    if hasattr(args, "check_arguments"):
+        args.check_arguments(args)
     interrupt = Interrupt()
     with interrupt.installed():
         try:

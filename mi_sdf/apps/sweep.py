@@ -202,6 +202,20 @@ class SceneSpec:
     method: str = None
     defines: tuple = ()
 
+    @classmethod
+    def of(cls, scene, variant="auto", resolution=None, spp=None, method=None, defines=()):
+        """The spec of the file ``scene`` (``variant`` "auto": the variant
+        ``mi-sdf render`` would pick, which every worker then loads)."""
+        path = os.path.abspath(scene)
+        if variant == "auto" and os.path.isfile(path):
+            from mi_sdf.apps.variant import choose_variant
+            try:
+                variant, _ = choose_variant(path)
+            except ValueError as e:
+                raise SweepError(str(e)) from None
+        return cls(path, variant, tuple(resolution) if resolution else None, spp, method,
+                   tuple(defines))
+
     def load(self):
         try:
             return scenes.load_scene(self.path, self.variant, self.resolution, quiet=True,
@@ -272,6 +286,10 @@ class LoadedScene:
                              f"{', '.join(self.keys) or 'none'} (objects without an id "
                              f"are left out)")
 
+    def value(self, key):
+        """The current value of a sweepable ``key``, as a tuple of floats."""
+        return tuple(np.ravel(self.params[key]).tolist())
+
     def _kernel_value(self, key, value):
         tp = type(self.params[key])
         if self.keys[key] == 1:
@@ -305,7 +323,7 @@ class LoadedScene:
         (``update()`` evaluates every parameter: each value reaches the
         kernels as an input, never as a literal, so nothing recompiles.)"""
         for key in values:
-            self.original.setdefault(key, tuple(np.ravel(self.params[key]).tolist()))
+            self.original.setdefault(key, self.value(key))
         for key, value in {**self.original, **values}.items():
             self.params[key] = self._kernel_value(key, value)
         self.params.update()
@@ -432,15 +450,8 @@ class Sweep:
         settings = _settings(settings)
         if not settings:
             raise SweepError("nothing to sweep: give at least one --set KEY=START:STOP:COUNT")
-        path = os.path.abspath(scene)
-        if variant == "auto" and os.path.isfile(path):
-            from mi_sdf.apps.variant import choose_variant
-            try:
-                variant, _ = choose_variant(path)  # (the workers get the variant it chose)
-            except ValueError as e:
-                raise SweepError(str(e)) from None
-        self.spec = SceneSpec(path, variant, tuple(resolution) if resolution else None,
-                              spp, method, tuple(defines))
+        self.spec = SceneSpec.of(scene, variant, resolution, spp, method, defines)
+        path = self.spec.path
         self.settings, self.zipped, self.seed = settings, zipped, seed
         self.name = os.path.splitext(os.path.basename(path))[0]
         self.folder = output
@@ -775,6 +786,18 @@ def _result(engine, future, written):
             engine.need_a_worker(written)
 
 
+def parameters(scene: str | os.PathLike, *, variant: str = "auto",
+               resolution: Sequence[int] | None = None, method: str | None = None,
+               defines: Sequence[tuple[str, str]] = ()) -> dict[str, tuple]:
+    """{key: current value} of every parameter a sweep of ``scene`` can set
+    (numbers and 3-vectors of objects with an id, in ``mi.traverse``'s
+    order; each value a tuple of floats), with the scene loaded as
+    :func:`sweep` loads it (the keyword arguments are its own). What
+    ``mi-sdf sweep SCENE --list`` prints. Raises :class:`SweepError`."""
+    here = loaded(SceneSpec.of(scene, variant, resolution, None, method, defines))
+    return {key: here.value(key) for key in here.keys}
+
+
 def sweep(scene: str | os.PathLike, settings: dict[str, Sequence] | str | Sequence[str],
           output: str | os.PathLike, *, spp: int | None = None, seed: int = 0,
           zipped: bool = False, workers: int | None = None, cluster: str | None = None,
@@ -786,7 +809,8 @@ def sweep(scene: str | os.PathLike, settings: dict[str, Sequence] | str | Sequen
 
     ``settings``: {key: (start, stop, count)} of ``mi.traverse`` keys
     (``"ball.root.radius": (0.2, 0.6, 5)``; start and stop are numbers, or
-    three for vectors and colours), or ``KEY=START:STOP:COUNT`` strings.
+    three for vectors and colours; :func:`parameters` lists the keys), or
+    ``KEY=START:STOP:COUNT`` strings.
     Several settings form a grid (the last varies fastest), or with
     ``zipped`` one frame per index. Frames are ``output/NAME_0000.exr``
     (NAME: the scene file's), listed in ``output/NAME_sweep.json`` with
