@@ -50,13 +50,15 @@ def loss(img):
 
 
 def finite_difference(sc, key, make, x0, h, spp=1024, seeds=2):
+    """dLoss/dx by central differences, the same seeds on both sides
+    (``seeds``: how many from 0, or the seeds)."""
     params = mi.traverse(sc)
     values = []
     for x in (x0 - h, x0 + h):
         params[key] = make(x)
         params.update()
         values.append(np.mean([loss(mi.render(sc, spp=spp, seed=s)).array[0]
-                               for s in range(seeds)]))
+                               for s in (range(seeds) if isinstance(seeds, int) else seeds)]))
     params[key] = make(x0)
     params.update()
     return (values[1] - values[0]) / (2 * h)
