@@ -125,9 +125,9 @@ COMPILE = [("csg sdf_path", "primal"), ("csg sdf_prb, 1 param", "primal"),
            ("csg sdf_prb, 1 param", "grad"), ("csg sdf_prb depth 2, 1 param", "grad"),
            ("sdf sphere sdf_prb, radius", "grad")]
 #: mi.traverse keys (after the shape id) of the parameters named above
-KEYS = {"csg": {"radius": ["root.0.1.radius"],
+KEYS = {"csg": {"radius": ["sphere.radius"],
                 "radius, half_extents, cylinder radius": [
-                    "root.0.1.radius", "root.0.0.half_extents", "root.1.0.radius"]},
+                    "sphere.radius", "box.half_extents", "bore_y.radius"]},
         "sdf_sphere": {"radius": ["root.radius"], "reflectance": ["bsdf.reflectance.value"]},
         "sphere": {"reflectance": ["bsdf.reflectance.value"], "translation": ["to_world"]}}
 
@@ -248,7 +248,7 @@ class Setup:
     def frame(self, i, gradients):
         """Frame ``i``: a new value of one node parameter of the SDF shape
         (the CSG part's sphere radius, or the SDF sphere's radius)."""
-        key = f"{self.shape}.root.0.1.radius" if self.shape == "csg_part" \
+        key = f"{self.shape}.sphere.radius" if self.shape == "csg_part" \
             else f"{self.shape}.root.radius"
         base = 1.0 if self.shape == "csg_part" else 0.5
         self.params[key] = mi.Float(base * (1.0 + 0.01 * i))

@@ -34,7 +34,7 @@ def sweep_seconds(frames, mode, args, folder):
     out = os.path.join(folder, "frames")
     shutil.rmtree(out, ignore_errors=True)
     command = [MI_SDF, "sweep", SCENE, "--set",
-               f"csg_part.root.0.1.radius=0.9:1.1:{frames}", "-o", out, "--spp",
+               f"csg_part.sphere.radius=0.9:1.1:{frames}", "-o", out, "--spp",
                str(args.spp), "--resolution", args.resolution, "-q", *MODES[mode]]
     start = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)

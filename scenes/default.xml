@@ -1,5 +1,7 @@
 <!-- The classic CSG part: (box ∩ sphere) minus three cylinders, on a floor
-     under a sky light and a rectangular area light. Rendered by `./run.sh render`. -->
+     under a sky light and a rectangular area light. Rendered by `./run.sh render`.
+     The nodes' ids name their parameters' keys (csg_part.sphere.radius,
+     csg_part.bore_x.to_world). -->
 <scene version="3.0.0">
     <default name="resx" value="320"/>
     <default name="resy" value="240"/>
@@ -24,16 +26,16 @@
     <shape type="sdf" id="csg_part">
         <texture type="sdf_difference">
             <texture type="sdf_intersection">
-                <texture type="sdf_box"><vector name="half_extents" value="0.75, 0.75, 0.75"/></texture>
-                <texture type="sdf_sphere"><float name="radius" value="1.0"/></texture>
+                <texture type="sdf_box" id="box"><vector name="half_extents" value="0.75, 0.75, 0.75"/></texture>
+                <texture type="sdf_sphere" id="sphere"><float name="radius" value="1.0"/></texture>
             </texture>
             <texture type="sdf_union">
-                <texture type="sdf_infinite_cylinder"><float name="radius" value="0.42"/></texture>
-                <texture type="sdf_infinite_cylinder">
+                <texture type="sdf_infinite_cylinder" id="bore_y"><float name="radius" value="0.42"/></texture>
+                <texture type="sdf_infinite_cylinder" id="bore_z">
                     <float name="radius" value="0.42"/>
                     <transform name="to_world"><rotate x="1" angle="90"/></transform>
                 </texture>
-                <texture type="sdf_infinite_cylinder">
+                <texture type="sdf_infinite_cylinder" id="bore_x">
                     <float name="radius" value="0.42"/>
                     <transform name="to_world"><rotate z="1" angle="90"/></transform>
                 </texture>

@@ -68,7 +68,7 @@ EPILOG = """examples:
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
   mi-sdf sweep scenes/default.xml --list           the keys a sweep can set
-  mi-sdf sweep scenes/default.xml --set csg_part.root.0.1.radius=0.9:1.1:5 -o frames/
+  mi-sdf sweep scenes/default.xml --set csg_part.sphere.radius=0.9:1.1:5 -o frames/
                                                     writes frames/default_0000.exr ... _0004
   mi-sdf mesh scenes/default.xml -o meshes/         writes meshes/csg_part.ply
   mi-sdf bake scenes/default.xml -o baked/default.xml --as sdfgrid
