@@ -2,10 +2,10 @@
 
 The part is a sphere bored through along x (the bore's rim blended by a
 smooth difference), with a smaller sphere blended on top by a smooth union,
-translated::
+placed by the shape's ``to_world``, a translation by t::
 
-    part = smooth_union(smooth_difference(sphere(0.55), cylinder(hole)),
-                        sphere(radius), k).translate(t)
+    part = smooth_union(smooth_difference(sphere(0.55), cylinder(hole).named("bore")),
+                        sphere(radius).named("top"), k).named("blend")
 
 A target image is rendered with known parameters. The optimisation then
 starts with the top sphere's radius, the hole radius and the blend k 33 %
@@ -48,11 +48,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 #: (docs/img holds the README's figure, written only when asked by --plot).
 PLOT = os.path.normpath(os.path.join(HERE, "..", "out", "inverse_csg.png"))
 
-# mi.traverse keys of the part's parameters (the tree below: root is the
-# translation, root.0 the smooth union, root.0.0 the bored body,
-# root.0.0.1.0 the bore, root.0.1 the sphere on top).
-RADIUS, HOLE, K, TO_WORLD = ("part.root.0.1.radius", "part.root.0.0.1.0.radius",
-                             "part.root.0.k", "part.root.to_world")
+# mi.traverse keys of the part's parameters: its nodes' ids (the tree
+# below) and the shape's placement.
+RADIUS, HOLE, K, TO_WORLD = ("part.top.radius", "part.bore.radius", "part.blend.k",
+                             "part.to_world")
 BODY = 0.55  # radius of the body: the unit of the translation error
 TRUE = {"radius": 0.30, "hole": 0.22, "k": 0.15, "translation": (0.10, -0.10, 0.05)}
 START = {"radius": 0.40, "hole": 0.15, "k": 0.10, "translation": (0.02, -0.02, 0.13)}
@@ -63,17 +62,17 @@ NAMES = ("radius", "hole", "k", "translation")
 FINAL_LR = 0.02
 
 
-def part(radius, hole, k, translation):
+def part(radius, hole, k):
     """A sphere bored through along x (the bore's rim blended, k = 0.08),
-    with a sphere on top blended in by k, translated."""
+    with a sphere on top blended in by k; its nodes named by the keys above."""
     body = mi_sdf.sphere(radius=BODY)
-    bore = mi_sdf.infinite_cylinder(radius=hole).rotate((0, 0, 1), 90)
-    top = mi_sdf.sphere(radius=radius, center=(0.0, 0.6, 0.0))
+    bore = mi_sdf.infinite_cylinder(radius=hole).named("bore").rotate((0, 0, 1), 90)
+    top = mi_sdf.sphere(radius=radius, center=(0.0, 0.6, 0.0)).named("top")
     bored = mi_sdf.smooth_difference(body, bore, k=0.08)
-    return mi_sdf.smooth_union(bored, top, k=k).translate(translation)
+    return mi_sdf.smooth_union(bored, top, k=k).named("blend")
 
 
-def scene_dict(node, res, spp):
+def scene_dict(node, translation, res, spp):
     return {
         "type": "scene",
         "integrator": {"type": "sdf_prb", "max_depth": 2},
@@ -89,7 +88,7 @@ def scene_dict(node, res, spp):
         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.35}},
         "sun": {"type": "directional", "direction": [-0.4, -1.0, -0.6],
                 "irradiance": {"type": "rgb", "value": 2.5}},
-        "part": {**node.to_dict(),
+        "part": {**node.to_dict(to_world=mi.ScalarTransform4f().translate(list(translation))),
                  "bsdf": {"type": "diffuse",
                           "reflectance": {"type": "rgb", "value": [0.75, 0.45, 0.2]}}},
     }
@@ -162,7 +161,8 @@ def main(argv=None):
     plot_path = args.plot or (None if args.quick else PLOT)
 
     start_time = time.perf_counter()
-    scene = mi.load_dict(scene_dict(part(**TRUE), args.res, args.spp))
+    true = {name: TRUE[name] for name in ("radius", "hole", "k")}
+    scene = mi.load_dict(scene_dict(part(**true), TRUE["translation"], args.res, args.spp))
     target = mi.render(scene, spp=512, seed=12345)
     # The loss's noise floor: an image at the true parameters, spp as below.
     floor = float(image_loss(mi.render(scene, spp=args.spp, seed=999), target).array[0])
