@@ -47,6 +47,7 @@ Tracing, sweeps and the node interface::
     trace(node, ray, ...) -> TraceResult   defaults: those of the sdf shape
     sweep(scene_file, {key: (start, stop, count)}, folder, ...) -> frame paths
     Node: eval, grad, normal, bbox, exact, lipschitz, to_dict, ...
+    node.named(id)             its parameters' keys <shape id>.<id>.<param> in a shape
 
 Importing this package points Dr.Jit at a libLLVM it can use, where one is
 installed (a missing one is reported when an ``llvm_*`` variant is

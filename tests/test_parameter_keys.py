@@ -142,6 +142,29 @@ def test_writing_to_world_moves_the_hits_of_the_scene_queries():
     np.testing.assert_allclose(got, want, rtol=1e-6)
 
 
+def test_a_frozen_render_replays_with_a_new_to_world():
+    """As after a node's to_world, the first moves record anew; a later
+    one along the same axis replays, and gives the plain render."""
+    from mi_sdf.apps.frozen import FrozenRender
+    from test_frozen import settle
+    scene = studio({**PART.to_dict(to_world=PLACED), "bsdf": {"type": "diffuse"}}, size=16)
+    render = FrozenRender(scene)
+    params = mi.traverse(scene)
+    settle(render)
+    for x in (0.1, 0.2, 0.3):
+        params["obj.to_world"] = T().translate([x, 0, 0]) @ PLACED
+        params.update()
+        before = np.array(render(2, 2))
+    settled = render.recordings
+    params["obj.to_world"] = T().translate([-0.2, 0, 0]) @ PLACED
+    params.update()
+    after = np.array(render(2, 2))
+    assert render.recordings == settled  # replayed, not re-traced
+    np.testing.assert_allclose(after, np.array(mi.render(scene, spp=2, seed=2)),
+                               rtol=1e-5, atol=1e-6)
+    assert np.abs(after - before).max() > 0.1
+
+
 def test_a_bad_to_world_names_the_key_and_applies_nothing():
     scene, params = _traverse(PART)
     params["part.to_world"] = T().scale([1, 0, 1])
