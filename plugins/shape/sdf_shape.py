@@ -305,7 +305,12 @@ class SDFShape(mi.Mesh):
                 except (TypeError, ValueError) as e:
                     raise SceneError(f"sdf shape '{self.id()}': "
                                      f"{self._changed_keys(path, node)}{e}") from None
-            placed = self._placed()
+            changed = [node for node, host in saved if not _same(host, node.p)]
+            # (A folded placement copies the gradient graph of the values it
+            # is made from: a new value with a gradient, equal or not, needs
+            # a new copy.)
+            placed = self._placed() if changed or self.placement.requires_grad() \
+                or self.root.requires_grad() else self.root
             tracing.bounded_box(placed, f"sdf shape '{self.id()}'")
         except ValueError:
             for node, host in reversed(saved):
@@ -314,12 +319,7 @@ class SDFShape(mi.Mesh):
                     mi.set_property(value, kind.kernel(host[name]))
                 node.set_params(dict(node.v))
             raise
-        changed = [node for node, host in saved if not _same(host, node.p)]
-        if changed or placed.requires_grad() or self.root.requires_grad():
-            # (A folded placement copies the gradient graph of the values it
-            # was made from: a new value with a gradient, equal or not, needs
-            # a new copy.)
-            self.root = placed
+        self.root = placed
         if not changed:
             return  # (a BSDF parameter, or the same values: the surface did not move)
         # Only the placement of the whole part changed: its proxy moves with it.
@@ -403,7 +403,7 @@ class SDFShape(mi.Mesh):
         tracing.prepare(self.root)
         self.kernel_bounds()
 
-    def interaction(self, ray, t, active=True, shading=True):
+    def interaction(self, ray, t, active=True, shading=True, follow=False):
         """Complete ``SurfaceInteraction3f`` of a hit at ``t`` along ``ray``,
         so that every Mitsuba BSDF, texture and emitter query works unchanged;
         ``shading=False``: only its distance, point and normal (no texture
@@ -426,14 +426,21 @@ class SDFShape(mi.Mesh):
         boundary term's job). The normal then carries the derivative of the
         gradient at the moving point, curvature terms included. (Derivatives
         come from the tree in world coordinates, which carries every
-        parameter, the shape's placement too; values from the centred frame.)"""
+        parameter, the shape's placement too; values from the centred frame.)
+
+        ``follow`` (Mitsuba's ``RayFlags.FollowShape``): the point moves
+        with the shape instead of along the ray (:meth:`_followed`), and
+        ``t`` stays the march's, as on Mitsuba's sphere."""
         frame = tracing.prepare(self.root)
         q = (ray.o - frame.centre) + ray.d * t
         g = frame.local.grad(q)
         p = frame.centre + q
         if self.root.requires_grad():
             f_world = self.root.eval(ray(t))
-            if dr.grad_enabled(f_world):
+            if dr.grad_enabled(f_world) and follow:
+                p = self._followed(dr.detach(p))
+                g = dr.replace_grad(dr.detach(g), self.root.grad(p))
+            elif dr.grad_enabled(f_world):
                 g0 = dr.detach(g)
                 cos = dr.dot(g0, ray.d)
                 floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
@@ -459,8 +466,30 @@ class SDFShape(mi.Mesh):
         si.wi = si.to_local(-ray.d)
         return si
 
+    def _followed(self, p):
+        """The surface point ``p`` (detached) as it moves with the shape:
+        carried rigidly by its placement (the tree's top transform, with
+        ``to_world`` folded into it: a translation moves it as far), and
+        along the normal by every parameter below (the nearest point of the
+        moved surface: an inflating sphere's points move outward)."""
+        root = self.root
+        if not isinstance(root, Transform):
+            return dr.replace_grad(p, _normal_motion(root, p))
+        m = root.v["to_world"]
+        local = _normal_motion(root.children[0], dr.detach(m).inverse() @ p)
+        return dr.replace_grad(p, m @ local)
+
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def _normal_motion(node, x):
+    """The point ``x`` (detached, on the surface of ``node``) moved along
+    the normal as ``node``'s parameters move its surface: x - ∇f·f_θ/|∇f|²
+    (the derivative of f alone enters; its value there is about 0)."""
+    f = node.eval(x)
+    g = dr.detach(node.grad(x))
+    return x - g * ((f - dr.detach(f)) / dr.maximum(dr.squared_norm(g), TINY))
 
 
 def _local_key(path, name):
