@@ -46,6 +46,13 @@ Tracing, sweeps and the node interface::
 
     trace(node, ray, ...) -> TraceResult   defaults: those of the sdf shape
     sweep(scene_file, {key: (start, stop, count)}, folder, ...) -> frame paths
+
+Exact ray queries for integrators of one's own (meshes and SDFs together;
+Mitsuba's ``scene.ray_intersect`` sees the sdf shapes' proxy meshes)::
+
+    ray_intersect(scene, ray, active, coherent, ray_flags) -> mi.SurfaceInteraction3f
+    ray_test(scene, ray, active) -> mi.Bool
+    spawn_ray(scene, si, d), spawn_ray_to(scene, si, target) -> mi.Ray3f  off SDF surfaces
     Node: eval, grad, normal, bbox, exact, lipschitz, to_dict, ...
     node.named(id)             its parameters' keys <shape id>.<id>.<param> in a shape
 
@@ -67,11 +74,13 @@ from mi_sdf.core.operations import (complement, difference, intersection, offset
 from mi_sdf.core.transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
 from mi_sdf.core.tracing import TraceResult, trace  # noqa: E402
 from mi_sdf.apps.sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.apps.sweep in imports)
+from mi_sdf.apps.ray_queries import ray_intersect, ray_test, spawn_ray, spawn_ray_to  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Node", "TraceResult", "trace", "sweep",
+    "ray_intersect", "ray_test", "spawn_ray", "spawn_ray_to",
     "box", "capped_cone", "capped_cylinder", "capsule", "ellipsoid", "infinite_cylinder",
     "octahedron", "plane", "rounded_box", "sphere", "torus",
     "complement", "difference", "intersection", "offset", "shell", "smooth_difference",

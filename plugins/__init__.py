@@ -28,7 +28,7 @@ MODULES = (
     "shape.nodes", "shape.load_nesting", "shape.proxy", "shape.sdf_shape",
     "scene.instances", "scene.groups", "scene.bvh", "scene.placements", "scene.mesh_scene",
     "scene.lights", "scene.plan", "scene.dispatch", "scene.queries", "scene.boundary",
-    "scene.prepared",
+    "scene.prepared", "scene.user_queries",
     "integrators.base", "integrators.hit_record", "integrators.paths",
     "integrators.sdf_path", "integrators.sdf_aov", "integrators.sdf_prb",
     "integrators.sdf_volpath",

@@ -19,13 +19,7 @@ def cached_tracer_scene(scene, holder=None):
     every frozen render (:mod:`mi_sdf.apps.frozen`) record again: Mitsuba
     objects are among its inputs. Without a holder (a plan made outside an
     integrator), made anew."""
-    def buffers(shape):
-        # (Not an sdf shape's: its proxy, refit on updates, is not in there.)
-        if isinstance(shape, mi.Mesh) and not hasattr(shape, "root"):
-            return shape.vertex_positions_buffer().index, shape.faces_buffer().index
-        return None
-    # (What is kept holds the shapes: their ids stay theirs while it lives.)
-    key = (id(scene), tuple((id(shape), buffers(shape)) for shape in scene.shapes()))
+    key = _key(scene)
     held = getattr(holder, "tracer_scene", None)
     if held is not None and held[0] == key:
         return held[1]
@@ -34,6 +28,25 @@ def cached_tracer_scene(scene, holder=None):
     if holder is not None:
         holder.tracer_scene = (key, made)
     return made
+
+
+def is_current(scene, holder):
+    """Would :func:`cached_tracer_scene` give ``scene`` the one ``holder``
+    keeps (nothing to make)?"""
+    held = getattr(holder, "tracer_scene", None)
+    return held is not None and held[0] == _key(scene)
+
+
+def _key(scene):
+    """What the tracer's scene of ``scene`` is made from: its shapes and the
+    meshes' buffers. (What is kept holds the shapes: their ids stay theirs
+    while it lives.)"""
+    def buffers(shape):
+        # (Not an sdf shape's: its proxy, refit on updates, is not in there.)
+        if isinstance(shape, mi.Mesh) and not hasattr(shape, "root"):
+            return shape.vertex_positions_buffer().index, shape.faces_buffer().index
+        return None
+    return id(scene), tuple((id(shape), buffers(shape)) for shape in scene.shapes())
 
 
 def tracer_scene(scene, shapes):

@@ -56,6 +56,8 @@ class PlacementTable:
         self.box_max = mi.Point3f(*hi.astype(np.float32).T.tolist())
         self.instances = mi.ShapePtr([p.instance for p in placements])
         self.shapes = mi.ShapePtr([p.shape for p in placements])
+        self.eps_by_id = _by_registry_id(self.instances, self.shapes,
+                                         [p.shape.eps * c for p, c in zip(placements, scale)])
         if len(placements) >= BVH_MIN_PLACEMENTS:
             self.bvh = PlacementBVH(lo, hi)
         self._groups = {}
@@ -76,6 +78,10 @@ class PlacementTable:
             self._groups[key] = found
         return self._groups[key]
 
+    def made_groups(self):
+        """The ``two_sided`` flags :meth:`groups` was asked for."""
+        return list(self._groups)
+
 
 class TableCache:
     """The :class:`PlacementTable` of the last scene an integrator rendered,
@@ -86,7 +92,7 @@ class TableCache:
     their shapes too.)"""
 
     def __init__(self):
-        self._scene_id, self._state, self._table = None, None, None
+        self._scene_id, self._state, self._table, self._shapes = None, None, None, None
         #: (key, scene): the tracer's own scene of the meshes
         #: (:func:`~.mesh_scene.cached_tracer_scene`).
         self.tracer_scene = None
@@ -96,14 +102,46 @@ class TableCache:
         made from has changed since, else a new one. (The table holds the
         scene's shapes, so their ids, which the state compares, stay
         theirs: another scene at the same address cannot match.)"""
-        shapes = scene.shapes()
-        key = (id(scene), mi.variant(), BVH_MIN_PLACEMENTS)
-        if self._scene_id == key and self._state == _state(shapes, self._table.sdfs):
+        if self.is_current(scene):
             return self._table
+        shapes = scene.shapes()
         self._table = None  # (its arrays go before the new ones are made)
         self._table = PlacementTable(sdf_placements(scene))
-        self._scene_id, self._state = key, _state(shapes, self._table.sdfs)
+        self._scene_id, self._state = _key(scene), _state(shapes, self._table.sdfs)
+        self._shapes = shapes
         return self._table
+
+    def is_current(self, scene):
+        """Is the table kept the one :meth:`table` gives ``scene`` (nothing
+        to make)?"""
+        return (self._table is not None and self._scene_id == _key(scene)
+                and self._state == _state(scene.shapes(), self._table.sdfs))
+
+    @property
+    def kept(self):
+        """The table kept (None: none made yet)."""
+        return self._table
+
+    def refresh(self):
+        """Bring the kept table up to date without its scene (whose shapes
+        cannot change): made again from its placements, with the groups the
+        old one had made, when an SDF's parameters changed since. (An
+        instance's transform written since needs the scene:
+        :meth:`is_current` stays false until :meth:`table` has it.)"""
+        if self._table is None:
+            return
+        state = _state(self._shapes, self._table.sdfs)
+        if state == self._state or state[2] != self._state[2]:
+            return
+        old = self._table
+        self._table = PlacementTable(old.placements)
+        for two_sided in old.made_groups():
+            self._table.groups(two_sided)
+        self._state = state
+
+
+def _key(scene):
+    return id(scene), mi.variant(), BVH_MIN_PLACEMENTS
 
 
 def _state(shapes, sdfs):
@@ -115,6 +153,18 @@ def _state(shapes, sdfs):
                        for s in shapes if not isinstance(s, SDFShape)
                        and s.class_name() == "Instance")
     return shape_ids, stamps, transforms
+
+
+def _by_registry_id(instances, shapes, values):
+    """``values`` (one per placement) at the Dr.Jit registry id of each
+    placement's instance, or of its shape at top level: a ``mi.Float`` that
+    an interaction, which names only its shape and instance, gathers from
+    (0 at every other id)."""
+    owner = dr.select(dr.reinterpret_array(mi.UInt32, instances) != 0, instances, shapes)
+    ids = np.array(dr.reinterpret_array(mi.UInt32, owner), dtype=np.int64)
+    table = np.zeros(int(ids.max()) + 1)
+    table[ids] = values
+    return mi.Float(table.tolist())
 
 
 def _matrices(ms):

@@ -54,6 +54,12 @@ def for_render(scene, integrator):
     return PreparedScene(scene, integrator)
 
 
+def active_for(scene):
+    """The :class:`PreparedScene` a frozen call in progress prepared for
+    ``scene`` (with whichever integrator), else None."""
+    return next((prepared for prepared in _ACTIVE.values() if prepared.scene is scene), None)
+
+
 @contextlib.contextmanager
 def active(prepared):
     """Integrators rendering ``prepared.scene`` use ``prepared`` meanwhile."""
@@ -78,8 +84,18 @@ def kernel_inputs(prepared):
     read by no kernel, and each costs every frozen call its share of finding
     and checking the inputs."""
     read = {id(shape) for shape in prepared.queries.shapes_read()}
+    unread = [shape for shape in prepared.queries.sdfs if id(shape) not in read]
+    return arrays_in([prepared.queries.sdfs, vars(prepared.queries), vars(prepared.boundary),
+                      prepared.lights.lights], skip=unread)
+
+
+def arrays_in(roots, skip=()):
+    """Every Dr.Jit array held by ``roots`` (:func:`kernel_inputs`' walk:
+    Python objects' attributes, containers, Dr.Jit structs; Mitsuba's
+    objects left out, but for a Python plugin's attributes), each once, in
+    a stable order, apart from what ``skip`` holds."""
     found = []
-    seen = {id(shape): shape for shape in prepared.queries.sdfs if id(shape) not in read}
+    seen = {id(x): x for x in skip}
 
     def walk(x):
         if id(x) in seen or x is None or isinstance(x, (bool, int, float, str)):
@@ -105,8 +121,5 @@ def kernel_inputs(prepared):
         elif hasattr(x, "__dict__"):
             walk(vars(x))
 
-    walk(prepared.queries.sdfs)
-    walk(vars(prepared.queries))
-    walk(vars(prepared.boundary))
-    walk(prepared.lights.lights)
+    walk(roots)
     return found

@@ -112,14 +112,14 @@ class SceneQueries:
             return res.t, res.hit, mi.Float(res.iterations), res.residual
         return run
 
-    def _shape_interaction(self, k, shading=True):
-        return functools.partial(self.sdfs[k].interaction, shading=shading)
+    def _shape_interaction(self, k, shading=True, follow=False):
+        return functools.partial(self.sdfs[k].interaction, shading=shading, follow=follow)
 
     @staticmethod
-    def _group_interaction(group, shading=True):
+    def _group_interaction(group, shading=True, follow=False):
         def run(ray, t, member, live):
             return group.run(member, live, lambda: group.representative.interaction(
-                ray, t, live, shading=shading))
+                ray, t, live, shading=shading, follow=follow))
         return run
 
     def _local_ray(self, ray, index, active=True):
@@ -139,17 +139,25 @@ class SceneQueries:
         return self.dispatch.by_placement(index, self._shape_tracer, self._group_tracer, local,
                                           active=active, attached=False)
 
-    def placement_interaction(self, ray, t, index, found, shading=True):
+    def placement_interaction(self, ray, t, index, found, shading=True,
+                              ray_flags=mi.RayFlags.All):
         """The surface interaction of the SDF hit at ``t`` (of placement
         ``index``), each lane running only its own shape's normal; an
         instanced copy's is made in its frame and placed in the world.
         ``shading=False``: only its distance, point and normal
-        (:meth:`SDFShape.interaction`)."""
+        (:meth:`SDFShape.interaction`). Of ``ray_flags``, as Mitsuba's
+        shapes read them: ``FollowShape`` (the point moves with the shape)
+        and ``DetachShape`` (no derivative with respect to the shapes'
+        parameters; the ray's are kept)."""
+        follow = mi.has_flag(ray_flags, mi.RayFlags.FollowShape)
+        detach = mi.has_flag(ray_flags, mi.RayFlags.DetachShape)
         local = self._local_ray(ray, index, found)
-        sdf_si = self.dispatch.by_placement(
-            index, functools.partial(self._shape_interaction, shading=shading),
-            functools.partial(self._group_interaction, shading=shading), local, t,
-            active=found)
+        with dr.suspend_grad(*(self._parameters() if detach else ()), when=detach):
+            sdf_si = self.dispatch.by_placement(
+                index, functools.partial(self._shape_interaction, shading=shading,
+                                         follow=follow),
+                functools.partial(self._group_interaction, shading=shading, follow=follow),
+                local, t, active=found)
         if self.dispatch.groups is not None:
             # (The representative's interaction names the representative.)
             sdf_si.shape = dr.gather(mi.ShapePtr, self.plan.table.shapes, index, found)
@@ -157,6 +165,12 @@ class SceneQueries:
             sdf_si = self._placed(sdf_si, ray, index, found, shading)
         sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
         return sdf_si
+
+    def _parameters(self):
+        """The kernel values of every node parameter of the SDF shapes
+        (their placements' included: folded into their trees)."""
+        return [value for shape in self.sdfs for _, node in shape.root.walk()
+                for value in node.v.values()]
 
     def _placed(self, si, ray, index, active, shading=True):
         """The interaction ``si`` made in the frame of placement ``index``,
@@ -177,9 +191,9 @@ class SceneQueries:
         return si
 
     # ------------------------------------------------------------ queries
-    def _mesh_intersect(self, ray, active, coherent=False):
+    def _mesh_intersect(self, ray, active, coherent=False, ray_flags=mi.RayFlags.All):
         if self.plan.embree:
-            return self.mesh_scene.ray_intersect(ray, mi.RayFlags.All, coherent, active)
+            return self.mesh_scene.ray_intersect(ray, ray_flags, coherent, active)
         # Only SDF proxies, which must not be hit: skip Embree altogether.
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(ray.o))
         si.t = dr.inf
@@ -188,59 +202,69 @@ class SceneQueries:
         si.wi = -ray.d
         return si
 
-    def ray_intersect(self, ray, active=True, coherent=False, shading=True):
+    def ray_intersect(self, ray, active=True, coherent=False, shading=True,
+                      ray_flags=mi.RayFlags.All):
         """Nearest hit of ``ray`` among meshes and SDFs -> :class:`Hit`.
         ``coherent``: Embree's hint that the rays of a SIMD packet travel
         together (camera rays; Mitsuba's ``path`` sets it at depth 0).
 
         Each SDF is traced clipped to the nearest hit so far; only scalars
-        are kept per shape. The surface interaction is built once, for the
-        winning shape (:meth:`placement_interaction`). ``shading=False``:
-        the SDF hits' interaction has no texture or shading frame."""
+        are kept per shape. The search is detached (no derivative crosses
+        its loops); the surface interaction is built once, for the winning
+        shape (:meth:`placement_interaction`), and carries the derivatives
+        where the caller tracks gradients. ``shading=False``: the SDF hits'
+        interaction has no texture or shading frame. ``ray_flags``: what
+        Mitsuba's shapes read of them (:meth:`placement_interaction`)."""
         active = mi.Bool(active)
-        si = self._mesh_intersect(ray, active, coherent)
+        si = self._mesh_intersect(ray, active, coherent, ray_flags)
         if not self.sdfs:
             return self._hit(ray, si)
         nearest = self._nearest_by_dispatch if self.plan.dispatch else self._nearest_by_chain
-        t_best, found, index, iterations, residual = nearest(ray, si.t, active)
+        with dr.suspend_grad():
+            t_best, found, index, iterations, residual = nearest(ray, si.t, active)
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
-        return self._hit(ray, si, t, index, found, iterations, residual, shading)
+        return self._hit(ray, si, t, index, found, iterations, residual, shading, ray_flags)
 
-    def recorded_hit(self, ray, t, index, found, active=True, coherent=False):
+    def recorded_hit(self, ray, t, index, found, active=True, coherent=False,
+                     ray_flags=mi.RayFlags.All):
         """The hit that :meth:`ray_intersect` found for ``ray`` before, from
-        its record (:class:`~mi_sdf.plugins.integrators.hit_record.HitRecord`:
-        the SDF placement ``index`` at ``t`` where ``found``): no SDF is
-        traced, and only the other lanes ask the meshes again. Built under
-        gradient tracking where the caller tracks them (the replay of a
-        derivative pass), its SDF lanes' interaction is then already
-        re-attached (:meth:`~.boundary.BoundaryGeometry.reattach`)."""
+        its record (:class:`~mi_sdf.plugins.integrators.hit_record.HitRecord`,
+        or a preliminary intersection: the SDF placement ``index`` at ``t``
+        where ``found``): no SDF is traced, and only the other lanes ask the
+        meshes again. Built under gradient tracking where the caller tracks
+        them (the replay of a derivative pass), its SDF lanes' interaction
+        is then already re-attached
+        (:meth:`~.boundary.BoundaryGeometry.reattach`)."""
         with dr.suspend_grad():  # (mesh hits stay detached, as in ray_intersect)
-            si = self._mesh_intersect(ray, mi.Bool(active) & ~found, coherent)
+            si = self._mesh_intersect(ray, mi.Bool(active) & ~found, coherent, ray_flags)
         zero = mi.Float(0.0)
-        return self._hit(ray, si, t, index, found, zero, zero)
+        return self._hit(ray, si, t, index, found, zero, zero, ray_flags=ray_flags)
 
     def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None,
-             shading=True):
+             shading=True, ray_flags=mi.RayFlags.All):
         """The :class:`Hit` of SDF placement ``index`` at ``t`` where
         ``found``, else of the mesh interaction ``si``."""
         if not self.sdfs:  # (no SDF hit anywhere: what a hit record writes)
             zero = mi.Float(0.0)
             return Hit(si, zero, zero, zero, zero, mi.UInt32(0), mi.Bool(False))
-        sdf_si = self.placement_interaction(ray, t, index, found, shading)
+        sdf_si = self.placement_interaction(ray, t, index, found, shading, ray_flags)
         offset = self.spawn_offset(sdf_si.p, index, found)
         return Hit(dr.select(found, sdf_si, si), dr.select(found, offset, 0.0), iterations,
                    residual, t, index, found)
 
     def ray_test(self, ray, active=True):
-        """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?"""
+        """Is anything (mesh or SDF) hit along ``ray`` before ``ray.maxt``?
+        (Detached: a mask carries no derivative.)"""
         active = mi.Bool(active)
-        blocked = self.mesh_scene.ray_test(ray, active) if self.plan.embree else mi.Bool(False)
-        if self.plan.dispatch:
-            return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
-                                                       any_hit=True)[1]
-        for k in range(len(self.placements)):
-            blocked |= self.trace_placement(ray, mi.UInt32(k), active & ~blocked)[1]
-        return blocked
+        with dr.suspend_grad():
+            blocked = self.mesh_scene.ray_test(ray, active) if self.plan.embree \
+                else mi.Bool(False)
+            if self.plan.dispatch:
+                return blocked | self._nearest_by_dispatch(ray, ray.maxt, active & ~blocked,
+                                                           any_hit=True)[1]
+            for k in range(len(self.placements)):
+                blocked |= self.trace_placement(ray, mi.UInt32(k), active & ~blocked)[1]
+            return blocked
 
     @staticmethod
     def clipped(ray, t):
@@ -350,8 +374,20 @@ class SceneQueries:
         (1 + max|p|)·RayEpsilon (``Interaction::offset_p``), which grows
         with the coordinates: far from the origin the rounding of p itself
         exceeds any fixed distance."""
-        return (SPAWN_EPS_FACTOR * self.eps_of(index, active)
-                + (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon)
+        return offset_for_eps(self.eps_of(index, active), p)
+
+    def spawn_offset_of(self, si, active=True):
+        """:meth:`spawn_offset` of the interaction ``si``, which names only
+        its shape and instance (a placement's SDF hit, read from the
+        placements' eps by their registry ids); 0 off the SDFs."""
+        if not self.placements:
+            return mi.Float(0.0)
+        instance = dr.reinterpret_array(mi.UInt32, si.instance)
+        owner = dr.select(instance != 0, instance, dr.reinterpret_array(mi.UInt32, si.shape))
+        eps_by_id = self.plan.table.eps_by_id
+        known = mi.Bool(active) & (owner < dr.width(eps_by_id))
+        eps = dr.gather(mi.Float, eps_by_id, owner, known)
+        return dr.select(eps > 0, offset_for_eps(eps, si.p), 0.0)
 
     def _origin(self, hit, d):
         """Ray origin leaving ``hit`` in direction ``d``: Mitsuba's offset for
@@ -379,6 +415,12 @@ class SceneQueries:
         ray_sdf = mi.Ray3f(o, to / dr.maximum(dist, 1e-30),
                            dist * (1.0 - mi.math.ShadowEpsilon), ray.time, ray.wavelengths)
         return dr.select(is_sdf, ray_sdf, ray)
+
+
+def offset_for_eps(eps, p):
+    """:meth:`SceneQueries.spawn_offset` of a hit ``p`` on an SDF traced
+    with ``eps`` (world units)."""
+    return SPAWN_EPS_FACTOR * eps + (1.0 + dr.max(dr.abs(p))) * mi.math.RayEpsilon
 
 
 def _affine(m, v, w, transpose=False):

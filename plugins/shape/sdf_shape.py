@@ -101,6 +101,12 @@ from mi_sdf.plugins.shape.nodes import NodePlugin, SceneError
 #: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
 COS_FLOOR = 1e-2
 
+#: The exact ray queries of a shape on its own, for its Shape API from
+#: Python (:meth:`SDFShape.ray_intersect`...): set by the scene layer
+#: (:class:`mi_sdf.plugins.scene.user_queries.ShapeQueries`), where every SDF
+#: hit is found and which this layer, below it, cannot import.
+SHAPE_QUERIES = None
+
 #: The shape's own keys (``<id>.to_world``, ``<id>.bsdf``...) and parameters,
 #: which no node id may take.
 RESERVED_IDS = frozenset({"to_world", "bsdf", "emitter", "interior", "exterior",
@@ -416,8 +422,9 @@ class SDFShape(mi.Mesh):
         the origin, world float32 coordinates cannot resolve the surface,
         the centred ones can.
 
-        When the node parameters carry gradients (under ``dr.resume_grad``),
-        the hit is re-attached to them by the implicit function theorem:
+        When the node parameters or the ray carry gradients (under
+        ``dr.resume_grad``), the hit is re-attached to them by the implicit
+        function theorem:
         the march is detached, and t = t* - f_θ(x*)/(∇f·d) moves with the
         surface along the ray (only the derivative of f_θ(x*) enters; its
         value is the march's residual). The denominator is kept at least
@@ -435,7 +442,7 @@ class SDFShape(mi.Mesh):
         q = (ray.o - frame.centre) + ray.d * t
         g = frame.local.grad(q)
         p = frame.centre + q
-        if self.root.requires_grad():
+        if self.root.requires_grad() or dr.grad_enabled(ray.o, ray.d):
             f_world = self.root.eval(ray(t))
             if dr.grad_enabled(f_world) and follow:
                 p = self._followed(dr.detach(p))
@@ -479,6 +486,34 @@ class SDFShape(mi.Mesh):
         local = _normal_motion(root.children[0], dr.detach(m).inverse() @ p)
         return dr.replace_grad(p, m @ local)
 
+    # ------------------------------------------- Mitsuba's Shape API, exact
+    # (Python callers see these; Mitsuba's C++ -- its scenes' ray queries,
+    # pi.compute_surface_interaction(), its integrators -- sees the proxy
+    # mesh: Mitsuba 3.9.1 cannot call Python intersection code.)
+    def ray_intersect(self, ray, ray_flags=mi.RayFlags.All, active=True):
+        """The hit of ``ray`` on the exact surface: what
+        ``mi_sdf.ray_intersect`` gives on a scene holding only this shape
+        (t = inf on a miss); ``ray_flags`` and ``active`` as Mitsuba's
+        ``Shape.ray_intersect`` takes them."""
+        return SHAPE_QUERIES.ray_intersect(self, ray, ray_flags, active)
+
+    def ray_test(self, ray, active=True):
+        """Does ``ray`` (where ``active``) hit the exact surface before ``ray.maxt``?"""
+        return SHAPE_QUERIES.ray_test(self, ray, active)
+
+    def ray_intersect_preliminary(self, ray, prim_index=0, active=True):
+        """The exact surface's hit distance along ``ray`` (where ``active``)
+        as a ``mi.PreliminaryIntersection3f``; ``prim_index`` is ignored
+        (one primitive). Its interaction: :meth:`compute_surface_interaction`
+        (``pi.compute_surface_interaction(ray)`` asks the proxy)."""
+        return SHAPE_QUERIES.preliminary(self, ray, active)
+
+    def compute_surface_interaction(self, ray, pi, ray_flags=mi.RayFlags.All, active=True):
+        """The surface interaction of the preliminary intersection ``pi`` of
+        ``ray`` (from :meth:`ray_intersect_preliminary`), complete as
+        :meth:`ray_intersect`'s, for ``ray_flags`` where ``active``."""
+        return SHAPE_QUERIES.interaction(self, ray, pi, ray_flags, active)
+
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
 
@@ -489,7 +524,8 @@ def _normal_motion(node, x):
     (the derivative of f alone enters; its value there is about 0)."""
     f = node.eval(x)
     g = dr.detach(node.grad(x))
-    return x - g * ((f - dr.detach(f)) / dr.maximum(dr.squared_norm(g), TINY))
+    # (A point: Mitsuba's transforms apply a translation to points only.)
+    return mi.Point3f(x - g * ((f - dr.detach(f)) / dr.maximum(dr.squared_norm(g), TINY)))
 
 
 def _local_key(path, name):
