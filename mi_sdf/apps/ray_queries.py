@@ -41,15 +41,21 @@ def ray_intersect(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True,
     parameterisation of the primitive hit (an sdf sphere's those of
     Mitsuba's ``sphere`` with the same placement, a box's those of its
     ``cube``), the shading frame and ``wi``; ``dn_du``/``dn_dv`` are zero.
+    A ray that starts inside an sdf shape whose BSDF does not transmit hits
+    it at t = 0 (its inside is never traced), where Mitsuba's shapes are
+    hit from inside.
 
     Derivatives as Mitsuba's shapes attach them, where node parameters or
     the shape's ``to_world`` carry gradients and gradients are not
     suspended: ``t`` and ``p`` move along the ray with the surface (an
     inflating sphere's pole hit comes back by as much: dt/dr = -1), the
-    normal with them; ``ray_flags`` with ``mi.RayFlags.FollowShape``: the
-    point moves with the shape (rigidly with its placement, along the
-    normal with the other parameters) and ``t`` stays; with
-    ``mi.RayFlags.DetachShape``: no derivative with respect to the shapes.
+    normal with them, and where the ray carries gradients, the hit slides
+    on the surface as the ray moves; ``ray_flags`` with
+    ``mi.RayFlags.FollowShape``: the point moves with the shape (rigidly
+    with its placement, along the normal with the other parameters) and
+    ``t`` stays; with ``mi.RayFlags.DetachShape``: no derivative with
+    respect to the shapes (the ray's stay). ``uv`` carries none: the sdf_*
+    integrators' textures do not follow a moving surface.
     Without ``UV``, ``dPdUV`` and ``ShadingFrame`` an SDF hit gets only
     ``t``, ``p`` and ``n``.
 
@@ -71,10 +77,12 @@ def spawn_ray(scene: mi.Scene, si: mi.SurfaceInteraction3f, d: mi.Vector3f) -> m
     """The ray leaving the interaction ``si`` (from :func:`ray_intersect` on
     ``scene``) in direction ``d``, as ``si.spawn_ray(d)``, but off an sdf
     surface by more than the shell in which its tracer reports hits (4x
-    its eps, plus Mitsuba's offset): ``si.spawn_ray``'s offset,
-    (1 + max|p|)·1e-4, can be smaller than eps (a part tens of units
-    long, an eps set in the scene, or a bound rather than an exact
-    distance), and the ray then hits the surface again at t = 0."""
+    its eps, plus Mitsuba's offset). ``si.spawn_ray``'s offset,
+    (1 + max|p|)·``mi.math.RayEpsilon`` (9e-5), is smaller than the eps of
+    a part some 20 units long near the origin (eps: 4e-6 x its diagonal),
+    or than an eps set in the scene: a ray leaving a marched surface
+    (method ``hart``, ``relaxed``, ``local``) then hits it again at t = 0.
+    (Closed-form hits, ``csg``'s primitives, have no such shell.)"""
     return _queries().spawn_ray(scene, si, d)
 
 

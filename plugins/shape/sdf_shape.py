@@ -71,7 +71,13 @@ it (:func:`.proxy.log_loaded`). The integrators of this package
 (``sdf_path``, ``sdf_volpath``, ``sdf_prb``, ``sdf_aov``) never see the
 proxy: their tracer (:mod:`mi_sdf.plugins.scene.queries`) asks a scene of
 the other shapes for mesh hits and finds SDF hits by sphere tracing;
-:mod:`mi_sdf.plugins.scene.lights` samples SDF emitters exactly. After
+:mod:`mi_sdf.plugins.scene.lights` samples SDF emitters exactly. Python
+code of one's own gets the exact surface from ``mi_sdf.ray_intersect`` and
+the other queries of :mod:`mi_sdf.apps.ray_queries`, and from the shape's
+own ``ray_intersect``, ``ray_test``, ``ray_intersect_preliminary`` and
+``compute_surface_interaction`` (Python methods: Mitsuba's C++ calls of
+them, ``pi.compute_surface_interaction`` among them, reach the proxy);
+``bbox``, ``surface_area`` and ``sample_position`` are the proxy's. After
 ``params.update()`` the proxy follows the new surface
 (:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
 moved with its placement or its vertices projected onto the surface; it
