@@ -124,6 +124,26 @@ def test_an_sdf_hit_names_its_shape_its_bsdf_its_emitter_and_its_media():
     assert np.array(dr.reinterpret_array(mi.UInt32, si.target_medium(-ray.d)))[0] == 0
 
 
+def test_instanced_copies_are_hit_exactly_and_left_by_their_own_eps():
+    """SDFs only in a shapegroup, placed by instances (one scaled by 3):
+    each hit names its instance and lies on its copy's sphere, and a ray
+    leaves each copy by the eps of its own scale."""
+    scene = mi.load_dict({
+        "type": "scene", "group": {"type": "shapegroup", "s": mi_sdf.sphere(0.5).to_dict()},
+        **{f"copy{k}": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                        "to_world": T().translate([3.0 * k, 0, 0]).scale(1 + 2 * k)}
+           for k in range(2)}})
+    ray = _rays([[0.0, 0.0, -5.0], [3.0, 0.0, -5.0]], [[0, 0, 1], [0, 0, 1]])
+    si = mi_sdf.ray_intersect(scene, ray)
+    assert np.allclose(np.array(si.t), [4.5, 3.5], atol=1e-5)
+    copies = [s for s in scene.shapes() if s.class_name() == "Instance"]
+    assert np.array_equal(_ptr(si.instance), [_ptr(c)[0] for c in copies])
+    offset = np.array(mi_sdf.spawn_ray(scene, si, -ray.d).o.z) - np.array(si.p.z)
+    shape = user_queries.first_sdf_shape(scene)
+    mitsuba = (1.0 + np.abs(_rows(si.p)).max(axis=1)) * mi.math.RayEpsilon
+    assert np.allclose(-offset, 4 * shape.eps * np.array([1.0, 3.0]) + mitsuba, rtol=1e-3)
+
+
 def test_ray_test_agrees_with_ray_intersect_before_maxt(rng):
     scene = _mixed_scene()
     ray = _random_rays(rng)

@@ -62,7 +62,10 @@ def ray_intersect(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True,
     Works inside symbolic loops (``dr.while_loop``) and calls, and inside
     ``dr.freeze`` when the scene is an argument of the frozen function and
     was queried once outside it (a frozen function cannot make arrays);
-    ``mi_sdf.apps.frozen.freeze`` needs no such call."""
+    ``mi_sdf.apps.frozen.freeze`` needs no such call. What a call keeps
+    for the next (the scene's placement table and the tracer's scene of
+    its meshes, on its first sdf shape) holds the scene's shapes, never
+    the scene: nothing outlives the scene but what its shapes do."""
     return _queries().ray_intersect(scene, ray, active, coherent, ray_flags)
 
 

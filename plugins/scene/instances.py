@@ -154,6 +154,15 @@ def sdf_placements(scene):
     return placements
 
 
+def first_sdf_shape(scene):
+    """The first ``sdf`` shape of ``scene``: a top-level one, else one in a
+    shapegroup (found without placing the instances); None without any."""
+    top = next((s for s in scene.shapes() if isinstance(s, SDFShape)), None)
+    if top is not None:
+        return top
+    return next((s for _, sdfs in _shapegroups(scene).values() for s in sdfs), None)
+
+
 def mesh_shapes(scene):
     """The shapes of ``scene`` other than ``sdf`` proxies, for the ray
     queries of this package's integrators (:func:`.mesh_scene.tracer_scene`):

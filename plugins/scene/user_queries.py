@@ -15,12 +15,12 @@ import drjit as dr
 import mitsuba as mi
 
 from mi_sdf.plugins.scene import mesh_scene
+from mi_sdf.plugins.scene.instances import first_sdf_shape
 from mi_sdf.plugins.scene.placements import TableCache
-from mi_sdf.plugins.scene.plan import ScenePlan, sdf_shapes
+from mi_sdf.plugins.scene.plan import ScenePlan
 from mi_sdf.plugins.scene.prepared import active_for, arrays_in
 from mi_sdf.plugins.scene.queries import Hit, SceneQueries
 from mi_sdf.plugins.shape import sdf_shape
-from mi_sdf.plugins.shape.sdf_shape import SDFShape
 
 #: The attribute of an sdf shape holding what the queries of its scene keep
 #: (:class:`Kept`): a ``mi.Scene`` takes no attributes (and no weak
@@ -78,15 +78,6 @@ class Kept:
             not proxies or mesh_scene.is_current(scene, self.tables))
 
 
-def _holder(scene):
-    """The sdf shape that keeps ``scene``'s queries: its first top-level
-    one, else the first in a shapegroup; None in a scene without SDFs."""
-    shape = next((s for s in scene.shapes() if isinstance(s, SDFShape)), None)
-    if shape is None:
-        shape = next(iter(sdf_shapes(scene)), None)
-    return shape
-
-
 def _kept(scene, holder, attribute=KEPT):
     kept = vars(holder).get(attribute)
     if kept is None or kept.scene_id != id(scene):
@@ -104,7 +95,7 @@ def queries_of(scene, holder=None, attribute=KEPT):
     prepared = active_for(scene)
     if prepared is not None:
         return prepared.queries
-    holder = holder or _holder(scene)
+    holder = holder or first_sdf_shape(scene)  # (keeps them: None in a scene without SDFs)
     if holder is None:
         return None
     kept = _kept(scene, holder, attribute)
