@@ -1,4 +1,4 @@
-"""Dual contouring's error against issue 11's targets at every resolution
+"""Dual contouring's error against its accuracy targets at every resolution
 from the coarsest allowed: |f| at vertices (max) and at face centres (max,
 p99.9) in cells, the volume's error where the exact volume is known, and
 whether the mesh is closed and consistently oriented.
