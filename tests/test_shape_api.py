@@ -353,3 +353,101 @@ def test_the_shapes_media_and_bsdf_are_mitsubas_accessors():
     assert type(shape.interior_medium()) is mi.Medium and type(ptr.interior_medium()) is mi.MediumPtr
     assert type(shape.exterior_medium()) is mi.Medium and type(ptr.exterior_medium()) is mi.MediumPtr
     assert type(shape.bsdf()) is mi.BSDF and type(ptr.bsdf()) is mi.BSDFPtr
+
+
+# ------------------------------------------------------- direction sampling
+def _references(points, per_point):
+    """An ``mi.Interaction3f`` at each of ``points``, ``per_point`` lanes each."""
+    p = np.repeat(np.array(points, dtype=float), per_point, axis=0)
+    it = dr.zeros(mi.Interaction3f, len(p))
+    it.p = mi.Point3f(*(mi.Float(p[:, i]) for i in range(3)))
+    it.time = mi.Float(0.25)
+    return it
+
+
+def _uniform(rng, n):
+    return mi.Point2f(mi.Float(rng.random(n)), mi.Float(rng.random(n)))
+
+
+def _on_surface_as_seen(shape, it, ds, valid):
+    """Valid samples lie on the surface (|f| ≤ eps) with its normal, are
+    the first hit along ``ds.d`` from ``it.p`` at ``ds.dist``, and carry
+    the pdf that pdf_direction gives them."""
+    f = np.array(shape.root.eval(ds.p))[valid]
+    assert np.all(np.abs(f) <= shape.eps)
+    assert np.allclose(_rows(ds.n)[valid], _rows(shape.root.grad(ds.p))[valid] /
+                       np.linalg.norm(_rows(shape.root.grad(ds.p))[valid], axis=1)[:, None],
+                       atol=1e-4)
+    assert np.allclose(_rows(ds.d)[valid], (_rows(ds.p) - _rows(it.p))[valid] /
+                       np.array(ds.dist)[valid, None], atol=1e-5)
+    si = shape.ray_intersect(mi.Ray3f(it.p, ds.d))
+    assert np.allclose(np.array(si.t)[valid], np.array(ds.dist)[valid], rtol=1e-4, atol=1e-4)
+    assert np.allclose(np.array(shape.pdf_direction(it, ds))[valid],
+                       np.array(ds.pdf)[valid], rtol=1e-5)
+    assert not np.any(np.array(ds.delta)) and np.all(np.array(ds.time) == 0.25)
+    assert np.all(np.array(dr.reinterpret_array(mi.UInt32, ds.emitter)) == 0)
+
+
+def test_direction_samples_of_a_sphere_lie_on_it_with_mitsubas_pdf(rng):
+    """From points outside it, the sdf sphere's direction samples are
+    points of the sphere visible from them, with the pdf of Mitsuba's
+    sphere (both sample the visible cone uniformly) for the same
+    directions: every sample hits."""
+    to_world = T().translate([0.3, -0.2, 0.5]) @ T().scale(1.5)
+    sdf = _sdf_sphere(to_world=to_world)
+    ref = mi.load_dict({"type": "sphere", "to_world": to_world})
+    it = _references([(0.0, 0.0, -4.0), (3.0, 2.0, 1.0), (0.3, 5.0, 0.5)], 2000)
+    ds = sdf.sample_direction(it, _uniform(rng, dr.width(it.p)))
+    pdf = np.array(ds.pdf)
+    assert np.all(pdf > 0)
+    _on_surface_as_seen(sdf, it, ds, np.ones(len(pdf), dtype=bool))
+    centre = np.array([0.3, -0.2, 0.5])
+    assert np.allclose(np.linalg.norm(_rows(ds.p) - centre, axis=1), 1.5, atol=1e-5)
+    assert np.allclose(pdf, np.array(ref.pdf_direction(it, ds)), rtol=1e-4)
+    # Both spread their samples alike: the same mean point from each reference.
+    theirs = _rows(ref.sample_direction(it, _uniform(rng, dr.width(it.p))).p).reshape(3, -1, 3)
+    ours = _rows(ds.p).reshape(3, -1, 3)
+    se = np.hypot(ours.std(axis=1), theirs.std(axis=1)) / np.sqrt(ours.shape[1])
+    assert np.all(np.abs(ours.mean(axis=1) - theirs.mean(axis=1)) < 4 * se)
+
+
+def _solid_angle_checks(shape, origin, rng, n=200_000):
+    """From ``origin``: (∫ pdf_direction dω over the directions that hit
+    the shape, and the solid angle the shape covers), each as a Monte
+    Carlo estimate over uniform directions with its standard error."""
+    d = mi.warp.square_to_uniform_sphere(_uniform(rng, n))
+    it = _references([origin], n)
+    si = shape.ray_intersect(mi.Ray3f(it.p, d))
+    hit = np.isfinite(np.array(si.t))
+    ds = dr.zeros(mi.DirectionSample3f, n)
+    ds.p, ds.n, ds.d, ds.dist = si.p, si.n, d, si.t
+    pdf = np.where(hit, np.array(shape.pdf_direction(it, ds)), 0.0)
+    x = 4 * np.pi * pdf
+    return (x.mean(), x.std() / np.sqrt(n)), (4 * np.pi * hit.mean(),
+                                             4 * np.pi * hit.std() / np.sqrt(n))
+
+
+@pytest.mark.parametrize("node", [
+    mi_sdf.box((0.6, 0.5, 0.5)) - mi_sdf.sphere(0.7, center=(0.1, 0.0, 0.0)),
+    mi_sdf.box((0.6, 0.5, 0.4)).rotate((0.0, 1.0, 1.0), 30.0)])
+def test_direction_samples_of_a_part_lie_on_it_and_their_pdf_integrates_to_one(node, rng):
+    """A CSG part (sampled through the cone of its bounding sphere) and a
+    box (by area over its facing faces): valid samples lie on the surface
+    as seen from the point; over the directions that hit the shape the pdf
+    integrates to the fraction of valid samples (the rest are wasted, pdf
+    0: together 1), and the samples' mean of 1/pdf is the shape's solid
+    angle, each within four standard errors."""
+    shape = mi.load_dict(node.to_dict())
+    origin, n = (0.4, 1.1, -1.8), 50_000
+    it = _references([origin], n)
+    ds = shape.sample_direction(it, _uniform(rng, n))
+    pdf = np.array(ds.pdf)
+    valid = pdf > 0
+    assert valid.mean() > 0.2
+    _on_surface_as_seen(shape, it, ds, valid)
+    (integral, se), (solid_angle, se_angle) = _solid_angle_checks(shape, origin, rng)
+    rate, se_rate = valid.mean(), valid.std() / np.sqrt(n)
+    assert abs(integral - rate) < 4 * np.hypot(se, se_rate)
+    inverse = np.where(valid, 1.0 / np.where(valid, pdf, 1.0), 0.0)
+    estimate, se_estimate = inverse.mean(), inverse.std() / np.sqrt(n)
+    assert abs(estimate - solid_angle) < 4 * np.hypot(se_estimate, se_angle)

@@ -61,6 +61,38 @@ def sampling_method(root):
     return _method(root).describe(root)
 
 
+def sampler_of(root):
+    """The sampler of points on the surface of a shape with tree ``root``
+    as seen from a point (:class:`_Cone` or :class:`_BoxFaces`, its kernel
+    inputs made now): what :func:`sample_surface` and its ``pdf`` take."""
+    return _method(root)(root)
+
+
+def sample_surface(queries, k, method, hit, si, sample, active):
+    """A point of the surface of placement ``k`` of ``queries`` sampled by
+    ``method`` (:func:`sampler_of`) as seen from ``si.p`` (``hit``: where
+    the ray leaves): (direction sample, its surface interaction, found).
+    The sample's pdf is in solid angle, 0 where nothing was found (a
+    direction that misses the shape, a box seen from inside); it names no
+    emitter."""
+    ray, t, found, pdf, pdf_area = method.sample(queries, k, hit, si, sample, active)
+    point = queries.placement_interaction(ray, dr.select(found, t, 0.0), k, found)
+    ds = dr.zeros(mi.DirectionSample3f)
+    ds.p, ds.n, ds.uv, ds.time = point.p, point.n, point.uv, si.time
+    to_point = point.p - si.p
+    ds.dist = dr.norm(to_point)
+    ds.d = to_point / dr.maximum(ds.dist, 1e-30)
+    if pdf is None:  # an area pdf: to solid angle at the point found
+        cos = dr.abs(dr.dot(point.n, ds.d))
+        # (Points on faces turned away emit nothing towards si.p: Mitsuba's
+        # area emitter is one-sided. No shadow ray for them.)
+        found &= dr.dot(point.n, ds.d) < 0
+        pdf = pdf_area * dr.square(ds.dist) / dr.maximum(cos, 1e-30)
+    ds.pdf = dr.select(found, pdf, 0.0)
+    ds.delta = mi.Bool(False)
+    return ds, point, found
+
+
 class _Cone:
     """Sampling an SDF emitter through the cone its bounding sphere
     subtends; the light sample is the first hit along the sampled ray."""
@@ -169,7 +201,7 @@ class _Light:
 
     def __init__(self, placement, emitter, index, root):
         self.placement, self.emitter, self.index = placement, emitter, index
-        self.method = _method(root)(root)
+        self.method = sampler_of(root)
 
 
 class SDFLights:
@@ -220,26 +252,12 @@ class SDFLights:
 
     def _sample_light(self, light, hit, si, sample, active):
         k = mi.UInt32(light.placement)
-        ray, t, found, pdf, pdf_area = light.method.sample(self.queries, k, hit, si, sample,
-                                                            active)
-        point = self.queries.placement_interaction(ray, dr.select(found, t, 0.0), k, found)
-        ds = dr.zeros(mi.DirectionSample3f)
-        ds.p, ds.n, ds.uv, ds.time = point.p, point.n, point.uv, si.time
-        to_point = point.p - si.p
-        ds.dist = dr.norm(to_point)
-        ds.d = to_point / dr.maximum(ds.dist, 1e-30)
-        if pdf is None:  # an area pdf: to solid angle at the point found
-            cos = dr.abs(dr.dot(point.n, ds.d))
-            # (Points on faces turned away emit nothing towards si.p: Mitsuba's
-            # area emitter is one-sided. No shadow ray for them.)
-            found &= dr.dot(point.n, ds.d) < 0
-            pdf = pdf_area * dr.square(ds.dist) / dr.maximum(cos, 1e-30)
-        ds.pdf = dr.select(found, pdf, 0.0)
-        ds.delta = mi.Bool(False)
+        ds, point, found = sample_surface(self.queries, k, light.method, hit, si, sample,
+                                          active)
         ds.emitter = mi.EmitterPtr(light.emitter)
         point.wi = point.to_local(-ds.d)
-        weight = dr.select(found, light.emitter.eval(point, found) / dr.maximum(pdf, 1e-30),
-                           0.0)
+        weight = dr.select(found, light.emitter.eval(point, found) /
+                           dr.maximum(ds.pdf, 1e-30), 0.0)
         # Shadow rays end just off the emitting surface, on the side they
         # arrive from: the emitter's own march never reaches its eps there.
         side = dr.select(dr.dot(point.n, ds.d) < 0, 1.0, -1.0)

@@ -2,7 +2,7 @@
 script): what :func:`mi_sdf.ray_intersect`, :func:`mi_sdf.ray_test`,
 :func:`mi_sdf.spawn_ray` and :func:`mi_sdf.spawn_ray_to` run, and the sdf
 shape's own Shape API from Python (``shape.ray_intersect``...,
-:class:`ShapeQueries`).
+``shape.sample_direction``: :class:`ShapeQueries`).
 
 They are the queries the ``sdf_*`` integrators make
 (:class:`~.queries.SceneQueries`, the one place where SDF hits are found),
@@ -14,7 +14,7 @@ call in a loop allocates none and compiles nothing new.
 import drjit as dr
 import mitsuba as mi
 
-from mi_sdf.plugins.scene import mesh_scene
+from mi_sdf.plugins.scene import lights, mesh_scene
 from mi_sdf.plugins.scene.instances import first_sdf_shape
 from mi_sdf.plugins.scene.placements import TableCache
 from mi_sdf.plugins.scene.plan import ScenePlan
@@ -178,9 +178,11 @@ class OneShapeScene:
 
 class ShapeQueries:
     """The sdf shape's Shape API from Python (:class:`SDFShape`'s
-    ``ray_intersect``, ``ray_test``, ``ray_intersect_preliminary`` and
-    ``compute_surface_interaction``): the queries of a scene holding the
-    shape alone (:class:`OneShapeScene`), kept on it."""
+    ``ray_intersect``, ``ray_test``, ``ray_intersect_preliminary``,
+    ``compute_surface_interaction``, ``sample_direction`` and
+    ``pdf_direction``): the queries of a scene holding the shape alone
+    (:class:`OneShapeScene`), kept on it; its directions sampled as its
+    area emitter's are (:func:`~.lights.sample_surface`)."""
 
     @staticmethod
     def _queries(shape):
@@ -213,6 +215,28 @@ class ShapeQueries:
         return self._queries(shape).recorded_hit(
             mi.Ray3f(ray), dr.select(found, pi.t, 0.0), mi.UInt32(0), found, active,
             ray_flags=ray_flags).si
+
+    @staticmethod
+    def _sampler(shape):
+        """The shape's sampler of directions (:func:`~.lights.sampler_of`),
+        kept until its parameters change."""
+        return shape.root.derived("direction_sampler", lambda: lights.sampler_of(shape.root))
+
+    def sample_direction(self, shape, it, sample, active):
+        """A point of the exact surface seen from ``it.p``, as a
+        ``mi.DirectionSample3f`` with its solid-angle pdf (0: none found)."""
+        queries = self._queries(shape)
+        # (A hit on an SDF leaves its surface by the SDF's offset.)
+        hit = _hit(queries, it) if isinstance(it, mi.SurfaceInteraction3f) else \
+            Hit(it, mi.Float(0.0), mi.Float(0.0), mi.Float(0.0))
+        ds, _, _ = lights.sample_surface(queries, mi.UInt32(0), self._sampler(shape), hit, it,
+                                         mi.Point2f(sample), mi.Bool(active))
+        return ds
+
+    def pdf_direction(self, shape, it, ds, active):
+        """The solid-angle pdf with which :meth:`sample_direction` from
+        ``it`` samples the surface point ``ds``."""
+        return dr.select(active, self._sampler(shape).pdf(it, ds), 0.0)
 
 
 sdf_shape.SHAPE_QUERIES = ShapeQueries()

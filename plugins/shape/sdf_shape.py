@@ -74,9 +74,10 @@ the other shapes for mesh hits and finds SDF hits by sphere tracing;
 :mod:`mi_sdf.plugins.scene.lights` samples SDF emitters exactly. Python
 code of one's own gets the exact surface from ``mi_sdf.ray_intersect`` and
 the other queries of :mod:`mi_sdf.apps.ray_queries`, and from the shape's
-own ``ray_intersect``, ``ray_test``, ``ray_intersect_preliminary`` and
-``compute_surface_interaction`` (Python methods: Mitsuba's C++ calls of
-them, ``pi.compute_surface_interaction`` among them, reach the proxy);
+own ``ray_intersect``, ``ray_test``, ``ray_intersect_preliminary``,
+``compute_surface_interaction``, ``sample_direction`` and ``pdf_direction``
+(Python methods: Mitsuba's C++ calls of them,
+``pi.compute_surface_interaction`` among them, reach the proxy);
 ``bbox``, ``surface_area`` and ``sample_position`` are the proxy's. After
 ``params.update()`` the proxy follows the new surface
 (:meth:`SDFShape.refresh_proxy`: a sphere's or box's anew, a meshed part
@@ -519,6 +520,22 @@ class SDFShape(mi.Mesh):
         ``ray`` (from :meth:`ray_intersect_preliminary`), complete as
         :meth:`ray_intersect`'s, for ``ray_flags`` where ``active``."""
         return SHAPE_QUERIES.interaction(self, ray, pi, ray_flags, active)
+
+    def sample_direction(self, it, sample, active=True):
+        """A point of the exact surface seen from ``it.p`` for the uniform
+        ``sample``, as a ``mi.DirectionSample3f`` (``p`` on the surface, its
+        normal ``n``, ``d``, ``dist``, no emitter), sampled as the shape's
+        area emitter is (:mod:`mi_sdf.plugins.scene.lights`: a sphere's
+        visible cone uniformly, as Mitsuba's sphere; a box's facing faces by
+        area; other trees the cone of their bounding sphere): its ``pdf`` in
+        solid angle, 0 where the sampled direction misses the shape (a
+        wasted sample, never bias) or, seen from inside a box, nothing is."""
+        return SHAPE_QUERIES.sample_direction(self, it, sample, active)
+
+    def pdf_direction(self, it, ds, active=True):
+        """The solid-angle pdf with which :meth:`sample_direction` from
+        ``it`` samples the surface point ``ds`` (a hit's)."""
+        return SHAPE_QUERIES.pdf_direction(self, it, ds, active)
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
