@@ -72,3 +72,14 @@ def test_every_node_parameter_is_checked_in_core_validate(type_name):
     for name, (check, _) in NODE_TYPES[type_name].PARAMS.items():
         assert getattr(validate, check.__name__, None) is check, \
             f"{type_name}: parameter {name!r} is checked by {check.__module__}.{check.__name__}"
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("max_depth", True, r"sdf_path: parameter 'max_depth' must be an integer >= -1, got True"),
+    ("rr_depth", False, r"sdf_path: parameter 'rr_depth' must be an integer >= 1, got False"),
+    ("hide_emitters", 1, r"sdf_path: parameter 'hide_emitters' must be true or false, got 1"),
+])
+def test_path_settings_are_checked(key, value, message):
+    import mitsuba as mi
+    with pytest.raises(Exception, match=message):
+        mi.load_dict({"type": "sdf_path", key: value})

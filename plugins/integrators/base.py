@@ -83,11 +83,12 @@ def path_settings(name, props):
     max_depth -1 (unbounded) becomes :data:`UNBOUNDED_DEPTH`."""
     max_depth, rr_depth = props.get("max_depth", 6), props.get("rr_depth", 5)
     for key, value, low in (("max_depth", max_depth, -1), ("rr_depth", rr_depth, 1)):
-        if not isinstance(value, int) or value < low:
+        # (bool is an int subclass: true is not a depth)
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name}: parameter '{key}' must be an integer >= {low}, "
                              f"got {value!r}")
     return (UNBOUNDED_DEPTH if max_depth == -1 else max_depth), rr_depth, \
-        props.get("hide_emitters", False)
+        checked_flag(name, "hide_emitters", props.get("hide_emitters", False))
 
 
 def checked_flag(name, key, value):
