@@ -427,3 +427,21 @@ def test_shadow_rays_to_points_see_what_lies_between():
     # It ends just before the target: Mitsuba's ShadowEpsilon short of it.
     dist = np.linalg.norm(np.array([0.0, 3.0, 0.0]) - _rows(shadow.o)[0])
     assert np.isclose(np.array(shadow.maxt)[0], dist * (1 - mi.math.ShadowEpsilon), rtol=1e-6)
+
+
+def test_spawned_rays_leave_an_instanced_sdf_by_its_own_eps():
+    """A marched capsule sharing a shapegroup with a sphere of a tiny eps:
+    rays leave the capsule by the capsule's eps (the instance names both)."""
+    capsule = {**mi_sdf.capsule((-30, 0, 0), (30, 0, 0), 0.2).to_dict(), "method": "hart",
+               "proxy_resolution": 0}
+    ball = {**mi_sdf.sphere(0.5, center=(0.0, 0.0, 10.0)).to_dict(), "eps": 1e-7}
+    scene = mi.load_dict({
+        "type": "scene", "group": {"type": "shapegroup", "a": capsule, "b": ball},
+        "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
+    o = np.stack([np.linspace(-0.1, 0.1, 32), np.full(32, 3.0), np.full(32, 0.01)], axis=1)
+    ray = _rays(o, np.tile([0.0, -1.0, 0.0], (32, 1)))
+    si = mi_sdf.ray_intersect(scene, ray)
+    assert np.array(si.is_valid()).all()
+    d = mi.reflect(-ray.d, si.n)
+    assert np.array(mi_sdf.ray_intersect(scene, si.spawn_ray(d)).is_valid()).mean() > 0.5
+    assert not np.array(mi_sdf.ray_intersect(scene, mi_sdf.spawn_ray(scene, si, d)).is_valid()).any()

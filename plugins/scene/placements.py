@@ -56,8 +56,10 @@ class PlacementTable:
         self.box_max = mi.Point3f(*hi.astype(np.float32).T.tolist())
         self.instances = mi.ShapePtr([p.instance for p in placements])
         self.shapes = mi.ShapePtr([p.shape for p in placements])
-        self.eps_by_id = _by_registry_id(self.instances, self.shapes,
-                                         [p.shape.eps * c for p, c in zip(placements, scale)])
+        # (An interaction names its shape and instance, never its placement:
+        # its eps is its shape's, times its instance's scale.)
+        self.eps_by_shape_id = _by_registry_id(self.shapes, [p.shape.eps for p in placements])
+        self.scale_by_owner_id = _by_registry_id(owner_ids(self.instances, self.shapes), scale)
         if len(placements) >= BVH_MIN_PLACEMENTS:
             self.bvh = PlacementBVH(lo, hi)
         self._groups = {}
@@ -155,13 +157,20 @@ def _state(shapes, sdfs):
     return shape_ids, stamps, transforms
 
 
-def _by_registry_id(instances, shapes, values):
-    """``values`` (one per placement) at the Dr.Jit registry id of each
-    placement's instance, or of its shape at top level: a ``mi.Float`` that
-    an interaction, which names only its shape and instance, gathers from
-    (0 at every other id)."""
-    owner = dr.select(dr.reinterpret_array(mi.UInt32, instances) != 0, instances, shapes)
-    ids = np.array(dr.reinterpret_array(mi.UInt32, owner), dtype=np.int64)
+def owner_ids(instances, shapes):
+    """The Dr.Jit registry id of each instance, or of its shape at top level
+    (instance null): what places a shape, as a ``mi.UInt32``."""
+    instance = dr.reinterpret_array(mi.UInt32, instances)
+    return dr.select(instance != 0, instance, dr.reinterpret_array(mi.UInt32, shapes))
+
+
+def _by_registry_id(ids, values):
+    """``values`` (one per placement) at the Dr.Jit registry ids ``ids``
+    (pointers or their ids): a ``mi.Float`` that an interaction, which
+    names only its shape and instance, gathers from (0 at every other id)."""
+    if not isinstance(ids, mi.UInt32):
+        ids = dr.reinterpret_array(mi.UInt32, ids)
+    ids = np.array(ids, dtype=np.int64)
     table = np.zeros(int(ids.max()) + 1)
     table[ids] = values
     return mi.Float(table.tolist())

@@ -20,6 +20,7 @@ import mitsuba as mi
 from mi_sdf.core.raybox import ray_box
 from mi_sdf.core.tracing import trace
 from mi_sdf.plugins.scene.dispatch import ShapeDispatch
+from mi_sdf.plugins.scene.placements import owner_ids
 from mi_sdf.plugins.scene.plan import ScenePlan
 
 #: Secondary rays leave an SDF hit this many tracing eps along the normal, so
@@ -379,14 +380,17 @@ class SceneQueries:
     def spawn_offset_of(self, si, active=True):
         """:meth:`spawn_offset` of the interaction ``si``, which names only
         its shape and instance (a placement's SDF hit, read from the
-        placements' eps by their registry ids); 0 off the SDFs."""
+        shape's eps times its instance's scale, by their registry ids); 0 off
+        the SDFs."""
         if not self.placements:
             return mi.Float(0.0)
-        instance = dr.reinterpret_array(mi.UInt32, si.instance)
-        owner = dr.select(instance != 0, instance, dr.reinterpret_array(mi.UInt32, si.shape))
-        eps_by_id = self.plan.table.eps_by_id
-        known = mi.Bool(active) & (owner < dr.width(eps_by_id))
-        eps = dr.gather(mi.Float, eps_by_id, owner, known)
+        table = self.plan.table
+        shape = dr.reinterpret_array(mi.UInt32, si.shape)
+        owner = owner_ids(si.instance, si.shape)
+        eps = dr.gather(mi.Float, table.eps_by_shape_id, shape,
+                        mi.Bool(active) & (shape < dr.width(table.eps_by_shape_id)))
+        eps *= dr.gather(mi.Float, table.scale_by_owner_id, owner,
+                         mi.Bool(active) & (owner < dr.width(table.scale_by_owner_id)))
         return dr.select(eps > 0, offset_for_eps(eps, si.p), 0.0)
 
     def _origin(self, hit, d):
