@@ -123,6 +123,9 @@ def test_scene_plan_explains_what_is_simulated():
     assert "Embree ray queries: left out" in text
     assert "bounce loop: simulated (max_depth 6)" in text
     assert "bounce loop: left out (max_depth 2" in "\n".join(ScenePlan(scene, 2).explain())
+    unbounded = "\n".join(ScenePlan(scene, mi.load_dict(
+        {"type": "sdf_path", "max_depth": -1}).max_depth).explain())
+    assert "bounce loop: simulated (max_depth unbounded)" in unbounded
     assert "sdf 'glass': csg tracing (auto:" in text
     extra = {"b": {**mi_sdf.box().translate((2, 0, 0)).to_dict(), "bsdf": BSDFS["diffuse"]}}
     two = studio({**SPHERE.to_dict(), "bsdf": BSDFS["diffuse"]}, size=8, extra=extra)

@@ -19,11 +19,8 @@ import mitsuba as mi
 from mitsuba.python.ad.integrators.common import RBIntegrator
 
 from mi_sdf.plugins.scene.placements import TableCache
+from mi_sdf.plugins.scene.plan import UNBOUNDED_DEPTH
 from mi_sdf.plugins.scene.prepared import for_render
-
-#: The depth that ``max_depth`` -1 (unbounded) stands for, as in Mitsuba's
-#: ``path`` and ``prb``: 2^32 - 1, the largest depth a path's UInt32 counts.
-UNBOUNDED_DEPTH = 0xffffffff
 
 
 def _sdf_integrator(mitsuba_base):

@@ -27,6 +27,10 @@ from mi_sdf.plugins.scene.lights import sampling_method
 from mi_sdf.plugins.scene.mesh_scene import cached_tracer_scene
 from mi_sdf.plugins.shape.sdf_shape import SDFShape
 
+#: The depth that ``max_depth`` -1 (unbounded) stands for, as in Mitsuba's
+#: ``path`` and ``prb``: 2^32 - 1, the largest depth a path's UInt32 counts.
+UNBOUNDED_DEPTH = 0xffffffff
+
 #: Paths of at most this many vertices (max_depth) are unrolled, without a
 #: bounce loop.
 UNROLL_MAX_DEPTH = 2
@@ -122,9 +126,10 @@ class ScenePlan:
                      + (", through a scene without the sdf shapes' proxy meshes)"
                         if self.tracer_shapes is not None and self.embree else ")"))
         if self.max_depth is not None:
-            lines.append(f"bounce loop: {no} (max_depth {self.max_depth}: direct lighting, "
+            depth = "unbounded" if self.max_depth == UNBOUNDED_DEPTH else self.max_depth
+            lines.append(f"bounce loop: {no} (max_depth {depth}: direct lighting, "
                          f"unrolled)" if self.unrolled else
-                         f"bounce loop: {yes} (max_depth {self.max_depth})")
+                         f"bounce loop: {yes} (max_depth {depth})")
         if self.emitter_sampling:
             lines.append(f"emitter sampling (next-event estimation, MIS): {yes} "
                          f"({len(self.emitters)} emitter(s))")
