@@ -50,7 +50,12 @@ def _register_for_current_variant():
     if variant is None or variant.startswith("scalar"):
         return  # the plugins build Dr.Jit kernels: JIT variants only
     for name in MODULES:
-        importlib.reload(importlib.import_module(f"{__name__}.{name}"))
+        try:
+            importlib.reload(importlib.import_module(f"{__name__}.{name}"))
+        except Exception as e:  # (one line: the modules after it would build on it)
+            print(f"mi_sdf: could not load plugins.{name} for variant {variant}: {e}; "
+                  f"the mi_sdf plugins are not registered", file=sys.stderr)
+            return
     for name, cls, base, plugin in _PLUGINS:
         module = importlib.import_module(f"{__name__}.{name}")
         try:
