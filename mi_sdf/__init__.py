@@ -50,7 +50,7 @@ Tracing, sweeps and the node interface::
 Exact ray queries for integrators of one's own (meshes and SDFs together;
 Mitsuba's ``scene.ray_intersect`` sees the sdf shapes' proxy meshes)::
 
-    ray_intersect(scene, ray, active, coherent, ray_flags) -> mi.SurfaceInteraction3f
+    ray_intersect(scene, ray, active, coherent, *, ray_flags) -> mi.SurfaceInteraction3f
     ray_test(scene, ray, active) -> mi.Bool
     spawn_ray(scene, si, d), spawn_ray_to(scene, si, target) -> mi.Ray3f  off SDF surfaces
     Node: eval, grad, normal, bbox, exact, lipschitz, to_dict, ...

@@ -445,3 +445,16 @@ def test_spawned_rays_leave_an_instanced_sdf_by_its_own_eps():
     d = mi.reflect(-ray.d, si.n)
     assert np.array(mi_sdf.ray_intersect(scene, si.spawn_ray(d)).is_valid()).mean() > 0.5
     assert not np.array(mi_sdf.ray_intersect(scene, mi_sdf.spawn_ray(scene, si, d)).is_valid()).any()
+
+
+@pytest.mark.parametrize("flags", [F.All, int(F.All)], ids=["flags", "int"])
+def test_ray_flags_in_mitsubas_place_are_refused_with_the_order(flags):
+    """Mitsuba's order, ``(ray, ray_flags, coherent, active)``, would pass
+    the flags as ``active``."""
+    scene = _sphere_scene()
+    with pytest.raises(TypeError, match="active=.*not a mask.*ray_flags="):
+        mi_sdf.ray_intersect(scene, _rays(*POLE), flags)
+    with pytest.raises(TypeError):
+        mi_sdf.ray_intersect(scene, _rays(*POLE), True, False, F.All)
+    assert np.allclose(mi_sdf.ray_intersect(scene, _rays(*POLE), True, False,
+                                            ray_flags=F.All).t, 4.0, atol=1e-5)

@@ -27,13 +27,14 @@ def _queries():
 
 
 def ray_intersect(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True,
-                  coherent: mi.Bool | bool = False,
+                  coherent: mi.Bool | bool = False, *,
                   ray_flags: mi.RayFlags | int = mi.RayFlags.All) -> mi.SurfaceInteraction3f:
     """The nearest hit of ``ray`` (where ``active``) among the meshes and the
     exact sdf surfaces of ``scene``, as ``scene.ray_intersect(ray,
     ray_flags, coherent, active)`` makes it for Mitsuba's shapes (t = inf
     on a miss). ``coherent``: Embree's hint for rays that travel together
-    (camera rays).
+    (camera rays). ``ray_flags`` is passed by name (Mitsuba's order puts
+    them second: flags passed as ``active`` are refused).
 
     An SDF hit's interaction is complete: ``si.shape`` is the sdf shape
     (``si.bsdf()``, ``si.emitter(scene)``, its media through
@@ -66,7 +67,20 @@ def ray_intersect(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True,
     for the next (the scene's placement table and the tracer's scene of
     its meshes, on its first sdf shape) holds the scene's shapes, never
     the scene: nothing outlives the scene but what its shapes do."""
+    _refuse_flags_as_mask(active)
     return _queries().ray_intersect(scene, ray, active, coherent, ray_flags)
+
+
+def _refuse_flags_as_mask(active):
+    """Code written for Mitsuba's ``scene.ray_intersect(ray, ray_flags,
+    coherent, active)`` would pass its flags as ``active`` (a mask: an int
+    of flags would be taken as true or false, and miss)."""
+    if isinstance(active, mi.RayFlags) or (isinstance(active, int)
+                                            and not isinstance(active, bool)):
+        raise TypeError(
+            f"mi_sdf.ray_intersect: active={active!r} is not a mask; the order is (scene, ray, "
+            "active, coherent, *, ray_flags), not Mitsuba's (ray, ray_flags, coherent, active): "
+            "pass ray_flags=... by name")
 
 
 def ray_test(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True) -> mi.Bool:
