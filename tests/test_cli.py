@@ -333,6 +333,26 @@ def test_sdf_scene_with_mitsubas_path_and_no_proxy_mesh_is_refused(tmp_path, cap
     assert _files(tmp_path) == ["wrong.xml"]
 
 
+class _OwnIntegrator(mi.SamplingIntegrator):
+    """A user's integrator, which may trace through ``mi_sdf.ray_intersect``."""
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        return mi.Spectrum(0), active, []
+
+
+def test_only_mitsubas_own_integrators_are_warned_of(capsys):
+    """A user's integrator (here: on mi_sdf's exact queries, like
+    examples/ambient_occlusion.py) is neither warned of nor refused at
+    proxy_resolution 0; Mitsuba's Python prb is refused."""
+    scene = mi.load_dict({"type": "scene", "ball": {
+        "type": "sdf", "root": {"type": "sdf_sphere"}, "proxy_resolution": 0}})
+    assert scenes.check_integrator(scene, _OwnIntegrator(mi.Properties())) is False
+    assert capsys.readouterr().err == ""
+    with pytest.raises(errors.CLIError, match=r"proxy_resolution 0, so the scene's "
+                                              r"integrator \(PRBIntegrator\)"):
+        scenes.check_integrator(scene, mi.load_dict({"type": "prb"}))
+
+
 def test_aov_writes_an_iteration_heatmap(tmp_path):
     out = tmp_path / "heat.png"
     assert cli.main(["aov", SCENE, "-o", str(out), "--resolution", "32x24", "-q"]) == 0

@@ -142,6 +142,15 @@ def integrator_name(integrator):
     return integrator.class_name() if cls.__module__ == "mitsuba" else cls.__name__
 
 
+def mitsubas_own(integrator):
+    """Whether ``integrator`` is one of Mitsuba's own: a C++ plugin or a
+    Python one of Mitsuba's package. Those ask the scene's ray queries,
+    which see sdf shapes' proxy meshes; mi_sdf's and a user's integrator
+    may ask ``mi_sdf.ray_intersect``, which sees the exact surfaces."""
+    module = type(integrator).__module__
+    return module == "mitsuba" or module.startswith("mitsuba.")
+
+
 def check_integrator(scene, integrator=None):
     """Whether ``integrator`` (default: the scene's) renders the scene's sdf
     shapes approximately: one of Mitsuba's own integrators sees each shape
@@ -152,12 +161,9 @@ def check_integrator(scene, integrator=None):
     integrator, so the command line and the sweeps say it here."""
     from mi_sdf.plugins.shape import proxy
     from mi_sdf.plugins.scene.plan import sdf_shapes
-    from mi_sdf.plugins.integrators import sdf_aov, sdf_path, sdf_prb, sdf_volpath
     integrator = integrator or scene.integrator()
     shapes = sdf_shapes(scene)
-    if not shapes or isinstance(integrator, (
-            sdf_path.SDFPathIntegrator, sdf_volpath.SDFVolpathIntegrator,
-            sdf_aov.SDFAOVIntegrator, sdf_prb.SDFPRBIntegrator)):
+    if not shapes or not mitsubas_own(integrator):
         return False
     name = integrator_name(integrator)
     invisible = [s.id() or "sdf" for s in shapes if not s.proxy_has_area()]
