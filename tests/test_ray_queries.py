@@ -458,3 +458,17 @@ def test_ray_flags_in_mitsubas_place_are_refused_with_the_order(flags):
         mi_sdf.ray_intersect(scene, _rays(*POLE), True, False, F.All)
     assert np.allclose(mi_sdf.ray_intersect(scene, _rays(*POLE), True, False,
                                             ray_flags=F.All).t, 4.0, atol=1e-5)
+
+
+def test_the_shapes_interaction_of_a_preliminary_hit_honours_the_shading_flags():
+    """Without UV, dPdUV and ShadingFrame an SDF hit gets t, p and n only,
+    from ``shape.compute_surface_interaction`` as from ``shape.ray_intersect``."""
+    shape = _sdf(_sphere_scene())
+    ray = _rays(*_grid(half=0.5))
+    pi = shape.ray_intersect_preliminary(ray)
+    full = shape.compute_surface_interaction(ray, pi, F.All)
+    bare = shape.compute_surface_interaction(ray, pi, F.Minimal)
+    want = shape.ray_intersect(ray, F.Minimal)
+    assert np.abs(_rows(full.dp_du)).max() > 0.1
+    for field in ("t", "p", "n", "uv", "dp_du", "dp_dv"):
+        assert np.array_equal(np.array(getattr(bare, field)), np.array(getattr(want, field))), field

@@ -226,7 +226,7 @@ class SceneQueries:
         t = dr.select(found, t_best, 0.0)  # finite everywhere: no inf·0
         return self._hit(ray, si, t, index, found, iterations, residual, shading, ray_flags)
 
-    def recorded_hit(self, ray, t, index, found, active=True, coherent=False,
+    def recorded_hit(self, ray, t, index, found, active=True, coherent=False, shading=True,
                      ray_flags=mi.RayFlags.All):
         """The hit that :meth:`ray_intersect` found for ``ray`` before, from
         its record (:class:`~mi_sdf.plugins.integrators.hit_record.HitRecord`,
@@ -235,11 +235,12 @@ class SceneQueries:
         meshes again. Built under gradient tracking where the caller tracks
         them (the replay of a derivative pass), its SDF lanes' interaction
         is then already re-attached
-        (:meth:`~.boundary.BoundaryGeometry.reattach`)."""
+        (:meth:`~.boundary.BoundaryGeometry.reattach`). ``shading`` and
+        ``ray_flags``: as :meth:`ray_intersect`'s."""
         with dr.suspend_grad():  # (mesh hits stay detached, as in ray_intersect)
             si = self._mesh_intersect(ray, mi.Bool(active) & ~found, coherent, ray_flags)
         zero = mi.Float(0.0)
-        return self._hit(ray, si, t, index, found, zero, zero, ray_flags=ray_flags)
+        return self._hit(ray, si, t, index, found, zero, zero, shading, ray_flags)
 
     def _hit(self, ray, si, t=None, index=None, found=None, iterations=None, residual=None,
              shading=True, ray_flags=mi.RayFlags.All):

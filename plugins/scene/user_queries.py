@@ -214,7 +214,7 @@ class ShapeQueries:
         found = mi.Bool(active) & pi.is_valid()
         return self._queries(shape).recorded_hit(
             mi.Ray3f(ray), dr.select(found, pi.t, 0.0), mi.UInt32(0), found, active,
-            ray_flags=ray_flags).si
+            shading=wants_shading(ray_flags), ray_flags=ray_flags).si
 
     @staticmethod
     def _sampler(shape):
