@@ -472,3 +472,20 @@ def test_the_shapes_interaction_of_a_preliminary_hit_honours_the_shading_flags()
     assert np.abs(_rows(full.dp_du)).max() > 0.1
     for field in ("t", "p", "n", "uv", "dp_du", "dp_dv"):
         assert np.array_equal(np.array(getattr(bare, field)), np.array(getattr(want, field))), field
+
+
+def test_follow_shape_moves_an_instanced_copys_point_with_its_placement():
+    """An inflating sphere placed by an instance scaled by 2: its followed
+    point moves outward twice as fast in the world, and t stays."""
+    scene = mi.load_dict({
+        "type": "scene", "group": {"type": "shapegroup", "s": mi_sdf.sphere(0.5).to_dict()},
+        "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                 "to_world": T().translate([1.0, 0.0, 0.0]).scale(2.0)}})
+    r = _with_gradient(scene, "group.s.root.radius")
+    ray = _rays([[1.3, 0.2, -5.0]], [[0.0, 0.0, 1.0]])
+    si = mi_sdf.ray_intersect(scene, ray, ray_flags=F.All | F.FollowShape)
+    assert np.array(si.is_valid()).all()
+    dr.forward(r)
+    n = np.ravel(_rows(si.n))
+    assert np.allclose(np.ravel(_rows(dr.grad(si.p))), 2.0 * n, atol=1e-5)
+    assert np.allclose(dr.grad(si.t), 0.0)

@@ -53,9 +53,10 @@ def ray_intersect(scene: mi.Scene, ray: mi.Ray3f, active: mi.Bool | bool = True,
     normal with them, and where the ray carries gradients, the hit slides
     on the surface as the ray moves; ``ray_flags`` with
     ``mi.RayFlags.FollowShape``: the point moves with the shape (rigidly
-    with its placement, along the normal with the other parameters) and
-    ``t`` stays; with ``mi.RayFlags.DetachShape``: no derivative with
-    respect to the shapes (the ray's stay). ``uv`` carries none: the sdf_*
+    with its placement, along the normal with the other parameters; an
+    instanced copy's as its instance places it) and ``t`` stays; with
+    ``mi.RayFlags.DetachShape``: no derivative with respect to the shapes
+    (the ray's stay). ``uv`` carries none: the sdf_*
     integrators' textures do not follow a moving surface.
     Without ``UV``, ``dPdUV`` and ``ShadingFrame`` an SDF hit gets only
     ``t``, ``p`` and ``n``.

@@ -163,7 +163,7 @@ class SceneQueries:
             # (The representative's interaction names the representative.)
             sdf_si.shape = dr.gather(mi.ShapePtr, self.plan.table.shapes, index, found)
         if self.plan.instanced:
-            sdf_si = self._placed(sdf_si, ray, index, found, shading)
+            sdf_si = self._placed(sdf_si, ray, index, found, shading, follow)
         sdf_si.t = dr.select(found, sdf_si.t, dr.inf)
         return sdf_si
 
@@ -173,14 +173,16 @@ class SceneQueries:
         return [value for shape in self.sdfs for _, node in shape.root.walk()
                 for value in node.v.values()]
 
-    def _placed(self, si, ray, index, active, shading=True):
+    def _placed(self, si, ray, index, active, shading=True, follow=False):
         """The interaction ``si`` made in the frame of placement ``index``,
         placed in the world as Mitsuba's ``instance`` places its shapes'
         (normals by the inverse transpose, tangents by the matrix, the
-        shading frame rebuilt from them)."""
+        shading frame rebuilt from them). Its point is the world ray's at
+        ``t``, or, where it follows the shape (``follow``), its own point placed
+        (it moves with the surface, off the ray)."""
         m = dr.gather(mi.Matrix4f, self._to_world, index, active)
         m_inv = dr.gather(mi.Matrix4f, self._to_local, index, active)
-        si.p = ray(si.t)
+        si.p = _affine(m, si.p, 1.0) if follow else ray(si.t)
         si.n = dr.normalize(_affine(m_inv, si.n, 0.0, transpose=True))
         si.instance = dr.gather(mi.ShapePtr, self._instances, index, active)
         if not shading:
