@@ -294,6 +294,17 @@ def test_an_id_given_twice_in_a_shape_is_refused():
             "type": "sdf_union", "child_0": {"type": "sdf_union", "core": {"type": "sdf_sphere"},
                                              "child_1": {"type": "sdf_box"}},
             "core": {"type": "sdf_box", "center": [1, 0, 0]}}}})
+    # (Two differences keyed alike: the message says what to do.)
+    difference = {"type": "sdf_difference", "a": {"type": "sdf_box"},
+                  "b": {"type": "sdf_sphere", "radius": 0.5}}
+    # (The two differ: Mitsuba's loader would merge identical ones.)
+    with pytest.raises(Exception, match=r"node id 'a' is given twice; .*in a dict a child's "
+                                        r"key is its id: rename one, or key the children "
+                                        r"child_0"):
+        mi.load_dict({"type": "scene", "part": {"type": "sdf", "root": {
+            "type": "sdf_union", "child_0": difference,
+            "child_1": {"type": "sdf_difference", "a": {"type": "sdf_box", "center": [2, 0, 0]},
+                        "b": {"type": "sdf_sphere", "center": [2, 0, 0]}}}}})
 
 
 def test_identical_node_elements_merged_by_the_loader_cannot_hold_an_id():
@@ -307,6 +318,16 @@ def test_identical_node_elements_merged_by_the_loader_cannot_hold_an_id():
     scene = mi.load_string(f'<scene version="3.0.0">{body}</scene>', optimize=False)
     assert _sdf_keys(mi.traverse(scene))[1:] == [
         "part.lid.half_extents", "part.lid.center", "part.cap.half_extents", "part.cap.center"]
+
+
+def test_a_node_reused_by_ref_inside_one_shape_is_refused_naming_ref():
+    body = ('<texture type="sdf_sphere" id="bead"/><shape type="sdf" id="part">'
+            '<texture type="sdf_union"><ref id="bead"/><texture type="sdf_union">'
+            '<ref id="bead"/><texture type="sdf_box"/></texture></texture></shape>')
+    with pytest.raises(Exception, match=r"node id 'bead' names one node at two places of the "
+                                        r"tree: reuse by <ref> inside one shape is not "
+                                        r"supported"):
+        mi.load_string(f'<scene version="3.0.0">{body}</scene>', optimize=False)
 
 
 @pytest.mark.parametrize("name,error", [("a.b", ValueError), ("root", ValueError),

@@ -238,12 +238,16 @@ class SDFShape(mi.Mesh):
                                  f"(its parameters or keys); give the node another id")
             if seen.get(node.name) is node:
                 raise ValueError(f"node id '{node.name}' names one node at two places of "
-                                 f"the tree (Mitsuba's loader merges identical node "
-                                 f"elements, ids aside: make them differ, or load the "
-                                 f"scene with optimize=False)")
+                                 f"the tree: reuse by <ref> inside one shape is not "
+                                 f"supported (write the node out at each place); and "
+                                 f"Mitsuba's loader merges identical node elements, ids "
+                                 f"aside: make them differ, or load the scene with "
+                                 f"optimize=False")
             if node.name in seen:
                 raise ValueError(f"node id '{node.name}' is given twice; node ids name "
-                                 f"parameter keys and are unique within a shape")
+                                 f"parameter keys and are unique within a shape (in a "
+                                 f"dict a child's key is its id: rename one, or key the "
+                                 f"children child_0, child_1, ...)")
             seen[node.name] = node
 
     def _parameter_nodes(self):
