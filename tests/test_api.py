@@ -117,8 +117,8 @@ def _as_the_shape_traces(node, ray):
 
 
 def test_trace_defaults_on_a_tiny_sphere(rng):
-    """Radius 1e-3: the old absolute eps (1e-4) put hits 10 % of the radius
-    off the surface and got 41 of 500 rays' hit/miss wrong."""
+    """Radius 1e-3: an absolute eps of 1e-4 would put hits 10 % of the
+    radius off the surface and get rays' hit/miss wrong."""
     radius = 1e-3
     node = mi_sdf.sphere(radius=radius)
     o, d = _camera(rng, 500, 3 * radius, radius)
@@ -129,7 +129,7 @@ def test_trace_defaults_on_a_tiny_sphere(rng):
     np.testing.assert_array_equal(hit, disc > 0)
     p = o + d * np.where(hit, np.array(r.t), 0)[:, None]
     off = np.abs(np.linalg.norm(p, axis=1) - radius)[hit]
-    assert off.max() < 1e-4 * radius  # measured 5e-7 of the radius
+    assert off.max() < 1e-4 * radius
     shape, as_shape = _as_the_shape_traces(node, _rays(o, d))
     assert r.method == shape.method and r.eps == shape.eps
     np.testing.assert_array_equal(np.array(r.t), np.array(as_shape.t))
@@ -145,7 +145,7 @@ def test_trace_defaults_on_the_csg_part(rng):
     both = np.array(r.hit) & np.array(ref.hit)
     assert np.mean(np.array(r.hit) != np.array(ref.hit)) < 1e-3
     err = np.abs(np.array(r.t)[both] - np.array(ref.t)[both]) / size
-    assert np.percentile(err, 99) < 1e-5  # measured 1e-6 (old defaults: 2e-4)
+    assert np.percentile(err, 99) < 1e-5  # (the default tracing tolerances)
     shape, as_shape = _as_the_shape_traces(node, _rays(o, d))
     assert r.method == shape.method == "csg"
     np.testing.assert_array_equal(np.array(r.iterations), np.array(as_shape.iterations))

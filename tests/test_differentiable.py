@@ -608,8 +608,8 @@ def test_gradient_of_an_emitting_sdf_on_the_floor_it_lights(case):
     """As the light grows or moves, the floor's light changes mostly
     through the light's silhouette as the floor sees it. Emitter sampling
     never sees its light move, so the bounce rays' boundary terms carry
-    that change whole, not by their MIS weight: with it, AD/FD was
-    0.758 ± 0.010 for the radius, 0.84 ± 0.04 for the translation."""
+    that change whole, not by their MIS weight: with it, AD would fall
+    short of FD, by about a quarter for the radius."""
     part, key, make, x0, seeds = EMITTING[case]
     sc = emitting_sphere_above_a_floor(part)
     fd = finite_difference(sc, key, make, x0, 0.01)

@@ -82,7 +82,7 @@ def test_each_hit_knows_its_instance_and_lies_on_the_placed_surface():
 def test_an_instance_far_from_the_origin_is_placed(distance):
     """Mitsuba places an instance's bounds in float32: 1e4 away their
     rounding exceeds any fraction of the part's size, and a copy matched by
-    bounds alone was dropped (invisible)."""
+    bounds alone would be dropped (invisible)."""
     from mi_sdf.plugins.scene.queries import SceneQueries
     to_world = T().translate([distance, 0.0, 0.0]).rotate([0, 1, 0], 30)
     scene = mi.load_dict({"type": "scene", **_instanced([to_world])})

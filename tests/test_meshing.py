@@ -107,7 +107,7 @@ def test_error_targets_on_a_csg_part(resolution):
     assert at_vertices.max() <= 0.05
     assert at_faces.max() <= 0.2
     assert np.quantile(at_faces, 0.999) <= 0.05
-    # Measured 0.027, 0.018, 0.020 (crease vertices may leave their cell; before, 0.028 at 32).
+    # (Crease vertices may leave their cell.)
     assert at_faces.max() <= 0.05
     # Marching cubes at the same resolution misses the targets (the chamfers).
     pytest.importorskip("skimage")

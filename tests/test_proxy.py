@@ -46,9 +46,9 @@ def test_mitsubas_path_renders_an_sdf_sphere_and_box_as_its_own_shapes(kind):
 
 def test_mitsubas_path_renders_a_csg_part_close_to_sdf_paths_exact_image():
     """A dual-contoured proxy (sharp CSG edges): Mitsuba's path on it against
-    sdf_path's exact surface, the same bound. Measured: 1.18 at the default
-    32 cells; 1.39 at 16, 1.49 at 8 and 2.58 at 4 (interpolated normals
-    across the creases, chords), which the bound rejects."""
+    sdf_path's exact surface, the same bound, at the default 32 cells:
+    coarser proxies (16 cells and fewer), with normals interpolated across
+    the creases and chords, exceed it."""
     shape = sdf(CSG, bsdf=DIFFUSE)
     test = render(studio(shape, integrator="path"), seed=1)
     ref_a = render(studio(shape), seed=2)
@@ -140,7 +140,7 @@ def test_instanced_sdf_shapes_with_meshes_in_their_group_render_as_without_proxi
     """The tracer's scene replaces a shapegroup holding an sdf shape and a
     mesh by one holding the mesh alone: sdf_path's image does not change
     (to the last float32 bits: its new instances invert their to_world from
-    the float32 matrix Mitsuba exposes; measured 6e-8 at most)."""
+    the float32 matrix Mitsuba exposes)."""
     _, node = SOLIDS["sphere"]
     with_mesh = render(_instanced(sdf(node), "sdf_path"), seed=4, spp=8)
     without = render(_instanced(sdf(node, 0), "sdf_path"), seed=4, spp=8)

@@ -281,8 +281,8 @@ def test_a_malformed_scheduler_address_is_named_as_such(tmp_path, scene, address
 
 def test_a_client_that_failed_to_start_is_not_left_for_the_garbage_collector(tmp_path, scene):
     """A malformed address makes Dask's Client fail half-way through its
-    start; that half-made Client, left for a later garbage collection, was
-    closed from inside the next Client's start, which deadlocked the suite.
+    start; that half-made Client, left for a later garbage collection, would
+    be closed from inside the next Client's start, a deadlock.
     The sweep collects it before it names the error."""
     gc.disable()  # (no collection of its own between the sweep and the check)
     try:
