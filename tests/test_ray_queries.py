@@ -489,3 +489,34 @@ def test_follow_shape_moves_an_instanced_copys_point_with_its_placement():
     n = np.ravel(_rows(si.n))
     assert np.allclose(np.ravel(_rows(dr.grad(si.p))), 2.0 * n, atol=1e-5)
     assert np.allclose(dr.grad(si.t), 0.0)
+
+
+def test_a_frozen_function_refuses_a_moved_mesh_until_queried_outside():
+    """A mesh's vertices written after the queries were prepared: a replay
+    would trace the old Embree scene, so the frozen call says to query the
+    scene outside once; after that it replays the moved mesh."""
+    gc.collect()
+    scene = mi.load_dict({"type": "scene", "s": mi_sdf.sphere(0.3, center=(3.0, 5.0, 0.0)).to_dict(),
+                          "cube": {"type": "cube", "to_world": T().translate([0.0, 0.0, -2.0])}})
+    frozen = dr.freeze(_shots)
+    params = mi.traverse(scene)
+    v = np.array(params["cube.vertex_positions"]).reshape(-1, 3)
+
+    def move(dz):
+        params["cube.vertex_positions"] = mi.Float((v + [0.0, 0.0, dz]).ravel().astype(np.float32))
+        params.update()
+    move(0.0)  # (the loaded values made written ones: the layout a replay keeps)
+    _shots(scene, _origins(0.0))
+    _settled(frozen, scene)
+    move(1.0)
+    with pytest.raises(RuntimeError) as refused:  # (dr.freeze's, our ValueError its cause)
+        frozen(scene, _origins(0.0))
+    causes, cause = [], refused.value
+    while cause is not None:
+        causes.append(cause)
+        cause = cause.__cause__
+    assert any(isinstance(c, ValueError) and "once outside" in str(c) for c in causes)
+    want = _shots(scene, _origins(0.0))
+    assert abs(np.array(want[0])[0] - 3.0) < 1e-5  # (2 before the move)
+    got = frozen(scene, _origins(0.0))
+    assert np.array_equal(np.array(got[0]), np.array(want[0]))

@@ -33,12 +33,22 @@ def cached_tracer_scene(scene, holder=None):
 def is_current(scene, holder):
     """Would :func:`cached_tracer_scene` give ``scene`` the one ``holder``
     keeps (nothing to make)?"""
+    return is_current_for(id(scene), scene.shapes(), holder)
+
+
+def is_current_for(scene_id, shapes, holder):
+    """:func:`is_current` for the scene of id ``scene_id`` holding ``shapes``
+    (what is kept of a scene, without the scene)."""
     held = getattr(holder, "tracer_scene", None)
-    return held is not None and held[0] == _key(scene)
+    return held is not None and held[0] == _key_of(scene_id, shapes)
 
 
 def _key(scene):
-    """What the tracer's scene of ``scene`` is made from: its shapes and the
+    return _key_of(id(scene), scene.shapes())
+
+
+def _key_of(scene_id, shapes):
+    """What the tracer's scene of a scene is made from: its shapes and the
     meshes' buffers. (What is kept holds the shapes: their ids stay theirs
     while it lives.)"""
     def buffers(shape):
@@ -46,7 +56,7 @@ def _key(scene):
         if isinstance(shape, mi.Mesh) and not hasattr(shape, "root"):
             return shape.vertex_positions_buffer().index, shape.faces_buffer().index
         return None
-    return id(scene), tuple((id(shape), buffers(shape)) for shape in scene.shapes())
+    return scene_id, tuple((id(shape), buffers(shape)) for shape in shapes)
 
 
 def tracer_scene(scene, shapes):

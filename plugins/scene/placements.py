@@ -129,17 +129,24 @@ class TableCache:
         cannot change): made again from its placements, with the groups the
         old one had made, when an SDF's parameters changed since. (An
         instance's transform written since needs the scene:
-        :meth:`is_current` stays false until :meth:`table` has it.)"""
+        :meth:`is_current` stays false until :meth:`table` has it.) Is the
+        kept table then current (False: a transform was written)?"""
         if self._table is None:
-            return
+            return True
         state = _state(self._shapes, self._table.sdfs)
         if state == self._state or state[2] != self._state[2]:
-            return
+            return state[2] == self._state[2]
         old = self._table
         self._table = PlacementTable(old.placements)
         for two_sided in old.made_groups():
             self._table.groups(two_sided)
         self._state = state
+        return True
+
+    @property
+    def scene_shapes(self):
+        """The shapes of the scene the kept table was made of."""
+        return self._shapes
 
 
 def _key(scene):

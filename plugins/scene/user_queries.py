@@ -29,6 +29,13 @@ KEPT = "_scene_queries_kept"
 #: ... and the one holding its own queries (a scene of it alone).
 KEPT_OWN = "_own_queries_kept"
 
+#: Why a frozen function cannot query a scene whose kept queries are not
+#: current (preparing them makes arrays).
+STALE = ("mi_sdf ray queries: a function that dr.freeze records cannot prepare a scene's "
+         "SDF queries (they make arrays): query the scene once outside it first (and "
+         "after a mesh's or an instance's parameters change), or freeze it with "
+         "mi_sdf.apps.frozen.freeze, which prepares every call")
+
 #: The ray flags that ask for more than distance, point and normal.
 SHADING_FLAGS = mi.RayFlags.UV | mi.RayFlags.dPdUV | mi.RayFlags.ShadingFrame
 
@@ -43,9 +50,10 @@ class Kept:
     ``inputs``: the Dr.Jit arrays (and the tracer's scene) that the
     queries' kernels read, brought up to date when read (the table made
     again after an SDF's parameters changed, the shapes' constants
-    prepared). ``dr.freeze`` reads them where it traverses the scene (a
-    Python plugin's attributes), so that a frozen function taking the scene
-    replays with the parameters of each call."""
+    prepared; dropped where that needs the scene: a mesh's buffers or an
+    instance's transform written since). ``dr.freeze`` reads them where it
+    traverses the scene (a Python plugin's attributes), so that a frozen
+    function taking the scene replays with the parameters of each call."""
 
     DRJIT_STRUCT = {"inputs": list}
 
@@ -55,9 +63,15 @@ class Kept:
 
     @property
     def inputs(self):
-        self.tables.refresh()
+        current = self.tables.refresh()
         table = self.tables.kept
         if table is None:
+            return []
+        if not current or not self._meshes_current():
+            # Made again only from the scene, which a traversal does not have:
+            # dropped, a frozen function that read them records again, and its
+            # queries, which cannot make them then, say so (STALE).
+            self.tables = TableCache()
             return []
         for shape in table.sdfs:
             shape.prepare()
@@ -69,6 +83,12 @@ class Kept:
     def inputs(self, value):
         """(``dr.freeze`` writes a traversed struct's fields back after a
         call: these are made from the scene, never set.)"""
+
+    def _meshes_current(self):
+        """Is the tracer's scene kept (if any) that of the meshes' buffers now?"""
+        if getattr(self.tables, "tracer_scene", None) is None:
+            return True
+        return mesh_scene.is_current_for(self.scene_id, self.tables.scene_shapes, self.tables)
 
     def is_current(self, scene):
         """Can a plan of ``scene`` be made from what is kept, making nothing?"""
@@ -100,11 +120,7 @@ def queries_of(scene, holder=None, attribute=KEPT):
         return None
     kept = _kept(scene, holder, attribute)
     if dr.flag(dr.JitFlag.FreezingScope) and not kept.is_current(scene):
-        raise ValueError(
-            "mi_sdf ray queries: a function that dr.freeze records cannot prepare a scene's "
-            "SDF queries (they make arrays): query the scene once outside it first (and "
-            "after a mesh's or an instance's parameters change), or freeze it with "
-            "mi_sdf.apps.frozen.freeze, which prepares every call")
+        raise ValueError(STALE)
     return SceneQueries(scene, ScenePlan(scene, tables=kept.tables))
 
 
