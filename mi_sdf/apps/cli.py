@@ -67,7 +67,7 @@ EPILOG = """examples:
   mi-sdf render scenes/default.xml -D spp=16        sets the scene's $spp
   mi-sdf render scenes/default.xml --explain        dry run: the plan, no render
   mi-sdf aov scenes/default.xml --method hart       writes scenes/default_iterations.png
-  mi-sdf sweep scenes/default.xml --list           the keys a sweep can set
+  mi-sdf sweep scenes/default.xml --list            the keys a sweep can set
   mi-sdf sweep scenes/default.xml --set csg_part.sphere.radius=0.9:1.1:5 -o frames/
                                                     writes frames/default_0000.exr ... _0004
   mi-sdf mesh scenes/default.xml -o meshes/         writes meshes/csg_part.ply
@@ -329,7 +329,8 @@ def _version():
 
 def _render_options(sp, output_help, spp_default, scenes="+", output="OUT"):
     """The options that render, aov and sweep share."""
-    sp.add_argument("scenes", nargs=scenes, metavar="SCENE", help="Mitsuba XML scene file(s)")
+    sp.add_argument("scenes", nargs=scenes, metavar="SCENE",
+                    help="Mitsuba XML scene file" + ("s" if scenes == "+" else ""))
     sp.add_argument("-o", "--output", metavar=output, help=output_help)
     sp.add_argument("-D", dest="define", action="append", type=_define, default=[],
                     metavar="KEY=VALUE",
