@@ -445,6 +445,12 @@ def test_spawned_rays_leave_an_instanced_sdf_by_its_own_eps():
     d = mi.reflect(-ray.d, si.n)
     assert np.array(mi_sdf.ray_intersect(scene, si.spawn_ray(d)).is_valid()).mean() > 0.5
     assert not np.array(mi_sdf.ray_intersect(scene, mi_sdf.spawn_ray(scene, si, d)).is_valid()).any()
+    # (Mitsuba 3.9.1: while a shapegroup of two shapes lives, a lone shape's
+    # own ray_intersect fails: the scene goes with the test, what is kept
+    # first, which holds the instance that holds the shape holding it.)
+    delattr(user_queries.first_sdf_shape(scene), user_queries.KEPT)
+    del scene, si
+    gc.collect()
 
 
 @pytest.mark.parametrize("flags", [F.All, int(F.All)], ids=["flags", "int"])
@@ -491,6 +497,16 @@ def test_follow_shape_moves_an_instanced_copys_point_with_its_placement():
     assert np.allclose(dr.grad(si.t), 0.0)
 
 
+def _assert_refused_until_queried_outside(frozen, scene):
+    with pytest.raises(RuntimeError) as refused:  # (dr.freeze's, our ValueError a cause)
+        frozen(scene, _origins(0.0))
+    causes, cause = [], refused.value
+    while cause is not None:
+        causes.append(cause)
+        cause = cause.__cause__
+    assert any(isinstance(c, ValueError) and "once outside" in str(c) for c in causes)
+
+
 def test_a_frozen_function_refuses_a_moved_mesh_until_queried_outside():
     """A mesh's vertices written after the queries were prepared: a replay
     would trace the old Embree scene, so the frozen call says to query the
@@ -509,14 +525,29 @@ def test_a_frozen_function_refuses_a_moved_mesh_until_queried_outside():
     _shots(scene, _origins(0.0))
     _settled(frozen, scene)
     move(1.0)
-    with pytest.raises(RuntimeError) as refused:  # (dr.freeze's, our ValueError its cause)
-        frozen(scene, _origins(0.0))
-    causes, cause = [], refused.value
-    while cause is not None:
-        causes.append(cause)
-        cause = cause.__cause__
-    assert any(isinstance(c, ValueError) and "once outside" in str(c) for c in causes)
+    _assert_refused_until_queried_outside(frozen, scene)
     want = _shots(scene, _origins(0.0))
     assert abs(np.array(want[0])[0] - 3.0) < 1e-5  # (2 before the move)
     got = frozen(scene, _origins(0.0))
     assert np.array_equal(np.array(got[0]), np.array(want[0]))
+
+
+def test_a_frozen_function_refuses_a_moved_instance_until_queried_outside():
+    gc.collect()
+    scene = mi.load_dict({
+        "type": "scene", "group": {"type": "shapegroup", "s": mi_sdf.sphere(0.5).to_dict()},
+        "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"}}})
+    frozen = dr.freeze(_shots)
+    params = mi.traverse(scene)
+
+    def move(dz):
+        params["copy.to_world"] = mi.Transform4f().translate([0.0, 0.0, dz])
+        params.update()
+    move(0.0)
+    _shots(scene, _origins(0.0))
+    _settled(frozen, scene)
+    move(1.0)
+    _assert_refused_until_queried_outside(frozen, scene)
+    want = _shots(scene, _origins(0.0))
+    assert abs(np.array(want[0])[0] - (6.0 - np.sqrt(0.24))) < 1e-5
+    assert np.array_equal(np.array(frozen(scene, _origins(0.0))[0]), np.array(want[0]))
