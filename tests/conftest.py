@@ -8,10 +8,19 @@ import sys
 
 import pytest
 
-import mitsuba as mi
 import mi_sdf  # noqa: F401  (configures libLLVM before the variant is set)
 
-mi.set_variant(os.environ.get("MI_SDF_TEST_VARIANT", "llvm_ad_rgb"))
+
+def pytest_configure(config):
+    """The variant, set before any test module is collected; the command
+    line's checks say in one line why one cannot be used (no GPU, no libLLVM)."""
+    from mi_sdf.apps.errors import CLIError
+    from mi_sdf.apps.scenes import set_variant
+    try:
+        set_variant(os.environ.get("MI_SDF_TEST_VARIANT", "llvm_ad_rgb"))
+    except CLIError as e:
+        raise pytest.UsageError(f"MI_SDF_TEST_VARIANT: {e}") from None
+
 
 sys.path.insert(0, os.path.dirname(__file__))
 
