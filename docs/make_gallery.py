@@ -69,6 +69,10 @@ def render(nodes, path, spp=48):
 
 
 def main():
+    import argparse
+    argparse.ArgumentParser(description=f"Render README's node-reference pictures and the "
+                            f"default scene's into {os.path.relpath(OUT)} (overwriting "
+                            f"them).").parse_args()
     mi.set_variant("llvm_ad_rgb")
     os.makedirs(OUT, exist_ok=True)
     default = os.path.join(os.path.dirname(__file__), "..", "scenes", "default.xml")

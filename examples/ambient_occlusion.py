@@ -112,17 +112,21 @@ def scene_dict(res=128, spp=16, integrator=None, part=PART):
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Ambient occlusion of a CSG part beside a "
                                      "mesh, by an integrator on mi_sdf's exact ray queries.")
-    parser.add_argument("--res", type=int, default=128, help="image width and height")
-    parser.add_argument("--spp", type=int, default=16, help="samples per pixel")
+    parser.add_argument("--res", type=int, default=128,
+                        help="image width and height (default: %(default)s)")
+    parser.add_argument("--spp", type=int, default=16,
+                        help="samples per pixel (default: %(default)s)")
     parser.add_argument("-o", "--output", default=OUTPUT, help="the PNG (default: %(default)s)")
     parser.add_argument("--exr", help="also write the image and its AOVs to this EXR")
     args = parser.parse_args(argv)
-    image = mi.render(mi.load_dict(scene_dict(args.res, args.spp)))
+    scene = mi.load_dict(scene_dict(args.res, args.spp))
+    image = mi.render(scene)
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     mi.util.write_bitmap(args.output, image[..., :3], write_async=False)
     print(f"wrote {os.path.relpath(args.output)}")
     if args.exr:
-        mi.util.write_bitmap(args.exr, image, write_async=False)
+        # (The film's bitmap names its channels: R, G, B, then the AOVs'.)
+        scene.sensors()[0].film().bitmap().write(args.exr)
         print(f"wrote {os.path.relpath(args.exr)}")
 
 
