@@ -26,7 +26,10 @@ the median over rounds of its medians, the ratio to ``analytic`` the
 median of the rounds' ratios. ``analytic`` and ``bvh`` are also timed
 through a frozen render (``mi_sdf.apps.frozen.FrozenRender``, what the CLI's
 passes use: no Python re-tracing per render), on the same loaded scene,
-and every case's load time (``mi.load_dict``) is reported.
+and every case's load time (``mi.load_dict``) is reported. With two spp
+counts a "/spp" row gives each case's cost per sample, from the
+difference of its renders at the largest and smallest count (fixed costs
+cancel), and its ratio to ``analytic``'s.
 
     .venv/bin/python benchmarks/many_sdfs.py [--n 1 16 64 256 1024 4096] [--res 128]
         [--spp 8 1] [--depth 3] [--rounds 2] [--repeats 3] [--cases ...] [--csv FILE]
@@ -242,6 +245,24 @@ def load_times(args):
         print(f"N={n:5d} load (s): " + ", ".join(cells), flush=True)
 
 
+def per_sample_cells(rounds, cols, lo, hi):
+    """Seconds per sample from the difference of the ``hi`` and ``lo`` spp
+    renders (fixed costs cancel) and its ratio to the analytic plain render's
+    (both medians over rounds), one cell per column."""
+    def per_sample(r, c, kind):
+        return (r[c][kind, hi] - r[c][kind, lo]) / (hi - lo)
+    cells = []
+    for c, kind in cols:
+        if rounds[0][c] is None:
+            cells.append(f" {'-':>18s}")
+            continue
+        t = statistics.median(per_sample(r, c, kind) for r in rounds)
+        ratio = statistics.median(per_sample(r, c, kind) / per_sample(r, "analytic", "plain")
+                                  for r in rounds)
+        cells.append(f" {t * 1e3:7.2f}ms ({ratio:5.2f})")
+    return "".join(cells)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, nargs="+", default=[1, 16, 64, 256, 1024, 4096])
@@ -281,12 +302,16 @@ def main():
                                           for r in rows[n])
                 cells.append(f" {t:9.3f} ({ratio:5.2f})")
             print(f"{n:5d} {spp:4d}" + "".join(cells), flush=True)
+        if len(set(args.spp)) > 1:
+            print(f"{n:5d} {'/spp':>4s}" + per_sample_cells(rows[n], cols, min(args.spp),
+                                                          max(args.spp)), flush=True)
         loads = [f"{c} {statistics.median(r[c]['load'] for r in rows[n]):.2f}"
                  for c in cases if rows[n][0][c] is not None]
         print(f"{n:5d} load (s): " + ", ".join(loads), flush=True)
         if args.csv:
             write_csv(args.csv, rows, cases, args.spp)
-    print("(* frozen: mi_sdf.apps.frozen.FrozenRender; ratios against the plain analytic render)")
+    print("(* frozen: mi_sdf.apps.frozen.FrozenRender; ratios against the plain analytic render;"
+          " /spp: time per sample from the largest and smallest spp, its ratio per sample)")
 
 
 if __name__ == "__main__":
