@@ -149,8 +149,9 @@ def output_paths(command, scenes, output):
             main = output
         if command == "render":
             if not main.lower().endswith(".exr"):
-                raise CLIError(f"-o must name an .exr file (the PNG is written beside it), "
-                               f"got {output!r}")
+                raise CLIError(f"-o must name an .exr file (the PNG is written beside it) or a "
+                               f"folder, written with a trailing '/' if it does not exist yet "
+                               f"(created), got {output!r}")
             files = (main, os.path.splitext(main)[0] + ".png")
         else:
             files = (main, None)
