@@ -5,7 +5,10 @@ The same algorithm and operations as Mitsuba's ``BoundingBox3f.ray_intersect``
 are the same bits. It exists because Mitsuba's own binding cannot be used
 across variants: ``llvm_ad_rgb`` and ``llvm_ad_spectral`` share one
 ``BoundingBox3f`` type, whose ``ray_intersect`` accepts only the ``Ray3f`` of
-the variant that was set first.
+the variant that was set first. (The ray-CSG intervals have their own
+slabs, :func:`mi_sdf.core.intervals.slab`: intervals in the node's frame,
+with empty ones as (inf, -inf); the bounds the tracer and the hierarchy clip
+rays to keep Mitsuba's bits here.)
 """
 
 from __future__ import annotations
