@@ -60,7 +60,7 @@ ensure_venv() {
         say "upgrading pip"
         .venv/bin/python -m pip install -q --upgrade pip >>"$log" 2>&1 ||
             { tail -n 20 "$log" >&2; die "pip upgrade failed (log: $log)"; }
-        say "installing mi_sdf and its dependencies into .venv (pip: mitsuba, drjit, numpy, OpenEXR, pytest, hypothesis, matplotlib, scikit-image, trimesh, dask distributed)"
+        say "installing mi_sdf and its dependencies into .venv (pip: mitsuba, drjit, numpy, OpenEXR, pytest, hypothesis, matplotlib, scikit-image, trimesh, fast-simplification, libigl, dask distributed)"
         .venv/bin/python -m pip install -q -e '.[test,plots,mesh,cluster]' >>"$log" 2>&1 ||
             { tail -n 20 "$log" >&2; die "pip install failed (log: $log)"; }
         touch "$stamp"
