@@ -46,6 +46,8 @@ BAD = [
     (lambda: mi_sdf.union(mi_sdf.sphere()), ValueError, r"union\(\).*at least 2"),
     (lambda: mi_sdf.union(mi_sdf.sphere(), 3.0), TypeError, r"union\(\).*SDF node"),
     (lambda: mi_sdf.sphere(radius=1, colour=2), TypeError, r"sphere\(\).*'colour'"),
+    (lambda: mi_sdf.sphere().set_params({"radus": 2}), TypeError,
+     r"sphere\(\).*'radus'.*parameters: radius, center"),
     (lambda: mi_sdf.trace(mi_sdf.sphere(), None, eps=0), ValueError, r"trace\(\).*'eps'"),
     (lambda: mi_sdf.trace(mi_sdf.sphere(), None, max_iter=0), ValueError, r"trace\(\).*'max_iter'"),
     (lambda: mi_sdf.trace(mi_sdf.sphere(), None, method="magic"), ValueError, r"trace\(\).*'method'"),

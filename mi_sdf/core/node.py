@@ -122,7 +122,8 @@ class Node:
         and kernels read the array itself. ``kernel`` (default None)
         optionally gives the kernel value of a parameter whose host value
         was computed more precisely on the host (folded transforms). Raises
-        ValueError or TypeError naming the parameter; ``exact`` and
+        ValueError or TypeError naming the parameter (TypeError for a name
+        the node does not have); ``exact`` and
         ``lipschitz`` are recomputed.
 
         Example: ``s = mi_sdf.sphere(); s.set_params({"radius": 2.0})``"""
@@ -130,7 +131,8 @@ class Node:
         new, new_kernel = dict(self.p), dict(self._kernel)
         for name, value in values_.items():
             if name not in self.PARAMS:
-                raise KeyError(f"{func}: no parameter '{name}'")
+                raise TypeError(f"{func}(): no parameter '{name}' "
+                                 f"(its parameters: {', '.join(self.PARAMS)})")
             check = self.PARAMS[name][0]
             kind = values.kind_of(check)
             new[name] = check(func, name, kind.host(value))
