@@ -2,9 +2,10 @@
 ray-CSG, with refinement or a relative threshold) x eps on exact, CSG, wedge,
 smooth, twisted and thin-feature scenes.
 
-    .venv/bin/python benchmarks/accuracy_vs_time.py [--quick] [--out benchmarks/results]
+    .venv/bin/python benchmarks/accuracy_vs_time.py [--quick] [--out FOLDER]
 
-Writes ``accuracy_vs_time.csv`` and the plots ``pareto.png``,
+Writes, into benchmarks/results (a ``--quick`` run: out/accuracy_vs_time),
+``accuracy_vs_time.csv`` and the plots ``pareto.png``,
 ``wedge_iterations.png``, ``bound_ratio.png`` and ``heatmaps.png``; prints a
 summary table. Time per ray is the median of warm repeats (compiled kernel
 reused); the compile is timed apart (first call).
@@ -408,12 +409,19 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--res", type=int, default=256, help="rays per scene: res x res")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--quick", action="store_true", help="128x128 rays, 3 repeats")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    ap.add_argument("--quick", action="store_true",
+                    help="128x128 rays, 3 repeats, into out/accuracy_vs_time/ unless --out says")
+    ap.add_argument("--out", default=None,
+                    help="folder of the table and plots (default: benchmarks/results, the "
+                         "committed ones; a quick run leaves them alone)")
     ap.add_argument("--variant", default="llvm_ad_rgb")
     args = ap.parse_args()
     if args.quick:
         args.res, args.repeats = 128, 3
+    if args.out is None:
+        here = os.path.dirname(os.path.abspath(__file__))
+        args.out = (os.path.join(here, "..", "out", "accuracy_vs_time") if args.quick
+                    else os.path.join(here, "results"))
     mi.set_variant(args.variant)
     os.makedirs(args.out, exist_ok=True)
     rows = measure(args)
