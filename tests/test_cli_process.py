@@ -134,6 +134,18 @@ def test_errors_are_one_line_each_without_traceback(tmp_path):
     assert _tree(tmp_path) == sorted(BAD_NODES)
 
 
+@pytest.mark.parametrize("args,says", [
+    (["render", "scenes/default.xml", "--spp", "abc"], "mi-sdf render: error: argument --spp"),
+    (["rendr"], "invalid choice: 'rendr'"),
+    ([], "required: COMMAND"),
+])
+def test_a_command_line_mistake_is_one_line(args, says):
+    run = _run(args, cwd=REPO)
+    assert run.returncode == 2 and run.stdout == ""
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0] and "-h' lists the options" in lines[0], run.stderr
+
+
 def test_version():
     run = _run(["--version"])
     assert run.returncode == 0 and run.stdout.startswith("mi-sdf 0.1.0 (mitsuba 3.9.1")

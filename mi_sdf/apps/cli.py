@@ -475,11 +475,19 @@ def _add_bake(sub):
     b.set_defaults(func=bake_one, quiet=True)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a command-line error is one line (with where to read
+    the options) instead of the usage block and the error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} ('{self.prog} -h' lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``mi-sdf`` parser: one sub-command per job, each sub-parser's
     ``func`` the function that runs it for one scene."""
-    p = argparse.ArgumentParser(prog="mi-sdf", description=DESCRIPTION, epilog=EPILOG,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="mi-sdf", description=DESCRIPTION, epilog=EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=_version(),
                    help="print the versions of mi-sdf, Mitsuba and Dr.Jit, and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",

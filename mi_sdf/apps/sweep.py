@@ -201,6 +201,8 @@ class SceneSpec:
     spp: int = None
     method: str = None
     defines: tuple = ()
+    # The file as the user named it, for messages (workers need ``path``).
+    shown: str = dataclasses.field(default="", compare=False)
 
     @classmethod
     def of(cls, scene, variant="auto", resolution=None, spp=None, method=None, defines=()):
@@ -214,14 +216,14 @@ class SceneSpec:
             except ValueError as e:
                 raise SweepError(str(e)) from None
         return cls(path, variant, tuple(resolution) if resolution else None, spp, method,
-                   tuple(defines))
+                   tuple(defines), os.fspath(scene))
 
     def load(self):
         try:
             return scenes.load_scene(self.path, self.variant, self.resolution, quiet=True,
                                      method=self.method, spp=self.spp, params=self.defines)
         except CLIError as e:
-            raise SweepError(str(e)) from None
+            raise SweepError(str(e).replace(self.path, self.shown or self.path)) from None
 
 
 def sweepable(params):
@@ -451,7 +453,7 @@ class Sweep:
         if not settings:
             raise SweepError("nothing to sweep: give at least one --set KEY=START:STOP:COUNT")
         self.spec = SceneSpec.of(scene, variant, resolution, spp, method, defines)
-        path = self.spec.path
+        path = self.spec.shown
         self.settings, self.zipped, self.seed = settings, zipped, seed
         self.name = os.path.splitext(os.path.basename(path))[0]
         self.folder = output
