@@ -114,6 +114,28 @@ def test_writing_to_world_moves_the_surface_for_every_integrator(integrator):
     np.testing.assert_allclose(moved, placed, rtol=1e-5, atol=1e-5)
 
 
+def test_a_scale_written_into_to_world_sizes_eps_and_band_as_loading_scaled_does():
+    """The default eps and sdf_prb's band are fractions of the part's size:
+    scaled after loading, the part is traced as one loaded at that scale
+    (a hart-traced part's hits depend on eps); an eps the scene sets stays."""
+    scaled = T().translate([0.1, 0, 0]).scale(2.5)
+    node = mi_sdf.capsule()
+    (moved, params), (placed, _) = _traverse(node, method="hart"), \
+        _traverse(node, method="hart", to_world=scaled)
+    params["part.to_world"] = scaled
+    params.update()
+    a, b = _shape(moved), _shape(placed)
+    assert a.eps == pytest.approx(b.eps, rel=1e-6) and a.eps > 2 * _shape(_traverse(node)[0]).eps
+    assert a.diagonal == pytest.approx(b.diagonal, rel=1e-6)
+    ray = mi.Ray3f(mi.Point3f(np.linspace(-0.3, 0.3, 64), 0.2, -6), mi.Vector3f(0, 0, 1))
+    np.testing.assert_allclose(mi_sdf.ray_intersect(moved, ray).t,
+                               mi_sdf.ray_intersect(placed, ray).t, rtol=1e-7)
+    given, params = _traverse(node, eps=1e-4)
+    params["part.to_world"] = scaled
+    params.update()
+    assert _shape(given).eps == 1e-4
+
+
 def test_writing_to_world_moves_the_meshed_proxy_with_the_part():
     scene, params = _traverse(PART)
     shape = _shape(scene)

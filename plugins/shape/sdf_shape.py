@@ -167,9 +167,12 @@ class SDFShape(mi.Mesh):
             self._check_ids()
             self.root = self._placed()
             bounds = tracing.bounded_box(self.root, "sdf")
-            #: Size of the part (the bounding-box diagonal, at load time): the
-            #: unit of the default eps and of the silhouette band of sdf_prb.
+            #: Size of the part (the bounding-box diagonal): the unit of the
+            #: default eps and of the silhouette band of sdf_prb. Both follow a
+            #: scale written into to_world later (:meth:`_follow_scale`).
             self.diagonal = tracing.bbox_diagonal(bounds)
+            self._sized = (self.diagonal, settings["eps"] is None,
+                           _linear_scale(self._placement_matrix()))
             if settings["eps"] is None:
                 settings["eps"] = tracing.default_eps(self.root, "sdf")
             self.eps, self.max_iter, method = tracing.check_settings(
@@ -179,6 +182,7 @@ class SDFShape(mi.Mesh):
                 if not isinstance(settings[flag], bool):
                     raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
                                     f"got {settings[flag]!r}")
+            self._load_eps = self.eps
             self.settings = {"eps": self.eps, "max_iter": self.max_iter,
                              "omega": float(settings["omega"]),
                              "relative": settings["relative"], "refine": settings["refine"]}
@@ -339,6 +343,7 @@ class SDFShape(mi.Mesh):
         self.root = placed
         if not changed:
             return  # (a BSDF parameter, or the same values: the surface did not move)
+        self._follow_scale()
         # Only the placement of the whole part changed: its proxy moves with it.
         placing = {id(self.placement)} | ({id(self.tree)} if isinstance(self.tree, Transform)
                                           else set())
@@ -355,6 +360,17 @@ class SDFShape(mi.Mesh):
             self._proxy_stale, self._proxy_moved = True, None
         else:
             self.refresh_proxy()
+
+    def _follow_scale(self):
+        """Scale the size and, unless the scene set it, the eps by how much
+        the placement has scaled the part since loading: a part scaled up
+        tenfold is traced and differentiated as one loaded ten times larger.
+        (Rotations and translations leave both as they are.)"""
+        diagonal, default_eps, scale = self._sized
+        ratio = _linear_scale(self._placement_matrix()) / scale
+        self.diagonal = diagonal * ratio
+        if default_eps:
+            self.eps = self.settings["eps"] = self._load_eps * ratio
 
     def refresh_proxy(self):
         """Make the proxy follow the parameters (:func:`.proxy.refit`: a
@@ -558,6 +574,12 @@ def _normal_motion(node, x):
 def _local_key(path, name):
     """A parameter's key below the shape's id (``to_world``, ``root.0.radius``)."""
     return f"{path}.{name}" if path else name
+
+
+def _linear_scale(matrix):
+    """The mean scale factor of a 4x4 map: the cube root of its linear
+    part's |determinant| (the factor itself for a similarity)."""
+    return float(abs(np.linalg.det(np.asarray(matrix)[:3, :3]))) ** (1.0 / 3.0)
 
 
 def _same(a, b):
