@@ -20,6 +20,8 @@ Primitives (exact SDFs, Lipschitz bound 1, unless noted)::
     plane(normal, offset)                        half-space n.p <= offset; unbounded
     octahedron(size, center)                     regular octahedron
     ellipsoid(radii, center)                     a bound, not exact
+    grid(values | filename, to_world)            sampled distances (a .vol file or
+                                                 an array) over the unit cube; a bound
 
 Set operations (bounds; Lipschitz bound the largest of the operands')::
 
@@ -71,6 +73,7 @@ from mi_sdf.core.primitives import (box, capped_cone, capped_cylinder, capsule, 
                          infinite_cylinder, octahedron, plane, rounded_box, sphere, torus)
 from mi_sdf.core.operations import (complement, difference, intersection, offset, shell,  # noqa: E402
                          smooth_difference, smooth_intersection, smooth_union, union)
+from mi_sdf.core.grid import grid  # noqa: E402
 from mi_sdf.core.transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
 from mi_sdf.core.tracing import TraceResult, trace  # noqa: E402
 from mi_sdf.apps.sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.apps.sweep in imports)
@@ -82,7 +85,7 @@ __all__ = [
     "Node", "TraceResult", "trace", "sweep",
     "ray_intersect", "ray_test", "spawn_ray", "spawn_ray_to",
     "box", "capped_cone", "capped_cylinder", "capsule", "ellipsoid", "infinite_cylinder",
-    "octahedron", "plane", "rounded_box", "sphere", "torus",
+    "octahedron", "plane", "rounded_box", "sphere", "torus", "grid",
     "complement", "difference", "intersection", "offset", "shell", "smooth_difference",
     "smooth_intersection", "smooth_union", "union",
     "bend", "elongate", "repeat", "rotate", "scale", "transform", "translate", "twist",

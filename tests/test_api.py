@@ -37,13 +37,15 @@ def test_factory_defaults_are_the_params_defaults(type_name):
     spec = inspect.signature(_factory(cls)).parameters
     for name, (_, default) in cls.PARAMS.items():
         assert name in spec, f"{cls.TYPE}(): no parameter {name!r}"
-        if default is mi_sdf.Node.REQUIRED:
-            assert spec[name].default is inspect.Parameter.empty
+        if default is mi_sdf.Node.REQUIRED:  # (None: the factory takes an alternative, a file)
+            assert spec[name].default in (inspect.Parameter.empty, None)
         else:
             assert spec[name].default == default, name
 
 
-@pytest.mark.parametrize("type_name", sorted(t for t, c in NODE_TYPES.items() if c.PARAMS))
+@pytest.mark.parametrize("type_name", sorted(
+    t for t, c in NODE_TYPES.items()
+    if c.PARAMS and all(d is not mi_sdf.Node.REQUIRED for _, d in c.PARAMS.values())))
 def test_python_and_the_scene_format_make_the_same_default_node(type_name):
     cls = NODE_TYPES[type_name]
     children = [_child() for _ in range(cls.ARITY[0])]

@@ -125,6 +125,33 @@ def matrix4(func, name, value):
     return tuple(float(x) for x in m.ravel())
 
 
+def grid_values(func, name, value):
+    """A grid of signed distances: a 3D array (nz, ny, nx), x fastest as in
+    Mitsuba's ``VolumeGrid`` (a trailing channel axis of 1 is dropped), at
+    least 2 samples along each axis, every value finite -> a read-only
+    float32 numpy array."""
+    try:
+        array = np.array(value, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise TypeError(f"{func}(): parameter '{name}' must be an array of numbers, "
+                        f"got {type(value).__name__}") from None
+    if array.ndim == 4 and array.shape[3] == 1:
+        array = array[..., 0]
+    if array.ndim != 3:
+        raise ValueError(f"{func}(): parameter '{name}' must be a 3D grid (nz, ny, nx), "
+                         f"got shape {array.shape}")
+    if min(array.shape) < 2:
+        raise ValueError(f"{func}(): parameter '{name}' needs at least 2 samples along "
+                         f"each axis, got shape {array.shape}")
+    bad = np.count_nonzero(~np.isfinite(array))
+    if bad:
+        raise ValueError(f"{func}(): parameter '{name}' has {bad} non-finite value(s) "
+                         f"(NaN or infinity)")
+    array = np.ascontiguousarray(array)
+    array.flags.writeable = False
+    return array
+
+
 def node(func, name, value):
     """A child node of the SDF tree."""
     from mi_sdf.core.node import Node

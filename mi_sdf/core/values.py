@@ -14,6 +14,8 @@ Every parameter has two faces:
 
 A :class:`Kind` converts between the faces and to the scene format; the
 validators of :mod:`mi_sdf.core.validate` each have one (:func:`kind_of`).
+A grid's samples are one parameter of the :class:`TensorKind`: a read-only
+float32 numpy array on the host, an ``mi.TensorXf`` in kernels.
 """
 
 import numbers
@@ -111,11 +113,42 @@ class Kind:
             return value
 
 
+class TensorKind(Kind):
+    """An array of values (a grid's samples): a read-only float32 numpy
+    array on the host (what the validator returns), ``mi.TensorXf`` of the
+    same shape in kernels and in ``mi.traverse``, where a gradient on it is
+    a gradient per sample."""
+
+    def host(self, value):
+        if is_jit(value):
+            return np.array(dr.detach(value), dtype=np.float32)
+        return value
+
+    def kernel(self, host, opaque=True):
+        value = mi.TensorXf(np.asarray(host, dtype=np.float32))
+        if opaque:
+            dr.make_opaque(value)
+        return value
+
+    def adopt(self, value):
+        if not isinstance(value, mi.TensorXf):
+            value = mi.TensorXf(value)
+        dr.make_opaque(value)
+        return value
+
+    def scene(self, host):
+        return mi.TensorXf(np.asarray(host, dtype=np.float32))
+
+    def from_properties(self, value):
+        return value
+
+
 SCALAR = Kind("scalar", "Float")
 POINT = Kind("point", "Point3f")
 VECTOR = Kind("vector", "Vector3f")
 COUNTS = Kind("counts", "Vector3f", differentiable=False)
 MATRIX = Kind("matrix", "Transform4f")
+TENSOR = TensorKind("tensor", "TensorXf")
 
 _KINDS = {
     validate.real: SCALAR, validate.positive: SCALAR, validate.non_negative: SCALAR,
@@ -124,6 +157,7 @@ _KINDS = {
     validate.nonzero_vector3: VECTOR,
     validate.count3: COUNTS,
     validate.matrix4: MATRIX,
+    validate.grid_values: TENSOR,
 }
 
 

@@ -15,18 +15,23 @@ id>.<node id>.<param>`` (:meth:`mi_sdf.core.node.Node.named`). Example::
         </texture>
         <bsdf type="diffuse"/>
     </shape>
+
+A grid leaf (``sdf_grid``, :mod:`mi_sdf.core.grid`) takes a ``filename``
+(``<string name="filename" value="shape.vol"/>``, a Mitsuba volume file,
+resolved as Mitsuba resolves its own file names) or, in a dict scene,
+``values`` (an ``mi.TensorXf`` of shape (nz, ny, nx)).
 """
 
 import mitsuba as mi
 
-from mi_sdf.core import operations, primitives, transforms, validate, values
+from mi_sdf.core import grid, operations, primitives, transforms, validate, values
 from mi_sdf.core.node import Node
 from mi_sdf.core.transforms import Transform
 
 #: Scene-format name -> core node class.
 NODE_TYPES = {
     f"sdf_{cls.TYPE}": cls
-    for module in (primitives, operations, transforms)
+    for module in (primitives, operations, transforms, grid)
     for cls in vars(module).values()
     if isinstance(cls, type) and issubclass(cls, Node) and cls.TYPE
 }

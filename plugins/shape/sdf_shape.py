@@ -414,6 +414,8 @@ class SDFShape(mi.Mesh):
             if not np.array_equal(np.ravel(np.asarray(host, dtype=float)),
                                   np.ravel(np.asarray(node.p[name], dtype=float))):
                 shown = host.tolist() if isinstance(host, np.ndarray) else host  # (one line)
+                if isinstance(host, np.ndarray) and host.size > 16:  # (a grid's samples)
+                    shown = f"<array of shape {host.shape}>"
                 changed.append(f"parameter '{self._key(path, name)}' = {shown}")
         return ", ".join(changed) + ": " if changed else ""
 

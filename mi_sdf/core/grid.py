@@ -1,0 +1,182 @@
+"""The grid leaf: a signed distance sampled on a regular grid, with the
+meaning Mitsuba's ``sdfgrid`` shape gives it.
+
+The grid spans the unit cube [0, 1]³ of its local space; sample (i, j, k)
+of an (nz, ny, nx) array (x fastest, as in a ``.vol`` file and
+``mi.VolumeGrid``) sits at the lattice point (i / (nx - 1), j / (ny - 1),
+k / (nz - 1)), the samples on the cube's faces included, and the field
+between them is the trilinear interpolant of its cell's eight samples: the
+surface ``sdfgrid`` intersects (its voxels are these cells, its normals
+the interpolant's gradient). Values are distances in those local units;
+a transform places and scales the cube.
+
+Outside the cube the field is max(grid(clamp(p)), box(p)), the box being
+the exact distance to the cube: positive, at least the distance to the
+cube, so that the leaf bounds the distance to its surface everywhere and
+unions with far parts trace correctly. Inside it the same max keeps the
+surface of the interpolant and closes a solid that reaches the cube's
+faces (negative samples there) by those faces. Its Lipschitz bound is
+computed from the samples (:func:`lipschitz_bound`), at least 1 (the
+box's); it is not exact.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from mi_sdf.core import grid_file
+from mi_sdf.core import validate as v
+from mi_sdf.core.node import Node, opaque, scalar_bbox
+from mi_sdf.core.primitives import _box_eval_grad
+
+
+def lipschitz_bound(values: np.ndarray) -> float:
+    """The largest |∇f| of the trilinear interpolant of ``values`` (nz, ny,
+    nx) over the unit cube. In a cell, ∂f/∂x is bilinear in (y, z) and
+    constant in x, and so on: |∇f|² is a sum of squares of functions linear
+    in each coordinate, convex in each, so its largest value is at one of
+    the cell's corners, where ∇f is the three slopes of the cell's edges
+    that meet there."""
+    v64 = np.asarray(values, dtype=np.float64)
+    nz, ny, nx = v64.shape
+    sx = np.diff(v64, axis=2) * (nx - 1)  # (nz, ny, nx - 1): edges along x
+    sy = np.diff(v64, axis=1) * (ny - 1)
+    sz = np.diff(v64, axis=0) * (nz - 1)
+    largest = 0.0
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):  # the corner (x + a, y + b, z + c) of every cell
+                gx = sx[c:c + nz - 1, b:b + ny - 1, :]
+                gy = sy[c:c + nz - 1, :, a:a + nx - 1]
+                gz = sz[:, b:b + ny - 1, a:a + nx - 1]
+                largest = max(largest, float(np.max(gx * gx + gy * gy + gz * gz)))
+    return float(np.sqrt(largest))
+
+
+def _lerp(a, b, w):
+    return dr.fma(w, b - a, a)
+
+
+class Grid(Node):
+    """A signed distance grid over the unit cube: the node of :func:`grid`.
+
+    ``Grid(values=array)`` or ``Grid(filename="shape.vol")`` (one of the
+    two); ``filename`` is kept as ``self.filename`` (None for an array)."""
+    TYPE = "grid"
+    PARAMS = {"values": (v.grid_values, Node.REQUIRED)}
+
+    def __init__(self, values=None, filename=None):
+        if (values is None) == (filename is None):
+            raise TypeError("grid(): give one of 'values' (an array) and 'filename' "
+                            "(a .vol file)")
+        self.filename = filename
+        if filename is not None:
+            values = grid_file.read(filename)
+        super().__init__(values=values)
+
+    def _properties(self):
+        return False, max(lipschitz_bound(self.p["values"]), 1.0)
+
+    def _structure(self):
+        return self.p["values"].shape
+
+    def shape(self) -> tuple[int, int, int]:
+        """(nz, ny, nx), the samples along z, y and x."""
+        return self.p["values"].shape
+
+    def _lattice(self):
+        """Kernel inputs: the cells along x, y, z, and the index strides
+        of y and z in the flat samples."""
+        def make():
+            nz, ny, nx = self.p["values"].shape
+            return (opaque((nx - 1, ny - 1, nz - 1), mi.Vector3f),
+                    opaque(nx, mi.UInt32), opaque(nx * ny, mi.UInt32))
+        return self.derived("lattice", make)
+
+    def _prepare(self):
+        self._lattice()
+
+    def interpolate(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
+        """The trilinear interpolant at the local point ``p`` clamped to the
+        cube, and its gradient (zero along an axis on which ``p`` lies
+        outside), with the derivatives of the samples (``mi.traverse``)."""
+        cells, nx, nxy = self._lattice()
+        u = dr.clip(p, 0.0, 1.0) * cells
+        i = dr.minimum(dr.floor(u), cells - 1.0)
+        w = u - i
+        base = mi.UInt32(i.x) + nx * mi.UInt32(i.y) + nxy * mi.UInt32(i.z)
+        data = self.v["values"].array
+
+        def at(dx, dy, dz):
+            return dr.gather(mi.Float, data, base + (dx + dy * nx + dz * nxy))
+
+        c = [[[at(x, y, z) for x in (0, 1)] for y in (0, 1)] for z in (0, 1)]  # c[z][y][x]
+        along_x = [[_lerp(c[z][y][0], c[z][y][1], w.x) for y in (0, 1)] for z in (0, 1)]
+        along_y = [_lerp(along_x[z][0], along_x[z][1], w.y) for z in (0, 1)]
+        value = _lerp(along_y[0], along_y[1], w.z)
+        d_x = _lerp(_lerp(c[0][0][1] - c[0][0][0], c[0][1][1] - c[0][1][0], w.y),
+                    _lerp(c[1][0][1] - c[1][0][0], c[1][1][1] - c[1][1][0], w.y), w.z)
+        d_y = _lerp(along_x[0][1] - along_x[0][0], along_x[1][1] - along_x[1][0], w.z)
+        d_z = along_y[1] - along_y[0]
+        inside = [(p[k] >= 0.0) & (p[k] <= 1.0) for k in range(3)]
+        grad = mi.Vector3f(*(dr.select(inside[k], d * cells[k], 0.0)
+                             for k, d in enumerate((d_x, d_y, d_z))))
+        return value, grad
+
+    def eval_grad(self, p):
+        value, grad = self.interpolate(p)
+        box, box_grad = _box_eval_grad(p - 0.5, mi.Vector3f(0.5))
+        on_grid = value >= box
+        return dr.select(on_grid, value, box), dr.select(on_grid, grad, box_grad)
+
+    def bbox(self, dilation=0.0):
+        # f >= the distance to the cube: {f <= dilation} lies in the cube grown by it.
+        r = max(dilation, 0.0)
+        return scalar_bbox((-r,) * 3, (1.0 + r,) * 3)
+
+    def to_node_dict(self):
+        return {"type": f"sdf_{self.TYPE}", "values": mi.TensorXf(self.p["values"])}
+
+    def __repr__(self):
+        nz, ny, nx = self.p["values"].shape
+        source = f", filename={self.filename!r}" if self.filename else ""
+        return f"grid(values=<float32 {nz}x{ny}x{nx}>{source})"
+
+
+def grid(values: np.ndarray | mi.TensorXf | None = None, filename: str | None = None,
+         **placement: Any) -> Node:
+    """A signed distance grid as a leaf (``sdf_grid``), read as Mitsuba's
+    ``sdfgrid`` reads it: the grid spans the unit cube [0, 1]³ of its local
+    space, samples at the lattice points (the faces' included), trilinear
+    in between; values are distances in those units.
+
+    Parameters:
+        values: an array (nz, ny, nx) of signed distances (x fastest, as
+            ``mi.VolumeGrid`` holds it; (nz, ny, nx, 1) is taken too), at
+            least 2 along each axis, all finite; or
+        filename: a Mitsuba volume file (``.vol``) of one channel.
+        placement: optionally ``to_world``, the 4x4 affine map that places
+            the unit cube (:func:`mi_sdf.transform`).
+
+    Not exact; Lipschitz bound from the samples (the largest gradient
+    norm of the interpolant over its cells, at least 1); its bounds are
+    its cube; marched in ray-CSG. In a scene its samples are the
+    ``mi.traverse`` tensor ``<shape id>.<path>.values``.
+
+    Example: ``mi_sdf.grid(values=[[[1, 1], [1, -1]], [[1, 1], [1, 1]]], to_world=mi.ScalarTransform4f().scale(2))``
+    """
+    unknown = set(placement) - {"to_world"}
+    if unknown:
+        raise TypeError(f"grid(): unknown parameter(s) {sorted(unknown)}; expected "
+                        f"['filename', 'to_world', 'values']")
+    node = Grid(values=values, filename=filename)
+    if "to_world" in placement:
+        return node.transform(placement["to_world"])
+    return node
+
+
+grid.node_class = Grid
