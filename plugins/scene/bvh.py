@@ -23,6 +23,8 @@ from mi_sdf.core.raybox import ray_box
 
 #: ``leaf`` of an inner node.
 INNER = 0xFFFFFFFF
+#: 32-bit words per entry of the walked arrays (a power of two: one packet load).
+NODE_WORDS = 8
 #: Inner boxes are widened by this fraction of their size (plus a float32
 #: ulp of their coordinates), so that rounding in the slab test can never
 #: miss a parent whose child the same ray hits.
@@ -106,11 +108,16 @@ class PlacementBVH:
             order += o
             skip += [octant * self.size + k for k in s]
         lo_all, hi_all = np.array(tree.lo)[order], np.array(tree.hi)[order]
+        leaf = [INNER if tree.leaf[n] < 0 else tree.leaf[n] for n in order]
+        # One entry is NODE_WORDS 32-bit words, read by one packet gather:
+        # its box (min, max), its skip and its placement (the bits of UInt32s).
+        words = np.concatenate([lo_all.astype(np.float32).view(np.uint32),
+                                hi_all.astype(np.float32).view(np.uint32),
+                                np.array(skip, dtype=np.uint32)[:, None],
+                                np.array(leaf, dtype=np.uint32)[:, None]], axis=1)
         # (From lists, not numpy memory: see placements.PlacementTable.)
-        self._lo = mi.Point3f(*lo_all.astype(np.float32).T.tolist())
-        self._hi = mi.Point3f(*hi_all.astype(np.float32).T.tolist())
-        self._skip = mi.UInt32(skip)
-        self._leaf = mi.UInt32([INNER if tree.leaf[n] < 0 else tree.leaf[n] for n in order])
+        self._nodes = dr.reinterpret_array(mi.Float, mi.UInt32(words.ravel().tolist()))
+        dr.eval(self._nodes)
 
     def start(self, ray):
         """The first entry for ``ray`` (that of the tree of its octant) and
@@ -130,14 +137,16 @@ class PlacementBVH:
 
         def body(cursor, k, t_k, found):
             live = active & ~found & (cursor < end)
-            box = mi.BoundingBox3f(dr.gather(mi.Point3f, self._lo, cursor, live),
-                                   dr.gather(mi.Point3f, self._hi, cursor, live))
+            node = dr.gather(mi.ArrayXf, self._nodes, cursor, live,
+                             shape=(NODE_WORDS, dr.width(cursor)))
+            box = mi.BoundingBox3f(mi.Point3f(node[0], node[1], node[2]),
+                                   mi.Point3f(node[3], node[4], node[5]))
             hit, t0, t1 = ray_box(box, ray.o, ray.d)
             t0 = dr.maximum(t0, 0.0)
             enter = live & hit & (t1 >= 0) & (t0 < t_best)
-            leaf = dr.gather(mi.UInt32, self._leaf, cursor, live)
+            leaf = dr.reinterpret_array(mi.UInt32, node[7])
             take = enter & (leaf != INNER)
-            skip = dr.gather(mi.UInt32, self._skip, cursor, live & ~enter)
+            skip = dr.reinterpret_array(mi.UInt32, node[6])
             return (dr.select(enter, cursor + 1, skip), dr.select(take, leaf, k),
                     dr.select(take, t0, t_k), found | take)
 
