@@ -112,10 +112,16 @@ def test_obj_and_stl_round_trip_through_trimesh(tmp_path, fmt):
     path = tmp_path / f"part.{fmt}"
     write_mesh(mesh, str(path))
     back = trimesh.load(str(path), force="mesh")
-    v, f, _ = mesh_arrays(mesh)
+    v, f, n = mesh_arrays(mesh)
+    assert len(back.faces) == len(f)
+    # Split along its creases, the mesh is closed by position.
+    back.merge_vertices(merge_tex=True, merge_norm=True)
     assert back.is_watertight and back.is_winding_consistent
     assert back.volume == pytest.approx(signed_volume(v, f), rel=1e-5)
-    assert len(back.faces) == len(f)
+    if fmt == "obj":  # (OBJ keeps the vertex normals, a crease's copies each their own)
+        lines = path.read_text().splitlines()
+        vn = np.array([line.split()[1:] for line in lines if line.startswith("vn ")], float)
+        assert np.allclose(vn, n, atol=1e-5)
 
 
 def test_unknown_extension_is_refused_and_writes_nothing(tmp_path):

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.core import meshing
+from mi_sdf.core import meshing, meshing_creases
+from mi_sdf.core.meshing_topology import is_closed_manifold, weld
 from mi_sdf.apps.mesh_files import mesh_arrays
 
 
@@ -68,8 +69,10 @@ def blobs():
 
 @pytest.mark.parametrize("name", sorted(PARTS))
 def test_closed_and_outward(name):
+    """Split along its creases, the mesh is closed by position: welded, a
+    closed, outward, consistently oriented manifold."""
     node = PARTS[name]()
-    vertices, triangles, _ = arrays(node.to_mesh(resolution=24))
+    vertices, triangles = weld(*arrays(node.to_mesh(resolution=24))[:2])
     directed = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     # Closed: every edge is in exactly two triangles ...
     _, count = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
@@ -249,12 +252,70 @@ def test_marching_cubes_is_closed_and_outward():
 
 
 def test_vertex_normals_are_the_analytic_gradient():
+    """Without the crease split, and on a smooth surface with it."""
     node = carved_corner().scale((1.0, 2.0, 0.5))  # a bound: |gradient| != 1
-    vertices, _, normals = arrays(node.to_mesh(resolution=16))
-    _, g = meshing.evaluate_grad(node, vertices)
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    assert np.allclose(normals, g, atol=1e-5)
-    assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+    ball = mi_sdf.sphere().scale((1.0, 2.0, 0.5))
+    for part, creases in [(node, False), (ball, True)]:
+        vertices, _, normals = arrays(part.to_mesh(resolution=16, creases=creases))
+        _, g = meshing.evaluate_grad(part, vertices)
+        g /= np.linalg.norm(g, axis=1, keepdims=True)
+        assert np.allclose(normals, g, atol=1e-5)
+        assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+
+
+def face_normals(vertices, triangles):
+    n = np.cross(vertices[triangles[:, 1]] - vertices[triangles[:, 0]],
+                 vertices[triangles[:, 2]] - vertices[triangles[:, 0]])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("name, resolution", [("box", 12), ("cube", 8), ("cube_oblique", 12),
+                                              ("box", 32)])
+def test_normals_on_each_side_of_a_box_edge_are_its_faces_normals(name, resolution):
+    """Every corner of a face lying in one of a box's faces carries that
+    face's normal, on creases along the grid axes and across them: the
+    vertices on an edge are split, one copy per side (one normal per vertex
+    gives a quarter of those corners the other side's normal)."""
+    node = ROTATED[name]()
+    vertices, triangles, normals = arrays(node.to_mesh(resolution=resolution))
+    n = face_normals(vertices, triangles)
+    _, g = meshing.evaluate_grad(node, vertices[triangles].mean(axis=1))
+    flat = np.einsum("ij,ij->i", n, g / np.linalg.norm(g, axis=1, keepdims=True)) > 0.99999
+    assert flat.mean() > 0.9
+    corner = np.einsum("fkj,fj->fk", normals[triangles[flat]], n[flat])
+    assert corner.min() > 0.9999
+    assert len(vertices) > len(weld(vertices, triangles)[0])  # (split)
+
+
+@pytest.mark.parametrize("name", ["sphere", "smooth_blend"])
+@pytest.mark.parametrize("resolution", [12, 24])
+def test_smooth_surfaces_are_not_split(name, resolution):
+    node = PARTS[name]()
+    vertices, triangles, _ = meshing.contour(node, resolution=resolution)
+    mesh = node.to_mesh(resolution=resolution)
+    assert mesh.vertex_count() == len(vertices) and mesh.face_count() == len(triangles)
+
+
+def test_crease_split_meshes_weld_back_to_the_contour():
+    """Split copies sit where their vertex was: welded by position, the
+    faces of the dual contouring (the faces' vertices, face by face)."""
+    node = default_part()
+    vertices, triangles, _ = meshing.contour(node, resolution=16)
+    split_v, split_t, normals = arrays(node.to_mesh(resolution=16))
+    assert len(split_v) > len(vertices)
+    assert np.array_equal(split_v[split_t], vertices[triangles])
+    # Each copy's normal is its side's: within a few degrees of the gradient
+    # at the centroid of every face it belongs to that lies on one side
+    # (its corners' sided gradients agree), where one normal per vertex is
+    # 90 degrees off at the bores' rims.
+    side = meshing_creases.corner_gradients(lambda p: meshing.evaluate_grad(node, p)[1],
+                                            split_v, split_t).reshape(-1, 3, 3)
+    one_side = np.einsum("fki,fli->fkl", side, side).min(axis=(1, 2)) > 0.95
+    whole_v, whole_t, whole_n = arrays(node.to_mesh(resolution=16, creases=False))
+    assert np.array_equal(whole_v[whole_t], split_v[split_t])
+    for n, t, split in [(normals, split_t, True), (whole_n, whole_t, False)]:
+        cos = np.einsum("fki,fki->fk", n[t][one_side], side[one_side])
+        assert (cos.min() > np.cos(np.radians(20))) == split
 
 
 def test_qef_vertex_lands_on_a_sharp_crease():

@@ -40,6 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from mi_sdf.core import meshing_creases
 from mi_sdf.core.tracing import bounded_box
 
 if TYPE_CHECKING:  # (annotations only: the node module imports this one's users)
@@ -716,11 +717,13 @@ def marching_cubes(node, grid):
 
 
 def to_mesh(node: Node, resolution: int | None = None, max_error: float | None = None,
-            method: str = "dual_contouring", name: str = "sdf") -> mi.Mesh:
+            method: str = "dual_contouring", name: str = "sdf",
+            creases: bool = True) -> mi.Mesh:
     """The node's surface as a closed, outward-oriented, indexed ``mi.Mesh``
-    with vertex normals from the analytic gradient (see :meth:`Node.to_mesh`)."""
+    with vertex normals from the analytic gradient, split along creases
+    (see :meth:`Node.to_mesh`)."""
     vertices, triangles, _ = contour(node, resolution, max_error, method)
-    return make_mesh(node, vertices, triangles, name)
+    return make_mesh(node, vertices, triangles, name, creases)
 
 
 def contour(node, resolution=None, max_error=None, method="dual_contouring"):
@@ -769,15 +772,15 @@ def face_error(node, vertices, triangles):
     return np.abs(evaluate(node, vertices[triangles].mean(axis=1)))
 
 
-def make_mesh(node, vertices, triangles, name="sdf"):
+def make_mesh(node, vertices, triangles, name="sdf", creases=True):
     """A ``mi.Mesh`` of these arrays, its vertex normals the normalised
-    analytic gradient."""
+    analytic gradient; with ``creases``, each vertex on a crease split into
+    one copy per side with the normal of its side
+    (:func:`.meshing_creases.split_creases`)."""
     if len(triangles) == 0:
         raise ValueError(f"to_mesh(): the surface of {node.TYPE!r} has no triangles at this "
                          f"resolution (is the part smaller than a cell?)")
-    _, g = evaluate_grad(node, vertices)
-    length = np.linalg.norm(g, axis=1, keepdims=True)
-    normals = np.where(length > 0, g / np.maximum(length, 1e-300), [0.0, 0.0, 1.0])
+    vertices, triangles, normals = vertex_normals(node, vertices, triangles, creases)
     mesh = mi.Mesh(name, len(vertices), len(triangles), has_vertex_normals=True)
     mesh.set_id(name)  # (the constructor's name is not the id scenes and writers use)
     params = mi.traverse(mesh)
@@ -786,3 +789,15 @@ def make_mesh(node, vertices, triangles, name="sdf"):
     params["faces"] = mi.UInt32(triangles.astype(np.uint32, copy=False).ravel())
     params.update()
     return mesh
+
+
+def vertex_normals(node, vertices, triangles, creases=True):
+    """(vertices, triangles, unit normals): the analytic gradient at every
+    vertex, or with ``creases`` the mesh split along its creases, each copy
+    with its side's normal."""
+    def gradient(points):
+        return evaluate_grad(node, points)[1]
+    if not creases:
+        return vertices, triangles, meshing_creases.side_normals(gradient, vertices, 0.0)
+    vertices, triangles, offsets = meshing_creases.split_creases(gradient, vertices, triangles)
+    return vertices, triangles, meshing_creases.side_normals(gradient, vertices, offsets)

@@ -361,21 +361,26 @@ class Node:
         return is_finite_box(self.bbox())
 
     def to_mesh(self, resolution: int | None = None, max_error: float | None = None,
-                method: str = "dual_contouring", name: str = "sdf") -> mi.Mesh:
+                method: str = "dual_contouring", name: str = "sdf",
+                creases: bool = True) -> mi.Mesh:
         """The surface as a closed, outward-oriented, indexed ``mi.Mesh`` with
         vertex normals from the analytic gradient (:mod:`mi_sdf.core.meshing`).
 
         Give one of ``resolution`` (cells along the longest side of the
         bounds, an integer from 4 to 4096) or ``max_error`` (a distance:
         the resolution doubles from 32 until |f| at every face centre is at
-        most this). ``method``: "dual_contouring" (default; keeps CSG edges
+        most this).
+        ``method``: "dual_contouring" (default; keeps CSG edges
         and corners sharp) or "marching_cubes" (scikit-image, the
-        reference). ``name``: the mesh's name. Raises ValueError for a bad
+        reference). ``name``: the mesh's name. ``creases``: split the
+        vertices on CSG edges, one copy per side with that side's normal, so
+        that shading stays sharp there (closed by position; False: one
+        vertex, one gradient each). Raises ValueError for a bad
         resolution or an unbounded tree.
 
         Example: ``(mi_sdf.box() - mi_sdf.sphere(radius=1.2)).to_mesh(resolution=32)``"""
         from mi_sdf.core.meshing import to_mesh
-        return to_mesh(self, resolution, max_error, method, name)
+        return to_mesh(self, resolution, max_error, method, name, creases)
 
     # ---------------------------------------------------------- tree building
     def __or__(self, other: Node) -> Node:
