@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
-from mi_sdf.core import meshing, meshing_creases
+from mi_sdf.core import meshing, meshing_adaptive, meshing_creases
 from mi_sdf.core.meshing_topology import is_closed_manifold, weld
 from mi_sdf.apps.mesh_files import mesh_arrays
 
@@ -437,3 +437,70 @@ def test_the_memory_available_is_what_the_container_leaves(monkeypatch):
     assert meshing._available_memory() == 32_000_000 * 1024
     del files["/proc/meminfo"]
     assert meshing._available_memory() is None
+
+
+# --- adaptive meshes (max_error) -------------------------------------------------------
+
+
+def check_bound(node, vertices, triangles, max_error):
+    """|f| at every vertex and face centre within the bound, and the mesh a
+    closed, consistently oriented, outward manifold."""
+    at = np.concatenate([vertices, vertices[triangles].mean(axis=1)])
+    assert np.abs(meshing.evaluate(node, at)).max() <= max_error
+    assert is_closed_manifold(triangles, len(vertices))
+    assert signed_volume(vertices, triangles) > 0
+
+
+@pytest.mark.parametrize("name, max_error, share", [
+    ("default_part", 5e-4, 0.25), ("smooth_blend", 1e-3, 0.25), ("carved_corner", 1e-3, 0.05),
+])
+def test_max_error_meets_the_bound_in_a_fraction_of_the_uniform_triangles(name, max_error,
+                                                                          share):
+    """Decimated as far as the checked bound allows: flat faces take few
+    triangles, bent ones more."""
+    node = PARTS[name]()
+    vertices, triangles, resolution = meshing.contour(node, max_error=max_error)
+    check_bound(node, vertices, triangles, max_error)
+    uniform = meshing.contour(node, max_error=max_error, adaptive=False)
+    assert uniform[2] == resolution
+    assert len(triangles) <= share * len(uniform[1])
+
+
+@pytest.mark.parametrize("resolution", [6, 8, 12])
+def test_max_error_keeps_features_narrower_than_a_cell(resolution):
+    """The targets of the uniform meshes (p99.9 0.05 cells) as a bound, at
+    resolutions where the default part's strips of sphere are narrower than
+    a cell (which one vertex per cell misses), met in fewer triangles than
+    the uniform mesh that meets them."""
+    node = default_part()
+    max_error = 0.05 * cell(node, resolution)
+    vertices, triangles, _ = meshing.contour(node, max_error=max_error)
+    check_bound(node, vertices, triangles, max_error)
+    assert len(triangles) < len(meshing.contour(node, max_error=max_error, adaptive=False)[1])
+    mesh = node.to_mesh(max_error=max_error)  # (split along its creases, closed by position)
+    welded_v, welded_t = weld(*arrays(mesh)[:2])
+    assert is_closed_manifold(welded_t, len(welded_v)) and len(welded_t) == len(triangles)
+
+
+def test_a_decimation_that_fails_the_check_falls_back_to_the_uniform_mesh(monkeypatch):
+    """Every candidate is checked: a decimator that breaks the mesh (here a
+    face dropped: not closed) leaves the uniform mesh."""
+    fast_simplification = pytest.importorskip("fast_simplification")
+    real = fast_simplification.simplify
+    monkeypatch.setattr(fast_simplification, "simplify",
+                        lambda *a, **k: (lambda v, t: (v, t[1:]))(*real(*a, **k)))
+    node = mi_sdf.sphere()
+    vertices, triangles, _ = meshing.contour(node, max_error=1e-3)
+    uniform_v, uniform_t, _ = meshing.contour(node, max_error=1e-3, adaptive=False)
+    assert np.array_equal(triangles, uniform_t) and np.array_equal(vertices, uniform_v)
+
+
+def test_the_check_refuses_open_inward_and_distant_meshes():
+    node = mi_sdf.sphere()
+    vertices, triangles, _ = meshing.contour(node, resolution=12)
+    ok = lambda v, t: meshing_adaptive.acceptable(  # noqa: E731
+        lambda p: meshing.evaluate(node, p), v, t, 0.05)
+    assert ok(vertices, triangles)
+    assert not ok(vertices, triangles[1:])  # open
+    assert not ok(vertices, triangles[:, ::-1])  # inward
+    assert not ok(vertices * 1.06, triangles)  # off the surface

@@ -40,7 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf.core import meshing_creases
+from mi_sdf.core import meshing_adaptive, meshing_creases
 from mi_sdf.core.tracing import bounded_box
 
 if TYPE_CHECKING:  # (annotations only: the node module imports this one's users)
@@ -726,9 +726,11 @@ def to_mesh(node: Node, resolution: int | None = None, max_error: float | None =
     return make_mesh(node, vertices, triangles, name, creases)
 
 
-def contour(node, resolution=None, max_error=None, method="dual_contouring"):
+def contour(node, resolution=None, max_error=None, method="dual_contouring", adaptive=True):
     """(vertices, triangles, resolution) as numpy arrays: the work of
-    :func:`to_mesh`."""
+    :func:`to_mesh`. With ``max_error``: the uniform mesh of the coarsest
+    resolution that meets it (the one returned), decimated as far as the
+    bound allows (:mod:`.meshing_adaptive`) unless ``adaptive`` is False."""
     if method not in METHODS:
         raise ValueError(f"to_mesh(): method must be one of {METHODS}, got {method!r}")
     if (resolution is None) == (max_error is None):
@@ -745,6 +747,9 @@ def contour(node, resolution=None, max_error=None, method="dual_contouring"):
         vertices, triangles = mesher(node, Grid(bbox, resolution))
         errors.append(float(face_error(node, vertices, triangles).max()))
         if errors[-1] <= max_error:
+            if adaptive:
+                vertices, triangles = meshing_adaptive.decimate(
+                    lambda p: evaluate(node, p), vertices, triangles, max_error)
             return vertices, triangles, resolution
         needed = _needed_resolution(resolution, errors, max_error)
         if needed > MAX_RESOLUTION:

@@ -367,9 +367,9 @@ class Node:
         vertex normals from the analytic gradient (:mod:`mi_sdf.core.meshing`).
 
         Give one of ``resolution`` (cells along the longest side of the
-        bounds, an integer from 4 to 4096) or ``max_error`` (a distance:
-        the resolution doubles from 32 until |f| at every face centre is at
-        most this).
+        bounds, an integer from 4 to 4096) or ``max_error`` (a distance: an
+        adaptive mesh, fine where the surface bends and coarse where it is
+        flat, with |f| at most this at every vertex and face centre).
         ``method``: "dual_contouring" (default; keeps CSG edges
         and corners sharp) or "marching_cubes" (scikit-image, the
         reference). ``name``: the mesh's name. ``creases``: split the
