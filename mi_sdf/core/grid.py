@@ -127,11 +127,51 @@ class Grid(Node):
                              for k, d in enumerate((d_x, d_y, d_z))))
         return value, grad
 
+    def normal_field(self, p: mi.Point3f) -> mi.Vector3f:
+        """The gradient the leaf gives as its own (its normals): the
+        trilinear interpolation of the samples' central differences (one
+        sided on the cube's faces) at ``p`` clamped to the cube, zero along
+        an axis on which ``p`` lies outside. The interpolant's own gradient
+        (:meth:`interpolate`) jumps at every cell face, and inside a cell
+        its component along an axis does not change along that axis, so
+        the normals of a curved surface would turn only on cell faces,
+        where a render's derivative cannot see them turn; this field turns
+        within the cells, continuously. It converges to the interpolant's
+        gradient as the cells shrink."""
+        cells, nx, nxy = self._lattice()
+        u = dr.clip(p, 0.0, 1.0) * cells
+        i = dr.minimum(dr.floor(u), cells - 1.0)
+        w = u - i
+        # Per axis, the lattice indices i - 1, i, i + 1, i + 2, clamped to the grid.
+        near = [[dr.maximum(i[k] - 1.0, 0.0), i[k], i[k] + 1.0,
+                 dr.minimum(i[k] + 2.0, cells[k])] for k in range(3)]
+        data = self.v["values"].array
+
+        def at(a, b, c):
+            index = (mi.UInt32(near[0][a]) + nx * mi.UInt32(near[1][b])
+                     + nxy * mi.UInt32(near[2][c]))
+            return dr.gather(mi.Float, data, index)
+
+        def corner(a, b, c):  # the central differences at lattice corner (i + (a, b, c))
+            steps = [near[k][e + 2] - near[k][e] for k, e in enumerate((a, b, c))]
+            return mi.Vector3f(
+                (at(a + 2, b + 1, c + 1) - at(a, b + 1, c + 1)) * cells.x / steps[0],
+                (at(a + 1, b + 2, c + 1) - at(a + 1, b, c + 1)) * cells.y / steps[1],
+                (at(a + 1, b + 1, c + 2) - at(a + 1, b + 1, c)) * cells.z / steps[2])
+
+        g = [[[corner(a, b, c) for a in (0, 1)] for b in (0, 1)] for c in (0, 1)]
+        along_y = [_lerp(_lerp(g[c][0][0], g[c][0][1], w.x),
+                         _lerp(g[c][1][0], g[c][1][1], w.x), w.y) for c in (0, 1)]
+        grad = _lerp(along_y[0], along_y[1], w.z)
+        inside = [(p[k] >= 0.0) & (p[k] <= 1.0) for k in range(3)]
+        return mi.Vector3f(*(dr.select(inside[k], grad[k], 0.0) for k in range(3)))
+
     def eval_grad(self, p):
-        value, grad = self.interpolate(p)
+        value = self.interpolate(p)[0]
         box, box_grad = _box_eval_grad(p - 0.5, mi.Vector3f(0.5))
         on_grid = value >= box
-        return dr.select(on_grid, value, box), dr.select(on_grid, grad, box_grad)
+        return dr.select(on_grid, value, box), dr.select(on_grid, self.normal_field(p),
+                                                          box_grad)
 
     def bbox(self, dilation=0.0):
         # f >= the distance to the cube: {f <= dilation} lies in the cube grown by it.

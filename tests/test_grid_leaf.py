@@ -1,0 +1,321 @@
+"""The grid leaf (``mi_sdf.grid``, ``sdf_grid``): Mitsuba's sdfgrid meaning
+of a .vol file (samples at the unit cube's lattice points, trilinear in
+between, hits where sdfgrid's are), its gradient and Lipschitz bound from
+the samples, a conservative field outside its box, CSG with primitives,
+its samples as an ``mi.traverse`` tensor, and bad input in one line."""
+
+import os
+import subprocess
+import sys
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import mi_sdf
+from mi_sdf.core import grid_file
+from mi_sdf.core.grid import Grid, lipschitz_bound
+from mi_sdf.plugins.shape.nodes import SceneError
+
+T = mi.ScalarTransform4f
+MI_SDF = os.path.join(os.path.dirname(sys.executable), "mi-sdf")
+#: The unit cube placed as the cube [-1, 1]^3.
+CENTRED = T().translate([-1, -1, -1]).scale(2)
+
+
+def lattice(n):
+    """(x, y, z) of an n^3 lattice over the unit cube, each (n, n, n) as
+    the samples are indexed: [z, y, x]."""
+    axis = np.linspace(0.0, 1.0, n)
+    z, y, x = np.meshgrid(axis, axis, axis, indexing="ij")
+    return x, y, z
+
+
+def torus_values(n=20):
+    """A torus's distance sampled on an n^3 lattice; its surface passes
+    through no sample (sdfgrid's own hits are unreliable there)."""
+    x, y, z = lattice(n)
+    ring = np.sqrt((x - 0.5) ** 2 + (z - 0.5) ** 2) - 0.27
+    return (np.sqrt(ring ** 2 + (y - 0.5) ** 2) - 0.131).astype(np.float32)
+
+
+def sphere_values(n=16, radius=0.33):
+    x, y, z = lattice(n)
+    return (np.sqrt((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2) - radius).astype(np.float32)
+
+
+def points(array):
+    """mi.Point3f of an (N, 3) array."""
+    array = np.asarray(array, dtype=np.float32)
+    return mi.Point3f(array[:, 0], array[:, 1], array[:, 2])
+
+
+def numbers(value):
+    return np.array(value, dtype=np.float64)
+
+
+# ------------------------------------------------------- Mitsuba's meaning
+def test_samples_sit_at_the_lattice_points_and_interpolate_as_sdfgrid(rng):
+    """At the lattice points the field is the sample; between them it is
+    what Mitsuba's sdfgrid evaluates: its Texture3f (linear, clamped) at
+    the point rescaled to texel centres, p (1 - 1/n) + 1/(2n)."""
+    values = rng.uniform(0.1, 1.0, (5, 7, 6)).astype(np.float32)  # (nz, ny, nx)
+    node = mi_sdf.grid(values=values)
+    k, j, i = (a.ravel() for a in np.meshgrid(range(5), range(7), range(6), indexing="ij"))
+    at_samples = node.eval(points(np.stack([i / 5, j / 6, k / 4], axis=1)))
+    np.testing.assert_allclose(numbers(at_samples), values[k, j, i], rtol=1e-6)
+    p = rng.uniform(0.0, 1.0, (500, 3))
+    texture = mi.Texture3f(mi.TensorXf(values[..., None]), use_accel=False,
+                           filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+    n = np.array([6, 7, 5])  # samples along x, y, z
+    theirs = texture.eval(points(p * (1 - 1 / n) + 0.5 / n))[0]
+    np.testing.assert_allclose(numbers(node.eval(points(p))), numbers(theirs), atol=1e-5)
+
+
+def test_rays_hit_where_mitsubas_sdfgrid_hits(rng):
+    """The same .vol file: our trace and sdfgrid's intersection (Embree's,
+    in this variant) agree on which rays hit and where."""
+    values = torus_values()
+    node = mi_sdf.grid(values=values, to_world=CENTRED)
+    theirs = mi.load_dict({"type": "scene", "g": {"type": "sdfgrid", "grid":
+                                                  mi.TensorXf(values[..., None]),
+                                                  "to_world": CENTRED}})
+    origins = np.column_stack([rng.uniform(-1.2, 1.2, 400), np.full(400, 3.0),
+                               rng.uniform(-1.2, 1.2, 400)])
+    ray = mi.Ray3f(points(origins), mi.Vector3f(0.1, -1, 0.05))
+    ours = mi_sdf.trace(node, ray)
+    si = theirs.ray_intersect(ray)
+    hit, their_hit = numbers(ours.hit).astype(bool), numbers(si.is_valid()).astype(bool)
+    assert their_hit.sum() > 100 and (hit == their_hit).all()
+    np.testing.assert_allclose(numbers(ours.t)[hit], numbers(si.t)[hit], atol=2e-3)
+    # sdfgrid's "analytic" normals are the interpolant's gradient.
+    local = (numbers(ray(mi.Float(si.t))) + 1.0) / 2.0
+    gradient = numbers(Grid(values=values).interpolate(points(local.T))[1])
+    n_theirs = numbers(si.n)[:, hit]
+    np.testing.assert_allclose((gradient / np.linalg.norm(gradient, axis=0))[:, hit], n_theirs,
+                               atol=2e-3)
+
+
+def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
+    node = Grid(values=rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32))
+    p = rng.uniform(0.02, 0.98, (200, 3))
+    h = 1e-3
+    grad = numbers(node.interpolate(points(p))[1])
+    for axis in range(3):
+        e = np.eye(3)[axis] * h
+        fd = (numbers(node.eval(points(p + e))) - numbers(node.eval(points(p - e)))) / (2 * h)
+        # (Central differences across a cell's face see both cells.)
+        inner = np.abs(((p[:, axis] * (np.array([6, 5, 4])[axis] - 1)) % 1) - 0.5) < 0.45
+        np.testing.assert_allclose(grad[axis][inner], fd[inner], rtol=2e-2, atol=2e-2)
+
+
+def test_the_normal_field_is_continuous_across_cells_and_exact_for_linear_samples(rng):
+    """The leaf's gradient (its normals) interpolates the samples' central
+    differences: no jump at a cell face, where the interpolant's gradient
+    jumps; for samples of a linear function it is that function's gradient."""
+    values = rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32)
+    node = Grid(values=values)
+    face = np.column_stack([np.full(50, 2 / 5), rng.uniform(0.05, 0.95, (50, 2))])
+    e = np.array([1e-5, 0.0, 0.0])
+    left, right = numbers(node.grad(points(face - e))), numbers(node.grad(points(face + e)))
+    np.testing.assert_allclose(left, right, atol=1e-3)
+    exact_left = numbers(node.interpolate(points(face - e))[1])
+    exact_right = numbers(node.interpolate(points(face + e))[1])
+    assert np.abs(exact_left - exact_right).max() > 0.1  # (what the field avoids)
+    x, y, z = lattice(6)
+    linear = Grid(values=(0.3 * x - 0.5 * y + 0.2 * z + 1.0).astype(np.float32))
+    p = rng.uniform(0.0, 1.0, (100, 3))
+    np.testing.assert_allclose(numbers(linear.grad(points(p))).T,
+                               np.tile([0.3, -0.5, 0.2], (100, 1)), atol=1e-4)
+
+
+def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):
+    values = rng.uniform(-1.0, 1.0, (4, 5, 6)).astype(np.float32)
+    bound = lipschitz_bound(values)
+    # Dense samples of every cell: no gradient exceeds the bound, and the
+    # largest, found at a corner of some cell, reaches it.
+    node = Grid(values=values)
+    p = rng.uniform(0.0, 1.0, (20000, 3))
+    corners = np.stack(np.meshgrid(*(np.linspace(0, 1, n) for n in (6, 5, 4)),
+                                   indexing="ij"), axis=-1).reshape(-1, 3)
+    near = np.clip(corners[:, None, :] + rng.choice([-1e-4, 1e-4], (len(corners), 8, 3)),
+                   0, 1).reshape(-1, 3)
+    norms = np.linalg.norm(numbers(node.interpolate(points(np.vstack([p, near])))[1]), axis=0)
+    assert norms.max() <= bound * (1 + 1e-5)
+    assert norms.max() == pytest.approx(bound, rel=1e-3)
+    assert node.lipschitz == max(bound, 1.0) and not node.exact
+
+
+def test_a_grid_of_a_true_distance_has_a_lipschitz_bound_near_its_own():
+    """Sampled from a plane (linear: the interpolant is exact), the bound is 1."""
+    x, y, z = lattice(9)
+    assert lipschitz_bound((0.6 * x + 0.8 * y - 0.5).astype(np.float32)) == \
+        pytest.approx(1.0, abs=1e-5)
+
+
+# -------------------------------------------------------- outside the box
+def test_outside_its_box_the_field_is_positive_and_bounds_the_distance(rng):
+    node = mi_sdf.grid(values=sphere_values())
+    p = rng.uniform(-3.0, 4.0, (4000, 3))
+    outside = np.any((p < 0) | (p > 1), axis=1)
+    f = numbers(node.eval(points(p)))
+    box = np.linalg.norm(np.maximum(np.abs(p - 0.5) - 0.5, 0.0), axis=1)
+    assert (f[outside] >= box[outside] - 1e-6).all() and (f[outside] > 0).all()
+    # Lipschitz everywhere, across the box's faces too.
+    q = p + rng.normal(0.0, 0.2, p.shape)
+    fq = numbers(node.eval(points(q)))
+    assert (np.abs(f - fq) <= node.lipschitz * np.linalg.norm(p - q, axis=1) + 1e-5).all()
+
+
+def test_negative_samples_on_the_faces_close_the_solid_there():
+    """A grid that is solid up to its faces (a half-space's samples) is a
+    solid cut by the cube: its field is that of the box where the box is
+    nearer."""
+    x, y, z = lattice(5)
+    node = mi_sdf.grid(values=(y - 0.5).astype(np.float32))
+    f = numbers(node.eval(points([[0.5, 0.2, 0.5], [0.5, -0.1, 0.5], [0.5, 0.7, 0.5],
+                                  [-0.25, 0.25, 0.5]])))
+    np.testing.assert_allclose(f, [-0.2, 0.1, 0.2, 0.25], atol=1e-6)
+
+
+def test_a_union_with_a_far_sphere_traces_both():
+    node = mi_sdf.grid(values=sphere_values(), to_world=CENTRED) | \
+        mi_sdf.sphere(0.5, center=(6.0, 0.0, 0.0))
+    ray = mi.Ray3f(mi.Point3f([0.0, 6.0, 3.0], [0.0, 0.0, 0.0], [-5.0, -5.0, -5.0]),
+                   mi.Vector3f(0, 0, 1))
+    for method in ("auto", "hart", "csg"):
+        result = mi_sdf.trace(node, ray, method=method)
+        assert numbers(result.hit).tolist() == [1, 1, 0], method
+        # The grid's sphere (its interpolant's first zero on the ray), the far one.
+        np.testing.assert_allclose(numbers(result.t)[:2], [first_zero(node, (0, 0, -5)), 4.5],
+                                   atol=2e-3)
+
+
+def first_zero(node, origin, direction=(0, 0, 1), far=10.0):
+    """The first t at which node's field changes sign on the ray, to 1e-4."""
+    t = np.linspace(0.0, far, 100001)
+    p = np.asarray(origin) + t[:, None] * np.asarray(direction)
+    f = numbers(node.eval(points(p)))
+    return t[np.argmax(f <= 0)]
+
+
+@pytest.mark.parametrize("combine", ["intersection with a half-space", "difference",
+                                     "smooth union", "twist", "offset"])
+def test_grids_combine_with_every_kind_of_node(combine, rng):
+    g = mi_sdf.grid(values=torus_values(), to_world=CENTRED)
+    tree = {"intersection with a half-space": lambda: g & mi_sdf.plane((0, 1, 0), 0.05),
+            "difference": lambda: g - mi_sdf.sphere(0.4, center=(0.55, 0, 0)),
+            "smooth union": lambda: mi_sdf.smooth_union(g, mi_sdf.box((0.2, 0.6, 0.2)), 0.1),
+            "twist": lambda: mi_sdf.twist(g, 40),
+            "offset": lambda: g.offset(0.05)}[combine]()
+    origins = np.column_stack([rng.uniform(-1, 1, 300), np.full(300, 4.0),
+                               rng.uniform(-1, 1, 300)])
+    ray = mi.Ray3f(points(origins), mi.Vector3f(0.05, -1, 0.1))
+    result = mi_sdf.trace(tree, ray)
+    hit = numbers(result.hit).astype(bool)
+    assert hit.sum() > 100
+    f = numbers(tree.eval(ray(result.t)))[hit]
+    assert np.abs(f).max() < 5e-3, combine
+
+
+# ------------------------------------------------------------------ files
+def test_a_vol_file_reads_back_its_samples_and_xml_finds_it_beside_the_scene(tmp_path,
+                                                                            monkeypatch):
+    values = torus_values(12)
+    grid_file.write(values, str(tmp_path / "torus.vol"))
+    (tmp_path / "scene.xml").write_text('''<scene version="3.0.0">
+      <shape type="sdf" id="part">
+        <texture type="sdf_grid" id="g"><string name="filename" value="torus.vol"/>
+          <transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform>
+        </texture>
+      </shape></scene>''')
+    monkeypatch.chdir(os.path.dirname(tmp_path))  # (not the scene's folder)
+    scene = mi.load_file(str(tmp_path / "scene.xml"))
+    params = mi.traverse(scene)
+    assert isinstance(params["part.g.values"], mi.TensorXf)
+    np.testing.assert_array_equal(np.array(params["part.g.values"]), values)
+    assert "part.g.to_world" in params.keys()
+
+
+def test_written_samples_move_the_surface_and_bad_ones_apply_nothing():
+    scene = mi.load_dict({"type": "scene", "part": mi_sdf.grid(
+        values=sphere_values()).named("g").to_dict()})
+    params = mi.traverse(scene)
+    shape = scene.shapes()[0]
+    centre = mi.Point3f(0.5, 0.5, 0.5)
+    before = numbers(shape.root.eval(centre))[0]
+    params["part.g.values"] = params["part.g.values"] + 0.1
+    params.update()
+    assert numbers(shape.root.eval(centre))[0] == pytest.approx(before + 0.1, abs=1e-6)
+    for bad, words in ((np.full((3, 3, 3), np.nan), "non-finite"),
+                       (np.ones((1, 3, 3)), "at least 2 samples")):
+        params["part.g.values"] = mi.TensorXf(bad.astype(np.float32))
+        with pytest.raises(SceneError, match=f"parameter 'part.g.values' = <array|{words}"):
+            params.update()
+        assert numbers(shape.root.eval(centre))[0] == pytest.approx(before + 0.1, abs=1e-6)
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: mi_sdf.grid(filename=str(d / "missing.vol")), r"grid file '.*missing.vol' does not exist"),
+    (lambda d: mi_sdf.grid(filename=_bad_file(d)), r"grid file '.*bad.vol' is not a Mitsuba volume file"),
+    (lambda d: mi_sdf.grid(filename=_rgb_file(d)), r"grid file '.*rgb.vol' has 3 channels"),
+    (lambda d: mi_sdf.grid(values=np.ones((4, 4))), r"grid\(\): parameter 'values' must be a 3D grid"),
+    (lambda d: mi_sdf.grid(values=np.ones((2, 1, 2))), r"at least 2 samples along each axis"),
+    (lambda d: mi_sdf.grid(values=np.array([[[1, 1], [1, np.inf]]] * 2)),
+     r"parameter 'values' has 2 non-finite value"),
+    (lambda d: mi_sdf.grid(), r"give one of 'values' .* and 'filename'"),
+    (lambda d: mi_sdf.grid(values=np.ones((2, 2, 2)), center=(0, 0, 0)), r"unknown parameter"),
+])
+def test_bad_grids_are_one_line_naming_the_file_or_parameter(tmp_path, make, message):
+    with pytest.raises((ValueError, TypeError), match=message) as error:
+        make(tmp_path)
+    assert "\n" not in str(error.value)
+
+
+def _bad_file(folder):
+    path = folder / "bad.vol"
+    path.write_bytes(b"VOL\x03garbage")
+    return str(path)
+
+
+def _rgb_file(folder):
+    path = folder / "rgb.vol"
+    mi.VolumeGrid(np.ones((2, 2, 2, 3), dtype=np.float32)).write(str(path))
+    return str(path)
+
+
+def test_the_command_line_names_a_missing_grid_file_in_one_line(tmp_path):
+    (tmp_path / "scene.xml").write_text('''<scene version="3.0.0">
+      <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>
+        <integer name="height" value="8"/></film></sensor>
+      <shape type="sdf" id="part"><texture type="sdf_grid" id="g">
+        <string name="filename" value="nowhere.vol"/></texture></shape></scene>''')
+    command = [MI_SDF] if os.path.exists(MI_SDF) else [sys.executable, "-m", "mi_sdf.apps.cli"]
+    result = subprocess.run(command + ["render", str(tmp_path / "scene.xml"),
+                                       "-o", str(tmp_path / "out.exr")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nowhere.vol" in lines[0] and "does not exist" in lines[0], \
+        result.stderr
+    assert "Traceback" not in result.stderr and not (tmp_path / "out.exr").exists()
+
+
+# ------------------------------------------------------------ derivatives
+def test_the_samples_carry_the_gradient_of_the_field(rng):
+    """d f(p) / d values is the trilinear weights of p's cell (forward mode)."""
+    values = mi.TensorXf(rng.uniform(0.2, 1.0, (3, 3, 3)).astype(np.float32))
+    dr.enable_grad(values)
+    node = mi_sdf.grid(values=values)
+    f = node.eval(mi.Point3f(0.25, 0.5, 0.75))
+    dr.backward(f)
+    weights = np.array(dr.grad(values))
+    assert weights.sum() == pytest.approx(1.0, abs=1e-6)
+    # (0.25, 0.5, 0.75) in cells of 0.5: x halfway into cell 0, y on the
+    # lattice plane 1, z halfway into cell 1.
+    expected = np.zeros((3, 3, 3))
+    for zi, wz in ((1, 0.5), (2, 0.5)):
+        for xi, wx in ((0, 0.5), (1, 0.5)):
+            expected[zi, 1, xi] = wz * wx
+    np.testing.assert_allclose(weights, expected, atol=1e-6)
