@@ -22,6 +22,8 @@ Primitives (exact SDFs, Lipschitz bound 1, unless noted)::
     ellipsoid(radii, center)                     a bound, not exact
     grid(values | filename, to_world)            sampled distances (a .vol file or
                                                  an array) over the unit cube; a bound
+    from_mesh(mesh, resolution, allow_open)      a closed triangle mesh (file or
+                                                 mi.Mesh) as a grid leaf; a bound
 
 Set operations (bounds; Lipschitz bound the largest of the operands')::
 
@@ -74,6 +76,7 @@ from mi_sdf.core.primitives import (box, capped_cone, capped_cylinder, capsule, 
 from mi_sdf.core.operations import (complement, difference, intersection, offset, shell,  # noqa: E402
                          smooth_difference, smooth_intersection, smooth_union, union)
 from mi_sdf.core.grid import grid  # noqa: E402
+from mi_sdf.core.mesh_leaf import from_mesh  # noqa: E402
 from mi_sdf.core.transforms import bend, elongate, repeat, rotate, scale, transform, translate, twist  # noqa: E402
 from mi_sdf.core.tracing import TraceResult, trace  # noqa: E402
 from mi_sdf.apps.sweep import sweep  # noqa: E402  (the function; the module stays mi_sdf.apps.sweep in imports)
@@ -85,7 +88,7 @@ __all__ = [
     "Node", "TraceResult", "trace", "sweep",
     "ray_intersect", "ray_test", "spawn_ray", "spawn_ray_to",
     "box", "capped_cone", "capped_cylinder", "capsule", "ellipsoid", "infinite_cylinder",
-    "octahedron", "plane", "rounded_box", "sphere", "torus", "grid",
+    "octahedron", "plane", "rounded_box", "sphere", "torus", "grid", "from_mesh",
     "complement", "difference", "intersection", "offset", "shell", "smooth_difference",
     "smooth_intersection", "smooth_union", "union",
     "bend", "elongate", "repeat", "rotate", "scale", "transform", "translate", "twist",

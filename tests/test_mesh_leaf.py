@@ -201,3 +201,230 @@ def test_an_open_mesh_is_taken_when_allowed_its_inside_from_the_winding_number(t
     core = np.array([[R, 0, 0], [-R, 0, 0], [0, R, 0]])
     assert np.all(meshing.evaluate(leaf, core) < 0)
     assert np.all(meshing.evaluate(leaf, np.array([[0, 0, 0], [1.6, 0, 0]])) > 0)
+
+
+# --- in a scene --------------------------------------------------------------------
+
+#: A mesh leaf drilled by a cylinder, under a constant sky, seen from above.
+SCENE = '''<scene version="3.0.0">
+  <integrator type="sdf_path"><integer name="max_depth" value="2"/></integrator>
+  <sensor type="perspective">
+    <transform name="to_world"><lookat origin="0, 0.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+  </sensor>
+  <shape type="sdf" id="part">
+    <texture type="sdf_difference">
+      <texture type="sdf_mesh" id="scan">{mesh}</texture>
+      <texture type="sdf_infinite_cylinder"><float name="radius" value="0.2"/>
+        <transform name="to_world"><translate x="1"/></transform></texture>
+    </texture>
+  </shape>
+  <emitter type="constant"/>
+</scene>'''
+
+
+def _mesh_properties(filename, resolution=16, extra=""):
+    return (f'<string name="filename" value="{filename}"/>'
+            f'<integer name="resolution" value="{resolution}"/>{extra}')
+
+
+def test_sdf_mesh_is_from_mesh_and_finds_its_file_beside_the_scene(tmp_path, monkeypatch):
+    _torus().export(str(tmp_path / "torus.ply"))
+    (tmp_path / "scene.xml").write_text(SCENE.format(mesh=_mesh_properties(
+        "torus.ply", extra='<transform name="to_world"><rotate x="1" angle="90"/></transform>')))
+    monkeypatch.chdir(os.path.dirname(tmp_path))  # (not the scene's folder)
+    scene = mi.load_file(str(tmp_path / "scene.xml"))
+    root = scene.shapes()[0].root
+    expected = from_mesh(str(tmp_path / "torus.ply"), resolution=16).rotate((1, 0, 0), 90) \
+        - mi_sdf.infinite_cylinder(0.2).translate((1, 0, 0))
+    points = np.array([[R, 0, 0], [0, 0, R], [-R, 0, 0], [0, 0.3, 0], [1.0, 0, 0.1]])
+    np.testing.assert_allclose(meshing.evaluate(root, points),
+                               meshing.evaluate(expected, points), atol=1e-6)
+    assert "part.scan.values" in mi.traverse(scene).keys()
+
+
+def test_a_dict_scene_and_to_dict_carry_the_mesh_leaf(torus_file):
+    shape = mi.load_dict({"type": "sdf", "root": {"type": "sdf_mesh", "filename": torus_file,
+                                                  "resolution": 12, "allow_open": False}})
+    again = mi.load_dict(shape.root.to_dict())  # (the samples travel as a tensor)
+    points = np.array([[R, 0, 0], [0, 0, 0], [0.5, 0.5, 0.2]])
+    np.testing.assert_allclose(meshing.evaluate(shape.root, points),
+                               meshing.evaluate(again.root, points), atol=1e-6)
+
+
+@pytest.mark.parametrize("properties, words", [
+    (_mesh_properties("missing.ply"), "from_mesh(): mesh file 'missing.ply' not found"),
+    (_mesh_properties("torus.ply", 4), "parameter 'resolution' must be between 8 and 512"),
+    ('<integer name="resolution" value="16"/>', "missing required parameter 'filename'"),
+    (_mesh_properties("torus.ply", extra='<float name="radius" value="1"/>'),
+     "unknown parameter 'radius'; expected filename, resolution, allow_open"),
+    (_mesh_properties("torus.ply", extra='<texture type="sdf_sphere"/>'),
+     "takes no child nodes"),
+])
+def test_a_bad_sdf_mesh_element_is_named_with_its_problem(tmp_path, properties, words):
+    _torus().export(str(tmp_path / "torus.ply"))
+    (tmp_path / "scene.xml").write_text(SCENE.format(mesh=properties))
+    with pytest.raises(RuntimeError) as error:
+        mi.load_file(str(tmp_path / "scene.xml"))
+    assert "SceneError: sdf_mesh 'scan': " in str(error.value) and words in str(error.value)
+
+
+def _cli(args, cwd):
+    command = [MI_SDF] if os.path.exists(MI_SDF) else [sys.executable, "-m", "mi_sdf.apps.cli"]
+    return subprocess.run(command + args, capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+@pytest.mark.parametrize("name", ["missing.ply", "garbage.ply", "open.ply", "points.obj"])
+@pytest.mark.slow
+def test_the_command_line_reports_a_bad_mesh_in_one_line_and_writes_nothing(tmp_path, name):
+    path, words = _bad_file(tmp_path, name)
+    (tmp_path / "scene.xml").write_text(SCENE.format(mesh=_mesh_properties(path.name)))
+    result = _cli(["render", "scene.xml", "-o", "out.exr"], cwd=tmp_path)
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    assert "scene.xml" in lines[0] and words.replace(str(path), path.name) in lines[0]
+    assert not (tmp_path / "out.exr").exists()
+
+
+# --- in trees, traced, meshed and baked --------------------------------------------
+
+
+def _rays(rng, n=300):
+    origins = np.column_stack([rng.uniform(-1.4, 1.4, n), rng.uniform(-1.4, 1.4, n),
+                               np.full(n, 4.0)])
+    return mi.Ray3f(mi.Point3f(*origins.T.astype(np.float32)), mi.Vector3f(0.05, -0.2, -1))
+
+
+def test_traced_the_leaf_is_hit_where_the_mesh_is(torus_file, rng):
+    mesh = mi.load_dict({"type": "ply", "filename": torus_file})
+    resolution = 48
+    leaf, h = from_mesh(mesh, resolution=resolution), _spacing(_torus(), resolution)
+    ray = _rays(rng)
+    ours = mi_sdf.trace(leaf, ray)
+    theirs = mi.load_dict({"type": "scene", "m": mesh}).ray_intersect(ray)
+    hit, valid = np.array(ours.hit, dtype=bool), np.array(theirs.is_valid(), dtype=bool)
+    assert valid.sum() > 100
+    # Rays grazing the surface may pass on one side and hit on the other.
+    grazing = np.abs(np.array(theirs.wi.z)) < 0.2
+    assert np.array_equal(hit[~grazing], valid[~grazing])
+    both = hit & valid & ~grazing
+    # (The field is within h/4 of the distance near the surface: the hit
+    # moves by that over the cosine of the ray and the normal.)
+    assert np.abs(np.array(ours.t)[both] - np.array(theirs.t)[both]).max() < 0.25 * h
+
+
+@pytest.mark.parametrize("combine", ["difference", "smooth union", "intersection",
+                                     "twist", "offset", "shell", "transform"])
+def test_the_leaf_combines_with_every_kind_of_node(torus_file, combine, rng):
+    leaf = from_mesh(torus_file, resolution=32)
+    tree = {"difference": lambda: leaf - mi_sdf.sphere(0.4, center=(R, 0, 0)),
+            "smooth union": lambda: mi_sdf.smooth_union(leaf, mi_sdf.box((0.2, 0.2, 0.8)), 0.1),
+            "intersection": lambda: leaf & mi_sdf.plane((0, 1, 0), 0.2),
+            "twist": lambda: mi_sdf.twist(leaf, 30),
+            "offset": lambda: leaf.offset(0.05),
+            "shell": lambda: leaf.shell(0.03),
+            "transform": lambda: leaf.rotate((1, 0, 0), 90).scale(0.7)}[combine]()
+    ray = _rays(rng)
+    result = mi_sdf.trace(tree, ray)
+    hit = np.array(result.hit, dtype=bool)
+    assert hit.sum() > 30
+    f = np.array(tree.eval(ray(result.t)))[hit]
+    assert np.abs(f).max() < 5e-3, combine
+
+
+def test_to_mesh_of_a_tree_with_a_mesh_leaf_is_closed_and_keeps_its_volume(torus_file):
+    leaf = from_mesh(torus_file, resolution=48)
+    mesh = trimesh.Trimesh(*_arrays(leaf.to_mesh(resolution=48)), process=True)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(_torus().volume, rel=0.02)
+    drilled = leaf - mi_sdf.infinite_cylinder(0.2).translate((R, 0, 0))
+    cut = trimesh.Trimesh(*_arrays(drilled.to_mesh(resolution=48)), process=True)
+    assert cut.is_watertight and cut.volume < mesh.volume - 0.05
+
+
+def _arrays(mesh):
+    params = mi.traverse(mesh)
+    return (np.array(params["vertex_positions"]).reshape(-1, 3),
+            np.array(params["faces"]).reshape(-1, 3))
+
+
+#: Loads and renders a scene file in a Python that never imports mi_sdf.
+PLAIN_MITSUBA = '''
+import sys
+import mitsuba as mi
+import numpy as np
+mi.set_variant("llvm_ad_rgb")
+image = np.array(mi.render(mi.load_file(sys.argv[1]), seed=3))
+assert not any(m.startswith("mi_sdf") for m in sys.modules), "mi_sdf was imported"
+print(image.mean())
+'''
+
+
+@pytest.mark.parametrize("route", ["mesh", "sdfgrid"])
+@pytest.mark.slow
+def test_baking_and_meshing_a_scene_with_a_mesh_leaf(tmp_path, route):
+    _torus().export(str(tmp_path / "torus.ply"))
+    scene = tmp_path / "scene.xml"
+    scene.write_text(SCENE.format(mesh=_mesh_properties("torus.ply", 32)).replace(
+        'value="8"', 'value="24"'))
+    out = tmp_path / "baked" / "scene.xml"
+    result = _cli(["bake", "scene.xml", "-o", str(out), "--as", route, "--resolution", "96"],
+                  cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    plain = subprocess.run([sys.executable, "-c", PLAIN_MITSUBA, str(out)], capture_output=True,
+                           text=True, timeout=300, env={**os.environ, "PYTHONPATH": ""})
+    assert plain.returncode == 0, plain.stderr[-2000:]
+    reference = np.array(mi.render(mi.load_file(str(scene)), seed=3)).mean()
+    assert float(plain.stdout) == pytest.approx(reference, rel=0.02)
+    if route == "mesh":
+        result = _cli(["mesh", "scene.xml", "-o", "meshes", "--resolution", "32"], cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+        meshed = tmp_path / "meshes" / "part.ply"
+        v, f = _arrays(mi.load_dict({"type": "ply", "filename": str(meshed)}))
+        assert trimesh.Trimesh(v, f).is_watertight
+
+
+# --- rendered against the mesh itself ----------------------------------------------
+
+
+def _render_pair(obj, integrator, coverage=False):
+    """(mean brightness image, coverage image) of ``obj`` tilted towards the
+    camera: lit by a sky and a sun (3 bounces), and black under a white sky
+    seen directly (one minus the image: the share of each pixel it covers)."""
+    T = mi.ScalarTransform4f
+    colour = [0.0] * 3 if coverage else [0.7, 0.5, 0.3]
+    scene = {"type": "scene",
+             "integrator": {"type": integrator, "max_depth": 1 if coverage else 3},
+             "sensor": {"type": "perspective", "fov": 35,
+                        "to_world": T().look_at(origin=[0, 0.5, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                        "film": {"type": "hdrfilm", "width": 48, "height": 48,
+                                 "rfilter": {"type": "box"}},
+                        "sampler": {"type": "independent", "sample_count": 64}},
+             "sky": {"type": "constant",
+                     "radiance": {"type": "rgb", "value": [1.0 if coverage else 0.4] * 3}},
+             "obj": {**obj, "bsdf": {"type": "diffuse",
+                                     "reflectance": {"type": "rgb", "value": colour}}}}
+    if not coverage:
+        scene["sun"] = {"type": "directional", "direction": [-0.4, -1, -0.5],
+                        "irradiance": {"type": "rgb", "value": [3.0] * 3}}
+    image = np.array(mi.render(mi.load_dict(scene), seed=1), dtype=np.float64)
+    return 1.0 - image[..., 0] if coverage else image
+
+
+@pytest.mark.parametrize("scale, agrees", [(1.0, True), (1.02, False)])
+@pytest.mark.slow
+def test_the_leaf_renders_within_one_percent_of_the_mesh_under_path(tmp_path, scale, agrees):
+    """Same seeds, so that sdf_path and path draw the same camera rays: what
+    differs is the surface. A leaf of the mesh scaled by 2 % must fail."""
+    tilt = mi.ScalarTransform4f().rotate([1, 0, 0], -60)
+    mesh = {"type": "ply", "filename": str(tmp_path / "torus.ply"), "to_world": tilt}
+    _torus().export(mesh["filename"])
+    scaled = _torus().apply_scale(scale)
+    scaled.export(str(tmp_path / "scaled.ply"))
+    leaf = from_mesh(str(tmp_path / "scaled.ply"), resolution=64).transform(tilt).to_dict()
+    image, reference = _render_pair(leaf, "sdf_path"), _render_pair(mesh, "path")
+    cover, reference_cover = (_render_pair(leaf, "sdf_path", True),
+                              _render_pair(mesh, "path", True))
+    brightness = abs(image.mean() / reference.mean() - 1)
+    silhouette = np.abs(cover - reference_cover).sum() / reference_cover.sum()
+    assert (brightness < 0.01 and silhouette < 0.01) == agrees, (brightness, silhouette)

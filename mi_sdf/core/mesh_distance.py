@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import re
 
+import mitsuba as mi
 import numpy as np
 
 #: File formats read (by their extension).
@@ -48,12 +49,12 @@ class MeshArrays:
 
 
 def read(source, func: str) -> MeshArrays:
-    """The arrays of ``source``: a file name (.ply, .obj or .stl) or a
-    ``mi.Mesh``. ValueError in one line naming ``func`` and the file for a
-    missing, unreadable or malformed one."""
+    """The arrays of ``source``: a file name (.ply, .obj or .stl; a
+    relative one as Mitsuba resolves it) or a ``mi.Mesh``. ValueError in
+    one line naming ``func`` and the file for a missing, unreadable or
+    malformed one."""
     if isinstance(source, (str, os.PathLike)):
         return _read_file(os.fspath(source), func)
-    import mitsuba as mi
     if isinstance(source, mi.Mesh):
         params = mi.traverse(source)
         return MeshArrays(np.array(params["vertex_positions"]), np.array(params["faces"]),
@@ -71,13 +72,20 @@ def _mesh_name(mesh):
     return found.group(1) if found and found.group(1) else "mi.Mesh"
 
 
+def _resolve(path):
+    """A relative file name as Mitsuba resolves its own (against the folder
+    of the scene being loaded, then the working folder)."""
+    return str(mi.file_resolver().resolve(path)) if not os.path.isabs(path) else path
+
+
 def _read_file(path, func):
     name = os.path.basename(path) or path
     ext = os.path.splitext(path)[1].lower().lstrip(".")
     if ext not in FORMATS:
         raise ValueError(f"{func}(): mesh file '{path}' must end in one of "
                          f"{', '.join('.' + f for f in FORMATS)}")
-    if not os.path.isfile(path):
+    found = _resolve(path)
+    if not os.path.isfile(found):
         raise ValueError(f"{func}(): mesh file '{path}' not found")
     try:
         import trimesh
@@ -86,7 +94,7 @@ def _read_file(path, func):
                           f"pip install 'mi_sdf[mesh]'") from None
     try:
         # (process=False: the file's own vertices; check() merges them by position.)
-        loaded = trimesh.load(path, file_type=ext, force="mesh", process=False)
+        loaded = trimesh.load(found, file_type=ext, force="mesh", process=False)
         vertices, faces = np.asarray(loaded.vertices), np.asarray(loaded.faces)
     except Exception as e:  # (a reader of any file: whatever it raises, one line)
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

@@ -38,16 +38,6 @@ def check_resolution(func, resolution):
     return int(resolution)
 
 
-def resolve(filename):
-    """A relative mesh file name as Mitsuba resolves its own (against the
-    folder of the scene being loaded, then the working folder)."""
-    if isinstance(filename, (str, os.PathLike)) and not os.path.isabs(filename):
-        found = str(mi.file_resolver().resolve(os.fspath(filename)))
-        if os.path.isfile(found):
-            return found
-    return filename
-
-
 def from_mesh(mesh: str | os.PathLike | mi.Mesh, resolution: int = DEFAULT_RESOLUTION,
               allow_open: bool = False) -> Node:
     """A triangle mesh as a leaf (scene format: ``sdf_mesh``): its signed
@@ -73,14 +63,14 @@ def from_mesh(mesh: str | os.PathLike | mi.Mesh, resolution: int = DEFAULT_RESOL
     open, misoriented or inside out, or a file missing or unreadable, is a
     ValueError in one line naming the mesh, and nothing is made.
 
-    Example: ``mi_sdf.from_mesh("part.ply", resolution=64) - mi_sdf.sphere(radius=0.3)``
+    Example: ``mi_sdf.from_mesh(mi_sdf.torus().to_mesh(resolution=32), resolution=48) - mi_sdf.sphere(radius=0.3, center=(1, 0, 0))``
     """
     func = "from_mesh"
     resolution = check_resolution(func, resolution)
     if not isinstance(allow_open, bool):
         raise TypeError(f"{func}(): parameter 'allow_open' must be True or False, "
                         f"got {allow_open!r}")
-    arrays = mesh_distance.read(resolve(mesh), func)
+    arrays = mesh_distance.read(mesh, func)
     mesh_distance.check(arrays, func, allow_open)
     values, origin, side = mesh_distance.sampled_grid(arrays, resolution)
     return grid(values=values, to_world=cube_to_world(origin, side))

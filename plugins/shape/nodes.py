@@ -20,11 +20,17 @@ A grid leaf (``sdf_grid``, :mod:`mi_sdf.core.grid`) takes a ``filename``
 (``<string name="filename" value="shape.vol"/>``, a Mitsuba volume file,
 resolved as Mitsuba resolves its own file names) or, in a dict scene,
 ``values`` (an ``mi.TensorXf`` of shape (nz, ny, nx)).
+
+A mesh leaf (``sdf_mesh``, :func:`mi_sdf.core.mesh_leaf.from_mesh`) takes a
+``filename`` (a .ply, .obj or .stl file, resolved the same way), a
+``resolution`` (an integer) and ``allow_open`` (a boolean); it is made by
+its factory, a grid leaf placed where the mesh is, not a node class of its
+own.
 """
 
 import mitsuba as mi
 
-from mi_sdf.core import grid, operations, primitives, transforms, validate, values
+from mi_sdf.core import grid, mesh_leaf, operations, primitives, transforms, validate, values
 from mi_sdf.core.node import Node
 from mi_sdf.core.transforms import Transform
 
@@ -75,6 +81,36 @@ def build_node(type_name, props, where):
     return node
 
 
+def build_mesh_leaf(type_name, props, where):
+    """The mesh leaf described by ``props`` (``filename``, ``resolution``,
+    ``allow_open``, ``to_world``); ``where`` as for :func:`build_node`."""
+    given = {key: props[key] for key in props.keys()}
+    for key, value in given.items():
+        if isinstance(value, mi.Object):
+            raise SceneError(f"{type_name} {where}: takes no child nodes, got '{key}'")
+        if key not in MESH_LEAF_PARAMS:
+            raise SceneError(f"{type_name} {where}: unknown parameter '{key}'; expected "
+                             f"{', '.join(MESH_LEAF_PARAMS)}")
+    if "filename" not in given:
+        raise SceneError(f"{type_name} {where}: missing required parameter 'filename'")
+    try:
+        node = mesh_leaf.from_mesh(
+            given["filename"], given.get("resolution", mesh_leaf.DEFAULT_RESOLUTION),
+            given.get("allow_open", False))
+        if "to_world" in given:
+            node = node.transform(given["to_world"])
+            node.places_element = True
+    except (TypeError, ValueError) as e:
+        raise SceneError(f"{type_name} {where}: {e}") from None
+    return node
+
+
+#: The properties of ``sdf_mesh``.
+MESH_LEAF_PARAMS = ("filename", "resolution", "allow_open", "to_world")
+#: Scene-format name -> builder of a leaf that a factory makes (no class of its own).
+MADE_LEAVES = {"sdf_mesh": build_mesh_leaf}
+
+
 class NodePlugin(mi.Texture):
     """Carries one core SDF node from the scene parser to the ``sdf`` shape.
 
@@ -83,7 +119,7 @@ class NodePlugin(mi.Texture):
     def __init__(self, type_name, props):
         super().__init__(props)
         where = f"'{props.id()}'" if props.id() else "(unnamed)"
-        self.node = build_node(type_name, props, where)
+        self.node = MADE_LEAVES.get(type_name, build_node)(type_name, props, where)
         # (Mitsuba's dict loader gives a nested dict's key as its id.)
         if props.id() and not validate.POSITIONAL_KEY.fullmatch(props.id()):
             try:
@@ -96,5 +132,5 @@ class NodePlugin(mi.Texture):
 
 
 def register():
-    for type_name in NODE_TYPES:
+    for type_name in (*NODE_TYPES, *MADE_LEAVES):
         mi.register_texture(type_name, lambda props, t=type_name: NodePlugin(t, props))
