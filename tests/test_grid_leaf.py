@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import mi_sdf
+from mi_sdf.apps import cli
 from mi_sdf.core import grid_file
 from mi_sdf.core.grid import Grid, lipschitz_bound
 from mi_sdf.plugins.shape.nodes import SceneError
@@ -93,8 +94,8 @@ def test_rays_hit_where_mitsubas_sdfgrid_hits(rng):
     local = (numbers(ray(mi.Float(si.t))) + 1.0) / 2.0
     gradient = numbers(Grid(values=values).interpolate(points(local.T))[1])
     n_theirs = numbers(si.n)[:, hit]
-    np.testing.assert_allclose((gradient / np.linalg.norm(gradient, axis=0))[:, hit], n_theirs,
-                               atol=2e-3)
+    gradient = gradient[:, hit]
+    np.testing.assert_allclose(gradient / np.linalg.norm(gradient, axis=0), n_theirs, atol=2e-3)
 
 
 def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
@@ -319,3 +320,79 @@ def test_the_samples_carry_the_gradient_of_the_field(rng):
         for xi, wx in ((0, 0.5), (1, 0.5)):
             expected[zi, 1, xi] = wz * wx
     np.testing.assert_allclose(weights, expected, atol=1e-6)
+
+
+# ------------------------------------------------------ export and baking
+def _grid_scene(folder, values, extra=""):
+    """A scene file beside ``grid.vol``: the grid (id g) in shape 'part',
+    placed on [-1, 1]^3, and ``extra`` inside the union with it."""
+    grid_file.write(values, str(folder / "grid.vol"))
+    node = ('<texture type="sdf_grid" id="g"><string name="filename" value="grid.vol"/>'
+            '<transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/>'
+            '</transform></texture>')
+    if extra:
+        node = f'<texture type="sdf_union">{node}{extra}</texture>'
+    path = folder / "scene.xml"
+    path.write_text(f'''<scene version="3.0.0">
+      <integrator type="sdf_path"><integer name="max_depth" value="3"/></integrator>
+      <sensor type="perspective"><transform name="to_world">
+          <lookat origin="0.5, 2.2, 3.5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="48"/><integer name="height" value="48"/>
+          <rfilter type="box"/></film></sensor>
+      <emitter type="directional"><vector name="direction" value="-1, -2, -1"/>
+        <rgb name="irradiance" value="3"/></emitter>
+      <emitter type="constant"><rgb name="radiance" value="0.2"/></emitter>
+      <shape type="sdf" id="part">{node}
+        <bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape>
+    </scene>''')
+    return path
+
+
+def test_baking_one_grid_leaf_to_sdfgrid_writes_its_own_samples_and_placement(tmp_path):
+    values = torus_values(14)
+    scene = _grid_scene(tmp_path, values)
+    assert cli.main(["bake", str(scene), "-o", str(tmp_path / "baked.xml"), "--as", "sdfgrid",
+                     "--resolution", "40"]) == 0
+    np.testing.assert_array_equal(grid_file.read(str(tmp_path / "baked_files" / "part.vol")),
+                                  values)
+    text = (tmp_path / "baked.xml").read_text()
+    assert 'type="sdfgrid"' in text and "2.0 0.0 0.0 -1.0" in text
+
+
+def test_trees_with_grid_leaves_mesh_and_bake_as_meshes_and_sdfgrids(tmp_path):
+    scene = _grid_scene(tmp_path, torus_values(14), '<texture type="sdf_sphere">'
+                        '<float name="radius" value="0.3"/><point name="center" value="1.5, 0, 0"/>'
+                        '</texture>')
+    assert cli.main(["mesh", str(scene), "-o", str(tmp_path / "meshes"),
+                     "--resolution", "48"]) == 0
+    mesh = mi.load_dict({"type": "ply", "filename": str(tmp_path / "meshes" / "part.ply")})
+    node = mi.load_file(str(scene)).shapes()[0].root
+    vertices = np.array(mesh.vertex_positions_buffer()).reshape(-1, 3)
+    assert np.abs(numbers(node.eval(points(vertices)))).max() < 0.02
+    assert vertices[:, 0].max() > 1.7 and vertices[:, 0].min() < -0.5  # both parts
+    for route in ("mesh", "sdfgrid"):
+        assert cli.main(["bake", str(scene), "-o", str(tmp_path / f"{route}.xml"), "--as", route,
+                         "--resolution", "40"]) == 0
+        assert mi.load_file(str(tmp_path / f"{route}.xml")).shapes()
+
+
+@pytest.mark.slow
+def test_it_renders_as_mitsubas_sdfgrid_renders_the_same_file(tmp_path):
+    """The same .vol file, one scene: the grid leaf under sdf_path and
+    Mitsuba's sdfgrid (its normals the interpolant's gradient) under path
+    give the same picture within 1 %."""
+    scene = _grid_scene(tmp_path, torus_values())
+    ours = mi.load_file(str(scene))
+    text = scene.read_text().replace('<integrator type="sdf_path">', '<integrator type="path">')
+    start, end = text.index('<shape type="sdf"'), text.index("</shape>")
+    text = text[:start] + (
+        '<shape type="sdfgrid"><string name="filename" value="grid.vol"/>'
+        '<string name="normals" value="analytic"/>'
+        '<transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform>'
+        '<bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf>') + text[end:]
+    (tmp_path / "theirs.xml").write_text(text)
+    theirs = mi.load_file(str(tmp_path / "theirs.xml"))
+    a, b = (np.array(mi.render(sc, spp=256, seed=3)) for sc in (ours, theirs))
+    assert (b > 0.05).mean() > 0.2  # (the part fills much of the frame)
+    assert abs(a.mean() - b.mean()) <= 0.01 * b.mean()
+    assert np.abs(a - b).mean() <= 0.02 * b.mean()

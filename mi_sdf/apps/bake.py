@@ -2,7 +2,8 @@
 
 The scene file is re-serialised element by element: every ``sdf`` shape
 becomes a ``ply`` mesh (dual contouring, :mod:`.meshing`) or Mitsuba's own
-``sdfgrid`` (the field sampled on a grid, a ``.vol`` file), keeping its BSDF
+``sdfgrid`` (the field sampled on a grid, a ``.vol`` file; a shape that is one
+grid leaf keeps its own samples), keeping its BSDF
 and its area emitter (meshes only: Mitsuba's sdfgrid cannot emit);
 its media (``interior``/``exterior``) and any other child a Mitsuba shape
 takes; mi_sdf's integrators become Mitsuba's (``sdf_path`` -> ``path``,
@@ -26,6 +27,8 @@ import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core import meshing
+from mi_sdf.core.grid import Grid
+from mi_sdf.core.transforms import placed_leaf
 from mi_sdf.core.node import Node
 from mi_sdf.apps.mesh_files import file_stems, write_mesh
 from mi_sdf.apps.output import atomic_path, atomic_paths
@@ -193,6 +196,16 @@ def grid_samples(node: Node, resolution: int) -> tuple[np.ndarray, mi.ScalarTran
     return values.astype(np.float32).reshape(resolution, resolution, resolution, 1), to_world
 
 
+def grid_leaf_samples(node: Node) -> tuple[np.ndarray, mi.ScalarTransform4f] | None:
+    """(values, to_world) of a tree that is one grid leaf, placed or not:
+    its own samples and placement, as they are (a grid leaf has sdfgrid's
+    meaning, so nothing is resampled); None for any other tree."""
+    leaf, matrix, _ = placed_leaf(node)
+    if not isinstance(leaf, Grid):
+        return None
+    return leaf.p["values"][..., None], mi.ScalarTransform4f(matrix)
+
+
 def write_grid(values: np.ndarray, path: str) -> None:
     """Write a (z, y, x, 1) grid as a Mitsuba .vol file, atomically."""
     with atomic_path(path) as tmp:
@@ -266,7 +279,7 @@ def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: st
             if route == "mesh":
                 write_mesh(node.to_mesh(resolution=resolution, name=shape_id), tmp)
             else:
-                values, to_world = grid_samples(node, resolution)
+                values, to_world = grid_leaf_samples(node) or grid_samples(node, resolution)
                 write_grid(values, tmp)
                 ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
                               value=_matrix_text(to_world))

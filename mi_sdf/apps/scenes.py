@@ -105,7 +105,7 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
         override_sensors(state, resolution, spp)
         tree = SceneTree(state)
         from mi_sdf.plugins.shape import proxy
-        with proxy.quiet():  # (check_integrator says what applies, knowing the integrator)
+        with proxy.quiet(), _resolving_beside(path):  # (check_integrator says what applies)
             scene = mi.parser.instantiate(config, state)
     except RuntimeError as e:  # Mitsuba's parser: its message, with the plugin's inside
         message = explain_error(e, path, tree)
@@ -124,6 +124,22 @@ def load_scene(path, variant, resolution=None, quiet=False, method=None, spp=Non
         for shape in sdf_shapes(scene):
             shape.set_method(method, "set on the command line")
     return scene
+
+
+@contextlib.contextmanager
+def _resolving_beside(path):
+    """File names in the scene resolved against its folder first, as
+    ``mi.load_file`` resolves them (plugins written in Python, the grid
+    leaf's, ask the thread's file resolver)."""
+    import mitsuba as mi
+    thread, saved = mi.Thread.thread(), mi.file_resolver()
+    resolver = mi.FileResolver(saved)
+    resolver.prepend(os.path.dirname(os.path.abspath(path)))
+    thread.set_file_resolver(resolver)
+    try:
+        yield
+    finally:
+        thread.set_file_resolver(saved)
 
 
 def warn(message):
