@@ -362,3 +362,34 @@ def test_a_spheres_geodesic_mesh_is_close_in_few_triangles(resolution):
     assert len(f) <= 3 * resolution ** 2
     shape = mi.load_dict(sdf(mi_sdf.sphere(radius=0.5), resolution))
     assert shape.proxy.error == pytest.approx(0.5 * depth, rel=1e-6)
+
+
+def _flat_corner_normals(shape):
+    """The vertex normals at the corners of the proxy's faces that lie in a
+    face of the part's box (their geometric normal that of the field at
+    their centroid), against those faces' normals: the smallest cosine."""
+    v, f = _proxy_arrays(shape)
+    normals = np.array(shape.vertex_normals_buffer()).reshape(-1, 3)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    _, g = proxy.meshing.evaluate_grad(shape.root, v[f].mean(axis=1))
+    flat = np.einsum("ij,ij->i", n, g / np.linalg.norm(g, axis=1, keepdims=True)) > 0.99999
+    axis = np.abs(n).max(axis=1) > 0.99999  # (the box's faces, not the sphere's)
+    return np.einsum("fkj,fj->fk", normals[f[flat & axis]], n[flat & axis]).min()
+
+
+def test_the_proxy_keeps_its_creases_sharp_through_a_refit():
+    """The proxy's vertices on the box's edges are split, each copy with its
+    side's normal, and stay so when params.update() refits it (each copy
+    reads its normal a step into its own side), the vertices where the box
+    meets the moved sphere too."""
+    part = mi_sdf.box(half_extents=(0.7, 0.5, 0.4)) - mi_sdf.sphere(radius=0.3,
+                                                                     center=(0.7, 0.5, 0.4))
+    scene = mi.load_dict({"type": "scene", "part": sdf(part)})
+    shape = scene.shapes()[0]
+    assert _flat_corner_normals(shape) > 0.9999
+    params = mi.traverse(scene)
+    params["part.root.1.radius"] = 0.31  # (the box's edges stay; the sphere's move)
+    params.update()
+    assert _vertex_distance(shape) < 1e-5
+    assert _flat_corner_normals(shape) > 0.9999

@@ -71,12 +71,10 @@ def split_creases(gradient, vertices, triangles):
     position = vertices[vertex_of_fan]
     # Does the gradient at the vertex itself agree with every corner of the fan?
     own = _unit(gradient(vertices))[t.ravel()]
-    agree = np.ones(n, dtype=bool)
-    np.logical_and.at(agree, fan, np.einsum("ij,ij->i", own, side) > cos)
+    agree = np.bincount(fan, np.einsum("ij,ij->i", own, side) <= cos, minlength=n) == 0
     # Else: a step towards the mean centroid of the fan's faces.
     centroid = np.repeat(vertices[t].mean(axis=1), 3, axis=0)
-    toward = np.zeros((n, 3))
-    np.add.at(toward, fan, centroid)
+    toward = np.stack([np.bincount(fan, centroid[:, k], minlength=n) for k in range(3)], 1)
     toward /= np.bincount(fan, minlength=n)[:, None]
     offsets = np.where(agree[:, None], 0.0, NUDGE * (toward - position))
     return position, fan.reshape(-1, 3), offsets

@@ -54,13 +54,20 @@ def fans(triangles, pairs=None):
     of their smallest corner."""
     left, right = corner_pairs(triangles) if pairs is None else pairs
     label = np.arange(3 * len(triangles))
+    if len(left) == 0:
+        return label
     # Minimum-label propagation with pointer jumping: fans are small rings
     # (a dozen corners), so a few rounds settle them.
+    both = np.concatenate([left, right])
+    order = np.argsort(both, kind="stable")
+    corners, starts = np.unique(both[order], return_index=True)
     while True:
         low = np.minimum(label[left], label[right])
+        # Each corner takes the lowest label of the pairs it is in (grouped
+        # by a sort made once: ufunc.at is slow).
         new = label.copy()
-        np.minimum.at(new, left, low)
-        np.minimum.at(new, right, low)
+        new[corners] = np.minimum(new[corners],
+                                  np.minimum.reduceat(np.concatenate([low, low])[order], starts))
         new = new[new]
         if np.array_equal(new, label):
             break

@@ -11,7 +11,9 @@ approximately: the proxy is a closed, outward-oriented mesh of the part,
   a box is exact, 12 triangles; a sphere a geodesic mesh with vertices on
   the sphere, about 2.7 cells between them);
 - any other tree by the project's dual contouring (:mod:`mi_sdf.core.meshing`:
-  CSG edges kept sharp, vertex normals from the analytic gradient).
+  CSG edges kept sharp), its vertices split along creases
+  (:mod:`mi_sdf.core.meshing_creases`), each copy with the analytic gradient
+  of its side as its normal, so that shading stays sharp at CSG edges.
 
 ``resolution`` 0 keeps the zero-area triangle of the bounds that Embree never
 hits: the shape is then invisible to Mitsuba's integrators.
@@ -27,7 +29,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf.core import meshing
+from mi_sdf.core import meshing, meshing_creases
 from mi_sdf.core.primitives import Box, Sphere
 from mi_sdf.core.node import normalize_or
 from mi_sdf.core.transforms import placed_leaf
@@ -63,11 +65,15 @@ class Proxy:
     (``mi.Point3f``), unit ``normals`` (``mi.Vector3f``), ``faces``
     (``mi.Vector3u``, outward), how it was made (``kind``) and ``error``, in
     world units: the largest |f| at its face centroids (a sphere's: its
-    faces' largest depth inside it; 0 where exact)."""
+    faces' largest depth inside it; 0 where exact). A meshed part's
+    ``offsets`` (``mi.Vector3f``): where each vertex reads its normal, the
+    gradient at ``point + offset`` (0, or a step into its side's faces for a
+    copy on a crease: :func:`mi_sdf.core.meshing_creases.split_creases`)."""
 
-    def __init__(self, points, normals, faces, kind, error):
+    def __init__(self, points, normals, faces, kind, error, offsets=None):
         self.points, self.normals, self.faces = points, normals, faces
         self.kind, self.error = kind, float(error)
+        self.offsets = offsets
 
     @property
     def has_area(self):
@@ -225,21 +231,33 @@ def build(root, resolution):
             stretch = float(np.linalg.norm((m @ local)[:3, :3], 2))
             return _from_numpy(v, n, f, "sphere" if isinstance(leaf, Sphere) else "box", root,
                                depth * stretch)
-        v, f, _ = meshing.contour(root, resolution)
-        if len(f) == 0:
-            raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
-                             f"smaller than a cell, its mesh has no triangles (raise it, or "
-                             f"0: no mesh)")
+        v, f, offsets = _meshed(root, resolution)
         # (Made with the projection and normals that a refit computes, in
         # its kernel, so that the first refit after a change compiles
         # nothing; the mesher's vertices, projected already, move by float
         # rounding only.)
         return _projected(root, _columns(mi.Point3f, v), _columns(mi.Vector3u, f, np.uint32),
-                          resolution)
+                          resolution, _columns(mi.Vector3f, offsets))
 
 
-def _normals(root, points):
-    return normalize_or(root.eval_grad(points)[1], mi.Vector3f(0, 0, 1))
+def _meshed(root, resolution):
+    """(vertices, faces, normal offsets) of a meshed part: dual contouring,
+    split along its creases. (Not decimated: at the uniform mesh's own error
+    a decimation keeps most of its triangles, and one from a finer grid
+    costs more at load than Embree saves on the fewer triangles; see
+    docs/meshing.md.)"""
+    v, f, _ = meshing.contour(root, resolution)
+    if len(f) == 0:
+        raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
+                         f"smaller than a cell, its mesh has no triangles (raise it, or "
+                         f"0: no mesh)")
+    def gradient(points):
+        return meshing.evaluate_grad(root, points)[1]
+    return meshing_creases.split_creases(gradient, v, f)
+
+
+def _normals(root, points, offsets):
+    return normalize_or(root.eval_grad(points + offsets)[1], mi.Vector3f(0, 0, 1))
 
 
 def refit(proxy, root, resolution, moved=None):
@@ -259,22 +277,23 @@ def refit(proxy, root, resolution, moved=None):
     with dr.suspend_grad():
         if moved is not None:
             return _moved(proxy, moved)  # (its fresh error scaled with it)
-        refit = _projected(root, proxy.points, proxy.faces, resolution)
+        refit = _projected(root, proxy.points, proxy.faces, resolution, proxy.offsets)
     refit.fresh_error = getattr(proxy, "fresh_error", proxy.error)
     return refit
 
 
-def _projected(root, points, faces, resolution):
+def _projected(root, points, faces, resolution, offsets):
     """The dual-contoured proxy of ``faces`` over ``points`` projected onto
     the surface of ``root`` (:func:`mi_sdf.core.meshing.project`, steps of at
-    most a cell), with the normals there (one kernel) and its error
-    measured anew."""
+    most a cell), with the normals there, each read at its ``offset`` (one
+    kernel), and its error measured anew. (The copies of a crease vertex
+    start at one point, so they stay at one point.)"""
     b = root.bbox()
     cell = dr.opaque(mi.Float, float(np.max(np.array(b.max) - np.array(b.min))) / resolution)
     p = meshing.project(root, mi.Point3f(points), cell)
-    n = _normals(root, p)
+    n = _normals(root, p, offsets)
     dr.eval(p, n)
-    return Proxy(p, n, faces, "dual contouring", _face_error(root, p, faces))
+    return Proxy(p, n, faces, "dual contouring", _face_error(root, p, faces), offsets)
 
 
 def _moved(proxy, m):
@@ -284,9 +303,11 @@ def _moved(proxy, m):
     dr.make_opaque(matrix)  # (a kernel input: a new move compiles nothing)
     to = mi.Transform4f(matrix)
     p, n = to @ proxy.points, dr.normalize(to @ mi.Normal3f(proxy.normals))
-    dr.eval(p, n)
+    offsets = None if proxy.offsets is None else mi.Vector3f(to @ mi.Vector3f(proxy.offsets))
+    dr.eval(p, n, offsets)
     stretch = float(np.linalg.norm(m[:3, :3], 2))
-    moved = Proxy(mi.Point3f(p), mi.Vector3f(n), proxy.faces, proxy.kind, proxy.error * stretch)
+    moved = Proxy(mi.Point3f(p), mi.Vector3f(n), proxy.faces, proxy.kind, proxy.error * stretch,
+                  offsets)
     moved.fresh_error = getattr(proxy, "fresh_error", proxy.error) * stretch
     return moved
 
