@@ -90,12 +90,10 @@ def test_rays_hit_where_mitsubas_sdfgrid_hits(rng):
     hit, their_hit = numbers(ours.hit).astype(bool), numbers(si.is_valid()).astype(bool)
     assert their_hit.sum() > 100 and (hit == their_hit).all()
     np.testing.assert_allclose(numbers(ours.t)[hit], numbers(si.t)[hit], atol=2e-3)
-    # sdfgrid's "analytic" normals are the interpolant's gradient.
-    local = (numbers(ray(mi.Float(si.t))) + 1.0) / 2.0
-    gradient = numbers(Grid(values=values).interpolate(points(local.T))[1])
+    # The normal is the interpolant's gradient: sdfgrid's "analytic" normals.
     n_theirs = numbers(si.n)[:, hit]
-    gradient = gradient[:, hit]
-    np.testing.assert_allclose(gradient / np.linalg.norm(gradient, axis=0), n_theirs, atol=2e-3)
+    n_ours = numbers(node.normal(ray(mi.Float(si.t))))[:, hit]
+    np.testing.assert_allclose(n_ours, n_theirs, atol=2e-3)
 
 
 def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
@@ -112,14 +110,16 @@ def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
 
 
 def test_the_normal_field_is_continuous_across_cells_and_exact_for_linear_samples(rng):
-    """The leaf's gradient (its normals) interpolates the samples' central
-    differences: no jump at a cell face, where the interpolant's gradient
-    jumps; for samples of a linear function it is that function's gradient."""
+    """The field whose derivative the normals carry interpolates the
+    samples' central differences: no jump at a cell face, where the
+    interpolant's gradient jumps; for samples of a linear function it is
+    that function's gradient."""
     values = rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32)
     node = Grid(values=values)
     face = np.column_stack([np.full(50, 2 / 5), rng.uniform(0.05, 0.95, (50, 2))])
     e = np.array([1e-5, 0.0, 0.0])
-    left, right = numbers(node.grad(points(face - e))), numbers(node.grad(points(face + e)))
+    left = numbers(node.normal_field(points(face - e)))
+    right = numbers(node.normal_field(points(face + e)))
     np.testing.assert_allclose(left, right, atol=1e-3)
     exact_left = numbers(node.interpolate(points(face - e))[1])
     exact_right = numbers(node.interpolate(points(face + e))[1])
@@ -127,8 +127,25 @@ def test_the_normal_field_is_continuous_across_cells_and_exact_for_linear_sample
     x, y, z = lattice(6)
     linear = Grid(values=(0.3 * x - 0.5 * y + 0.2 * z + 1.0).astype(np.float32))
     p = rng.uniform(0.0, 1.0, (100, 3))
-    np.testing.assert_allclose(numbers(linear.grad(points(p))).T,
+    np.testing.assert_allclose(numbers(linear.normal_field(points(p))).T,
                                np.tile([0.3, -0.5, 0.2], (100, 1)), atol=1e-4)
+
+
+def test_the_gradient_is_the_interpolants_and_turns_as_the_continuous_field(rng):
+    """eval_grad's gradient is the interpolant's (sdfgrid's analytic
+    normal); with gradients enabled its derivative is the normal field's."""
+    node = Grid(values=rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32))
+    p = points(rng.uniform(0.05, 0.95, (100, 3)))
+    np.testing.assert_array_equal(numbers(node.grad(p)), numbers(node.interpolate(p)[1]))
+    derivatives = []
+    for field in (node.grad, node.normal_field):
+        q = mi.Point3f(p)
+        dr.enable_grad(q)
+        g = field(q)
+        dr.forward_from(q.x)
+        derivatives.append(numbers(dr.grad(g)))
+    np.testing.assert_allclose(derivatives[0], derivatives[1], atol=1e-5)
+    assert np.abs(derivatives[0]).max() > 0.1
 
 
 def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):

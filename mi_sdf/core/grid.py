@@ -6,9 +6,12 @@ of an (nz, ny, nx) array (x fastest, as in a ``.vol`` file and
 ``mi.VolumeGrid``) sits at the lattice point (i / (nx - 1), j / (ny - 1),
 k / (nz - 1)), the samples on the cube's faces included, and the field
 between them is the trilinear interpolant of its cell's eight samples: the
-surface ``sdfgrid`` intersects (its voxels are these cells, its normals
-the interpolant's gradient). Values are distances in those local units;
-a transform places and scales the cube.
+surface ``sdfgrid`` intersects (its voxels are these cells, its
+"analytic" normals the interpolant's gradient, which :meth:`Grid.eval_grad`
+gives too). Values are distances in those local units; a transform places
+and scales the cube. Under automatic differentiation the gradient's
+derivative is that of a continuous normal field (:meth:`Grid.normal_field`),
+so that the derivatives of shading follow the normals' turning.
 
 Outside the cube the field is max(grid(clamp(p)), box(p)), the box being
 the exact distance to the cube: positive, at least the distance to the
@@ -128,16 +131,17 @@ class Grid(Node):
         return value, grad
 
     def normal_field(self, p: mi.Point3f) -> mi.Vector3f:
-        """The gradient the leaf gives as its own (its normals): the
+        """The field whose derivative the leaf's gradient carries: the
         trilinear interpolation of the samples' central differences (one
         sided on the cube's faces) at ``p`` clamped to the cube, zero along
         an axis on which ``p`` lies outside. The interpolant's own gradient
-        (:meth:`interpolate`) jumps at every cell face, and inside a cell
-        its component along an axis does not change along that axis, so
-        the normals of a curved surface would turn only on cell faces,
-        where a render's derivative cannot see them turn; this field turns
-        within the cells, continuously. It converges to the interpolant's
-        gradient as the cells shrink."""
+        (:meth:`interpolate`, the normals sdfgrid shows) jumps at every
+        cell face, and inside a cell its component along an axis does not
+        change along that axis: a curved surface's normals turn only on
+        cell faces, where the derivative of a render, taken at a point,
+        cannot see them turn. This field turns within the cells,
+        continuously, as they do on average; it converges to the
+        interpolant's gradient as the cells shrink."""
         cells, nx, nxy = self._lattice()
         u = dr.clip(p, 0.0, 1.0) * cells
         i = dr.minimum(dr.floor(u), cells - 1.0)
@@ -167,11 +171,12 @@ class Grid(Node):
         return mi.Vector3f(*(dr.select(inside[k], grad[k], 0.0) for k in range(3)))
 
     def eval_grad(self, p):
-        value = self.interpolate(p)[0]
+        value, grad = self.interpolate(p)
+        if dr.grad_enabled(p, self.v["values"]):  # (the normals' derivative: normal_field)
+            grad = dr.replace_grad(grad, self.normal_field(p))
         box, box_grad = _box_eval_grad(p - 0.5, mi.Vector3f(0.5))
         on_grid = value >= box
-        return dr.select(on_grid, value, box), dr.select(on_grid, self.normal_field(p),
-                                                          box_grad)
+        return dr.select(on_grid, value, box), dr.select(on_grid, grad, box_grad)
 
     def bbox(self, dilation=0.0):
         # f >= the distance to the cube: {f <= dilation} lies in the cube grown by it.
