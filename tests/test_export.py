@@ -460,3 +460,44 @@ def test_bake_carries_the_comments_over_those_around_the_root_too(tmp_path):
     assert result.returncode == 0, result.stderr
     head = open(shipped, encoding="utf-8").read().split("<scene ", 1)[0]
     assert (tmp_path / "default.xml").read_text(encoding="utf-8").startswith(head)
+
+
+# --- meshes rendered beside the sdf shape ------------------------------------------------
+
+
+@pytest.mark.slow
+def test_meshes_render_like_the_sdf_shape_in_mitsubas_path(tmp_path):
+    """scenes/default.xml (area light and sky) at 96², 64 spp: Mitsuba's
+    path on the mesh against sdf_path on the sdf shape, by the difference of
+    the mean brightness and the RMSE over the sdf shape's own seed-to-seed
+    RMSE. Split along the creases, 24 and 32 cells are within 1.3x the noise
+    and 0.15 % of the mean, and the adaptive mesh of max_error 1e-3 too; one
+    normal per vertex (the same triangles) darkens every rim of the bores."""
+    from mi_sdf.apps.bake import bake
+    from mi_sdf.core import meshing
+    from mi_sdf.plugins.scene.plan import sdf_shapes
+    path = os.path.join(SCENES, "default.xml")
+    view = dict(resx=96, resy=96, spp=64)
+    scene = mi.load_file(path, **view)
+    shapes = {s.id(): s for s in sdf_shapes(scene)}
+    reference, other = (np.array(mi.render(scene, seed=seed), dtype=np.float64)
+                        for seed in (1, 2))
+    noise = np.sqrt(np.mean((other - reference) ** 2))
+    template = tmp_path / "mesh.xml"
+    bake(path, shapes, str(template), "mesh", 8)
+    node = shapes["csg_part"].root
+
+    def error(mesh):
+        write_mesh(mesh, str(tmp_path / "mesh_files" / "csg_part.ply"))
+        image = np.array(mi.render(mi.load_file(str(template), **view), seed=3),
+                         dtype=np.float64)
+        return (abs(image.mean() / reference.mean() - 1),
+                np.sqrt(np.mean((image - reference) ** 2)) / noise)
+    for mesh in (node.to_mesh(resolution=24, name="csg_part"),
+                 node.to_mesh(resolution=32, name="csg_part"),
+                 node.to_mesh(max_error=1e-3, name="csg_part")):
+        mean, rmse = error(mesh)
+        assert mean <= 0.0015 and rmse <= 1.3, (mesh.face_count(), mean, rmse)
+    unsplit = meshing.make_mesh(node, *meshing.contour(node, resolution=24)[:2], "csg_part",
+                                creases=False)
+    assert error(unsplit)[0] > 0.0015
