@@ -413,3 +413,59 @@ def test_it_renders_as_mitsubas_sdfgrid_renders_the_same_file(tmp_path):
     assert (b > 0.05).mean() > 0.2  # (the part fills much of the frame)
     assert abs(a.mean() - b.mean()) <= 0.01 * b.mean()
     assert np.abs(a - b).mean() <= 0.02 * b.mean()
+
+
+def _gradient_estimates(sc, make, fd_seeds=6, ad_seeds=12, h=0.01):
+    """(FD, its standard error, AD, its standard error) of the loss of
+    tests/test_differentiable.py in ``x``, the scene's grid samples being
+    ``make(x)``: central differences of renders (the same seeds on both
+    sides) and sdf_prb's reverse mode, each averaged over seeds."""
+    from test_differentiable import loss
+    params = mi.traverse(sc)
+    key = "obj.root.0.values"
+    fd = []
+    for seed in range(fd_seeds):
+        sides = []
+        for x in (-h, h):
+            params[key] = make(x)
+            params.update()
+            sides.append(loss(mi.render(sc, spp=256, seed=seed)).array[0])
+        fd.append((sides[1] - sides[0]) / (2 * h))
+    ad = []
+    for seed in range(ad_seeds):
+        x = mi.Float(0.0)
+        dr.enable_grad(x)
+        params[key] = make(x)
+        params.update()
+        dr.backward(loss(mi.render(sc, params, spp=64, seed=seed, seed_grad=seed + 100)))
+        ad.append(dr.grad(x)[0])
+    params[key] = make(0.0)
+    params.update()
+    return (np.mean(fd), np.std(fd) / np.sqrt(fd_seeds), np.mean(ad),
+            np.std(ad) / np.sqrt(ad_seeds))
+
+
+#: A sphere's samples (16^3) and the samples of one region at its right
+#: rim (x 11..13, y and z 6..9), as the camera sees it.
+REGION = (slice(6, 10), slice(6, 10), slice(11, 14))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("offset, lighting", [
+    ("every sample", "silhouettes"), ("one region", "silhouettes"), ("one region", "shaded")])
+def test_sdf_prb_differentiates_renders_with_respect_to_the_samples(offset, lighting):
+    """AD of the samples against finite differences: a uniform offset of
+    every sample and of one region's, on a black part before a white sky
+    (silhouettes: boundary terms only) and lit by the sun (interior terms
+    too); the tolerance is three standard errors of the difference."""
+    from test_differentiable import scene as gradient_scene
+    base = sphere_values(16, 0.3)
+    mask = np.zeros_like(base)
+    mask[REGION if offset == "one region" else ...] = 1.0
+    light = dict(sun=False, sky=1.0, reflectance=0.0) if lighting == "silhouettes" else {}
+    node = mi_sdf.grid(values=base, to_world=T().translate([-0.7] * 3).scale(1.4))
+    sc = gradient_scene(node, origin=(0.5, 1.0, 4), **light)
+    start, step = mi.TensorXf(base), mi.TensorXf(mask)
+    fd, fd_error, ad, ad_error = _gradient_estimates(sc, lambda x: start + step * x)
+    assert abs(fd) > 10 * fd_error  # a gradient to get right
+    assert abs(ad - fd) < 3 * np.hypot(fd_error, ad_error), (ad, ad_error, fd, fd_error)
