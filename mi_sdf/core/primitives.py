@@ -258,6 +258,17 @@ class CappedCylinder(Node):
         d, gr, gy = _round_2d(rho - self.v["radius"], dr.abs(q.y) - self.v["half_height"])
         return d, mi.Vector3f(gr * ux, gy * _sign(q.y), gr * uz)
 
+    def crease(self, p):
+        """The rims where the side meets a cap: as the box's edges, the
+        margin is the gap between the side's and the cap's distances."""
+        q = p - self.v["center"]
+        rho, ux, uz = _radial(q)
+        d_side, d_cap = rho - self.v["radius"], dr.abs(q.y) - self.v["half_height"]
+        n_side, n_cap = mi.Vector3f(ux, 0.0, uz), mi.Vector3f(0.0, _sign(q.y), 0.0)
+        on_side = d_side >= d_cap
+        return (dr.abs(d_side - d_cap), dr.select(on_side, n_cap, n_side),
+                dr.select(on_side, n_side - n_cap, n_cap - n_side))
+
     def ray_interval(self, o, d):
         q = o - self.v["center"]
         return intervals.intersect(intervals.ball([q.x, q.z], [d.x, d.z], self.v["radius"]),
