@@ -32,8 +32,9 @@ FORMATS = ("ply", "obj", "stl")
 #: along its longest axis: the surface stays inside the samples with room
 #: for the interpolation on both sides.
 PAD = 2
-#: Points per query to libigl: bounds the memory of its outputs (about 100
-#: bytes a point) whatever the resolution.
+#: Points per query to libigl: bounds the memory of a query's points and
+#: outputs (about 200 bytes a point, some 100 MiB) whatever the resolution,
+#: while each call's set-up (the winding number's expansion) stays rare.
 CHUNK = 1 << 19
 
 
