@@ -504,3 +504,13 @@ def test_the_check_refuses_open_inward_and_distant_meshes():
     assert not ok(vertices, triangles[1:])  # open
     assert not ok(vertices, triangles[:, ::-1])  # inward
     assert not ok(vertices * 1.06, triangles)  # off the surface
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["default_part", "smooth_blend"])
+def test_max_error_2e4_takes_at_most_a_quarter_of_the_uniform_triangles(name):
+    node = PARTS[name]()
+    vertices, triangles, _ = meshing.contour(node, max_error=2e-4)
+    check_bound(node, vertices, triangles, 2e-4)
+    uniform = meshing.contour(node, max_error=2e-4, adaptive=False)[1]
+    assert len(triangles) <= 0.25 * len(uniform)

@@ -1,7 +1,10 @@
 """Writing meshes: PLY through Mitsuba, OBJ and STL through trimesh.
 
 Mitsuba writes PLY itself (``mi.Mesh.write_ply``: binary, with the vertex
-normals). For OBJ and STL the optional extra ``mi_sdf[mesh]`` brings trimesh,
+normals). The vertices of a mesh's creases come as one copy per side
+(:mod:`mi_sdf.core.meshing_creases`), so PLY and OBJ (``vn``) keep sharp
+shading there; STL has facet normals only. For OBJ and STL the optional
+extra ``mi_sdf[mesh]`` brings trimesh,
 a well-kept library whose writers (binary STL, OBJ with normals) and readers
 are widely used; tests read the files back with it. Every file is written
 to a temporary name and renamed into place (:func:`mi_sdf.apps.output.atomic_path`).

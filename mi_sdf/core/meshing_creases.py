@@ -64,7 +64,7 @@ def split_creases(gradient, vertices, triangles):
     side = corner_gradients(gradient, vertices, t)
     left, right = corner_pairs(t)
     smooth = np.einsum("ij,ij->i", side[left], side[right]) > cos
-    fan = fans(t, (left[smooth], right[smooth]))
+    fan = fans(t, smooth)
     n = int(fan.max()) + 1
     vertex_of_fan = np.empty(n, dtype=np.int64)
     vertex_of_fan[fan] = t.ravel()

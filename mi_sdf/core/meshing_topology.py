@@ -47,32 +47,32 @@ def corner_pairs(triangles):
     return np.concatenate([a, _after(a)]), np.concatenate([_after(b), b])
 
 
-def fans(triangles, pairs=None):
+def fans(triangles, joined=None):
     """The fan of each corner: an id per corner, equal for corners of one
-    vertex joined through shared edges (all of them, or the corner ``pairs``
-    given, a subset of :func:`corner_pairs`), numbered 0..n-1 in the order
-    of their smallest corner."""
-    left, right = corner_pairs(triangles) if pairs is None else pairs
-    label = np.arange(3 * len(triangles))
-    if len(left) == 0:
-        return label
-    # Minimum-label propagation with pointer jumping: fans are small rings
-    # (a dozen corners), so a few rounds settle them.
-    both = np.concatenate([left, right])
-    order = np.argsort(both, kind="stable")
-    corners, starts = np.unique(both[order], return_index=True)
-    while True:
-        low = np.minimum(label[left], label[right])
-        # Each corner takes the lowest label of the pairs it is in (grouped
-        # by a sort made once: ufunc.at is slow).
-        new = label.copy()
-        new[corners] = np.minimum(new[corners],
-                                  np.minimum.reduceat(np.concatenate([low, low])[order], starts))
-        new = new[new]
-        if np.array_equal(new, label):
-            break
-        label = new
-    return np.unique(label, return_inverse=True)[1]
+    vertex joined through shared edges (all of them, or the pairs of
+    :func:`corner_pairs` where the mask ``joined`` is True), numbered
+    0..n-1 in the order of their smallest corner."""
+    left, right = corner_pairs(triangles)
+    if joined is None:
+        joined = np.ones(len(left), dtype=bool)
+    # Around a vertex, each corner steps to the next across the edge its
+    # half-edge starts (the first half of the pairs left -> right, the
+    # second right -> left); a corner whose edge is not joined stays.
+    half = len(left) // 2
+    step = np.arange(3 * len(triangles))
+    first, second = joined[:half], joined[half:]
+    step[left[:half][first]] = right[:half][first]
+    step[right[half:][second]] = left[half:][second]
+    # Pointer doubling: a ring ends with the smallest corner on it as its
+    # label, a ring cut open with its last corner (where the steps stop).
+    # After k doublings each corner has seen the 2^k corners after it: enough
+    # once 2^k reaches the largest ring (the most corners of one vertex).
+    ring = int(np.bincount(np.asarray(triangles).ravel()).max())
+    label, reach = np.minimum(np.arange(len(step)), step), step.copy()
+    for _ in range(int(np.ceil(np.log2(max(ring, 2))))):
+        label, reach = np.minimum(label, label[reach]), reach[reach]
+    cut = step[reach] == reach
+    return np.unique(np.where(cut, reach, label), return_inverse=True)[1]
 
 
 def is_closed_manifold(triangles, vertex_count=None):
