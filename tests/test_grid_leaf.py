@@ -165,6 +165,15 @@ def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):
     assert node.lipschitz == max(bound, 1.0) and not node.exact
 
 
+def test_the_lipschitz_bound_is_the_same_computed_a_slab_at_a_time(rng, monkeypatch):
+    from mi_sdf.core import grid as grid_module
+    values = rng.normal(size=(9, 6, 5)).astype(np.float32)
+    whole = lipschitz_bound(values)
+    for samples in (1, 30, 60):  # one plane of cells, two, and a remainder
+        monkeypatch.setattr(grid_module, "SLAB_SAMPLES", samples)
+        assert lipschitz_bound(values) == whole
+
+
 def test_a_grid_of_a_true_distance_has_a_lipschitz_bound_near_its_own():
     """Sampled from a plane (linear: the interpolant is exact), the bound is 1."""
     x, y, z = lattice(9)

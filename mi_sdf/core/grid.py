@@ -37,24 +37,39 @@ from mi_sdf.core.node import Node, opaque, scalar_bbox
 from mi_sdf.core.primitives import _box_eval_grad
 
 
+#: Samples per slab of :func:`lipschitz_bound` (about 8 MB of them in double
+#: precision, some 50 MB of temporaries).
+SLAB_SAMPLES = 1 << 20
+
+
 def lipschitz_bound(values: np.ndarray) -> float:
     """The largest |∇f| of the trilinear interpolant of ``values`` (nz, ny,
     nx) over the unit cube. In a cell, ∂f/∂x is bilinear in (y, z) and
     constant in x, and so on: |∇f|² is a sum of squares of functions linear
     in each coordinate, convex in each, so its largest value is at one of
     the cell's corners, where ∇f is the three slopes of the cell's edges
-    that meet there."""
-    v64 = np.asarray(values, dtype=np.float64)
-    nz, ny, nx = v64.shape
-    sx = np.diff(v64, axis=2) * (nx - 1)  # (nz, ny, nx - 1): edges along x
+    that meet there. (Computed a slab of cells at a time, so that memory
+    stays a small multiple of one slab's samples.)"""
+    nz = values.shape[0]
+    slab = max(1, SLAB_SAMPLES // (values.shape[1] * values.shape[2]))
+    return max(_slab_bound(values[z:min(z + slab, nz - 1) + 1], values.shape)
+               for z in range(0, nz - 1, slab))
+
+
+def _slab_bound(v, shape):
+    """:func:`lipschitz_bound` over the cells between the planes of ``v``
+    (a slab of the samples of a grid of ``shape``)."""
+    v64 = np.asarray(v, dtype=np.float64)
+    cz, ny, nx = v64.shape[0] - 1, shape[1], shape[2]
+    sx = np.diff(v64, axis=2) * (nx - 1)  # edges along x
     sy = np.diff(v64, axis=1) * (ny - 1)
-    sz = np.diff(v64, axis=0) * (nz - 1)
+    sz = np.diff(v64, axis=0) * (shape[0] - 1)
     largest = 0.0
     for a in (0, 1):
         for b in (0, 1):
             for c in (0, 1):  # the corner (x + a, y + b, z + c) of every cell
-                gx = sx[c:c + nz - 1, b:b + ny - 1, :]
-                gy = sy[c:c + nz - 1, :, a:a + nx - 1]
+                gx = sx[c:c + cz, b:b + ny - 1, :]
+                gy = sy[c:c + cz, :, a:a + nx - 1]
                 gz = sz[:, b:b + ny - 1, a:a + nx - 1]
                 largest = max(largest, float(np.max(gx * gx + gy * gy + gz * gz)))
     return float(np.sqrt(largest))

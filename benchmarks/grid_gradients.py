@@ -1,0 +1,56 @@
+"""``sdf_prb``'s derivatives with respect to a grid leaf's samples against
+finite differences of renders: a sphere's samples (GRID^3), offset all
+together or in one region at its rim, seen from afar (the scene of
+tests/test_differentiable.py) or close up, black before a white sky
+(silhouettes alone) or lit by the sun; each estimate averaged over seeds,
+with its standard error.
+
+    .venv/bin/python benchmarks/grid_gradients.py [--grid N ...]
+"""
+
+import argparse
+import os
+import sys
+
+import mitsuba as mi
+import numpy as np
+
+mi.set_variant("llvm_ad_rgb")
+
+import mi_sdf  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+import test_differentiable as td  # noqa: E402  (the test's scene and loss)
+import test_grid_leaf as tg  # noqa: E402  (the estimates and the region)
+
+VIEWS = {"far": (0.5, 1.0, 4), "close": (0, 0.3, 1.1)}
+LIGHTS = {"silhouettes": dict(sun=False, sky=1.0, reflectance=0.0), "shaded": {}}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", type=int, nargs="+", default=[16, 32],
+                        help="samples per side (16 32)")
+    args = parser.parse_args()
+    print(f"{'grid':>4} {'view':>5} {'light':>11} {'offset':>12} {'FD':>9} {'±':>7} "
+          f"{'AD':>9} {'±':>7} {'AD/FD':>6} {'|AD-FD|/σ':>9}")
+    for n in args.grid:
+        base = tg.sphere_values(n, 0.3)
+        scale = n / 16  # (the region of tests/test_grid_leaf.py, at this resolution)
+        region = tuple(slice(int(s.start * scale), int(s.stop * scale)) for s in tg.REGION)
+        for view, light, offset in [(v, li, o) for v in VIEWS for li in LIGHTS
+                                    for o in ("every sample", "one region")]:
+            mask = np.zeros_like(base)
+            mask[region if offset == "one region" else ...] = 1.0
+            node = mi_sdf.grid(values=base, to_world=tg.T().translate([-0.7] * 3).scale(1.4))
+            sc = td.scene(node, origin=VIEWS[view], **LIGHTS[light])
+            start, step = mi.TensorXf(base), mi.TensorXf(mask)
+            fd, fd_e, ad, ad_e = tg._gradient_estimates(sc, lambda x: start + step * x)
+            sigma = np.hypot(fd_e, ad_e)
+            print(f"{n:>4} {view:>5} {light:>11} {offset:>12} {fd:>9.4f} {fd_e:>7.4f} "
+                  f"{ad:>9.4f} {ad_e:>7.4f} {ad / fd:>6.2f} {abs(ad - fd) / sigma:>9.1f}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
