@@ -1,7 +1,7 @@
 """``sdf_prb``'s derivatives with respect to a grid leaf's samples against
 finite differences of renders: a sphere's samples (GRID^3), offset all
-together or in one region at its rim, seen from afar (the scene of
-tests/test_differentiable.py) or close up, black before a white sky
+together or in one region at its rim (seen from afar: the scene of
+tests/test_differentiable.py), or all together close up, black before a white sky
 (silhouettes alone) or lit by the sun; each estimate averaged over seeds,
 with its standard error.
 
@@ -38,8 +38,10 @@ def main():
         base = tg.sphere_values(n, 0.3)
         scale = n / 16  # (the region of tests/test_grid_leaf.py, at this resolution)
         region = tuple(slice(int(s.start * scale), int(s.stop * scale)) for s in tg.REGION)
+        # (The region lies on the rim the far camera sees; close up it is out of sight.)
         for view, light, offset in [(v, li, o) for v in VIEWS for li in LIGHTS
-                                    for o in ("every sample", "one region")]:
+                                    for o in ("every sample", "one region")
+                                    if v == "far" or o == "every sample"]:
             mask = np.zeros_like(base)
             mask[region if offset == "one region" else ...] = 1.0
             node = mi_sdf.grid(values=base, to_world=tg.T().translate([-0.7] * 3).scale(1.4))

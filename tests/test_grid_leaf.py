@@ -478,3 +478,19 @@ def test_sdf_prb_differentiates_renders_with_respect_to_the_samples(offset, ligh
     fd, fd_error, ad, ad_error = _gradient_estimates(sc, lambda x: start + step * x)
     assert abs(fd) > 10 * fd_error  # a gradient to get right
     assert abs(ad - fd) < 3 * np.hypot(fd_error, ad_error), (ad, ad_error, fd, fd_error)
+
+
+@pytest.mark.slow
+def test_the_reconstruction_example_writes_its_plot_and_keeps_the_base_flat(tmp_path):
+    """examples/grid_reconstruction.py --quick, run from a copy of the
+    checkout's layout: its plot lands in out/."""
+    import shutil
+    from conftest import REPO
+    (tmp_path / "examples").mkdir()
+    shutil.copy(os.path.join(REPO, "examples", "grid_reconstruction.py"), tmp_path / "examples")
+    run = subprocess.run([sys.executable, os.path.join("examples", "grid_reconstruction.py"),
+                          "--quick"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "out" / "grid_reconstruction.png").stat().st_size > 1000
+    assert "wrote out/grid_reconstruction.png" in run.stdout
+    assert "just below the base the field is 0.0100" in run.stdout
