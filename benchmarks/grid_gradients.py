@@ -6,6 +6,13 @@ tests/test_differentiable.py), or all together close up, black before a white sk
 with its standard error.
 
     .venv/bin/python benchmarks/grid_gradients.py [--grid N ...]
+    .venv/bin/python benchmarks/grid_gradients.py --box [--lipschitz-one]
+
+``--box``: a box's samples instead (half side 0.22 of the cube), every
+sample offset, black before a white sky, seen as the box of
+tests/test_differentiable.py is; ``--lipschitz-one`` sets the leaf's
+Lipschitz bound to 1 (not a valid bound inside the solid: to see how the
+silhouette band depends on it).
 """
 
 import argparse
@@ -18,6 +25,7 @@ import numpy as np
 mi.set_variant("llvm_ad_rgb")
 
 import mi_sdf  # noqa: E402
+from mi_sdf.core.grid import Grid  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import test_differentiable as td  # noqa: E402  (the test's scene and loss)
@@ -31,7 +39,12 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=int, nargs="+", default=[16, 32],
                         help="samples per side (16 32)")
+    parser.add_argument("--box", action="store_true", help="a box's samples (see above)")
+    parser.add_argument("--lipschitz-one", action="store_true",
+                        help="with --box: the leaf's Lipschitz bound set to 1")
     args = parser.parse_args()
+    if args.box:
+        return box_case(args.grid[0], args.lipschitz_one)
     print(f"{'grid':>4} {'view':>5} {'light':>11} {'offset':>12} {'FD':>9} {'±':>7} "
           f"{'AD':>9} {'±':>7} {'AD/FD':>6} {'|AD-FD|/σ':>9}")
     for n in args.grid:
@@ -52,6 +65,21 @@ def main():
             print(f"{n:>4} {view:>5} {light:>11} {offset:>12} {fd:>9.4f} {fd_e:>7.4f} "
                   f"{ad:>9.4f} {ad_e:>7.4f} {ad / fd:>6.2f} {abs(ad - fd) / sigma:>9.1f}",
                   flush=True)
+
+
+def box_case(n, lipschitz_one):
+    x, y, z = tg.lattice(n)
+    d = np.abs(np.stack([x, y, z]) - 0.5) - 0.22
+    box = (np.linalg.norm(np.maximum(d, 0), axis=0) + np.minimum(d.max(axis=0), 0))
+    box = box.astype(np.float32)
+    if lipschitz_one:
+        Grid._properties = lambda self: (False, 1.0)
+    node = mi_sdf.grid(values=box, to_world=tg.T().translate([-0.7] * 3).scale(1.4))
+    sc = td.scene(node, origin=(2.2, 1.8, 3.0), **LIGHTS["silhouettes"])
+    start = mi.TensorXf(box)
+    fd, fd_e, ad, ad_e = tg._gradient_estimates(sc, lambda x: start + x)
+    print(f"box {n}^3, L = {node.children[0].lipschitz:.3f}: FD {fd:.4f} ± {fd_e:.4f}, "
+          f"AD {ad:.4f} ± {ad_e:.4f}, AD/FD {ad / fd:.2f}")
 
 
 if __name__ == "__main__":
