@@ -151,6 +151,64 @@ def _stack(values):
     return out
 
 
+#: Component types that travel as 32-bit words, and their numpy types.
+_WORDS = {dr.VarType.Float32: np.float32, dr.VarType.UInt32: np.uint32,
+          dr.VarType.Int32: np.int32}
+
+
+def _components(value):
+    """The 1-D arrays of a Dr.Jit value, in index order."""
+    if dr.depth_v(value) == 1:
+        return [value]
+    return [c for i in range(len(value)) for c in _components(value[i])]
+
+
+def _rebuilt(kind, components):
+    """A ``kind`` value from its 1-D arrays (in :func:`_components`' order)."""
+    if dr.depth_v(kind) == 1:
+        return components[0]
+    size = dr.size_v(kind)
+    per = len(components) // size
+    return kind(*(_rebuilt(dr.value_t(kind), components[i * per:(i + 1) * per])
+                  for i in range(size)))
+
+
+class _Stacked:
+    """One kernel input of every member of a group, each member's value
+    gathered per lane. A value of several 32-bit components is stored
+    member after member, its words together, and read by one packet
+    gather (one load of contiguous words instead of a gather per
+    component); others are stacked per component (:func:`_stack`)."""
+
+    def __init__(self, values):
+        self.kind = type(values[0])
+        types = [dr.type_v(c) for c in _components(values[0])]
+        self.packed = (len(types) > 1 and dr.size_v(self.kind) > 0
+                       and all(t in _WORDS for t in types))
+        if not self.packed:
+            self.values = _stack(values)
+            return
+        self.types = types
+        self.words = 1 << (len(types) - 1).bit_length()  # (a power of two)
+        table = np.zeros((len(values), self.words), np.uint32)
+        for row, value in zip(table, values):
+            row[:len(types)] = [np.array(np.ravel(np.array(dr.detach(c)))[:1], _WORDS[t])
+                                .view(np.uint32)[0] for c, t in zip(_components(value), types)]
+        # (From a list, not numpy memory: see placements.PlacementTable.)
+        self.values = dr.reinterpret_array(mi.Float, mi.UInt32(table.ravel().tolist()))
+        dr.eval(self.values)
+
+    def gather(self, member, active):
+        if not self.packed:
+            return dr.gather(self.kind, self.values, member, active)
+        words = dr.gather(mi.ArrayXf, self.values, member, active,
+                          shape=(self.words, dr.width(member)))
+        ints = {dr.VarType.UInt32: mi.UInt32, dr.VarType.Int32: mi.Int32}
+        return _rebuilt(self.kind, [words[i] if t == dr.VarType.Float32 else
+                                    dr.reinterpret_array(ints[t], words[i])
+                                    for i, t in enumerate(self.types)])
+
+
 # ---------------------------------------------------------------- groups
 class ShapeGroup:
     """Shapes (indices into the scene's ``sdfs``) traced through the first
@@ -161,14 +219,14 @@ class ShapeGroup:
         self.representative = shapes[members[0]]
         inputs = [_Inputs(shapes[k].root) for k in members]
         self._inputs = inputs[0]
-        self._stacked = [_stack([i.leaves[j] for i in inputs])
+        self._stacked = [_Stacked([i.leaves[j] for i in inputs])
                          for j in range(len(inputs[0].leaves))]
         self.eps = mi.Float([shapes[k].eps for k in members])
 
     def run(self, member, active, fn):
         """``fn()`` with the representative's kernel inputs those of
         ``member`` (per lane, an index into ``members``)."""
-        gathered = [dr.gather(type(s), s, member, active) for s in self._stacked]
+        gathered = [s.gather(member, active) for s in self._stacked]
         saved = self._inputs.substituted(gathered)
         try:
             return fn()
