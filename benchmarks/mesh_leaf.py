@@ -113,7 +113,7 @@ def methods_table(path, n, repeats):
     import numpy as np
     from mi_sdf.core import mesh_distance
     mesh = mesh_distance.read(path, "benchmark")
-    origin, side = mesh_distance.enclosing_cube(mesh.vertices, n)
+    origin, side = mesh_distance.enclosing_cube(mesh, n)
     points = origin + side * mesh_distance.sample_points(n, 0, n ** 3)
     v, f = mesh.vertices, mesh.faces
     ways = {

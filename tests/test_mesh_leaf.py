@@ -45,7 +45,8 @@ def _exact(mesh, points):
 
 
 def _spacing(mesh, resolution):
-    _, side = mesh_distance.enclosing_cube(np.asarray(mesh.vertices), resolution)
+    arrays = mesh_distance.MeshArrays(mesh.vertices, mesh.faces, "torus")
+    _, side = mesh_distance.enclosing_cube(arrays, resolution)
     return side / (resolution - 1)
 
 
@@ -132,11 +133,23 @@ def _not_finite():
     return trimesh.Trimesh(vertices, mesh.faces, process=False)
 
 
+def test_vertices_that_no_face_uses_are_left_out(torus_file):
+    mesh = _torus()
+    spare = np.array([[np.nan, 0, 0], [50.0, 50.0, 50.0]])
+    arrays = mesh_distance.MeshArrays(np.vstack([mesh.vertices, spare]), mesh.faces, "torus")
+    mesh_distance.check(arrays, "from_mesh")
+    values, origin, side = mesh_distance.sampled_grid(arrays, 12)
+    reference = mesh_distance.sampled_grid(
+        mesh_distance.MeshArrays(mesh.vertices, mesh.faces, "torus"), 12)
+    np.testing.assert_array_equal(values, reference[0])
+    assert side == reference[2]
+
+
 BAD_MESHES = {
     "open.ply": (_open_torus, "mesh 'open.ply' is not closed: 3 boundary edges"),
     "flipped.ply": (_flipped_face, "mesh 'flipped.ply' is not consistently oriented: 3 edges"),
     "inside_out.obj": (_inside_out, "mesh 'inside_out.obj' is inside out"),
-    "nan.ply": (_not_finite, "mesh 'nan.ply' has 1 vertices that are not finite"),
+    "nan.ply": (_not_finite, "mesh 'nan.ply' has 1 vertex that is not finite"),
 }
 
 BAD_FILES = {  # name -> (content, words)

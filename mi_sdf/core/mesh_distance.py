@@ -117,7 +117,8 @@ def check(mesh: MeshArrays, func: str, allow_open: bool = False) -> None:
         raise ValueError(f"{func}(): {label} has faces that index missing vertices")
     bad = int((~np.isfinite(v[np.unique(f)])).any(axis=1).sum())
     if bad:
-        raise ValueError(f"{func}(): {label} has {bad} vertices that are not finite")
+        which = "1 vertex that is" if bad == 1 else f"{bad} vertices that are"
+        raise ValueError(f"{func}(): {label} has {which} not finite")
     if allow_open:
         return
     boundary, flipped = edge_defects(v, f)
@@ -159,11 +160,13 @@ def signed_volume(vertices, faces) -> float:
     return float(np.einsum("ij,ij->", p0, np.cross(p1, p2)) / 6.0)
 
 
-def enclosing_cube(vertices, resolution: int) -> tuple[np.ndarray, float]:
+def enclosing_cube(mesh: MeshArrays, resolution: int) -> tuple[np.ndarray, float]:
     """(origin, side) of the cube of ``resolution`` samples along each side
-    (sample i at origin + side · i / (resolution - 1)) centred on the mesh's
-    bounds, with PAD sample spacings of margin along their longest axis."""
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    (sample i at origin + side · i / (resolution - 1)) centred on the
+    bounds of the mesh's faces (vertices no face uses are left out), with
+    PAD sample spacings of margin along their longest axis."""
+    used = mesh.vertices[np.unique(mesh.faces)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
     extent = float((hi - lo).max())
     if extent <= 0:  # (a single point: any cube around it)
         extent = 1.0
@@ -209,7 +212,7 @@ def sampled_grid(mesh: MeshArrays, resolution: int) -> tuple[np.ndarray, np.ndar
     enclosing cube (:func:`enclosing_cube`, :func:`sample_points`), as a
     (z, y, x) float32 array in the cube's units (world distance / side),
     computed CHUNK points at a time."""
-    origin, side = enclosing_cube(mesh.vertices, resolution)
+    origin, side = enclosing_cube(mesh, resolution)
     distance = SignedDistance(mesh)
     count = resolution ** 3
     values = np.empty(count, dtype=np.float32)
