@@ -441,3 +441,13 @@ def test_the_leaf_renders_within_one_percent_of_the_mesh_under_path(tmp_path, sc
     brightness = abs(image.mean() / reference.mean() - 1)
     silhouette = np.abs(cover - reference_cover).sum() / reference_cover.sum()
     assert (brightness < 0.01 and silhouette < 0.01) == agrees, (brightness, silhouette)
+
+
+def test_a_misspelt_sdf_mesh_is_pointed_to_it(tmp_path, capsys):
+    from mi_sdf.apps import cli
+    (tmp_path / "scene.xml").write_text(SCENE.format(mesh="").replace(
+        'type="sdf_mesh"', 'type="sdf_mesj"'))
+    assert cli.main(["render", str(tmp_path / "scene.xml"), "-o", str(tmp_path / "x.exr")]) != 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "did you mean sdf_mesh?" in lines[0]
+    assert "sdf_mesh," in lines[0]  # among the valid node types

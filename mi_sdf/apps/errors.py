@@ -109,8 +109,8 @@ _PY_ERROR = re.compile(r"^(?:[\w.]+\.)?(?:SceneError|ValueError|TypeError|"
 def _known_plugins():
     """Mitsuba's plugin names (its plugin folder) and the ones mi_sdf registers."""
     import mitsuba
-    from mi_sdf.plugins.shape.nodes import NODE_TYPES
-    names = set(NODE_TYPES) | {"sdf", "sdf_path", "sdf_volpath", "sdf_aov"}
+    from mi_sdf.plugins.shape.nodes import TYPE_NAMES
+    names = set(TYPE_NAMES) | {"sdf", "sdf_path", "sdf_volpath", "sdf_aov"}
     folder = os.path.join(os.path.dirname(mitsuba.__file__), "plugins")
     with contextlib.suppress(OSError):
         names |= {os.path.splitext(f)[0] for f in os.listdir(folder) if f.endswith(".so")}
@@ -118,16 +118,16 @@ def _known_plugins():
 
 
 def _is_node_type(name):
-    from mi_sdf.plugins.shape.nodes import NODE_TYPES
-    return name in NODE_TYPES
+    from mi_sdf.plugins.shape.nodes import TYPE_NAMES
+    return name in TYPE_NAMES
 
 
 def _unknown_plugin(kind, name):
-    from mi_sdf.plugins.shape.nodes import NODE_TYPES
-    node_types = sorted(NODE_TYPES)
+    from mi_sdf.plugins.shape.nodes import TYPE_NAMES
+    node_types = TYPE_NAMES
     close = None
     if kind == "texture":  # where SDF nodes are written
-        if "sdf_" + name in NODE_TYPES:
+        if "sdf_" + name in node_types:
             close = ["sdf_" + name]
         else:
             close = difflib.get_close_matches(name, node_types, n=1, cutoff=0.6)

@@ -109,6 +109,8 @@ def build_mesh_leaf(type_name, props, where):
 MESH_LEAF_PARAMS = ("filename", "resolution", "allow_open", "to_world")
 #: Scene-format name -> builder of a leaf that a factory makes (no class of its own).
 MADE_LEAVES = {"sdf_mesh": build_mesh_leaf}
+#: Every node plugin's name: the node classes' and the made leaves'.
+TYPE_NAMES = sorted({*NODE_TYPES, *MADE_LEAVES})
 
 
 class NodePlugin(mi.Texture):
@@ -132,5 +134,5 @@ class NodePlugin(mi.Texture):
 
 
 def register():
-    for type_name in (*NODE_TYPES, *MADE_LEAVES):
+    for type_name in TYPE_NAMES:
         mi.register_texture(type_name, lambda props, t=type_name: NodePlugin(t, props))
