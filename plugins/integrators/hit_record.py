@@ -23,12 +23,12 @@ Traced in the replay's loop, each of those paths (a few samples in a
 hundred have one) would hold the other lanes of its SIMD packet for its
 whole length.
 
-Eight bytes per vertex per sample, 12 with the band entries' index: a
-render of 300 k samples at max_depth 6 records 15 MB (22 MB), and about
-130 bytes per entry. Room for an entry at every vertex is reserved
-(``dr.empty``): on the CPU as address space, touched only where written;
-on a GPU (``cuda_*`` variants) it is device memory, about 240 MB at that
-size. Paths longer than
+Eight bytes per vertex per sample, 16 with the band entries' indices: a
+render of 300 k samples at max_depth 6 records 15 MB (29 MB), and about
+130 bytes per entry. Room for two entries at every vertex (its band's and
+a second silhouette's further along its ray) is reserved (``dr.empty``):
+on the CPU as address space, touched only where written; on a GPU
+(``cuda_*`` variants) it is device memory, about 480 MB at that size. Paths longer than
 ``MAX_RECORDED_VERTICES`` (unbounded ``max_depth``), and renders that
 would record more than ``MAX_RECORDED_SLOTS`` vertices (2 GiB), are not
 recorded: their replay traces again. Renders of more than
@@ -49,7 +49,7 @@ MAX_RECORDED_SLOTS = 2 ** 28
 #: Most vertex slots whose band entries (:class:`BandEntry`) one render
 #: records: 2 GiB of address space reserved, of which only the entries
 #: written (a few % of the vertices) are touched.
-MAX_BAND_SLOTS = 2 ** 24
+MAX_BAND_SLOTS = 2 ** 23
 #: How many lanes of a wide kernel Dr.Jit's LLVM backend hands to a thread
 #: at a time (``jit_llvm_block_size()``).
 LLVM_BLOCK = 16384
@@ -57,6 +57,9 @@ LLVM_BLOCK = 16384
 BLOCKED = 1 << 31
 #: The bit of a vertex's code that marks it in a band (its entry recorded).
 BAND = 1 << 30
+#: ... in the band of a second silhouette further along its ray (its second
+#: entry recorded).
+BAND2 = 1 << 29
 
 
 class BandEntry:
@@ -111,11 +114,10 @@ class HitRecord:
             # them run in full packets. Room for one per vertex, reserved as
             # address space (``dr.empty``): what is never written is never
             # touched, and is read only where a vertex's code has ``BAND``.
+            # The second silhouettes' entries are a list of their own, with
+            # a count of its own (two counts raised in one loop body).
             slots = width * vertices
-            self.entry = dr.empty(mi.UInt32, slots)
-            self.entries = dr.empty(BandEntry, slots)
-            self.light, self.own = dr.empty(mi.Spectrum, slots), dr.empty(mi.Spectrum, slots)
-            self.count = dr.opaque(mi.UInt32, 0, 1)
+            self.lists = (_Entries(slots), _Entries(slots))
 
     @staticmethod
     def vertices_of(max_depth, width):
@@ -129,11 +131,12 @@ class HitRecord:
     def _slot(self, depth):
         return self.lane * self.vertices + depth
 
-    def write(self, depth, hit, blocked, active, band=False):
+    def write(self, depth, hit, blocked, active, band=0):
         """The primal pass: vertex ``depth``'s hit and its shadow ray (and
-        whether it wrote a band entry, :meth:`write_band`)."""
+        ``band``: the bits ``BAND``, ``BAND2`` of the band entries it
+        wrote, :meth:`write_band`)."""
         code = dr.select(hit.sdf_found, hit.sdf_index + 1, 0) | \
-            dr.select(blocked, mi.UInt32(BLOCKED), 0) | dr.select(band, mi.UInt32(BAND), 0)
+            dr.select(blocked, mi.UInt32(BLOCKED), 0) | mi.UInt32(band)
         slot = self._slot(depth)
         dr.scatter(self.t, hit.sdf_t, slot, active)
         dr.scatter(self.code, code, slot, active)
@@ -143,20 +146,22 @@ class HitRecord:
         blocked) of vertex ``depth``."""
         slot = self._slot(depth)
         code = dr.gather(mi.UInt32, self.code, slot, active)
-        index = code & (BAND - 1)
+        index = code & (BAND2 - 1)
         found = active & (index > 0)
         return (found, dr.select(found, index - 1, 0),
                 dr.gather(mi.Float, self.t, slot, found), (code & BLOCKED) != 0)
 
-    def write_band(self, depth, entry, active):
-        """The primal pass: vertex ``depth``'s :class:`BandEntry`, where
-        ``active``."""
+    def write_band(self, depth, entry, active, second=False):
+        """The primal pass: vertex ``depth``'s :class:`BandEntry` (its
+        ``second`` one: a second silhouette's), where ``active``."""
         # (In a symbolic conditional: only the few packets holding one
         # write.)
+        entries = self.lists[second]
+
         def write(entry):
-            index = dr.scatter_inc(self.count, mi.UInt32(0), active)
-            dr.scatter(self.entry, index, self._slot(depth), active)
-            dr.scatter(self.entries, entry, index, active)
+            index = dr.scatter_inc(entries.count, mi.UInt32(0), active)
+            dr.scatter(entries.entry, index, self._slot(depth), active)
+            dr.scatter(entries.entries, entry, index, active)
         dr.if_stmt((entry,), active, write, lambda entry: None, mode="symbolic",
                    label="sdf_prb_band_entry")
 
@@ -176,26 +181,41 @@ class HitRecord:
         part per thread, and the entries fall to the first parts."""
         blocks = -(-dr.width(self.lane) // LLVM_BLOCK)
         lane = dr.arange(mi.UInt32, blocks * LLVM_BLOCK)
+        for entries in self.lists:
+            def body(index, entries=entries):
+                light, own = trace(dr.gather(BandEntry, entries.entries, index))
+                dr.scatter(entries.light, light, index)
+                dr.scatter(entries.own, own, index)
+                return (index + blocks * LLVM_BLOCK,)
+            dr.while_loop(((lane % LLVM_BLOCK) * blocks + lane // LLVM_BLOCK,),
+                          lambda index, entries=entries: index < entries.count, body,
+                          label="sdf_prb_band_entries")
+        dr.eval([(e.light, e.own) for e in self.lists])
 
-        def body(index):
-            light, own = trace(dr.gather(BandEntry, self.entries, index))
-            dr.scatter(self.light, light, index)
-            dr.scatter(self.own, own, index)
-            return (index + blocks * LLVM_BLOCK,)
-        dr.while_loop(((lane % LLVM_BLOCK) * blocks + lane // LLVM_BLOCK,),
-                      lambda index: index < self.count, body, label="sdf_prb_band_entries")
-        dr.eval(self.light, self.own)
-
-    def band_at(self, depth, active):
-        """The replay: whether vertex ``depth`` wrote a band entry, and its
-        index."""
+    def band_at(self, depth, active, second=False):
+        """The replay: whether vertex ``depth`` wrote a band entry (its
+        ``second``), and its index."""
+        bit = BAND2 if second else BAND
         slot = self._slot(depth)
-        band = active & ((dr.gather(mi.UInt32, self.code, slot, active) & BAND) != 0)
-        return band, dr.gather(mi.UInt32, self.entry, slot, band)
+        band = active & ((dr.gather(mi.UInt32, self.code, slot, active) & bit) != 0)
+        return band, dr.gather(mi.UInt32, self.lists[second].entry, slot, band)
 
-    def band_entry(self, index, active):
-        """The replay: (entry ``index``, and the radiance and own emission
-        that :meth:`band_entries` wrote for it)."""
-        return (dr.gather(BandEntry, self.entries, index, active),
-                dr.gather(mi.Spectrum, self.light, index, active),
-                dr.gather(mi.Spectrum, self.own, index, active))
+    def band_entry(self, index, active, second=False):
+        """The replay: (entry ``index`` (of the ``second`` list), and the
+        radiance and own emission that :meth:`band_entries` wrote for it)."""
+        entries = self.lists[second]
+        return (dr.gather(BandEntry, entries.entries, index, active),
+                dr.gather(mi.Spectrum, entries.light, index, active),
+                dr.gather(mi.Spectrum, entries.own, index, active))
+
+
+class _Entries:
+    """One list of band entries, reserved densely in the order they come:
+    per vertex slot the index of its entry (``entry``), the entries, what
+    the paths traced from them bring (``light``, ``own``), how many."""
+
+    def __init__(self, slots):
+        self.entry = dr.empty(mi.UInt32, slots)
+        self.entries = dr.empty(BandEntry, slots)
+        self.light, self.own = dr.empty(mi.Spectrum, slots), dr.empty(mi.Spectrum, slots)
+        self.count = dr.opaque(mi.UInt32, 0, 1)

@@ -22,7 +22,7 @@ from mitsuba.python.ad.integrators.common import mis_weight, solid_angle_to_area
 
 from mi_sdf.core.node import normalize_or
 
-from mi_sdf.plugins.integrators.hit_record import BandEntry
+from mi_sdf.plugins.integrators.hit_record import BAND, BAND2, BandEntry
 
 
 #: The inside ray of a silhouette enters the solid this many tracing eps.
@@ -182,8 +182,9 @@ class _Vertex:
         self.hit, self.si = hit, si
         #: The replay: whether the primal pass found this vertex's shadow ray blocked.
         self.blocked_before = blocked_before
-        #: The primal pass of a derivative pass: whether it wrote a band entry.
-        self.in_band = mi.Bool(False)
+        #: The primal pass of a derivative pass: the band entries it wrote
+        #: (the record's bits ``BAND``, ``BAND2``).
+        self.in_band = mi.UInt32(0)
         #: Emission here, with its MIS weight and the path's throughput.
         self.Le = None
         self.active_next = self.bsdf = self.bsdf_ctx = None
@@ -489,18 +490,86 @@ class Paths:
                 crease = where & ~entry.found
             delta = s.β * light - s.L
             with dr.resume_grad():
-                p = boundary.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
-                                          at[0] & s.prev_sdf_found)
-                moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
-                                  near.wavelengths)
-                result = self.band_term(boundary, moving, delta, *at)
+                result = self._silhouette_term(ctx, s, near, at, delta, own_light)
                 result += self._crease_term(ctx, s, hit, crease, delta)
-                if ctx.lights.lights:  # (SDF emitters: else nothing emits on an SDF)
-                    # (band_term is linear in the change of the miss
-                    # distance: along the fixed ray, the silhouette's own.)
-                    result += self.band_term(boundary, near, s.β * own_light, *at)
             return result
         self._propagate_where(ctx, s, where, term, "sdf_prb_incoming_boundary")
+        self._second_silhouette_boundary(ctx, s, near, band if record is None else None)
+
+    def _silhouette_term(self, ctx, s, near, band, delta, own_light):
+        """The boundary term of the silhouette that ``near`` (the ray
+        arriving at this vertex, up to its hit) passes in ``band``: ``delta``
+        times -∂g/∂θ / width, the ray leaving the previous vertex as it
+        moves; and where SDFs emit, the silhouette's own emission just
+        inside (``own_light``) for its own motion (see
+        :meth:`_incoming_boundary`). Attached."""
+        boundary = ctx.boundary
+        p = boundary.moving_point(s.prev_ray, s.prev_sdf_t, s.prev_sdf_index,
+                                  band[0] & s.prev_sdf_found)
+        moving = mi.Ray3f(near.o + (p - dr.detach(p)), near.d, near.maxt, near.time,
+                          near.wavelengths)
+        result = self.band_term(boundary, moving, delta, *band)
+        if ctx.lights.lights:  # (SDF emitters: else nothing emits on an SDF)
+            # (band_term is linear in the change of the miss distance:
+            # along the fixed ray, the silhouette's own.)
+            result += self.band_term(boundary, near, s.β * own_light, *band)
+        return result
+
+    def _second_silhouette_boundary(self, ctx, s, near, band):
+        """The boundary term of a second silhouette that ``near`` passes in
+        its band, beyond the first (``band``, where this pass searches the
+        bands; else both are read from the record): through the bars of a
+        frame, past a rim onto another, the ray is in the bands of both, and each
+        silhouette's term needs all the rays of its band (with the first
+        alone, the second's band would lose the rays that pass the first).
+        Its path just inside has a random stream of its own; where the
+        pass reads band entries, it was traced apart from the replay as the
+        first silhouettes' are, else here."""
+        record = ctx.recorded_bands
+        if record is None:
+            second = self._second_band(ctx, near, band)
+        else:
+            where, slot = record.band_at(s.depth, s.active, second=True)
+
+        def term():
+            if record is None:
+                light, own_light = self._inside_light(
+                    ctx, self._second_entry(ctx, s, near, second), mi.Bool(False))
+                at = second
+            else:
+                entry, light, own_light = record.band_entry(slot, where, second=True)
+                at = entry.band
+            with dr.resume_grad():
+                return self._silhouette_term(ctx, s, near, at, s.β * light - s.L, own_light)
+        self._propagate_where(ctx, s, second[0] if record is None else where, term,
+                              "sdf_prb_second_silhouette")
+
+    @staticmethod
+    def _second_entry(ctx, s, near, second):
+        """The :class:`~.hit_record.BandEntry` of the second silhouette
+        ``second`` that ``near`` passes, its random stream its own."""
+        seed = mi.sample_tea_32(ctx.seeds, mi.UInt32(1))[0]
+        # (No crease: its aim point unused.)
+        return BandEntry(s.ray, second, mi.Point3f(near.o + near.d), s, seed)
+
+    def _second_band(self, ctx, near, band):
+        """The silhouette band that ``near`` passes next, one band width
+        beyond the silhouette of ``band`` (lanes where that is found), as
+        :meth:`band` gives it, its t along ``near``; searched in a
+        conditional: only the packets holding a ray in a band run it."""
+        found, _, t, width = band
+
+        def search(t, width):
+            skip = t + width
+            ray = mi.Ray3f(near.o + near.d * skip, near.d, dr.maximum(near.maxt - skip, 0.0),
+                           near.time, near.wavelengths)
+            f, index, t_next, w = self.band(ctx.boundary, ray, found & (skip < near.maxt))
+            return f, mi.UInt32(index), dr.select(f, t_next + skip, 0.0), mi.Float(w)
+
+        def none(t, width):
+            return mi.Bool(False), mi.UInt32(0), mi.Float(0.0), mi.Float(1.0)
+        return dr.if_stmt((t, width), found, search, none, mode="symbolic",
+                          label="sdf_prb_second_band")
 
     def _crease_term(self, ctx, s, hit, crease, delta):
         """The boundary term of the camera's first hit ``hit`` within the
@@ -563,12 +632,17 @@ class Paths:
         """The primal pass of a derivative pass: the bands the ray arriving
         at this vertex meets (:meth:`_bands_met`), written into the record
         for :meth:`trace_band_entries` to trace densely and the replay to
-        read. Returns the lanes that met one."""
-        band, on_crease, beyond = self._bands_met(ctx, s, hit,
-                                                  ctx.queries.clipped(s.ray, hit.si.t))
+        read, and a second silhouette's further along the ray
+        (:meth:`_second_band`). Returns the record's bits of the entries
+        written (``BAND``, ``BAND2``)."""
+        near = ctx.queries.clipped(s.ray, hit.si.t)
+        band, on_crease, beyond = self._bands_met(ctx, s, hit, near)
         where = band[0] | on_crease
         ctx.record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, ctx.seeds), where)
-        return where
+        second = self._second_band(ctx, near, band)
+        ctx.record.write_band(s.depth, self._second_entry(ctx, s, near, second), second[0],
+                              second=True)
+        return dr.select(where, mi.UInt32(BAND), 0) | dr.select(second[0], mi.UInt32(BAND2), 0)
 
     def trace_band_entries(self, ctx):
         """Trace the paths just inside the silhouettes (and across the
