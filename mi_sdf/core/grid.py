@@ -118,14 +118,20 @@ class Grid(Node):
     def _prepare(self):
         self._lattice()
 
+    def _cell(self, p):
+        """The lattice (:meth:`_lattice`), the cell holding ``p`` clamped to
+        the cube (its first lattice index along x, y, z, as floats) and
+        ``p``'s position in it (0 to 1 along each axis)."""
+        cells, nx, nxy = self._lattice()
+        u = dr.clip(p, 0.0, 1.0) * cells
+        i = dr.minimum(dr.floor(u), cells - 1.0)
+        return cells, nx, nxy, i, u - i
+
     def interpolate(self, p: mi.Point3f) -> tuple[mi.Float, mi.Vector3f]:
         """The trilinear interpolant at the local point ``p`` clamped to the
         cube, and its gradient (zero along an axis on which ``p`` lies
         outside), with the derivatives of the samples (``mi.traverse``)."""
-        cells, nx, nxy = self._lattice()
-        u = dr.clip(p, 0.0, 1.0) * cells
-        i = dr.minimum(dr.floor(u), cells - 1.0)
-        w = u - i
+        cells, nx, nxy, i, w = self._cell(p)
         base = mi.UInt32(i.x) + nx * mi.UInt32(i.y) + nxy * mi.UInt32(i.z)
         data = self.v["values"].array
 
@@ -157,10 +163,7 @@ class Grid(Node):
         cannot see them turn. This field turns within the cells,
         continuously, as they do on average; it converges to the
         interpolant's gradient as the cells shrink."""
-        cells, nx, nxy = self._lattice()
-        u = dr.clip(p, 0.0, 1.0) * cells
-        i = dr.minimum(dr.floor(u), cells - 1.0)
-        w = u - i
+        cells, nx, nxy, i, w = self._cell(p)
         # Per axis, the lattice indices i - 1, i, i + 1, i + 2, clamped to the grid.
         near = [[dr.maximum(i[k] - 1.0, 0.0), i[k], i[k] + 1.0,
                  dr.minimum(i[k] + 2.0, cells[k])] for k in range(3)]
