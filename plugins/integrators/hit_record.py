@@ -114,10 +114,16 @@ class HitRecord:
             # them run in full packets. Room for one per vertex, reserved as
             # address space (``dr.empty``): what is never written is never
             # touched, and is read only where a vertex's code has ``BAND``.
-            # The second silhouettes' entries are a list of their own, with
-            # a count of its own (two counts raised in one loop body).
+            # The second silhouettes' entries are a list of their own, from
+            # ``room`` on, with a count of its own (one count raised twice
+            # in a loop body would have to be evaluated in it).
             slots = width * vertices
-            self.lists = (_Entries(slots), _Entries(slots))
+            self.room = slots
+            self.entry = dr.empty(mi.UInt32, 2 * slots)
+            self.entries = dr.empty(BandEntry, 2 * slots)
+            self.light = dr.empty(mi.Spectrum, 2 * slots)
+            self.own = dr.empty(mi.Spectrum, 2 * slots)
+            self.counts = (dr.opaque(mi.UInt32, 0, 1), dr.opaque(mi.UInt32, 0, 1))
 
     @staticmethod
     def vertices_of(max_depth, width):
@@ -156,12 +162,12 @@ class HitRecord:
         ``second`` one: a second silhouette's), where ``active``."""
         # (In a symbolic conditional: only the few packets holding one
         # write.)
-        entries = self.lists[second]
+        first = self.room if second else 0
 
         def write(entry):
-            index = dr.scatter_inc(entries.count, mi.UInt32(0), active)
-            dr.scatter(entries.entry, index, self._slot(depth), active)
-            dr.scatter(entries.entries, entry, index, active)
+            index = dr.scatter_inc(self.counts[second], mi.UInt32(0), active) + first
+            dr.scatter(self.entry, index, self._slot(depth) + first, active)
+            dr.scatter(self.entries, entry, index, active)
         dr.if_stmt((entry,), active, write, lambda entry: None, mode="symbolic",
                    label="sdf_prb_band_entry")
 
@@ -181,16 +187,19 @@ class HitRecord:
         part per thread, and the entries fall to the first parts."""
         blocks = -(-dr.width(self.lane) // LLVM_BLOCK)
         lane = dr.arange(mi.UInt32, blocks * LLVM_BLOCK)
-        for entries in self.lists:
-            def body(index, entries=entries):
-                light, own = trace(dr.gather(BandEntry, entries.entries, index))
-                dr.scatter(entries.light, light, index)
-                dr.scatter(entries.own, own, index)
-                return (index + blocks * LLVM_BLOCK,)
-            dr.while_loop(((lane % LLVM_BLOCK) * blocks + lane // LLVM_BLOCK,),
-                          lambda index, entries=entries: index < entries.count, body,
-                          label="sdf_prb_band_entries")
-        dr.eval([(e.light, e.own) for e in self.lists])
+        # (Both lists in one loop, the second's entries after the first's:
+        # the paths are traced by one piece of kernel code.)
+        first, second = self.counts
+
+        def body(k):
+            index = dr.select(k < first, k, k - first + self.room)
+            light, own = trace(dr.gather(BandEntry, self.entries, index))
+            dr.scatter(self.light, light, index)
+            dr.scatter(self.own, own, index)
+            return (k + blocks * LLVM_BLOCK,)
+        dr.while_loop(((lane % LLVM_BLOCK) * blocks + lane // LLVM_BLOCK,),
+                      lambda k: k < first + second, body, label="sdf_prb_band_entries")
+        dr.eval(self.light, self.own)
 
     def band_at(self, depth, active, second=False):
         """The replay: whether vertex ``depth`` wrote a band entry (its
@@ -198,24 +207,11 @@ class HitRecord:
         bit = BAND2 if second else BAND
         slot = self._slot(depth)
         band = active & ((dr.gather(mi.UInt32, self.code, slot, active) & bit) != 0)
-        return band, dr.gather(mi.UInt32, self.lists[second].entry, slot, band)
+        return band, dr.gather(mi.UInt32, self.entry, slot + (self.room if second else 0), band)
 
-    def band_entry(self, index, active, second=False):
-        """The replay: (entry ``index`` (of the ``second`` list), and the
-        radiance and own emission that :meth:`band_entries` wrote for it)."""
-        entries = self.lists[second]
-        return (dr.gather(BandEntry, entries.entries, index, active),
-                dr.gather(mi.Spectrum, entries.light, index, active),
-                dr.gather(mi.Spectrum, entries.own, index, active))
-
-
-class _Entries:
-    """One list of band entries, reserved densely in the order they come:
-    per vertex slot the index of its entry (``entry``), the entries, what
-    the paths traced from them bring (``light``, ``own``), how many."""
-
-    def __init__(self, slots):
-        self.entry = dr.empty(mi.UInt32, slots)
-        self.entries = dr.empty(BandEntry, slots)
-        self.light, self.own = dr.empty(mi.Spectrum, slots), dr.empty(mi.Spectrum, slots)
-        self.count = dr.opaque(mi.UInt32, 0, 1)
+    def band_entry(self, index, active):
+        """The replay: (entry ``index``, and the radiance and own emission
+        that :meth:`band_entries` wrote for it)."""
+        return (dr.gather(BandEntry, self.entries, index, active),
+                dr.gather(mi.Spectrum, self.light, index, active),
+                dr.gather(mi.Spectrum, self.own, index, active))

@@ -537,7 +537,7 @@ class Paths:
                     ctx, self._second_entry(ctx, s, near, second), mi.Bool(False))
                 at = second
             else:
-                entry, light, own_light = record.band_entry(slot, where, second=True)
+                entry, light, own_light = record.band_entry(slot, where)
                 at = entry.band
             with dr.resume_grad():
                 return self._silhouette_term(ctx, s, near, at, s.β * light - s.L, own_light)

@@ -43,8 +43,8 @@ class SDFPRBIntegrator(SDFRBIntegrator):
          hit (8 bytes per vertex and sample, up to max_depth 64 and 2 GiB
          per render), so that its replay does not trace the path's hits
          and shadow rays again, and where SDFs move, the silhouettes its
-         camera and bounce rays pass (4 bytes more, and about 130 per
-         vertex in a band, up to 2^24 vertices), so that the paths traced
+         camera and bounce rays pass (8 bytes more, and about 130 per
+         silhouette or crease met, up to 2^23 vertices), so that the paths traced
          just inside them run in full SIMD packets of their own
          (:mod:`~mi_sdf.plugins.integrators.hit_record`); without it (or beyond those
          limits) the replay traces them again, as Mitsuba's ``prb`` does,
@@ -85,8 +85,10 @@ class SDFPRBIntegrator(SDFRBIntegrator):
     random numbers of its own, against the rest of the replayed path, the
     ray leaving its moving vertex (emission on the silhouette's own surface
     weighs 1 for the silhouette's own motion, which emitter sampling never
-    sees, and its MIS weight for the vertex's). Camera and bounce rays share
-    one piece of code in the replay's loop (:meth:`.paths.Paths._incoming_boundary`).
+    sees, and its MIS weight for the vertex's). A camera or bounce ray within
+    the bands of two silhouettes (one bar of a frame seen past another) gets
+    a term for each. Camera and bounce rays share one piece of code in the
+    replay's loop (:meth:`.paths.Paths._incoming_boundary`).
     The estimate is biased by O(band) and its variance grows as 1/band.
     """
 
