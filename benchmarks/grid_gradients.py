@@ -5,8 +5,10 @@ tests/test_differentiable.py), or all together close up, black before a white sk
 (silhouettes alone) or lit by the sun; each estimate averaged over seeds,
 with its standard error.
 
-    .venv/bin/python benchmarks/grid_gradients.py [--grid N ...]
+    .venv/bin/python benchmarks/grid_gradients.py [--grid N ...] [--normals analytic]
     .venv/bin/python benchmarks/grid_gradients.py --box [--lipschitz-one]
+
+``--normals``: the leaf's normals ("smooth", the default, or "analytic").
 
 ``--box``: a box's samples instead (half side 0.22 of the cube), every
 sample offset, black before a white sky, seen as the box of
@@ -39,12 +41,15 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=int, nargs="+", default=[16, 32],
                         help="samples per side (16 32)")
+    parser.add_argument("--normals", choices=("smooth", "analytic"), default="smooth",
+                        help="the grid leaf's normals (smooth)")
     parser.add_argument("--box", action="store_true", help="a box's samples (see above)")
     parser.add_argument("--lipschitz-one", action="store_true",
                         help="with --box: the leaf's Lipschitz bound set to 1")
     args = parser.parse_args()
     if args.box:
         return box_case(args.grid[0], args.lipschitz_one)
+    print(f"normals: {args.normals}")
     print(f"{'grid':>4} {'view':>5} {'light':>11} {'offset':>12} {'FD':>9} {'±':>7} "
           f"{'AD':>9} {'±':>7} {'AD/FD':>6} {'|AD-FD|/σ':>9}")
     for n in args.grid:
@@ -57,7 +62,8 @@ def main():
                                     if v == "far" or o == "every sample"]:
             mask = np.zeros_like(base)
             mask[region if offset == "one region" else ...] = 1.0
-            node = mi_sdf.grid(values=base, to_world=tg.T().translate([-0.7] * 3).scale(1.4))
+            node = mi_sdf.grid(values=base, normals=args.normals,
+                               to_world=tg.T().translate([-0.7] * 3).scale(1.4))
             sc = td.scene(node, origin=VIEWS[view], **LIGHTS[light])
             start, step = mi.TensorXf(base), mi.TensorXf(mask)
             fd, fd_e, ad, ad_e = tg._gradient_estimates(sc, lambda x: start + step * x)

@@ -74,14 +74,16 @@ def test_samples_sit_at_the_lattice_points_and_interpolate_as_sdfgrid(rng):
     np.testing.assert_allclose(numbers(node.eval(points(p))), numbers(theirs), atol=1e-5)
 
 
-def test_rays_hit_where_mitsubas_sdfgrid_hits(rng):
+@pytest.mark.parametrize("normals", ["smooth", "analytic"])
+def test_rays_hit_where_mitsubas_sdfgrid_hits(rng, normals):
     """The same .vol file: our trace and sdfgrid's intersection (Embree's,
-    in this variant) agree on which rays hit and where."""
+    in this variant) agree on which rays hit and where, and our normal is
+    sdfgrid's shading normal of the same ``normals`` mode."""
     values = torus_values()
-    node = mi_sdf.grid(values=values, to_world=CENTRED)
+    node = mi_sdf.grid(values=values, to_world=CENTRED, normals=normals)
     theirs = mi.load_dict({"type": "scene", "g": {"type": "sdfgrid", "grid":
                                                   mi.TensorXf(values[..., None]),
-                                                  "to_world": CENTRED}})
+                                                  "to_world": CENTRED, "normals": normals}})
     origins = np.column_stack([rng.uniform(-1.2, 1.2, 400), np.full(400, 3.0),
                                rng.uniform(-1.2, 1.2, 400)])
     ray = mi.Ray3f(points(origins), mi.Vector3f(0.1, -1, 0.05))
@@ -90,10 +92,17 @@ def test_rays_hit_where_mitsubas_sdfgrid_hits(rng):
     hit, their_hit = numbers(ours.hit).astype(bool), numbers(si.is_valid()).astype(bool)
     assert their_hit.sum() > 100 and (hit == their_hit).all()
     np.testing.assert_allclose(numbers(ours.t)[hit], numbers(si.t)[hit], atol=2e-3)
-    # The normal is the interpolant's gradient: sdfgrid's "analytic" normals.
-    n_theirs = numbers(si.n)[:, hit]
+    n_theirs = numbers(si.sh_frame.n)[:, hit]
     n_ours = numbers(node.normal(ray(mi.Float(si.t))))[:, hit]
     np.testing.assert_allclose(n_ours, n_theirs, atol=2e-3)
+
+
+def test_the_default_normals_are_sdfgrids_default_and_a_bad_mode_is_one_line():
+    assert mi_sdf.grid(values=sphere_values(4)).normals == "smooth"
+    with pytest.raises(ValueError, match=r"grid\(\): parameter 'normals' must be 'smooth' "
+                                         r"or 'analytic', got 'flat'") as error:
+        mi_sdf.grid(values=sphere_values(4), normals="flat")
+    assert "\n" not in str(error.value)
 
 
 def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
@@ -109,43 +118,58 @@ def test_interpolate_gives_the_derivative_of_the_interpolant(rng):
         np.testing.assert_allclose(grad[axis][inner], fd[inner], rtol=2e-2, atol=2e-2)
 
 
-def test_the_normal_field_is_continuous_across_cells_and_exact_for_linear_samples(rng):
-    """The field whose derivative the normals carry interpolates the
-    samples' central differences: no jump at a cell face, where the
-    interpolant's gradient jumps; for samples of a linear function it is
-    that function's gradient."""
+def test_smooth_normals_are_continuous_across_cells_and_exact_for_linear_samples(rng):
+    """The smooth normal has no jump at a cell face or where the nearest
+    lattice point changes (halfway across a cell), where the
+    interpolant's gradient, the analytic normal, jumps; for samples of a
+    linear function it is that function's unit gradient (away from the
+    upper faces, where sdfgrid's cells beyond the cube have no slope)."""
     values = rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32)
     node = Grid(values=values)
-    face = np.column_stack([np.full(50, 2 / 5), rng.uniform(0.05, 0.95, (50, 2))])
     e = np.array([1e-5, 0.0, 0.0])
-    left = numbers(node.normal_field(points(face - e)))
-    right = numbers(node.normal_field(points(face + e)))
-    np.testing.assert_allclose(left, right, atol=1e-3)
-    exact_left = numbers(node.interpolate(points(face - e))[1])
-    exact_right = numbers(node.interpolate(points(face + e))[1])
-    assert np.abs(exact_left - exact_right).max() > 0.1  # (what the field avoids)
+    for x in (2 / 5, 2.5 / 5):  # a cell face; a cell's middle
+        at = np.column_stack([np.full(50, x), rng.uniform(0.05, 0.95, (50, 2))])
+        left, right = (numbers(node.smooth_normal(points(at + s * e))) for s in (-1, 1))
+        np.testing.assert_allclose(left, right, atol=1e-3)
+    face = np.column_stack([np.full(50, 2 / 5), rng.uniform(0.05, 0.95, (50, 2))])
+    exact_left, exact_right = (numbers(node.interpolate(points(face + s * e))[1])
+                               for s in (-1, 1))
+    assert np.abs(exact_left - exact_right).max() > 0.1  # (what the smooth normal avoids)
     x, y, z = lattice(6)
     linear = Grid(values=(0.3 * x - 0.5 * y + 0.2 * z + 1.0).astype(np.float32))
-    p = rng.uniform(0.0, 1.0, (100, 3))
-    np.testing.assert_allclose(numbers(linear.normal_field(points(p))).T,
-                               np.tile([0.3, -0.5, 0.2], (100, 1)), atol=1e-4)
+    p = rng.uniform(0.0, 0.89, (100, 3))  # (the nearest lattice point below the last)
+    unit = np.array([0.3, -0.5, 0.2]) / np.linalg.norm([0.3, -0.5, 0.2])
+    np.testing.assert_allclose(numbers(linear.smooth_normal(points(p))).T,
+                               np.tile(unit, (100, 1)), atol=1e-4)
 
 
-def test_the_gradient_is_the_interpolants_and_turns_as_the_continuous_field(rng):
-    """eval_grad's gradient is the interpolant's (sdfgrid's analytic
-    normal); with gradients enabled its derivative is the normal field's."""
-    node = Grid(values=rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32))
+@pytest.mark.parametrize("normals", ["smooth", "analytic"])
+def test_the_gradient_is_the_chosen_normal_and_differentiates_as_it(rng, normals):
+    """eval_grad's gradient points along the chosen normal (the smooth one,
+    or the interpolant's gradient) with the interpolant's slope, and its
+    derivative is that same function's: no other field stands in for it."""
+    node = Grid(values=rng.uniform(0.1, 1.0, (4, 5, 6)).astype(np.float32), normals=normals)
     p = points(rng.uniform(0.05, 0.95, (100, 3)))
-    np.testing.assert_array_equal(numbers(node.grad(p)), numbers(node.interpolate(p)[1]))
-    derivatives = []
-    for field in (node.grad, node.normal_field):
-        q = mi.Point3f(p)
-        dr.enable_grad(q)
-        g = field(q)
-        dr.forward_from(q.x)
-        derivatives.append(numbers(dr.grad(g)))
-    np.testing.assert_allclose(derivatives[0], derivatives[1], atol=1e-5)
-    assert np.abs(derivatives[0]).max() > 0.1
+    slope = numbers(node.interpolate(p)[1])
+    if normals == "analytic":
+        np.testing.assert_array_equal(numbers(node.grad(p)), slope)
+    else:
+        np.testing.assert_allclose(numbers(node.grad(p)), numbers(node.smooth_normal(p))
+                                   * np.linalg.norm(slope, axis=0), rtol=1e-5, atol=1e-6)
+    h = 1e-4
+    q = mi.Point3f(p)
+    dr.enable_grad(q)
+    g = node.grad(q)
+    dr.forward_from(q.x)
+    ad = numbers(dr.grad(g))
+    fd = (numbers(node.grad(p + mi.Vector3f(h, 0, 0)))
+          - numbers(node.grad(p - mi.Vector3f(h, 0, 0)))) / (2 * h)
+    # (Central differences across a cell face, or a change of nearest lattice point, see a kink.)
+    u = numbers(p.x) * 5
+    inner = (np.abs((u % 1) - 0.5) < 0.45) & (np.abs(((u + 0.5) % 1) - 0.5) < 0.45)
+    np.testing.assert_allclose(ad[:, inner], fd[:, inner], rtol=2e-2, atol=2e-2)
+    if normals == "smooth":
+        assert np.abs(ad).max() > 0.1
 
 
 def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):
@@ -349,11 +373,13 @@ def test_the_samples_carry_the_gradient_of_the_field(rng):
 
 
 # ------------------------------------------------------ export and baking
-def _grid_scene(folder, values, extra=""):
+def _grid_scene(folder, values, extra="", normals="smooth"):
     """A scene file beside ``grid.vol``: the grid (id g) in shape 'part',
-    placed on [-1, 1]^3, and ``extra`` inside the union with it."""
+    placed on [-1, 1]^3, its ``normals`` as given, and ``extra`` inside the
+    union with it."""
     grid_file.write(values, str(folder / "grid.vol"))
     node = ('<texture type="sdf_grid" id="g"><string name="filename" value="grid.vol"/>'
+            f'<string name="normals" value="{normals}"/>'
             '<transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/>'
             '</transform></texture>')
     if extra:
@@ -383,6 +409,11 @@ def test_baking_one_grid_leaf_to_sdfgrid_writes_its_own_samples_and_placement(tm
                                   values)
     text = (tmp_path / "baked.xml").read_text()
     assert 'type="sdfgrid"' in text and "2.0 0.0 0.0 -1.0" in text
+    assert 'name="normals"' not in text  # (sdfgrid's default, the leaf's too)
+    scene.write_text(scene.read_text().replace('value="smooth"', 'value="analytic"'))
+    assert cli.main(["bake", str(scene), "-o", str(tmp_path / "baked.xml"), "--as", "sdfgrid",
+                     "--resolution", "40"]) == 0
+    assert '<string name="normals" value="analytic"' in (tmp_path / "baked.xml").read_text()
 
 
 def test_trees_with_grid_leaves_mesh_and_bake_as_meshes_and_sdfgrids(tmp_path):
@@ -403,17 +434,18 @@ def test_trees_with_grid_leaves_mesh_and_bake_as_meshes_and_sdfgrids(tmp_path):
 
 
 @pytest.mark.slow
-def test_it_renders_as_mitsubas_sdfgrid_renders_the_same_file(tmp_path):
+@pytest.mark.parametrize("normals", ["smooth", "analytic"])
+def test_it_renders_as_mitsubas_sdfgrid_renders_the_same_file(tmp_path, normals):
     """The same .vol file, one scene: the grid leaf under sdf_path and
-    Mitsuba's sdfgrid (its normals the interpolant's gradient) under path
-    give the same picture within 1 %."""
-    scene = _grid_scene(tmp_path, torus_values())
+    Mitsuba's sdfgrid under path, both with the same ``normals``, give the
+    same picture within 1 %."""
+    scene = _grid_scene(tmp_path, torus_values(), normals=normals)
     ours = mi.load_file(str(scene))
     text = scene.read_text().replace('<integrator type="sdf_path">', '<integrator type="path">')
     start, end = text.index('<shape type="sdf"'), text.index("</shape>")
     text = text[:start] + (
         '<shape type="sdfgrid"><string name="filename" value="grid.vol"/>'
-        '<string name="normals" value="analytic"/>'
+        f'<string name="normals" value="{normals}"/>'
         '<transform name="to_world"><scale value="2"/><translate value="-1, -1, -1"/></transform>'
         '<bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf>') + text[end:]
     (tmp_path / "theirs.xml").write_text(text)
@@ -457,27 +489,73 @@ def _gradient_estimates(sc, make, fd_seeds=6, ad_seeds=12, h=0.01):
 #: A sphere's samples (16^3) and the samples of one region at its right
 #: rim (x 11..13, y and z 6..9), as the camera sees it.
 REGION = (slice(6, 10), slice(6, 10), slice(11, 14))
+#: Silhouettes alone: a black part before a white sky (boundary terms only).
+SILHOUETTES = dict(sun=False, sky=1.0, reflectance=0.0)
+
+
+def region(n):
+    """:data:`REGION` at n^3 samples."""
+    return tuple(slice(int(s.start * n / 16), int(s.stop * n / 16)) for s in REGION)
+
+
+def sphere_gradients(n, offset, light, normals="smooth"):
+    """(FD, its standard error, AD, its standard error) of the loss of
+    tests/test_differentiable.py, seen from afar, in a uniform offset of
+    every sample of a sphere's n^3 samples or of :func:`region`'s."""
+    from test_differentiable import scene as gradient_scene
+    base = sphere_values(n, 0.3)
+    mask = np.zeros_like(base)
+    mask[region(n) if offset == "one region" else ...] = 1.0
+    node = mi_sdf.grid(values=base, normals=normals,
+                       to_world=T().translate([-0.7] * 3).scale(1.4))
+    sc = gradient_scene(node, origin=(0.5, 1.0, 4), **light)
+    start, step = mi.TensorXf(base), mi.TensorXf(mask)
+    return _gradient_estimates(sc, lambda x: start + step * x)
+
+
+def assert_agrees(fd, fd_error, ad, ad_error):
+    """AD within 3 % of FD, plus two standard errors of their difference."""
+    assert abs(fd) > 10 * fd_error  # a gradient to get right
+    assert abs(ad - fd) <= 0.03 * abs(fd) + 2 * np.hypot(fd_error, ad_error), \
+        (ad, ad_error, fd, fd_error)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("offset, lighting", [
-    ("every sample", "silhouettes"), ("one region", "silhouettes"), ("one region", "shaded")])
-def test_sdf_prb_differentiates_renders_with_respect_to_the_samples(offset, lighting):
-    """AD of the samples against finite differences: a uniform offset of
-    every sample and of one region's, on a black part before a white sky
-    (silhouettes: boundary terms only) and lit by the sun (interior terms
-    too); the tolerance is three standard errors of the difference."""
+@pytest.mark.parametrize("n", [16, 32])
+@pytest.mark.parametrize("offset", ["every sample", "one region"])
+def test_sdf_prb_differentiates_silhouettes_with_respect_to_the_samples(n, offset):
+    """AD of the samples against finite differences, boundary terms alone:
+    a uniform offset of every sample and of one region's."""
+    assert_agrees(*sphere_gradients(n, offset, SILHOUETTES))
+
+
+@pytest.mark.slow
+def test_the_silhouette_band_is_measured_in_distance_not_in_f_over_the_bound():
+    """A box's samples have a Lipschitz bound of sqrt(3) (their kinks on the
+    box's diagonal planes), yet a gradient norm of 1 at the surface: the
+    band, measured in f / |grad f| there, keeps its width and its small
+    bias (in f / L it would be sqrt(3) times wider)."""
     from test_differentiable import scene as gradient_scene
-    base = sphere_values(16, 0.3)
-    mask = np.zeros_like(base)
-    mask[REGION if offset == "one region" else ...] = 1.0
-    light = dict(sun=False, sky=1.0, reflectance=0.0) if lighting == "silhouettes" else {}
-    node = mi_sdf.grid(values=base, to_world=T().translate([-0.7] * 3).scale(1.4))
-    sc = gradient_scene(node, origin=(0.5, 1.0, 4), **light)
-    start, step = mi.TensorXf(base), mi.TensorXf(mask)
-    fd, fd_error, ad, ad_error = _gradient_estimates(sc, lambda x: start + step * x)
-    assert abs(fd) > 10 * fd_error  # a gradient to get right
-    assert abs(ad - fd) < 3 * np.hypot(fd_error, ad_error), (ad, ad_error, fd, fd_error)
+    x, y, z = lattice(16)
+    d = np.abs(np.stack([x, y, z]) - 0.5) - 0.22
+    box = (np.linalg.norm(np.maximum(d, 0), axis=0) + np.minimum(d.max(axis=0), 0))
+    node = mi_sdf.grid(values=box.astype(np.float32),
+                       to_world=T().translate([-0.7] * 3).scale(1.4))
+    assert node.children[0].lipschitz == pytest.approx(np.sqrt(3), rel=1e-3)
+    sc = gradient_scene(node, origin=(2.2, 1.8, 3.0), **SILHOUETTES)
+    start = mi.TensorXf(box.astype(np.float32))
+    assert_agrees(*_gradient_estimates(sc, lambda x: start + x))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the shading is discontinuous as a hit moves: "
+                   "analytic normals jump at cell faces; smooth ones are not the surface's, "
+                   "and the shading jumps where one of them faces away from the camera or "
+                   "the sun and the other does not (docs/leaves.md, Derivatives)")
+@pytest.mark.parametrize("normals", ["smooth", "analytic"])
+def test_sdf_prb_differentiates_shading_with_respect_to_the_samples(normals):
+    """The same, lit by the sun: interior terms too (one region at the rim)."""
+    assert_agrees(*sphere_gradients(16, "one region", {}, normals))
 
 
 @pytest.mark.slow

@@ -206,6 +206,13 @@ def grid_leaf_samples(node: Node) -> tuple[np.ndarray, mi.ScalarTransform4f] | N
     return leaf.p["values"][..., None], mi.ScalarTransform4f(matrix)
 
 
+def sdfgrid_normals(node: Node) -> str:
+    """The ``normals`` of the sdfgrid baked from ``node``: a grid leaf's
+    own, sdfgrid's default ("smooth") for any other tree."""
+    leaf = placed_leaf(node)[0]
+    return leaf.normals if isinstance(leaf, Grid) else "smooth"
+
+
 def write_grid(values: np.ndarray, path: str) -> None:
     """Write a (z, y, x, 1) grid as a Mitsuba .vol file, atomically."""
     with atomic_path(path) as tmp:
@@ -281,6 +288,8 @@ def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: st
             else:
                 values, to_world = grid_leaf_samples(node) or grid_samples(node, resolution)
                 write_grid(values, tmp)
+                if sdfgrid_normals(node) != "smooth":
+                    ET.SubElement(new, "string", name="normals", value=sdfgrid_normals(node))
                 ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
                               value=_matrix_text(to_world))
             new.extend(kept)

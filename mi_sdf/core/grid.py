@@ -6,12 +6,21 @@ of an (nz, ny, nx) array (x fastest, as in a ``.vol`` file and
 ``mi.VolumeGrid``) sits at the lattice point (i / (nx - 1), j / (ny - 1),
 k / (nz - 1)), the samples on the cube's faces included, and the field
 between them is the trilinear interpolant of its cell's eight samples: the
-surface ``sdfgrid`` intersects (its voxels are these cells, its
-"analytic" normals the interpolant's gradient, which :meth:`Grid.eval_grad`
-gives too). Values are distances in those local units; a transform places
-and scales the cube. Under automatic differentiation the gradient's
-derivative is that of a continuous normal field (:meth:`Grid.normal_field`),
-so that the derivatives of shading follow the normals' turning.
+surface ``sdfgrid`` intersects (its voxels are these cells). Values are
+distances in those local units; a transform places and scales the cube.
+
+Its normals are sdfgrid's, chosen as sdfgrid chooses them (``normals``):
+"smooth" (the default, sdfgrid's too) blends the normalised gradients of
+the eight cells around the lattice point nearest p, continuous across cell
+faces (:meth:`Grid.smooth_normal`); "analytic" is the interpolant's own
+gradient, which jumps at every cell face. The gradient the leaf reports
+points along the chosen normal, and under automatic differentiation its
+derivative is that same function's. Shading derivatives are biased in
+both modes, by steps of the image that a derivative taken at a point
+cannot see: "analytic" normals jump where a hit crosses a cell face;
+"smooth" ones are not the surface's own, so a diffuse surface goes black
+where its shading normal faces away from the camera beside a silhouette,
+or from the light along the terminator, where its surface does not.
 
 Outside the cube the field is max(grid(clamp(p)), box(p)), the box being
 the exact distance to the cube: positive, at least the distance to the
@@ -75,23 +84,36 @@ def _slab_bound(v, shape):
     return float(np.sqrt(largest))
 
 
+#: The leaf's choices of normals, as sdfgrid's ``normals`` property names them.
+NORMALS = ("smooth", "analytic")
+
+
 def _lerp(a, b, w):
     return dr.fma(w, b - a, a)
+
+
+def _unit(v):
+    """v normalised; zero where v is."""
+    return v * dr.rsqrt(dr.maximum(dr.squared_norm(v), 1e-30))
 
 
 class Grid(Node):
     """A signed distance grid over the unit cube: the node of :func:`grid`.
 
     ``Grid(values=array)`` or ``Grid(filename="shape.vol")`` (one of the
-    two); ``filename`` is kept as ``self.filename`` (None for an array)."""
+    two); ``filename`` is kept as ``self.filename`` (None for an array),
+    ``normals`` (one of :data:`NORMALS`) as ``self.normals``."""
     TYPE = "grid"
     PARAMS = {"values": (v.grid_values, Node.REQUIRED)}
 
-    def __init__(self, values=None, filename=None):
+    def __init__(self, values=None, filename=None, normals="smooth"):
         if (values is None) == (filename is None):
             raise TypeError("grid(): give one of 'values' (an array) and 'filename' "
                             "(a .vol file)")
-        self.filename = filename
+        if normals not in NORMALS:
+            raise ValueError(f"grid(): parameter 'normals' must be 'smooth' or 'analytic', "
+                             f"got {normals!r}")
+        self.filename, self.normals = filename, normals
         if filename is not None:
             values = grid_file.read(filename)
         super().__init__(values=values)
@@ -100,7 +122,7 @@ class Grid(Node):
         return False, max(lipschitz_bound(self.p["values"]), 1.0)
 
     def _structure(self):
-        return self.p["values"].shape
+        return self.p["values"].shape, self.normals
 
     def shape(self) -> tuple[int, int, int]:
         """(nz, ny, nx), the samples along z, y and x."""
@@ -151,47 +173,47 @@ class Grid(Node):
                              for k, d in enumerate((d_x, d_y, d_z))))
         return value, grad
 
-    def normal_field(self, p: mi.Point3f) -> mi.Vector3f:
-        """The field whose derivative the leaf's gradient carries: the
-        trilinear interpolation of the samples' central differences (one
-        sided on the cube's faces) at ``p`` clamped to the cube, zero along
-        an axis on which ``p`` lies outside. The interpolant's own gradient
-        (:meth:`interpolate`, the normals sdfgrid shows) jumps at every
-        cell face, and inside a cell its component along an axis does not
-        change along that axis: a curved surface's normals turn only on
-        cell faces, where the derivative of a render, taken at a point,
-        cannot see them turn. This field turns within the cells,
-        continuously, as they do on average; it converges to the
-        interpolant's gradient as the cells shrink."""
-        cells, nx, nxy, i, w = self._cell(p)
-        # Per axis, the lattice indices i - 1, i, i + 1, i + 2, clamped to the grid.
-        near = [[dr.maximum(i[k] - 1.0, 0.0), i[k], i[k] + 1.0,
-                 dr.minimum(i[k] + 2.0, cells[k])] for k in range(3)]
-        data = self.v["values"].array
+    def smooth_normal(self, p: mi.Point3f) -> mi.Vector3f:
+        """sdfgrid's "smooth" normal at ``p`` clamped to the cube (Hansson-
+        Söderlund, Evans and Akenine-Möller, JCGT 11(3), 2022): the unit
+        gradients of the eight cells around the lattice point nearest
+        ``p``, each evaluated at ``p`` (along each axis, the slope of the
+        interpolant through ``p`` across that cell's extent: cells beyond
+        the cube's upper faces have none, as sdfgrid's clamped texture
+        gives), blended trilinearly between the cells' centres; the cells
+        below the cube's lower faces are left out. Continuous in ``p``, and
+        unit length where the blend does not cancel."""
+        cells = self._lattice()[0]
+        q = dr.clip(p, 0.0, 1.0)
+        nearest = dr.round(q * cells)
+        w = q * cells - nearest + 0.5  # 0 at the centre of the cells below, 1 above
+        w = mi.Vector3f(*(dr.select(nearest[k] >= 1.0, w[k], 1.0) for k in range(3)))
 
-        def at(a, b, c):
-            index = (mi.UInt32(near[0][a]) + nx * mi.UInt32(near[1][b])
-                     + nxy * mi.UInt32(near[2][c]))
-            return dr.gather(mi.Float, data, index)
+        def slope(k, first):  # d f / d axis k through q, across lattice indices first, first + 1
+            ends = []
+            for index in (first, first + 1.0):
+                at = [q[0], q[1], q[2]]
+                at[k] = dr.clip(index / cells[k], 0.0, 1.0)
+                ends.append(self.interpolate(mi.Point3f(*at))[0])
+            return (ends[1] - ends[0]) * cells[k]
 
-        def corner(a, b, c):  # the central differences at lattice corner (i + (a, b, c))
-            steps = [near[k][e + 2] - near[k][e] for k, e in enumerate((a, b, c))]
-            return mi.Vector3f(
-                (at(a + 2, b + 1, c + 1) - at(a, b + 1, c + 1)) * cells.x / steps[0],
-                (at(a + 1, b + 2, c + 1) - at(a + 1, b, c + 1)) * cells.y / steps[1],
-                (at(a + 1, b + 1, c + 2) - at(a + 1, b + 1, c)) * cells.z / steps[2])
-
-        g = [[[corner(a, b, c) for a in (0, 1)] for b in (0, 1)] for c in (0, 1)]
-        along_y = [_lerp(_lerp(g[c][0][0], g[c][0][1], w.x),
-                         _lerp(g[c][1][0], g[c][1][1], w.x), w.y) for c in (0, 1)]
-        grad = _lerp(along_y[0], along_y[1], w.z)
-        inside = [(p[k] >= 0.0) & (p[k] <= 1.0) for k in range(3)]
-        return mi.Vector3f(*(dr.select(inside[k], grad[k], 0.0) for k in range(3)))
+        s = [[slope(k, nearest[k] - 1.0 + a) for a in (0, 1)] for k in range(3)]
+        n = mi.Vector3f(0.0)
+        for a in (0, 1):
+            for b in (0, 1):
+                for c in (0, 1):
+                    weight = ((w.x if a else 1.0 - w.x) * (w.y if b else 1.0 - w.y)
+                              * (w.z if c else 1.0 - w.z))
+                    n += weight * _unit(mi.Vector3f(s[0][a], s[1][b], s[2][c]))
+        return _unit(n)
 
     def eval_grad(self, p):
         value, grad = self.interpolate(p)
-        if dr.grad_enabled(p, self.v["values"]):  # (the normals' derivative: normal_field)
-            grad = dr.replace_grad(grad, self.normal_field(p))
+        if self.normals == "smooth":
+            # (The interpolant's slope, so that steps and re-attached hits
+            # see the field's rate of change; the direction is the normal.
+            # Floored: no NaN derivative where the slope vanishes.)
+            grad = self.smooth_normal(p) * dr.sqrt(dr.maximum(dr.squared_norm(grad), 1e-30))
         box, box_grad = _box_eval_grad(p - 0.5, mi.Vector3f(0.5))
         on_grid = value >= box
         return dr.select(on_grid, value, box), dr.select(on_grid, grad, box_grad)
@@ -202,16 +224,18 @@ class Grid(Node):
         return scalar_bbox((-r,) * 3, (1.0 + r,) * 3)
 
     def to_node_dict(self):
-        return {"type": f"sdf_{self.TYPE}", "values": mi.TensorXf(self.p["values"])}
+        return {"type": f"sdf_{self.TYPE}", "values": mi.TensorXf(self.p["values"]),
+                "normals": self.normals}
 
     def __repr__(self):
         nz, ny, nx = self.p["values"].shape
         source = f", filename={self.filename!r}" if self.filename else ""
-        return f"grid(values=<float32 {nz}x{ny}x{nx}>{source})"
+        normals = f", normals={self.normals!r}" if self.normals != "smooth" else ""
+        return f"grid(values=<float32 {nz}x{ny}x{nx}>{source}{normals})"
 
 
 def grid(values: np.ndarray | mi.TensorXf | None = None, filename: str | None = None,
-         **placement: Any) -> Node:
+         normals: str = "smooth", **placement: Any) -> Node:
     """A signed distance grid as a leaf (``sdf_grid``), read as Mitsuba's
     ``sdfgrid`` reads it: the grid spans the unit cube [0, 1]³ of its local
     space, samples at the lattice points (the faces' included), trilinear
@@ -222,6 +246,10 @@ def grid(values: np.ndarray | mi.TensorXf | None = None, filename: str | None = 
             ``mi.VolumeGrid`` holds it; (nz, ny, nx, 1) is taken too), at
             least 2 along each axis, all finite; or
         filename: a Mitsuba volume file (``.vol``) of one channel.
+        normals: "smooth" (default) or "analytic", as sdfgrid's ``normals``:
+            the shading normal, continuous across cells, or the
+            interpolant's gradient, which jumps at cell faces (see the
+            module's note on the derivatives of shading).
         placement: optionally ``to_world``, the 4x4 affine map that places
             the unit cube (:func:`mi_sdf.transform`).
 
@@ -235,8 +263,8 @@ def grid(values: np.ndarray | mi.TensorXf | None = None, filename: str | None = 
     unknown = set(placement) - {"to_world"}
     if unknown:
         raise TypeError(f"grid(): unknown parameter(s) {sorted(unknown)}; expected "
-                        f"['filename', 'to_world', 'values']")
-    node = Grid(values=values, filename=filename)
+                        f"['filename', 'normals', 'to_world', 'values']")
+    node = Grid(values=values, filename=filename, normals=normals)
     if "to_world" in placement:
         return node.transform(placement["to_world"])
     return node
