@@ -75,7 +75,7 @@ class BoundaryGeometry:
             w = band * shape.diagonal
             near = mi.Ray3f(ray.o, ray.d, t_best, ray.time, ray.wavelengths)
             hit, t = closest_approach(shape.root, near, w, active)
-            hit &= t < t_best
+            hit &= (t < t_best) & (_miss_distance(shape, near(t)) < w)
             found, index = found | hit, dr.select(hit, k, index)
             t_best, width = dr.select(hit, t, t_best), dr.select(hit, w, width)
         return found, index, dr.select(found, t_best, 0.0), width
@@ -108,8 +108,9 @@ def _miss_field(shape, ray, t, width, active=True):
     slopes of f along the ray just before and after it. Evaluating f
     at t ± width/8 and weighting by those slopes gives both cases: at a
     smooth minimum the weights are about 1/2 and the two sides agree.
-    (The value is f at the minimum: the two side values lie above it.)"""
-    inv_l = shape.root.inv_lipschitz()
+    (The value is f at the minimum: the two side values lie above it.)
+    g is a distance: f over its slope there (:func:`_surface_slope`)."""
+    inv_l = dr.rcp(_surface_slope(shape, ray(t)))
     h = width * 0.125
     f_lo, g_lo = shape.root.eval_grad(ray(t - h))
     f_hi, g_hi = shape.root.eval_grad(ray(t + h))
@@ -123,6 +124,22 @@ def _miss_field(shape, ray, t, width, active=True):
     g = dr.detach(shape.root.eval(ray(t)) * inv_l) + (g_diff - dr.detach(g_diff))
     n = normalize_or(dr.detach(g_lo) * w_lo + dr.detach(g_hi) * (1.0 - w_lo), -ray.d)
     return g, n
+
+
+def _surface_slope(shape, p):
+    """|∇f| at ``p`` (detached), at most the Lipschitz bound: f over it is
+    the distance to the surface to first order, where f / L, for a bound L
+    above the slope there (a grid's samples, blends), is shorter by L / |∇f|
+    and would widen the band by as much in true distance."""
+    slope = dr.norm(dr.detach(shape.root.grad(dr.detach(p))))
+    return dr.clip(slope, 1e-6, dr.rcp(shape.root.inv_lipschitz()))
+
+
+def _miss_distance(shape, p):
+    """The distance by which the surface is missed at ``p``, to first
+    order (f / |∇f|): a pass of :func:`closest_approach` within the band in
+    f / L that lies outside it in true distance is left out."""
+    return dr.detach(shape.root.eval(dr.detach(p))) * dr.rcp(_surface_slope(shape, p))
 
 
 def _crease(shape, si, active=True, *, band):
