@@ -36,6 +36,9 @@ recorded: their replay traces again. Renders of more than
 the bands and traces the paths just inside them in its loop.
 """
 
+import functools
+import operator
+
 import drjit as dr
 import mitsuba as mi
 
@@ -157,19 +160,20 @@ class HitRecord:
         return (found, dr.select(found, index - 1, 0),
                 dr.gather(mi.Float, self.t, slot, found), (code & BLOCKED) != 0)
 
-    def write_band(self, depth, entry, active, second=False):
-        """The primal pass: vertex ``depth``'s :class:`BandEntry` (its
-        ``second`` one: a second silhouette's), where ``active``."""
-        # (In a symbolic conditional: only the few packets holding one
-        # write.)
-        first = self.room if second else 0
-
-        def write(entry):
-            index = dr.scatter_inc(self.counts[second], mi.UInt32(0), active) + first
-            dr.scatter(self.entry, index, self._slot(depth) + first, active)
-            dr.scatter(self.entries, entry, index, active)
-        dr.if_stmt((entry,), active, write, lambda entry: None, mode="symbolic",
-                   label="sdf_prb_band_entry")
+    def write_band(self, depth, entries):
+        """The primal pass: vertex ``depth``'s :class:`BandEntry`s, given as
+        (entry, where) for its band and for a second silhouette's."""
+        # (In one symbolic conditional: only the few packets holding one
+        # write, and the arrays written stay unevaluated until the next
+        # vertex's.)
+        def write(*written):
+            for second, (entry, active) in enumerate(written):
+                first = self.room if second else 0
+                index = dr.scatter_inc(self.counts[second], mi.UInt32(0), active) + first
+                dr.scatter(self.entry, index, self._slot(depth) + first, active)
+                dr.scatter(self.entries, entry, index, active)
+        dr.if_stmt(tuple(entries), functools.reduce(operator.or_, (a for _, a in entries)),
+                   write, lambda *written: None, mode="symbolic", label="sdf_prb_band_entry")
 
     def band_entries(self, trace):
         """Between the primal pass and its replay: ``trace(entry)`` for

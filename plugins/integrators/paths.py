@@ -638,10 +638,9 @@ class Paths:
         near = ctx.queries.clipped(s.ray, hit.si.t)
         band, on_crease, beyond = self._bands_met(ctx, s, hit, near)
         where = band[0] | on_crease
-        ctx.record.write_band(s.depth, BandEntry(s.ray, band, beyond, s, ctx.seeds), where)
         second = self._second_band(ctx, near, band)
-        ctx.record.write_band(s.depth, self._second_entry(ctx, s, near, second), second[0],
-                              second=True)
+        ctx.record.write_band(s.depth, ((BandEntry(s.ray, band, beyond, s, ctx.seeds), where),
+                                        (self._second_entry(ctx, s, near, second), second[0])))
         return dr.select(where, mi.UInt32(BAND), 0) | dr.select(second[0], mi.UInt32(BAND2), 0)
 
     def trace_band_entries(self, ctx):
