@@ -15,15 +15,28 @@ Cases:
   hierarchy was chosen over);
 - ``instances``: one ``sdf`` sphere placed N times by ``instance`` shapes
   (scaled: each its own radius): one traced tracer instead of N;
+- ``ideal``: the spheres' nearest hit found by Embree on the same spheres
+  as Mitsuba ``sphere`` shapes (a scene of its own), then ``sdf_path`` as
+  usual: what ``sdf_path`` would cost with a walk and a trace as cheap as
+  Embree's (a bound for any walk; ``--part sphere`` only);
+- ``ideal_walk``: Embree finds the sphere the ray hits in the same way, and
+  only that placement is traced: the cost with a walk as cheap as Embree's;
 ``ungrouped``, ``scan``, ``embree`` and ``instances`` up to N = SCAN_MAX
 (Mitsuba's own instances, past that, take minutes a render).
+
+``--part csg`` places the CSG part of ``scenes/default.xml`` (scaled to each
+sphere's radius) instead of the SDF spheres; ``analytic`` stays N spheres.
+``--clock cpu`` times by the process's CPU time instead of the wall clock:
+on a machine shared with other jobs the wall clock counts their time too
+(with ``--threads 1``, no idle worker counts either).
 
 Each scene is loaded, rendered once (compiling), timed over --repeats
 renders and released before the next is loaded (a scene alive beside
 another makes every virtual call of its renders dispatch over both
 scenes' shapes). The sequence of cases runs --rounds times; a case's time is
 the median over rounds of its medians, the ratio to ``analytic`` the
-median of the rounds' ratios. ``analytic`` and ``bvh`` are also timed
+median of the rounds' ratios (a frozen render's to the frozen analytic
+one's). ``analytic`` and ``bvh`` are also timed
 through a frozen render (``mi_sdf.apps.frozen.FrozenRender``, what the CLI's
 passes use: no Python re-tracing per render), on the same loaded scene,
 and every case's load time (``mi.load_dict``) is reported. With two spp
@@ -33,6 +46,7 @@ cancel), and its ratio to ``analytic``'s.
 
     .venv/bin/python benchmarks/many_sdfs.py [--n 1 16 64 256 1024 4096] [--res 128]
         [--spp 8 1] [--depth 3] [--rounds 2] [--repeats 3] [--cases ...] [--csv FILE]
+        [--part sphere|csg] [--clock wall|cpu] [--threads N]
 """
 
 import argparse
@@ -45,14 +59,23 @@ import drjit as dr
 import mitsuba as mi
 
 import mi_sdf
+from common import csg_part
 
-CASES = ("analytic", "bvh", "ungrouped", "scan", "embree", "instances")
+CASES = ("analytic", "bvh", "ungrouped", "scan", "embree", "instances", "ideal", "ideal_walk")
 #: The scan compares every box, unrolled: past this its kernel is too large
 #: to compile; the Embree prototype is timed up to here too.
 SCAN_MAX = 256
 
 
-def scene(case, n, res, spp, depth):
+def grid(n):
+    """Centre and radius of each of the (about) n spheres of the grid."""
+    side = int(round(n ** 0.5))
+    spacing = 3.0 / side
+    return [([(k % side + 0.5) * spacing - 1.5, 0.0, (k // side + 0.5) * spacing - 1.5],
+             (0.25 + 0.1 * (k % 3)) * spacing) for k in range(side * side)]
+
+
+def scene(case, n, res, spp, depth, part="sphere"):
     T = mi.ScalarTransform4f
     d = {"type": "scene", "integrator": {"type": "path" if case == "analytic" else "sdf_path",
                                          "max_depth": depth},
@@ -63,16 +86,14 @@ def scene(case, n, res, spp, depth):
          "sky": {"type": "constant"},
          "floor": {"type": "rectangle", "to_world": T().translate([0, -0.5, 0]).rotate(
              [1, 0, 0], -90).scale(6)}}
-    side = int(round(n ** 0.5))
-    spacing = 3.0 / side
-    for k in range(side * side):
-        c = [(k % side + 0.5) * spacing - 1.5, 0.0, (k // side + 0.5) * spacing - 1.5]
-        r = (0.25 + 0.1 * (k % 3)) * spacing
+    for k, (c, r) in enumerate(grid(n)):
         if case == "analytic":
             d[f"s{k}"] = {"type": "sphere", "center": c, "radius": r}
         elif case == "instances":
             d[f"s{k}"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "ball"},
                           "to_world": T().translate(c).scale(r)}
+        elif part == "csg":
+            d[f"s{k}"] = {**csg_part().to_dict(), "to_world": T().translate(c).scale(r)}
         else:
             d[f"s{k}"] = mi_sdf.sphere(radius=r, center=tuple(c)).to_dict()
     if case == "instances":
@@ -153,13 +174,42 @@ def use_embree_candidates():
     return lambda: setattr(queries.SceneQueries, "__init__", tracer_init)
 
 
+# ------------------------------------------------ the Embree bound
+def use_embree_spheres(n, trace=False):
+    """Make every SceneQueries find the nearest SDF sphere (of the grid of
+    n) with Embree, on the same spheres as Mitsuba ``sphere`` shapes in a
+    scene of their own (shape k is placement k); with ``trace``, that
+    sphere is then traced, its hit the one kept."""
+    from mi_sdf.plugins.scene import queries
+    spheres = mi.load_dict({"type": "scene", **{
+        f"s{k:05d}": {"type": "sphere", "center": c, "radius": r}
+        for k, (c, r) in enumerate(grid(n))}})
+    nearest = queries.SceneQueries._nearest_by_dispatch
+
+    def by_embree(self, ray, t_best, active, any_hit=False):
+        pi = spheres.ray_intersect_preliminary(self.clipped(ray, t_best), active=active)
+        found = active & pi.is_valid() & (pi.t < t_best)
+        index, t, zero = mi.UInt32(pi.shape_index), pi.t, mi.Float(0.0)
+        if trace:
+            t, hit, _, _ = self.trace_placement(self.clipped(ray, t_best), index, found)
+            found &= hit
+        return dr.select(found, t, t_best), found, index, zero, zero
+    queries.SceneQueries._nearest_by_dispatch = by_embree
+    return lambda: setattr(queries.SceneQueries, "_nearest_by_dispatch", nearest)
+
+
 # ---------------------------------------------------------- timing
 #: Cases also timed through a frozen render (mi_sdf.apps.frozen.FrozenRender, as
 #: the CLI's passes render): the same scene, no Python re-tracing.
 FROZEN_CASES = ("analytic", "bvh")
 
 
-def time_case(case, n, res, spps, depth, repeats):
+def clock(kind):
+    """The clock renders are timed by: ``wall`` or ``cpu`` (process time)."""
+    return time.perf_counter if kind == "wall" else time.process_time
+
+
+def time_case(case, n, res, spps, depth, repeats, part="sphere", timer=time.perf_counter):
     """{"load": seconds to load the scene, ("plain", spp) / ("frozen", spp):
     median seconds of ``repeats`` warm renders} of one case, one scene
     loaded for all ``spps`` (None: skipped)."""
@@ -167,23 +217,27 @@ def time_case(case, n, res, spps, depth, repeats):
     from mi_sdf.plugins.scene import groups, placements
     if case in ("scan", "embree", "ungrouped", "instances") and n > SCAN_MAX:
         return None
+    if case.startswith("ideal") and part != "sphere":
+        return None
     saved = placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES
-    restore = use_embree_candidates() if case == "embree" else None
+    restore = (use_embree_candidates() if case == "embree" else
+               use_embree_spheres(n, case == "ideal_walk") if case.startswith("ideal")
+               else None)
     placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved[0]
     groups.GROUP_MIN_SHAPES = 10 ** 9 if case == "ungrouped" else saved[1]
     try:
         start = time.perf_counter()
-        sc = scene(case, n, res, spps[0], depth)
+        sc = scene(case, n, res, spps[0], depth, part)
         result = {"load": time.perf_counter() - start}
         frozen = FrozenRender(sc) if case in FROZEN_CASES else None
         seeds = iter(range(10 ** 6))
 
         def once(kind, spp):
-            start = time.perf_counter()
+            start = timer()
             seed = next(seeds)
             dr.eval(mi.render(sc, spp=spp, seed=seed) if kind == "plain" else frozen(spp, seed))
             dr.sync_thread()
-            return time.perf_counter() - start
+            return timer() - start
         for spp in spps:
             for kind in ("plain", "frozen") if frozen else ("plain",):
                 for _ in range(1 if kind == "plain" else 3):  # (compiled; recorded)
@@ -205,14 +259,15 @@ def columns(cases):
 
 
 def write_csv(path, rows, cases, spps):
-    """One line per (N, spp, case, kind): median seconds, ratio to the plain
-    analytic render, load seconds; written to a temporary file, then renamed."""
+    """One line per (N, spp, case, kind): median seconds, ratio to the
+    analytic render of the same kind (plain or frozen), load seconds;
+    written to a temporary file, then renamed."""
     import csv
     import os
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
         out = csv.writer(f)
-        out.writerow(["n", "spp", "case", "kind", "median_s", "ratio_to_analytic_plain",
+        out.writerow(["n", "spp", "case", "kind", "median_s", "ratio_to_analytic",
                       "load_s", "rounds"])
         for n, rounds in rows.items():
             for spp in spps:
@@ -220,7 +275,7 @@ def write_csv(path, rows, cases, spps):
                     if rounds[0][c] is None:
                         continue
                     t = statistics.median(r[c][kind, spp] for r in rounds)
-                    ratio = statistics.median(r[c][kind, spp] / r["analytic"]["plain", spp]
+                    ratio = statistics.median(r[c][kind, spp] / r["analytic"][kind, spp]
                                               for r in rounds)
                     load = statistics.median(r[c]["load"] for r in rounds)
                     out.writerow([n, spp, c, kind, f"{t:.4f}", f"{ratio:.3f}", f"{load:.2f}",
@@ -237,7 +292,7 @@ def load_times(args):
             times = []
             for _ in range(args.rounds):
                 start = time.perf_counter()
-                sc = scene(c, n, args.res, args.spp[0], args.depth)
+                sc = scene(c, n, args.res, args.spp[0], args.depth, args.part)
                 times.append(time.perf_counter() - start)
                 del sc
                 gc.collect()
@@ -247,8 +302,8 @@ def load_times(args):
 
 def per_sample_cells(rounds, cols, lo, hi):
     """Seconds per sample from the difference of the ``hi`` and ``lo`` spp
-    renders (fixed costs cancel) and its ratio to the analytic plain render's
-    (both medians over rounds), one cell per column."""
+    renders (fixed costs cancel) and its ratio to the analytic render's of the
+    same kind, plain or frozen (both medians over rounds), one cell per column."""
     def per_sample(r, c, kind):
         return (r[c][kind, hi] - r[c][kind, lo]) / (hi - lo)
     cells = []
@@ -257,7 +312,7 @@ def per_sample_cells(rounds, cols, lo, hi):
             cells.append(f" {'-':>18s}")
             continue
         t = statistics.median(per_sample(r, c, kind) for r in rounds)
-        ratio = statistics.median(per_sample(r, c, kind) / per_sample(r, "analytic", "plain")
+        ratio = statistics.median(per_sample(r, c, kind) / per_sample(r, "analytic", kind)
                                   for r in rounds)
         cells.append(f" {t * 1e3:7.2f}ms ({ratio:5.2f})")
     return "".join(cells)
@@ -273,24 +328,31 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     ap.add_argument("--csv", default=None, help="also write the table here (CSV)")
+    ap.add_argument("--part", default="sphere", choices=("sphere", "csg"),
+                    help="the SDF shape of the grid (analytic stays spheres)")
+    ap.add_argument("--clock", default="wall", choices=("wall", "cpu"),
+                    help="time renders by the wall clock or by the process's CPU time")
+    ap.add_argument("--threads", type=int, default=None, help="Dr.Jit's thread count")
     ap.add_argument("--load-only", action="store_true",
                     help="only load each case's scene --rounds times (median seconds)")
     args = ap.parse_args()
     mi.set_variant("llvm_ad_rgb")
     mi.set_log_level(mi.LogLevel.Error)  # (not 4096 lines about proxies)
+    if args.threads:
+        dr.set_thread_count(args.threads)
     if args.load_only:
         return load_times(args)
     cases = ["analytic"] + [c for c in args.cases if c != "analytic"]
     cols = columns(cases)
-    print(f"{args.res}², depth {args.depth}; seconds (median of {args.rounds} rounds of "
-          f"medians of {args.repeats}) and ratio to plain analytic (median over rounds); "
-          f"load: seconds to load the scene", flush=True)
+    print(f"{args.res}², depth {args.depth}, SDF {args.part}s; {args.clock} seconds (median of "
+          f"{args.rounds} rounds of medians of {args.repeats}) and ratio to analytic "
+          f"(median over rounds); load: seconds to load the scene", flush=True)
     print(f"{'N':>5s} {'spp':>4s}" + "".join(f" {c + ('*' if k == 'frozen' else ''):>18s}"
                                             for c, k in cols), flush=True)
     rows = {}
     for n in args.n:
-        rows[n] = [{c: time_case(c, n, args.res, args.spp, args.depth, args.repeats)
-                    for c in cases} for _ in range(args.rounds)]
+        rows[n] = [{c: time_case(c, n, args.res, args.spp, args.depth, args.repeats, args.part,
+                                 clock(args.clock)) for c in cases} for _ in range(args.rounds)]
         for spp in args.spp:
             cells = []
             for c, kind in cols:
@@ -298,7 +360,7 @@ def main():
                     cells.append(f" {'-':>18s}")
                     continue
                 t = statistics.median(r[c][kind, spp] for r in rows[n])
-                ratio = statistics.median(r[c][kind, spp] / r["analytic"]["plain", spp]
+                ratio = statistics.median(r[c][kind, spp] / r["analytic"][kind, spp]
                                           for r in rows[n])
                 cells.append(f" {t:9.3f} ({ratio:5.2f})")
             print(f"{n:5d} {spp:4d}" + "".join(cells), flush=True)
@@ -310,7 +372,8 @@ def main():
         print(f"{n:5d} load (s): " + ", ".join(loads), flush=True)
         if args.csv:
             write_csv(args.csv, rows, cases, args.spp)
-    print("(* frozen: mi_sdf.apps.frozen.FrozenRender; ratios against the plain analytic render;"
+    print("(* frozen: mi_sdf.apps.frozen.FrozenRender; ratios against the analytic render of the "
+          "same kind, plain or frozen;"
           " /spp: time per sample from the largest and smallest spp, its ratio per sample)")
 
 
