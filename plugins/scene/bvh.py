@@ -11,8 +11,13 @@ node in the order a ray of that octant meets them (the child nearer along
 the split axis first): leaves come out about front to back, so the nearest
 hit is found early and every box behind it is skipped (``t_best``).
 
+Each entry (box, skip, placement) is one packet of NODE_WORDS words, so
+that a step of the walk reads it with one packet load rather than a gather
+per word: on the CPU the gathers, not the arithmetic, bound the walk.
+
 ``benchmarks/many_sdfs.py`` times it against the linear scan and against
-Embree finding the boxes (a prototype there); README.md has the numbers.
+Embree finding the boxes (a prototype there); docs/performance.md has the
+numbers.
 """
 
 import drjit as dr
