@@ -138,17 +138,17 @@ def finite_difference(sc, key, make, spp, size, h=0.01, seeds=2):
 
 def cases(seeds, spp):
     """``--cases``: sdf_prb's variance x time on the cases of
-    tests/test_differentiable.py and benchmarks/gradient_accuracy.py's
-    crease-heavy parts (their 24x24 scenes and loss), to compare checkouts:
+    tests/test_differentiable.py and the crease-heavy parts of
+    tests/test_crease_gradients.py (their 24x24 scenes and loss), to compare checkouts:
     run it in each (``PYTHONPATH=<checkout>``), in turn."""
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-    import gradient_accuracy as ga
+    import test_crease_gradients as tc
     import test_differentiable as td
     runs = {name: (td.scene(part, sun=sun, **({"origin": camera[0]} if camera else {})),
                    key, make, x0)
             for name, (part, key, make, x0, _h, sun, *camera) in td.CASES.items()}
     runs.update({name: (td.scene(part, **extra), key, lambda x: x, x0)
-                 for name, (part, key, x0, _h, extra) in ga.CREASES.items()})
+                 for name, (part, key, x0, _h, extra) in tc.CREASES.items()})
     print(f"{'case':66} {'gradient':>9} {'variance':>10} {'s/pass':>7} {'CPU s':>7} "
           f"{'var x CPU s':>11}")
     for name, (sc, key, make, x0) in runs.items():
