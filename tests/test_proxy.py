@@ -393,3 +393,53 @@ def test_the_proxy_keeps_its_creases_sharp_through_a_refit():
     params.update()
     assert _vertex_distance(shape) < 1e-5
     assert _flat_corner_normals(shape) > 0.9999
+
+
+def test_a_decimated_proxy_refits_within_its_error_and_keeps_its_creases():
+    """The proxy of a part with flat faces keeps fewer triangles than its
+    dual contouring at about its face error; a refit after params.update()
+    puts it on the new surface within REFIT_TOLERANCE of that error, its
+    copies on the box's edges still each with their side's normal."""
+    part = mi_sdf.box(half_extents=(0.7, 0.5, 0.4)) - mi_sdf.sphere(radius=0.3,
+                                                                     center=(0.7, 0.5, 0.4))
+    proxy._cache.clear()
+    scene = mi.load_dict({"type": "scene", "part": sdf(part)})
+    shape = scene.shapes()[0]
+    v, f, _ = proxy.meshing.contour(part, proxy.DEFAULT_RESOLUTION)
+    uniform_error = proxy.meshing.face_error(part, v, f).max()
+    assert shape.face_count() < 0.5 * len(f)
+    assert shape.proxy.error <= proxy.DECIMATION_GROWTH * uniform_error
+    assert _flat_corner_normals(shape) > 0.9999
+    params = mi.traverse(scene)
+    params["part.root.1.radius"] = 0.31
+    params.update()
+    assert _vertex_distance(shape) < 1e-5
+    v, f = _proxy_arrays(shape)
+    assert proxy.meshing.face_error(shape.root, v, f).max() <= \
+        proxy.REFIT_TOLERANCE * shape.proxy.fresh_error
+    assert not proxy.drifted(shape.proxy)
+    assert _flat_corner_normals(shape) > 0.9999
+
+
+def test_copies_of_one_part_mesh_once_and_others_anew(monkeypatch):
+    """Parts of one tree placed by translations and uniform scales share one
+    mesh, moved (each on its own surface); a part with another parameter is
+    meshed for itself."""
+    calls = []
+    contour = proxy.meshing.contour
+    monkeypatch.setattr(proxy.meshing, "contour", lambda *a: calls.append(1) or contour(*a))
+    proxy._cache.clear()
+    scene = mi.load_dict({"type": "scene",
+                          "a": sdf(CSG.translate((2, 0, 0))),
+                          "b": sdf(CSG.scale(0.5).translate((-2, 1, 0))),
+                          "c": sdf((CSG | mi_sdf.sphere(radius=0.2, center=(0, 0, 1.2))))},
+                         parallel=False)  # (at once, both copies might mesh)
+    a, b, c = scene.shapes()
+    assert len(calls) == 2
+    va, fa = _proxy_arrays(a)
+    vb, fb = _proxy_arrays(b)
+    assert np.array_equal(fa, fb)
+    assert np.allclose((va - [2, 0, 0]) * 0.5 + [-2, 1, 0], vb, atol=1e-5)
+    for shape in (a, b, c):
+        assert _vertex_distance(shape) < 1e-5
+    assert b.proxy.error == pytest.approx(0.5 * a.proxy.error, rel=0.05)

@@ -15,6 +15,10 @@ fraction is searched by bisection (in its logarithm); the uniform mesh,
 which meets the bound, is the fallback when no decimation passes. Where
 fast-simplification is not installed the uniform mesh is returned.
 
+:func:`reduce` is the cheap variant for meshes that need no strict bound
+(the proxy meshes Mitsuba's own integrators see): one decimation to a fixed
+fraction, kept where its face error stays near the given mesh's.
+
 (An octree dual contouring with QEF-error collapse, Ju et al. 2002, would
 mesh coarse where the field is flat in one pass, but needs its own crack-free
 stitching across cell sizes and manifold checks; the decimator is a
@@ -43,15 +47,19 @@ def surface_error(evaluate, vertices, triangles):
     return float(np.abs(evaluate(points)).max())
 
 
-def acceptable(evaluate, vertices, triangles, max_error):
-    """Is the mesh closed, consistently oriented, manifold, outward, and
-    within ``max_error`` at every vertex and face centre?"""
+def closed_outward(vertices, triangles):
+    """Is the mesh closed, consistently oriented, manifold and outward?"""
     if not is_closed_manifold(triangles, len(vertices)):
         return False
     a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    if np.einsum("ni,ni->", a, np.cross(b, c)) <= 0:
-        return False
-    return surface_error(evaluate, vertices, triangles) <= max_error
+    return np.einsum("ni,ni->", a, np.cross(b, c)) > 0
+
+
+def acceptable(evaluate, vertices, triangles, max_error):
+    """Is the mesh closed, consistently oriented, manifold, outward, and
+    within ``max_error`` at every vertex and face centre?"""
+    return (closed_outward(vertices, triangles)
+            and surface_error(evaluate, vertices, triangles) <= max_error)
 
 
 def decimate(evaluate, vertices, triangles, max_error, steps=SEARCH_STEPS):
@@ -77,3 +85,33 @@ def decimate(evaluate, vertices, triangles, max_error, steps=SEARCH_STEPS):
         else:
             failing = np.log(keep)
     return best
+
+
+def reduce(evaluate, vertices, triangles, kept, growth):
+    """(vertices, triangles): one decimation to the fraction ``kept`` of the
+    triangles, if it stays closed, manifold and outward with its largest
+    |f| at the face centroids within ``growth`` times the given mesh's;
+    else the lossless decimation (only collapses of zero quadric error:
+    coplanar faces merged, the surface unchanged) if it stays closed and
+    outward; else the given mesh. No search: a bounded cost (two
+    decimations and one evaluation at most) where no strict bound is
+    needed. Where fast-simplification is not installed: the given mesh."""
+    try:
+        import fast_simplification
+    except ImportError:
+        return vertices, triangles
+    t = np.asarray(triangles, dtype=np.int64)
+    v, f = fast_simplification.simplify(vertices, t, target_count=max(4, int(kept * len(t))),
+                                        agg=AGGRESSIVENESS)
+    f = np.asarray(f, dtype=np.int64)
+    if closed_outward(v, f):
+        # (Both meshes' centroids in one evaluation: each traces the tree.)
+        error = np.abs(evaluate(np.concatenate([vertices[t].mean(axis=1),
+                                                v[f].mean(axis=1)])))
+        if error[len(t):].max() <= growth * error[:len(t)].max():
+            return v, f.astype(triangles.dtype)
+    v, f = fast_simplification.simplify(vertices, t, lossless=True)
+    f = np.asarray(f, dtype=np.int64)
+    if closed_outward(v, f):
+        return v, f.astype(triangles.dtype)
+    return vertices, triangles

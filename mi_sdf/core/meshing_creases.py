@@ -47,10 +47,15 @@ def corner_gradients(gradient, vertices, triangles):
     """The unit gradient at each corner's step into its face (3 per face,
     corner ``3 * face + slot``); ``gradient(points)``: the field's gradient
     at (n, 3) points, an (n, 3) array."""
-    t = np.asarray(triangles, dtype=np.int64)
+    return _unit(gradient(_corner_steps(vertices, np.asarray(triangles, dtype=np.int64))[0]))
+
+
+def _corner_steps(vertices, t):
+    """(the point each corner reads its side's gradient at, the centroid of
+    its face), corner by corner."""
     at = vertices[t.ravel()]
     centroid = np.repeat(vertices[t].mean(axis=1), 3, axis=0)
-    return _unit(gradient(at + NUDGE * (centroid - at)))
+    return at + NUDGE * (centroid - at), centroid
 
 
 def split_creases(gradient, vertices, triangles):
@@ -61,7 +66,11 @@ def split_creases(gradient, vertices, triangles):
     mesh given."""
     t = np.asarray(triangles, dtype=np.int64)
     cos = np.cos(np.radians(CREASE_ANGLE))
-    side = corner_gradients(gradient, vertices, t)
+    # (The corners' steps and the vertices in one evaluation: each traces
+    # the tree.)
+    steps, centroid = _corner_steps(vertices, t)
+    both = _unit(gradient(np.concatenate([steps, vertices])))
+    side, own = both[:len(steps)], both[len(steps):][t.ravel()]
     left, right = corner_pairs(t)
     smooth = np.einsum("ij,ij->i", side[left], side[right]) > cos
     fan = fans(t, smooth)
@@ -70,10 +79,8 @@ def split_creases(gradient, vertices, triangles):
     vertex_of_fan[fan] = t.ravel()
     position = vertices[vertex_of_fan]
     # Does the gradient at the vertex itself agree with every corner of the fan?
-    own = _unit(gradient(vertices))[t.ravel()]
     agree = np.bincount(fan, np.einsum("ij,ij->i", own, side) <= cos, minlength=n) == 0
     # Else: a step towards the mean centroid of the fan's faces.
-    centroid = np.repeat(vertices[t].mean(axis=1), 3, axis=0)
     toward = np.stack([np.bincount(fan, centroid[:, k], minlength=n) for k in range(3)], 1)
     toward /= np.bincount(fan, minlength=n)[:, None]
     offsets = np.where(agree[:, None], 0.0, NUDGE * (toward - position))

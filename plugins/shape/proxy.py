@@ -11,9 +11,13 @@ approximately: the proxy is a closed, outward-oriented mesh of the part,
   a box is exact, 12 triangles; a sphere a geodesic mesh with vertices on
   the sphere, about 2.7 cells between them);
 - any other tree by the project's dual contouring (:mod:`mi_sdf.core.meshing`:
-  CSG edges kept sharp), its vertices split along creases
+  CSG edges kept sharp), decimated once (flat faces merged first, at about
+  the uniform mesh's face error: Embree's build at scene creation grows
+  with the triangles), its vertices split along creases
   (:mod:`mi_sdf.core.meshing_creases`), each copy with the analytic gradient
   of its side as its normal, so that shading stays sharp at CSG edges.
+  Copies of one tree placed by translations and uniform scales share one
+  mesh, moved (:func:`_meshed`).
 
 ``resolution`` 0 keeps the zero-area triangle of the bounds that Embree never
 hits: the shape is then invisible to Mitsuba's integrators.
@@ -23,16 +27,18 @@ scene of the other shapes (:func:`tracer_shapes`, ``plugins/scene/queries.py``),
 and traces the exact SDF.
 """
 
+import collections
 import functools
+import threading
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf.core import meshing, meshing_creases
+from mi_sdf.core import meshing, meshing_adaptive, meshing_creases
 from mi_sdf.core.primitives import Box, Sphere
 from mi_sdf.core.node import normalize_or
-from mi_sdf.core.transforms import placed_leaf
+from mi_sdf.core.transforms import Transform, placed_leaf
 
 #: Cells along the longest side of the bounds: fine enough that the faces
 #: lie within a small fraction of a percent of the part's size off its
@@ -45,6 +51,19 @@ DEFAULT_RESOLUTION = 32
 #: many times the fresh mesh's error, a warning suggests meshing it anew.
 #: (Small changes keep about the fresh error; larger ones let it grow.)
 REFIT_TOLERANCE = 2.0
+
+#: A dual-contoured proxy is decimated once to this fraction of its
+#: triangles (flat faces merged first), kept where its largest face error
+#: stays within DECIMATION_GROWTH times the uniform mesh's, else merged
+#: where faces are coplanar only: what Embree's build at scene creation
+#: costs grows with the triangles (docs/meshing.md). None: not decimated.
+DECIMATION_KEPT = 0.35
+DECIMATION_GROWTH = 1.25
+#: Meshed trees kept (:func:`_meshed`), each of at most CACHE_MAX_TRIANGLES
+#: (about 40 bytes each); 0: none.
+CACHE_SIZE = 32
+CACHE_MAX_TRIANGLES = 1 << 18
+_cache, _cache_lock = collections.OrderedDict(), threading.Lock()
 
 
 def check_resolution(value):
@@ -241,19 +260,99 @@ def build(root, resolution):
 
 
 def _meshed(root, resolution):
-    """(vertices, faces, normal offsets) of a meshed part: dual contouring,
-    split along its creases. (Not decimated: at the uniform mesh's own error
-    a decimation keeps most of its triangles, and one from a finer grid
-    costs more at load than Embree saves on the fewer triangles; see
-    docs/meshing.md.)"""
+    """(vertices, faces, normal offsets) of a meshed part
+    (:func:`_local_mesh`), placed: a part placed by a translation and a
+    uniform scale is meshed in its own frame, on the same grid scaled, and
+    the mesh of each tree (:func:`_tree_key`) is kept, so that copies of
+    one part at other places mesh once."""
+    inner, scale, shift = _placement(root)
+    key = _tree_key(inner)
+    if key is None or not CACHE_SIZE:
+        v, f, offsets = _local_mesh(inner, resolution)
+    else:
+        v, f, offsets = _cached((key, resolution, DECIMATION_KEPT),
+                                lambda: _local_mesh(inner, resolution))
+    return v * scale + shift, f, offsets * scale
+
+
+def _cached(key, make):
+    """``make()``, kept under ``key``. Made outside the lock and never
+    waited for: a thread waiting for a kernel runs other queued shape
+    constructors meanwhile (:mod:`.load_nesting`), which would wait on it
+    in turn. So that the copies of a parallel load find one mesh, each
+    first waits for a small kernel (:func:`_wait_for_queued_constructors`):
+    the constructors queued behind it then nest inside that wait, the
+    innermost meshes, and the outer ones find its mesh as they resume
+    (two threads may each mesh once)."""
+    _wait_for_queued_constructors()
+    with _cache_lock:
+        if key in _cache:
+            _cache.move_to_end(key)
+            return _cache[key]
+    made = make()
+    if len(made[1]) <= CACHE_MAX_TRIANGLES:
+        with _cache_lock:
+            _cache[key] = made
+            while len(_cache) > CACHE_SIZE:
+                _cache.popitem(last=False)
+    return made
+
+
+def _wait_for_queued_constructors():
+    """Wait for a small kernel of the thread pool: meanwhile this thread
+    runs the shape constructors queued after its own (:mod:`.load_nesting`),
+    so that in a parallel load the last of them meshes a tree first and the
+    ones waiting here find it when they resume."""
+    x = dr.arange(mi.UInt32, 1 << 16) * dr.opaque(mi.UInt32, 1)
+    dr.eval(x)
+    dr.sync_thread()
+
+
+def _local_mesh(root, resolution):
+    """(vertices, faces, normal offsets) of ``root``: dual contouring,
+    decimated (:func:`mi_sdf.core.meshing_adaptive.reduce` to
+    DECIMATION_KEPT of its triangles), then split along its creases."""
     v, f, _ = meshing.contour(root, resolution)
     if len(f) == 0:
         raise ValueError(f"parameter 'proxy_resolution' = {resolution}: the part is "
                          f"smaller than a cell, its mesh has no triangles (raise it, or "
                          f"0: no mesh)")
+    if DECIMATION_KEPT is not None:
+        v, f = meshing_adaptive.reduce(lambda p: meshing.evaluate(root, p), v, f,
+                                       DECIMATION_KEPT, DECIMATION_GROWTH)
+
     def gradient(points):
         return meshing.evaluate_grad(root, points)[1]
     return meshing_creases.split_creases(gradient, v, f)
+
+
+def _placement(root):
+    """(tree, scale, shift): the child of ``root``'s top transform and the
+    map's factor and translation where that map is a translation and a
+    positive uniform scale, else ``root`` itself (1, 0)."""
+    if isinstance(root, Transform):
+        m = root.matrix()
+        s = m[0, 0]
+        if s > 0 and np.array_equal(m[:3, :3], s * np.eye(3)):
+            return root.children[0], s, m[:3, 3]
+    return root, 1.0, np.zeros(3)
+
+
+#: The modules of the nodes whose parameters are all their state (closed
+#: forms, operations, transforms): trees of them alone are cached.
+_CACHED_MODULES = ("mi_sdf.core.primitives", "mi_sdf.core.operations",
+                   "mi_sdf.core.transforms")
+
+
+def _tree_key(root):
+    """A hashable of the tree's structure and parameter values, or None
+    where it holds a node of another kind (sampled leaves: their data is
+    not compared)."""
+    nodes = [node for _, node in root.walk()]
+    if any(type(node).__module__ not in _CACHED_MODULES for node in nodes):
+        return None
+    return (root.structure(),
+            tuple(repr(sorted(node.p.items())) for node in nodes))
 
 
 def _normals(root, points, offsets):
