@@ -14,6 +14,7 @@ import pytest
 import mi_sdf
 from mi_sdf.apps import cli
 from mi_sdf.apps.mesh_files import mesh_arrays, write_mesh
+from mi_sdf.core import meshing
 
 from conftest import SCENES
 from test_meshing import carved_corner, signed_volume
@@ -150,6 +151,8 @@ def test_mesh_command_writes_one_file_per_sdf_shape(tmp_path):
     (["--resolution", "3"], "between 4 and 4096", 2),
     (["--resolution", "1.5"], "integer", 2),
     (["--format", "step"], "invalid choice", 2),
+    (["--resolution", "16", "--max-error", "0.01"], "not allowed with argument", 2),
+    (["--max-error", "-0.01"], "positive distance", 2),
 ])
 @pytest.mark.slow
 def test_mesh_command_refuses_bad_options(tmp_path, args, words, status):
@@ -158,6 +161,35 @@ def test_mesh_command_refuses_bad_options(tmp_path, args, words, status):
     assert result.returncode == status
     assert words in result.stderr and "Traceback" not in result.stderr
     assert not (tmp_path / "m").exists()
+
+
+#: The CSG part of SCENE, as a tree.
+PART = (mi_sdf.box(half_extents=(0.75, 0.75, 0.75)) & mi_sdf.sphere(radius=1.0)) - \
+    mi_sdf.infinite_cylinder(radius=0.42)
+
+
+@pytest.mark.slow
+def test_mesh_and_bake_take_a_max_error(tmp_path):
+    """--max-error E: an adaptive mesh, every vertex and face centre within
+    E of the surface, in fewer triangles than the uniform mesh it comes
+    from (the coarsest that meets E); bake's meshes too, and an sdfgrid
+    refuses it in one line."""
+    scene, error = _scene(tmp_path), 0.004
+    result = _run(["mesh", str(scene), "-o", str(tmp_path / "m"), "--max-error", str(error)])
+    assert result.returncode == 0, result.stderr
+    baked = tmp_path / "baked" / "part.xml"
+    result = _run(["bake", str(scene), "-o", str(baked), "--max-error", str(error)])
+    assert result.returncode == 0, result.stderr
+    _, uniform, _ = meshing.contour(PART, max_error=error, adaptive=False)
+    for path in (tmp_path / "m" / "part.ply", baked.parent / "part_files" / "part.ply"):
+        v, f, _ = mesh_arrays(mi.load_dict({"type": "ply", "filename": str(path)}))
+        centres = v[f].mean(axis=1)
+        assert np.abs(meshing.evaluate(PART, np.concatenate([v, centres]))).max() <= error
+        assert len(f) < 0.8 * len(uniform) and signed_volume(v, f) > 0
+    result = _run(["bake", str(scene), "-o", str(tmp_path / "g.xml"), "--as", "sdfgrid",
+                   "--max-error", str(error)])
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "--max-error" in result.stderr and not (tmp_path / "g.xml").exists()
 
 
 def test_mesh_command_on_a_scene_without_sdf_shapes(tmp_path, capsys):

@@ -224,8 +224,20 @@ def _matrix_text(transform):
     return " ".join(repr(float(v)) for v in m.ravel())
 
 
+def _checked_size(route, resolution, max_error):
+    """(resolution, to_mesh's size argument) of bake's arguments, checked."""
+    if route not in ROUTES:
+        raise ValueError(f"bake: route must be one of {ROUTES}, got {route!r}")
+    resolution = meshing.check_resolution(resolution, "resolution")
+    if max_error is not None and route != "mesh":
+        raise ValueError("bake: max_error makes meshes only (an sdfgrid takes resolution)")
+    return resolution, {"resolution": resolution} if max_error is None else \
+        {"max_error": max_error}
+
+
 def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: str = "mesh",
-         resolution: int = 256) -> tuple[list[str], list[str]]:
+         resolution: int = 256,
+         max_error: float | None = None) -> tuple[list[str], list[str]]:
     """Write ``out_xml``, a plain Mitsuba scene of ``scene_path`` whose sdf
     shapes (``shapes``: id -> loaded SDFShape) are baked to meshes or
     sdfgrids in the folder ``<OUT>_files`` beside it, named by the shapes'
@@ -238,10 +250,8 @@ def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: st
     the shape: one in a shapegroup, one that emits light baked as an
     sdfgrid), and the meshes or grids, the manifest and the scene file
     appear together or not at all (:func:`all_or_none`), so a failed bake
-    never leaves a scene that names missing files."""
-    if route not in ROUTES:
-        raise ValueError(f"bake: route must be one of {ROUTES}, got {route!r}")
-    resolution = meshing.check_resolution(resolution, "resolution")
+    never leaves a scene that names missing files. ``max_error``: meshes within it, adaptive."""
+    resolution, size = _checked_size(route, resolution, max_error)
     tree = _parse(scene_path)
     comments = _outer_comments(scene_path)
     root = tree.getroot()
@@ -284,7 +294,7 @@ def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: st
                 new.set("id", element.get("id"))
             ET.SubElement(new, "string", name="filename", value=rel)
             if route == "mesh":
-                write_mesh(node.to_mesh(resolution=resolution, name=shape_id), tmp)
+                write_mesh(node.to_mesh(**size, name=shape_id), tmp)
             else:
                 values, to_world = grid_leaf_samples(node) or grid_samples(node, resolution)
                 write_grid(values, tmp)

@@ -7,9 +7,10 @@
                   [--workers K | --cluster ADDRESS] [--worker-timeout SECONDS]
                   [render's options but --explain]
     mi-sdf sweep  SCENE.xml --list
-    mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N] [--format ply|obj|stl]
+    mi-sdf mesh   SCENE.xml [SCENE.xml ...] -o DIR [--resolution N | --max-error E]
+                  [--format ply|obj|stl]
                   [--method dual_contouring|marching_cubes]
-    mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N]
+    mi-sdf bake   SCENE.xml -o OUT.xml [--as mesh|sdfgrid] [--resolution N | --max-error E]
     mi-sdf --version
 
 ``render`` writes SCENE.exr and a tonemapped SCENE.png beside each scene
@@ -290,13 +291,22 @@ def mesh_one(args, scene_path, files):
     lines = []
     with all_or_none(paths) as temps:  # every file of the scene, or none
         for (_, shape), stem, path, tmp in zip(shapes, stems, paths, temps):
-            mesh = shape.root.to_mesh(resolution=args.resolution, method=args.method,
-                                      name=stem)
+            try:
+                mesh = shape.root.to_mesh(**_mesh_size(args), method=args.method, name=stem)
+            except ValueError as e:
+                raise CLIError(f"{scene_path}: sdf shape '{stem}': {e}") from None
             write_mesh(mesh, tmp)
             lines.append(f"wrote {path} ({mesh.face_count()} triangles, "
                          f"{mesh.vertex_count()} vertices)")
     written.update(dict.fromkeys(map(os.path.abspath, paths), scene_path))
     print("\n".join(lines))
+
+
+def _mesh_size(args):
+    """to_mesh's resolution or max_error, from --resolution or --max-error."""
+    if args.max_error is not None:
+        return {"max_error": args.max_error}
+    return {"resolution": 256 if args.resolution is None else args.resolution}
 
 
 def bake_one(args, scene_path, files):
@@ -305,7 +315,8 @@ def bake_one(args, scene_path, files):
         raise CLIError(f"-o must name the .xml scene to write, got {args.output!r}")
     shapes = dict(_sdf_shapes(args, scene_path, "bake"))
     try:
-        notes, written = bake(scene_path, shapes, args.output, args.route, args.resolution)
+        notes, written = bake(scene_path, shapes, args.output, args.route,
+                              **_mesh_size(args))
     except ValueError as e:
         raise CLIError(f"{scene_path}: {e}") from None
     for note in notes:
@@ -445,9 +456,9 @@ def _add_mesh(sub):
                                    "missing). Dual contouring keeps CSG edges sharp.")
     m.add_argument("scenes", nargs="+", metavar="SCENE", help="Mitsuba XML scene file(s)")
     m.add_argument("-o", "--output", required=True, metavar="DIR", help="folder to write to")
-    m.add_argument("--resolution", type=_cells, default=256, metavar="N",
-                   help="cells along the longest side of each shape's bounds, 4 to 4096 "
-                        "(default 256)")
+    _mesh_size_options(m.add_mutually_exclusive_group(),
+                       "cells along the longest side of each shape's bounds, 4 to 4096 "
+                       "(default 256)")
     m.add_argument("--format", choices=FORMATS, default="ply",
                    help="file format (default ply; obj and stl need trimesh)")
     m.add_argument("--method", choices=MESH_METHODS, default=MESH_METHODS[0],
@@ -468,11 +479,38 @@ def _add_bake(sub):
                    help="the scene file to write")
     b.add_argument("--as", dest="route", choices=("mesh", "sdfgrid"), default="mesh",
                    help="mesh (dual contouring, PLY) or Mitsuba's sdfgrid (default mesh)")
-    b.add_argument("--resolution", type=_cells, default=256, metavar="N",
-                   help="mesh cells, or sdfgrid samples, along the longest side "
-                        "(default 256)")
+    _mesh_size_options(b.add_mutually_exclusive_group(),
+                       "mesh cells, or sdfgrid samples, along the longest side (default 256)")
     _export_options(b)
-    b.set_defaults(func=bake_one, quiet=True)
+    b.set_defaults(func=bake_one, quiet=True, check_arguments=_bake_arguments(b))
+
+
+def _mesh_size_options(group, resolution_help):
+    group.add_argument("--resolution", type=_cells, default=None, metavar="N",
+                       help=resolution_help)
+    group.add_argument("--max-error", type=_distance, default=None, metavar="E",
+                       help="instead of --resolution: an adaptive mesh whose vertices and "
+                            "face centres lie within E of the surface, in scene units "
+                            "(few triangles where the surface is flat)")
+
+
+def _distance(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive distance, got {text!r}")
+    return value
+
+
+def _bake_arguments(parser):
+    """What argparse cannot say of bake: --max-error makes meshes only."""
+    def check(args):
+        if args.max_error is not None and args.route != "mesh":
+            parser.error("argument --max-error: not allowed with argument --as sdfgrid "
+                         "(an sdfgrid takes --resolution)")
+    return check
 
 
 class _Parser(argparse.ArgumentParser):
