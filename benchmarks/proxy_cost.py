@@ -1,7 +1,7 @@
 """What the proxy mesh of an ``sdf`` shape costs (plugins/shape/proxy.py): the mesh
 Mitsuba's own integrators see of it.
 
-    .venv/bin/python benchmarks/proxy_cost.py [--repeats 5] [--quick]
+    .venv/bin/python benchmarks/proxy_cost.py [--repeats 5] [--quick] [--parts abcd]
 
 (a) Load time and error per ``proxy_resolution`` for scenes/default.xml's CSG
     part (dual contouring): median load time of the scene, triangles, the
@@ -9,6 +9,15 @@ Mitsuba's own integrators see of it.
 (b) Load time of 256 separate sdf spheres (benchmarks/many_sdfs.py's grid;
     closed-form proxies) and of 64 separate CSG parts, with the default
     resolution against 0 (the zero-area triangle of before).
+    Then the same 64 parts with four kinds of proxy, interleaved rounds
+    (each load with an empty proxy cache, ``mi.load_dict``'s parallel
+    load): the default (decimated, split along creases, cached by tree),
+    the same uncached (what parts of distinct trees cost), split but
+    neither decimated nor cached, neither decimated nor split (one normal
+    per vertex), and none; triangles and face error (over the bounding-box
+    diagonal) per part.
+
+    .venv/bin/python benchmarks/proxy_cost.py --parts b --repeats 5
 (c) sdf_path's render time with proxy meshes against without (0: the
     tracer then asks the user's scene, as before; with meshes it builds a
     scene of the other shapes per render): scenes/default.xml (320x240, 16
@@ -20,6 +29,7 @@ Mitsuba's own integrators see of it.
 """
 
 import argparse
+import contextlib
 import os
 import statistics
 import sys
@@ -96,6 +106,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--parts", default="abcd", help="which parts to run (default abcd)")
     args = ap.parse_args()
     from mi_sdf.core import meshing
     from mi_sdf.plugins.shape import proxy  # (after the variant)
@@ -103,7 +114,8 @@ def main():
     default = proxy.DEFAULT_RESOLUTION
 
     print("(a) scenes/default.xml: load time and proxy error per proxy_resolution")
-    for resolution in (0, 8, 16, 32, 64) if not args.quick else (0, default):
+    for resolution in ((0, 8, 16, 32, 64) if not args.quick else (0, default)) \
+            if "a" in args.parts else ():
         t = median_time(lambda: default_scene(resolution), args.repeats)
         shape = sdf_shapes(default_scene(resolution))[0]
         print(f"  {resolution:3d} cells: load {t * 1e3:7.1f} ms, {shape.face_count():6d} "
@@ -111,17 +123,21 @@ def main():
 
     print("(b) load time of many separate sdf shapes")
     grids = {"256 spheres": lambda r: _many(16, r, "sphere"),
-             "64 CSG parts": lambda r: _many(8, r, "csg")}
+             "64 CSG parts": lambda r: _many(8, r, "csg")} if "b" in args.parts else {}
     for name, load in grids.items():
         t0 = median_time(lambda: load(0), max(1, args.repeats // 2))
         t1 = median_time(lambda: load(default), max(1, args.repeats // 2))
         print(f"  {name}: {t1:.2f} s with {default}-cell proxies, {t0:.2f} s with none "
               f"({t1 / t0:.2f}x)")
 
+    if "b" in args.parts:
+        proxy_kinds(args.repeats)
+
     print("(c) sdf_path render time, proxy meshes / none (median of per-round ratios)")
     cases = {"scenes/default.xml 320x240 16 spp": (
                  lambda r: default_scene(r, spp=16), 16),
-             "4 meshes + 3 sdf shapes 256² 16 spp": (meshes_and_sdfs, 16)}
+             "4 meshes + 3 sdf shapes 256² 16 spp": (meshes_and_sdfs, 16)} \
+        if "c" in args.parts else {}
     for name, (make, spp) in cases.items():
         with_mesh, without = make(default), make(0)
         for s in (with_mesh, without):  # (compile)
@@ -132,6 +148,8 @@ def main():
         print(f"  {name}: {ratio:.3f} (rounds {', '.join(f'{x:.3f}' for x in ratios)}; "
               f"{t:.2f} s without)")
 
+    if "d" not in args.parts:
+        return
     print("(d) params.update() after a node parameter change")
     scene = mi.load_dict({"type": "scene", "ball": mi_sdf.sphere(radius=0.5).to_dict(),
                           "part": csg_part().to_dict()})
@@ -149,6 +167,54 @@ def main():
         print(f"  {what}: {t * 1e3:.1f} ms per update")
     t = median_time(lambda: meshing.contour(part.root, default), args.repeats)
     print(f"  CSG part meshed anew at {default} cells: {t * 1e3:.1f} ms")
+
+
+@contextlib.contextmanager
+def _proxy_kind(decimated, split, cached):
+    """Within: proxies made so (the module's settings patched)."""
+    import numpy as np
+    from mi_sdf.plugins.shape import proxy
+    saved = (proxy.DECIMATION_KEPT, proxy.CACHE_SIZE, proxy.meshing_creases.split_creases)
+    if not decimated:
+        proxy.DECIMATION_KEPT = None
+    if not cached:
+        proxy.CACHE_SIZE = 0
+    if not split:
+        proxy.meshing_creases.split_creases = lambda g, v, f: (v, f, np.zeros_like(v))
+    proxy._cache.clear()
+    try:
+        yield
+    finally:
+        proxy.DECIMATION_KEPT, proxy.CACHE_SIZE, proxy.meshing_creases.split_creases = saved
+        proxy._cache.clear()
+
+
+def proxy_kinds(rounds):
+    """The 64 CSG parts of (b) loaded with each kind of proxy, interleaved."""
+    from mi_sdf.plugins.scene.plan import sdf_shapes
+    kinds = {"decimated, split, cached (default)": (True, True, True, 32),
+             "decimated, split, not cached": (True, True, False, 32),
+             "split, not decimated": (False, True, False, 32),
+             "one normal per vertex, not decimated": (False, False, False, 32),
+             "none (proxy_resolution 0)": (False, True, False, 0)}
+    times = {name: [] for name in kinds}
+    shape_of = {}
+    for _ in range(rounds):
+        for name, (decimated, split, cached, resolution) in kinds.items():
+            with _proxy_kind(decimated, split, cached):
+                start = time.perf_counter()
+                scene = _many(8, resolution, "csg")
+                times[name].append(time.perf_counter() - start)
+            shape_of[name] = sdf_shapes(scene)[0]
+    base = statistics.median(times["one normal per vertex, not decimated"])
+    print(f"  64 CSG parts, {rounds} interleaved rounds:")
+    for name, t in times.items():
+        shape = shape_of[name]
+        mesh = (f"{shape.face_count():6d} triangles, error {shape.proxy.error / shape.diagonal:.2e}"
+                if shape.proxy.has_area else "     0 triangles")
+        print(f"    {name:38s}: load {statistics.median(t):.2f} s "
+              f"({', '.join(f'{x:.2f}' for x in t)}; {statistics.median(t) / base:.2f}x "
+              f"one normal per vertex), {mesh} per part")
 
 
 def _many(n_side, resolution, kind):
