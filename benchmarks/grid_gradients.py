@@ -9,6 +9,12 @@ with its standard error.
     .venv/bin/python benchmarks/grid_gradients.py --box [--lipschitz-one]
 
 ``--normals``: the leaf's normals ("smooth", the default, or "analytic").
+``--light``: the cases of these lights ("silhouettes" and "shaded", the
+default; "front-lit": the sun behind the far camera, no terminator in
+sight); ``--view``: of these views ("far" and "close").
+``--facing-viewer off``: smooth shading normals are not bent towards the
+viewer (``plugins/shape/sdf_shape.py: face_the_viewer``; to see what the
+bend does to the derivatives).
 
 ``--box``: a box's samples instead (half side 0.22 of the cube), every
 sample offset, black before a white sky, seen as the box of
@@ -28,13 +34,17 @@ mi.set_variant("llvm_ad_rgb")
 
 import mi_sdf  # noqa: E402
 from mi_sdf.core.grid import Grid  # noqa: E402
+from mi_sdf.plugins.shape import sdf_shape  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import test_differentiable as td  # noqa: E402  (the test's scene and loss)
 import test_grid_leaf as tg  # noqa: E402  (the estimates and the region)
 
 VIEWS = {"far": (0.5, 1.0, 4), "close": (0, 0.3, 1.1)}
-LIGHTS = {"silhouettes": dict(sun=False, sky=1.0, reflectance=0.0), "shaded": {}}
+#: "front-lit": the sun shining along the far camera's view (no terminator in sight).
+LIGHTS = {"silhouettes": dict(sun=False, sky=1.0, reflectance=0.0), "shaded": {},
+          "front-lit": dict(extra={"sun": {"type": "directional", "direction": [-0.5, -1, -4],
+                                           "irradiance": {"type": "rgb", "value": 3.0}}})}
 
 
 def main():
@@ -43,13 +53,21 @@ def main():
                         help="samples per side (16 32)")
     parser.add_argument("--normals", choices=("smooth", "analytic"), default="smooth",
                         help="the grid leaf's normals (smooth)")
+    parser.add_argument("--light", choices=tuple(LIGHTS), nargs="+",
+                        default=["silhouettes", "shaded"], help="the lights (silhouettes shaded)")
+    parser.add_argument("--view", choices=tuple(VIEWS), nargs="+", default=list(VIEWS),
+                        help="the views (far close)")
+    parser.add_argument("--facing-viewer", choices=("on", "off"), default="on",
+                        help="bend smooth shading normals towards the viewer (on)")
     parser.add_argument("--box", action="store_true", help="a box's samples (see above)")
     parser.add_argument("--lipschitz-one", action="store_true",
                         help="with --box: the leaf's Lipschitz bound set to 1")
     args = parser.parse_args()
     if args.box:
         return box_case(args.grid[0], args.lipschitz_one)
-    print(f"normals: {args.normals}")
+    if args.facing_viewer == "off":
+        sdf_shape.face_the_viewer = lambda n, wi: n
+    print(f"normals: {args.normals}, facing the viewer: {args.facing_viewer}")
     print(f"{'grid':>4} {'view':>5} {'light':>11} {'offset':>12} {'FD':>9} {'±':>7} "
           f"{'AD':>9} {'±':>7} {'AD/FD':>6} {'|AD-FD|/σ':>9}")
     for n in args.grid:
@@ -57,7 +75,7 @@ def main():
         scale = n / 16  # (the region of tests/test_grid_leaf.py, at this resolution)
         region = tuple(slice(int(s.start * scale), int(s.stop * scale)) for s in tg.REGION)
         # (The region lies on the rim the far camera sees; close up it is out of sight.)
-        for view, light, offset in [(v, li, o) for v in VIEWS for li in LIGHTS
+        for view, light, offset in [(v, li, o) for v in args.view for li in args.light
                                     for o in ("every sample", "one region")
                                     if v == "far" or o == "every sample"]:
             mask = np.zeros_like(base)

@@ -172,6 +172,28 @@ def test_the_gradient_is_the_chosen_normal_and_differentiates_as_it(rng, normals
         assert np.abs(ad).max() > 0.1
 
 
+def test_smooth_normals_are_bent_to_face_the_viewer_continuously(rng):
+    """face_the_viewer leaves a normal that faces the viewer by FACING_BLEND
+    or more as it is, bends any other to face it by about half that,
+    continuously (no step as n·wi crosses the blend's ends); only shapes
+    with smooth grid normals bend theirs."""
+    from mi_sdf.plugins.shape.sdf_shape import FACING_BLEND, face_the_viewer
+    wi = mi.Vector3f(0.0, 0.0, 1.0)
+    angle = np.linspace(0.0, 0.9 * np.pi, 20001)  # (from wi; straight away, it turns fast)
+    c = np.cos(angle)
+    n = mi.Vector3f(np.sin(angle), 0.0 * c, c)
+    bent = numbers(face_the_viewer(n, wi))
+    facing = bent[2]
+    assert np.array_equal(bent[:, c >= FACING_BLEND], numbers(n)[:, c >= FACING_BLEND])
+    assert facing.min() >= 0.49 * FACING_BLEND
+    assert np.abs(np.diff(bent, axis=1)).max() < 2 * (angle[1] - angle[0])
+    np.testing.assert_allclose(np.linalg.norm(bent, axis=0), 1.0, atol=1e-6)
+    shapes = [mi.load_dict({"type": "sdf", "root": node.to_dict()["root"]}) for node in
+              (mi_sdf.grid(values=sphere_values(4)), mi_sdf.grid(values=sphere_values(4),
+               normals="analytic") | mi_sdf.sphere(0.1), mi_sdf.sphere(0.3))]
+    assert [shape.bends_shading for shape in shapes] == [True, False, False]
+
+
 def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):
     values = rng.uniform(-1.0, 1.0, (4, 5, 6)).astype(np.float32)
     bound = lipschitz_bound(values)
@@ -548,14 +570,22 @@ def test_the_silhouette_band_is_measured_in_distance_not_in_f_over_the_bound():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the shading is discontinuous as a hit moves: "
-                   "analytic normals jump at cell faces; smooth ones are not the surface's, "
-                   "and the shading jumps where one of them faces away from the camera or "
-                   "the sun and the other does not (docs/leaves.md, Derivatives)")
-@pytest.mark.parametrize("normals", ["smooth", "analytic"])
-def test_sdf_prb_differentiates_shading_with_respect_to_the_samples(normals):
-    """The same, lit by the sun: interior terms too (one region at the rim)."""
-    assert_agrees(*sphere_gradients(16, "one region", {}, normals))
+@pytest.mark.parametrize("n", [16, 32])
+@pytest.mark.parametrize("offset", ["every sample", "one region"])
+def test_sdf_prb_differentiates_smooth_shading_with_respect_to_the_samples(n, offset):
+    """The same, lit by the sun: interior terms too. Smooth normals bent to
+    face the viewer (sdf_shape.face_the_viewer) shade continuously as a
+    hit moves, so AD sees what finite differences see."""
+    assert_agrees(*sphere_gradients(n, offset, {}))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="analytic normals jump at cell faces, steps of "
+                   "the image that move with the surface and that no derivative taken at "
+                   "a point sees (docs/leaves.md, Derivatives)")
+def test_sdf_prb_differentiates_analytic_shading_with_respect_to_the_samples():
+    """Lit by the sun, analytic normals, one region at the rim."""
+    assert_agrees(*sphere_gradients(16, "one region", {}, "analytic"))
 
 
 @pytest.mark.slow

@@ -98,6 +98,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core import tracing, values
+from mi_sdf.core.grid import Grid
 from mi_sdf.core.node import TINY, normalize_or, opaque
 from mi_sdf.core.transforms import Transform, transform
 from mi_sdf.plugins.shape import load_nesting, proxy
@@ -107,6 +108,15 @@ from mi_sdf.plugins.shape.nodes import NodePlugin, SceneError
 #: Re-attached hits: |∇f·d| is floored at this fraction of |∇f| (a grazing
 #: angle of 0.6°), bounding the 1/cos growth of dt/dθ at silhouettes.
 COS_FLOOR = 1e-2
+
+#: Step of :meth:`SDFShape._slope_along`, in units of the part's size: far
+#: below a grid's cells, far above float32's resolution of the field.
+SLOPE_STEP = 1e-3
+
+#: Shading normals that are not the surface's own (a grid leaf's smooth
+#: normals) are bent towards the viewer where their cosine with it falls
+#: below this (:func:`face_the_viewer`).
+FACING_BLEND = 0.05
 
 #: The exact ray queries of a shape on its own, for its Shape API from
 #: Python (:meth:`SDFShape.ray_intersect`...): set by the scene layer
@@ -166,6 +176,10 @@ class SDFShape(mi.Mesh):
                                                     else {"to_world": to_world}))
             self._check_ids()
             self.root = self._placed()
+            #: Are its shading normals other than its surface's (a grid leaf
+            #: with smooth normals)? Then they face the viewer (:meth:`interaction`).
+            self.bends_shading = any(isinstance(node, Grid) and node.normals == "smooth"
+                                     for _, node in self.tree.walk())
             bounds = tracing.bounded_box(self.root, "sdf")
             #: Size of the part (the bounding-box diagonal): the unit of the
             #: default eps and of the silhouette band of sdf_prb. Both follow a
@@ -466,7 +480,15 @@ class SDFShape(mi.Mesh):
 
         ``follow`` (Mitsuba's ``RayFlags.FollowShape``): the point moves
         with the shape instead of along the ray (:meth:`_followed`), and
-        ``t`` stays the march's, as on Mitsuba's sphere."""
+        ``t`` stays the march's, as on Mitsuba's sphere.
+
+        A shape whose normals are not its surface's (``bends_shading``: a
+        grid leaf's smooth normals) gets a shading frame that faces the
+        viewer (:func:`face_the_viewer`; ``si.n`` stays the normal), lit
+        from the viewer's side as its surface is. Such a shape's hits
+        are re-attached with the field's own slope along the ray
+        (:meth:`_slope_along`) in the denominator, not ∇f·d: its
+        reported gradient points along the shading normal."""
         frame = tracing.prepare(self.root)
         q = (ray.o - frame.centre) + ray.d * t
         g = frame.local.grad(q)
@@ -478,7 +500,8 @@ class SDFShape(mi.Mesh):
                 g = dr.replace_grad(dr.detach(g), self.root.grad(p))
             elif dr.grad_enabled(f_world):
                 g0 = dr.detach(g)
-                cos = dr.dot(g0, ray.d)
+                cos = self._slope_along(frame, q, ray.d) if self.bends_shading \
+                    else dr.dot(g0, ray.d)
                 floor = dr.maximum(COS_FLOOR * dr.norm(g0), TINY)
                 den = dr.select(cos < 0, dr.minimum(cos, -floor), dr.maximum(cos, floor))
                 t = t - (f_world - dr.detach(f_world)) / den
@@ -497,10 +520,20 @@ class SDFShape(mi.Mesh):
         # The primitive the hit lies on textures it, and its tangents orient
         # the shading frame, as Mitsuba's shapes do (initialize_sh_frame).
         si.uv, si.dp_du, si.dp_dv = frame.local.tex_frame(dr.detach(q))
-        si.sh_frame = mi.Frame3f(n)
+        si.sh_frame = mi.Frame3f(face_the_viewer(n, -ray.d) if self.bends_shading else n)
         si.initialize_sh_frame()
         si.wi = si.to_local(-ray.d)
         return si
+
+    def _slope_along(self, frame, q, d):
+        """df/dt along the ray at the centred point ``q`` (detached), by a
+        central difference over SLOPE_STEP of the part's size: the field's
+        own slope, where the gradient reported points along a shading
+        normal instead (a grid leaf's smooth normals, which beside a
+        silhouette can face away from the ray whose hit they shade)."""
+        h = SLOPE_STEP * self.diagonal
+        ahead, behind = (dr.detach(frame.local.eval(q + d * s)) for s in (h, -h))
+        return (ahead - behind) / (2.0 * h)
 
     def _followed(self, p):
         """The surface point ``p`` (detached) as it moves with the shape:
@@ -561,6 +594,23 @@ class SDFShape(mi.Mesh):
 
     def to_string(self):
         return f"SDFShape[id={self.id()!r}, {self.settings}, root={self.root!r}]"
+
+
+def face_the_viewer(n, wi):
+    """The shading normal ``n`` bent towards the viewer ``wi`` (both unit,
+    world space) so that it faces it: unchanged where n·wi >= FACING_BLEND
+    (a), else normalize(n + k wi) with n·wi + k = smax(n·wi, a/2), a
+    smooth maximum that is a/2 for n·wi <= 0 and meets n·wi at a with
+    the same slope. Continuous with its first derivative in n and wi,
+    so the shading stays a smooth function of a moving hit, and the same
+    function in every pass. (A hit seen from outside has a surface normal
+    facing the viewer; a shading normal that faces away would make every
+    BSDF black there, a strip beside each silhouette whose edge moves
+    with the surface: a step of the image that derivatives do not see.)"""
+    a = FACING_BLEND
+    c = dr.dot(n, wi)
+    raised = dr.select(c <= 0.0, 0.5 * a, 0.5 * a + dr.square(c) / (2.0 * a))
+    return dr.select(c >= a, n, dr.normalize(n + (raised - c) * wi))
 
 
 def _normal_motion(node, x):
