@@ -15,12 +15,15 @@ the eight cells around the lattice point nearest p, continuous across cell
 faces (:meth:`Grid.smooth_normal`); "analytic" is the interpolant's own
 gradient, which jumps at every cell face. The gradient the leaf reports
 points along the chosen normal, and under automatic differentiation its
-derivative is that same function's. Shading derivatives are biased in
-both modes, by steps of the image that a derivative taken at a point
-cannot see: "analytic" normals jump where a hit crosses a cell face;
-"smooth" ones are not the surface's own, so a diffuse surface goes black
-where its shading normal faces away from the camera beside a silhouette,
-or from the light along the terminator, where its surface does not.
+derivative is that same function's. "Smooth" normals are not the
+surface's own: beside a silhouette one can face away from the camera
+where the surface faces it, so the shape that renders them bends its
+shading frame towards the viewer there and re-attaches its hits with the
+field's own slope along the ray
+(:func:`mi_sdf.plugins.shape.sdf_shape.face_the_viewer`). Shading
+derivatives with "analytic" normals are biased, by steps of the image
+that a derivative taken at a point cannot see: the normals jump where a
+hit crosses a cell face.
 
 Outside the cube the field is max(grid(clamp(p)), box(p)), the box being
 the exact distance to the cube: positive, at least the distance to the
