@@ -176,10 +176,7 @@ class SDFShape(mi.Mesh):
                                                     else {"to_world": to_world}))
             self._check_ids()
             self.root = self._placed()
-            #: Are its shading normals other than its surface's (a grid leaf
-            #: with smooth normals)? Then they face the viewer (:meth:`interaction`).
-            self.bends_shading = any(isinstance(node, Grid) and node.normals == "smooth"
-                                     for _, node in self.tree.walk())
+            self.bends_shading = _normals_not_the_surfaces(self.tree)
             bounds = tracing.bounded_box(self.root, "sdf")
             #: Size of the part (the bounding-box diagonal): the unit of the
             #: default eps and of the silhouette band of sdf_prb. Both follow a
@@ -611,6 +608,13 @@ def face_the_viewer(n, wi):
     c = dr.dot(n, wi)
     raised = dr.select(c <= 0.0, 0.5 * a, 0.5 * a + dr.square(c) / (2.0 * a))
     return dr.select(c >= a, n, dr.normalize(n + (raised - c) * wi))
+
+
+def _normals_not_the_surfaces(tree):
+    """Are the normals of ``tree`` other than its surface's (a grid leaf
+    with smooth normals)? Then its shape's shading frames face the viewer
+    (:meth:`SDFShape.interaction`)."""
+    return any(isinstance(node, Grid) and node.normals == "smooth" for _, node in tree.walk())
 
 
 def _normal_motion(node, x):
