@@ -126,7 +126,7 @@ def choose_method(node):
     from mi_sdf.core.operations import Difference, Intersection, Union
     from mi_sdf.core.transforms import WARPS
     if raycsg.decomposes(node):
-        if not any(isinstance(n, (Union, Intersection, Difference)) for _, n in node.walk()):
+        if closed_form_primitive(node):
             return "csg", "a closed-form primitive: its hit is solved on the ray, no march"
         return "csg", ("set operations and closed-form primitives decided on the ray: "
                        "5-6.5x fewer evaluations than hart on the benchmark's CSG scenes, "
@@ -135,6 +135,15 @@ def choose_method(node):
         return "local", ("a twist/bend bound is loose away from its axis; local bounds step "
                          "farther (7-27 % fewer evaluations)")
     return "hart", "nothing for another strategy to exploit (no set operation or warp on top)"
+
+
+def closed_form_primitive(node):
+    """Whether ``node`` is one closed-form primitive under transforms: ray-CSG
+    solves its hit exactly, with no loop, and its ray interval already lies
+    inside its bounds (the tracer does not clip the ray to them)."""
+    from mi_sdf.core.operations import Difference, Intersection, Union
+    return raycsg.decomposes(node) and not any(
+        isinstance(n, (Union, Intersection, Difference)) for _, n in node.walk())
 
 
 def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
@@ -219,7 +228,8 @@ def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["ep
     settings = _settings(node, eps, max_iter, method, relative, refine, omega, two_sided)
     frame = prepare(node)
     method = _method(node, frame, settings.method)
-    state = _RayState(frame, ray, active)
+    state = _RayState(frame, ray, active,
+                      clip=not (method == "csg" and closed_form_primitive(frame.local)))
     tolerance = _tolerance(settings, state.scale)
     march = _march_csg if method == "csg" else _march_spheres
     marched = march(frame, state, settings, method, tolerance)
@@ -273,20 +283,31 @@ class _RayState:
     ``scale_t`` times t in the given one. [``t_start``, ``t_end``]: the part
     of [0, maxt] inside the bounds; ``active``: the lanes with a
     non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
-    coordinate of ``o``, the scale of float32 resolution along the ray."""
+    coordinate of ``o``, the scale of float32 resolution along the ray.
+    Without ``clip`` (a closed-form primitive, whose interval on the ray
+    lies inside its bounds), [``t_start``, ``t_end``] is [0, maxt].
+    ``t_miss``: the farthest a miss ends (its residual is evaluated there,
+    at a finite point): the bounds' exit, or without ``clip`` the start."""
 
-    def __init__(self, frame, ray, active):
+    def __init__(self, frame, ray, active, clip=True):
         length = dr.norm(ray.d)
         valid_dir = length > 0
         self.scale_t = dr.select(valid_dir, length, 1.0)
         self.o = ray.o - frame.centre
         self.d = ray.d / self.scale_t
         maxt = ray.maxt * self.scale_t
-        in_box, t0, t1 = ray_box(frame.box, self.o, self.d)
-        t_start = dr.maximum(t0, 0.0)
-        self.t_end = dr.minimum(t1, maxt)
-        self.active = mi.Bool(active) & valid_dir & in_box & (t_start <= self.t_end)
-        self.t_start = dr.select(self.active, t_start, 0.0)
+        if clip:
+            in_box, t0, t1 = ray_box(frame.box, self.o, self.d)
+            t_start = dr.maximum(t0, 0.0)
+            self.t_end = dr.minimum(t1, maxt)
+            self.active = mi.Bool(active) & valid_dir & in_box & (t_start <= self.t_end)
+            self.t_start = dr.select(self.active, t_start, 0.0)
+            self.t_miss = self.t_end
+        else:
+            self.t_start = self.t_miss = mi.Float(0.0)
+            # (Finite: a miss is t = inf, which must not pass t <= t_end.)
+            self.t_end = dr.minimum(maxt, dr.largest(mi.Float))
+            self.active = mi.Bool(active) & valid_dir & (maxt >= 0)
         self.scale = dr.max(dr.abs(self.o))
 
     def at(self, t):
@@ -334,9 +355,9 @@ def _march_csg(frame, state, settings, method, tolerance):
         frame.local, state.o, state.d, state.t_start, state.t_end, state.active, tolerance,
         settings.max_iter, settings.two_sided, {"hart": _hart, "local": _local_bounds})
     sign = dr.select(inside, -1.0, 1.0)
-    # Misses end at the bounds' exit (rays that never entered them: at
-    # their start), so the residual is evaluated at a finite point.
-    t = dr.select(hit, t, dr.select(state.active, dr.minimum(t, state.t_end), state.t_start))
+    # Misses end no farther than ``state.t_miss`` (rays that never entered
+    # the bounds: at their start), so the residual is evaluated at a finite point.
+    t = dr.select(hit, t, dr.select(state.active, dr.minimum(t, state.t_miss), state.t_start))
     f = _field(frame, state, sign)(t)
     return _Marched(t, f, i, hit, exhausted, inside, sign)
 
