@@ -7,6 +7,9 @@ Cases:
 - ``bvh``: N ``sdf`` shapes with ``sdf_path``, the default: the dispatch
   walks the hierarchy over their boxes (plugins/scene/bvh.py) from 8 on, and the
   spheres share one traced tracer (plugins/scene/groups.py);
+- ``clipped``: the same, with each closed-form primitive's ray moved to the
+  centre of its bounds and clipped to them before its interval is solved,
+  as the tracer does for other trees (what the direct path saves);
 - ``ungrouped``: the same with one traced tracer per shape (groups off);
 - ``scan``: the same as ``bvh``, comparing every box at each step (the
   hierarchy off);
@@ -61,7 +64,7 @@ import mitsuba as mi
 import mi_sdf
 from common import csg_part
 
-CASES = ("analytic", "bvh", "ungrouped", "scan", "embree", "instances", "ideal", "ideal_walk")
+CASES = ("analytic", "bvh", "clipped", "ungrouped", "scan", "embree", "instances", "ideal", "ideal_walk")
 #: The scan compares every box, unrolled: past this its kernel is too large
 #: to compile; the Embree prototype is timed up to here too.
 SCAN_MAX = 256
@@ -198,10 +201,20 @@ def use_embree_spheres(n, trace=False):
     return lambda: setattr(queries.SceneQueries, "_nearest_by_dispatch", nearest)
 
 
+# ------------------------------------------------ the bounds clip kept
+def use_clipped_primitives():
+    """Make the tracer treat closed-form primitives as other trees: their
+    rays moved to the centre of their bounds and clipped to them."""
+    from mi_sdf.core import tracing
+    closed = tracing.closed_form_primitive
+    tracing.closed_form_primitive = lambda node: False
+    return lambda: setattr(tracing, "closed_form_primitive", closed)
+
+
 # ---------------------------------------------------------- timing
 #: Cases also timed through a frozen render (mi_sdf.apps.frozen.FrozenRender, as
 #: the CLI's passes render): the same scene, no Python re-tracing.
-FROZEN_CASES = ("analytic", "bvh")
+FROZEN_CASES = ("analytic", "bvh", "clipped")
 
 
 def clock(kind):
@@ -222,7 +235,7 @@ def time_case(case, n, res, spps, depth, repeats, part="sphere", timer=time.perf
     saved = placements.BVH_MIN_PLACEMENTS, groups.GROUP_MIN_SHAPES
     restore = (use_embree_candidates() if case == "embree" else
                use_embree_spheres(n, case == "ideal_walk") if case.startswith("ideal")
-               else None)
+               else use_clipped_primitives() if case == "clipped" else None)
     placements.BVH_MIN_PLACEMENTS = 10 ** 9 if case == "scan" else saved[0]
     groups.GROUP_MIN_SHAPES = 10 ** 9 if case == "ungrouped" else saved[1]
     try:

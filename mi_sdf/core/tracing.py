@@ -228,8 +228,10 @@ def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["ep
     settings = _settings(node, eps, max_iter, method, relative, refine, omega, two_sided)
     frame = prepare(node)
     method = _method(node, frame, settings.method)
-    state = _RayState(frame, ray, active,
-                      clip=not (method == "csg" and closed_form_primitive(frame.local)))
+    closed = method == "csg" and closed_form_primitive(frame.local)
+    if closed:
+        frame = _PrimitiveFrame(node, frame)
+    state = _RayState(frame, ray, active, clip=not closed)
     tolerance = _tolerance(settings, state.scale)
     march = _march_csg if method == "csg" else _march_spheres
     marched = march(frame, state, settings, method, tolerance)
@@ -277,7 +279,7 @@ class _RayState:
     """The ray in the node's centred frame, clipped to its bounds.
 
     Centring: ``o`` is the origin relative to the centre of the node's
-    bounds (:class:`_Frame`). Direction normalisation: ``d`` is the unit
+    bounds (:class:`_Frame`; a :class:`_PrimitiveFrame` has none). Direction normalisation: ``d`` is the unit
     direction, ``scale_t`` the given direction's length (1 for a zero
     direction, which is inactive), so t in the unit direction is
     ``scale_t`` times t in the given one. [``t_start``, ``t_end``]: the part
@@ -293,7 +295,7 @@ class _RayState:
         length = dr.norm(ray.d)
         valid_dir = length > 0
         self.scale_t = dr.select(valid_dir, length, 1.0)
-        self.o = ray.o - frame.centre
+        self.o = ray.o if frame.centre is None else ray.o - frame.centre
         self.d = ray.d / self.scale_t
         maxt = ray.maxt * self.scale_t
         if clip:
@@ -435,6 +437,20 @@ class _Frame:
             return mi.BoundingBox3f(opaque([b.min[i] - c[i] for i in range(3)], mi.Point3f),
                                     opaque([b.max[i] - c[i] for i in range(3)], mi.Point3f))
         return node.derived(("band_box", band), make)
+
+
+class _PrimitiveFrame:
+    """The frame of a closed-form primitive (:func:`closed_form_primitive`):
+    the node itself, not moved to the centre of its bounds, whose ray
+    interval already takes its roots about the ray's closest approach to
+    the primitive (:mod:`mi_sdf.core.intervals`), so float32 resolves it
+    at its own scale without a shift of the ray; ``inv_l`` as the centred
+    frame's (``frame``). No bounds: its ray is not clipped to them."""
+
+    centre = None
+
+    def __init__(self, node, frame):
+        self.local, self.inv_l = node, frame.inv_l
 
 
 def prepare(node):
