@@ -64,7 +64,8 @@ import mitsuba as mi
 import mi_sdf
 from common import csg_part
 
-CASES = ("analytic", "bvh", "clipped", "ungrouped", "scan", "embree", "instances", "ideal", "ideal_walk")
+CASES = ("analytic", "bvh", "clipped", "ungrouped", "scan", "embree", "instances", "ideal",
+         "ideal_walk")
 #: The scan compares every box, unrolled: past this its kernel is too large
 #: to compile; the Embree prototype is timed up to here too.
 SCAN_MAX = 256

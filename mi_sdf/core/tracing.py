@@ -23,8 +23,10 @@ The defaults (:data:`DEFAULTS`) are the ``sdf`` shape's: ``method="auto"``,
 ``max_iter=1024`` and eps = :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the
 tree's bounding box. :func:`trace` runs as steps whose state is passed
 explicitly: settings, method choice, the ray centred on the bounds,
-normalised and clipped to them (``_RayState``), the tolerance, the march
-(which returns the sign it marched on), the refinement and the result.
+normalised and clipped to them (``_RayState``; a closed-form primitive's
+ray is normalised only: its exact interval needs neither), the tolerance,
+the march (which returns the sign it marched on), the refinement and the
+result.
 """
 
 from __future__ import annotations
@@ -278,18 +280,18 @@ def _method(node, frame, method):
 class _RayState:
     """The ray in the node's centred frame, clipped to its bounds.
 
-    Centring: ``o`` is the origin relative to the centre of the node's
-    bounds (:class:`_Frame`; a :class:`_PrimitiveFrame` has none). Direction normalisation: ``d`` is the unit
-    direction, ``scale_t`` the given direction's length (1 for a zero
-    direction, which is inactive), so t in the unit direction is
-    ``scale_t`` times t in the given one. [``t_start``, ``t_end``]: the part
-    of [0, maxt] inside the bounds; ``active``: the lanes with a
-    non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
-    coordinate of ``o``, the scale of float32 resolution along the ray.
-    Without ``clip`` (a closed-form primitive, whose interval on the ray
-    lies inside its bounds), [``t_start``, ``t_end``] is [0, maxt].
-    ``t_miss``: the farthest a miss ends (its residual is evaluated there,
-    at a finite point): the bounds' exit, or without ``clip`` the start."""
+    Centring: ``o`` is the origin relative to the centre of the node's bounds
+    (:class:`_Frame`; a :class:`_PrimitiveFrame` has none). Direction
+    normalisation: ``d`` is the unit direction, ``scale_t`` the given
+    direction's length (1 for a zero direction, which is inactive), so t in the
+    unit direction is ``scale_t`` times t in the given one. [``t_start``,
+    ``t_end``]: the part of [0, maxt] inside the bounds; ``active``: the lanes
+    with a non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
+    coordinate of ``o``, the scale of float32 resolution along the ray. Without
+    ``clip`` (a closed-form primitive, whose interval on the ray lies inside its
+    bounds), [``t_start``, ``t_end``] is [0, maxt]. ``t_miss``: the farthest a
+    miss ends (its residual is evaluated there, at a finite point): the bounds'
+    exit, or without ``clip`` the start."""
 
     def __init__(self, frame, ray, active, clip=True):
         length = dr.norm(ray.d)
