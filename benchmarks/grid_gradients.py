@@ -6,6 +6,7 @@ tests/test_differentiable.py), or all together close up, black before a white sk
 with its standard error.
 
     .venv/bin/python benchmarks/grid_gradients.py [--grid N ...] [--normals analytic]
+    .venv/bin/python benchmarks/grid_gradients.py --ball [--light shaded front-lit]
     .venv/bin/python benchmarks/grid_gradients.py --box [--lipschitz-one]
 
 ``--normals``: the leaf's normals ("smooth", the default, or "analytic").
@@ -15,6 +16,10 @@ sight); ``--view``: of these views ("far" and "close").
 ``--facing-viewer off``: smooth shading normals are not bent towards the
 viewer (``plugins/shape/sdf_shape.py: face_the_viewer``; to see what the
 bend does to the derivatives).
+
+``--ball``: the analytic ball the samples are taken from (radius 0.42),
+its radius moved as an offset of every sample moves the grid's surface,
+seen from afar under ``--light`` (what the integrator gives a primitive).
 
 ``--box``: a box's samples instead (half side 0.22 of the cube), every
 sample offset, black before a white sky, seen as the box of
@@ -59,12 +64,15 @@ def main():
                         help="the views (far close)")
     parser.add_argument("--facing-viewer", choices=("on", "off"), default="on",
                         help="bend smooth shading normals towards the viewer (on)")
+    parser.add_argument("--ball", action="store_true", help="the analytic ball (see above)")
     parser.add_argument("--box", action="store_true", help="a box's samples (see above)")
     parser.add_argument("--lipschitz-one", action="store_true",
                         help="with --box: the leaf's Lipschitz bound set to 1")
     args = parser.parse_args()
     if args.box:
         return box_case(args.grid[0], args.lipschitz_one)
+    if args.ball:
+        return ball_case(args.light)
     if args.facing_viewer == "off":
         sdf_shape.face_the_viewer = lambda n, wi: n
     print(f"normals: {args.normals}, facing the viewer: {args.facing_viewer}")
@@ -89,6 +97,17 @@ def main():
             print(f"{n:>4} {view:>5} {light:>11} {offset:>12} {fd:>9.4f} {fd_e:>7.4f} "
                   f"{ad:>9.4f} {ad_e:>7.4f} {ad / fd:>6.2f} {abs(ad - fd) / sigma:>9.1f}",
                   flush=True)
+
+
+def ball_case(lights):
+    # (The samples' ball: radius 0.3 of the cube, placed at 1.4 times its size;
+    # an offset x of every sample moves its surface in by 1.4 x.)
+    for light in lights:
+        sc = td.scene(mi_sdf.sphere(0.42), origin=VIEWS["far"], **LIGHTS[light])
+        fd, fd_e, ad, ad_e = tg._gradient_estimates(sc, lambda x: 0.42 - 1.4 * x,
+                                                    key="obj.root.radius")
+        print(f"ball, far, {light}: FD {fd:.4f} ± {fd_e:.4f}, AD {ad:.4f} ± {ad_e:.4f}, "
+              f"AD/FD {ad / fd:.2f}", flush=True)
 
 
 def box_case(n, lipschitz_one):

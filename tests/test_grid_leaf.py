@@ -478,14 +478,14 @@ def test_it_renders_as_mitsubas_sdfgrid_renders_the_same_file(tmp_path, normals)
     assert np.abs(a - b).mean() <= 0.02 * b.mean()
 
 
-def _gradient_estimates(sc, make, fd_seeds=6, ad_seeds=12, h=0.01):
+def _gradient_estimates(sc, make, fd_seeds=6, ad_seeds=12, h=0.01, key="obj.root.0.values"):
     """(FD, its standard error, AD, its standard error) of the loss of
-    tests/test_differentiable.py in ``x``, the scene's grid samples being
-    ``make(x)``: central differences of renders (the same seeds on both
-    sides) and sdf_prb's reverse mode, each averaged over seeds."""
+    tests/test_differentiable.py in ``x``, the scene's parameter ``key``
+    (its grid samples) being ``make(x)``: central differences of renders
+    (the same seeds on both sides) and sdf_prb's reverse mode, each
+    averaged over seeds."""
     from test_differentiable import loss
     params = mi.traverse(sc)
-    key = "obj.root.0.values"
     fd = []
     for seed in range(fd_seeds):
         sides = []
