@@ -6,7 +6,7 @@ tests/test_differentiable.py), or all together close up, black before a white sk
 with its standard error.
 
     .venv/bin/python benchmarks/grid_gradients.py [--grid N ...] [--normals analytic]
-    .venv/bin/python benchmarks/grid_gradients.py --ball [--light shaded front-lit]
+    .venv/bin/python benchmarks/grid_gradients.py --ball [--light ...] [--view ...]
     .venv/bin/python benchmarks/grid_gradients.py --box [--lipschitz-one]
 
 ``--normals``: the leaf's normals ("smooth", the default, or "analytic").
@@ -19,7 +19,7 @@ bend does to the derivatives).
 
 ``--ball``: the analytic ball the samples are taken from (radius 0.42),
 its radius moved as an offset of every sample moves the grid's surface,
-seen from afar under ``--light`` (what the integrator gives a primitive).
+under ``--light`` and ``--view`` (what the integrator gives a primitive).
 
 ``--box``: a box's samples instead (half side 0.22 of the cube), every
 sample offset, black before a white sky, seen as the box of
@@ -72,7 +72,7 @@ def main():
     if args.box:
         return box_case(args.grid[0], args.lipschitz_one)
     if args.ball:
-        return ball_case(args.light)
+        return ball_case(args.light, args.view)
     if args.facing_viewer == "off":
         sdf_shape.face_the_viewer = lambda n, wi: n
     print(f"normals: {args.normals}, facing the viewer: {args.facing_viewer}")
@@ -99,14 +99,14 @@ def main():
                   flush=True)
 
 
-def ball_case(lights):
+def ball_case(lights, views):
     # (The samples' ball: radius 0.3 of the cube, placed at 1.4 times its size;
     # an offset x of every sample moves its surface in by 1.4 x.)
-    for light in lights:
-        sc = td.scene(mi_sdf.sphere(0.42), origin=VIEWS["far"], **LIGHTS[light])
+    for view, light in [(v, li) for v in views for li in lights]:
+        sc = td.scene(mi_sdf.sphere(0.42), origin=VIEWS[view], **LIGHTS[light])
         fd, fd_e, ad, ad_e = tg._gradient_estimates(sc, lambda x: 0.42 - 1.4 * x,
                                                     key="obj.root.radius")
-        print(f"ball, far, {light}: FD {fd:.4f} ± {fd_e:.4f}, AD {ad:.4f} ± {ad_e:.4f}, "
+        print(f"ball, {view}, {light}: FD {fd:.4f} ± {fd_e:.4f}, AD {ad:.4f} ± {ad_e:.4f}, "
               f"AD/FD {ad / fd:.2f}", flush=True)
 
 
