@@ -15,7 +15,9 @@ default; "front-lit": the sun behind the far camera, no terminator in
 sight); ``--view``: of these views ("far" and "close").
 ``--facing-viewer off``: smooth shading normals are not bent towards the
 viewer (``plugins/shape/sdf_shape.py: face_the_viewer``; to see what the
-bend does to the derivatives).
+bend does to the derivatives). ``--field-slope off``: their hits are
+re-attached with the reported gradient along the ray, not the field's
+own slope (``SDFShape._slope_along``).
 
 ``--ball``: the analytic ball the samples are taken from (radius 0.42),
 its radius moved as an offset of every sample moves the grid's surface,
@@ -32,6 +34,7 @@ import argparse
 import os
 import sys
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -64,6 +67,8 @@ def main():
                         help="the views (far close)")
     parser.add_argument("--facing-viewer", choices=("on", "off"), default="on",
                         help="bend smooth shading normals towards the viewer (on)")
+    parser.add_argument("--field-slope", choices=("on", "off"), default="on",
+                        help="re-attach smooth-normal hits with the field's slope (on)")
     parser.add_argument("--ball", action="store_true", help="the analytic ball (see above)")
     parser.add_argument("--box", action="store_true", help="a box's samples (see above)")
     parser.add_argument("--lipschitz-one", action="store_true",
@@ -75,7 +80,11 @@ def main():
         return ball_case(args.light, args.view)
     if args.facing_viewer == "off":
         sdf_shape.face_the_viewer = lambda n, wi: n
-    print(f"normals: {args.normals}, facing the viewer: {args.facing_viewer}")
+    if args.field_slope == "off":
+        sdf_shape.SDFShape._slope_along = \
+            lambda shape, frame, q, d: dr.dot(dr.detach(frame.local.grad(q)), d)
+    print(f"normals: {args.normals}, facing the viewer: {args.facing_viewer}, "
+          f"field slope: {args.field_slope}")
     print(f"{'grid':>4} {'view':>5} {'light':>11} {'offset':>12} {'FD':>9} {'±':>7} "
           f"{'AD':>9} {'±':>7} {'AD/FD':>6} {'|AD-FD|/σ':>9}")
     for n in args.grid:
