@@ -23,8 +23,8 @@ The defaults (:data:`DEFAULTS`) are the ``sdf`` shape's: ``method="auto"``,
 ``max_iter=1024`` and eps = :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the
 tree's bounding box. :func:`trace` runs as steps whose state is passed
 explicitly: settings, method choice, the ray centred on the bounds,
-normalised and clipped to them (``_RayState``; a closed-form primitive's
-ray is normalised only: its exact interval needs neither), the tolerance,
+normalised and clipped to them (``_RayState``; a tree solved in closed
+form has its ray normalised only: its exact intervals need neither), the tolerance,
 the march (which returns the sign it marched on), the refinement and the
 result.
 """
@@ -141,11 +141,22 @@ def choose_method(node):
 
 def closed_form_primitive(node):
     """Whether ``node`` is one closed-form primitive under transforms: ray-CSG
-    solves its hit exactly, with no loop, and its ray interval already lies
-    inside its bounds (the tracer does not clip the ray to them)."""
+    solves its hit exactly, with no loop."""
     from mi_sdf.core.operations import Difference, Intersection, Union
     return raycsg.decomposes(node) and not any(
         isinstance(n, (Union, Intersection, Difference)) for _, n in node.walk())
+
+
+def exact_on_the_ray(node):
+    """Whether ray-CSG solves every leaf of ``node`` in closed form (none is
+    marched): its hits are exact and lie inside the node's bounds, so the
+    tracer neither moves the ray to their centre nor clips it to them
+    (:class:`_PrimitiveFrame`)."""
+    if not raycsg.decomposes(node):
+        return False
+    closed = []
+    raycsg.build(node, mi.Point3f(0.0), mi.Vector3f(0.0, 0.0, 1.0), False, closed)
+    return len(closed) == raycsg.primitive_count(node)
 
 
 def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
@@ -230,7 +241,7 @@ def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["ep
     settings = _settings(node, eps, max_iter, method, relative, refine, omega, two_sided)
     frame = prepare(node)
     method = _method(node, frame, settings.method)
-    closed = method == "csg" and closed_form_primitive(frame.local)
+    closed = method == "csg" and exact_on_the_ray(frame.local)
     if closed:
         frame = _PrimitiveFrame(node, frame)
     state = _RayState(frame, ray, active, clip=not closed)
@@ -288,10 +299,11 @@ class _RayState:
     ``t_end``]: the part of [0, maxt] inside the bounds; ``active``: the lanes
     with a non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
     coordinate of ``o``, the scale of float32 resolution along the ray. Without
-    ``clip`` (a closed-form primitive, whose interval on the ray lies inside its
+    ``clip`` (a tree solved in closed form, whose hits lie inside its
     bounds), [``t_start``, ``t_end``] is [0, maxt]. ``t_miss``: the farthest a
     miss ends (its residual is evaluated there, at a finite point): the bounds'
-    exit, or without ``clip`` the start."""
+    exit, or without ``clip`` the start. ``counted``: the lanes whose ray
+    meets the bounds within [0, maxt], whose work the result reports."""
 
     def __init__(self, frame, ray, active, clip=True):
         length = dr.norm(ray.d)
@@ -300,11 +312,12 @@ class _RayState:
         self.o = ray.o if frame.centre is None else ray.o - frame.centre
         self.d = ray.d / self.scale_t
         maxt = ray.maxt * self.scale_t
+        in_box, t0, t1 = ray_box(frame.box, self.o, self.d)
+        t_start = dr.maximum(t0, 0.0)
+        self.counted = mi.Bool(active) & valid_dir & in_box & (t_start <= dr.minimum(t1, maxt))
         if clip:
-            in_box, t0, t1 = ray_box(frame.box, self.o, self.d)
-            t_start = dr.maximum(t0, 0.0)
             self.t_end = dr.minimum(t1, maxt)
-            self.active = mi.Bool(active) & valid_dir & in_box & (t_start <= self.t_end)
+            self.active = self.counted
             self.t_start = dr.select(self.active, t_start, 0.0)
             self.t_miss = self.t_end
         else:
@@ -358,6 +371,7 @@ def _march_csg(frame, state, settings, method, tolerance):
     t, hit, exhausted, inside, i = raycsg.first_hit(
         frame.local, state.o, state.d, state.t_start, state.t_end, state.active, tolerance,
         settings.max_iter, settings.two_sided, {"hart": _hart, "local": _local_bounds})
+    i = dr.select(state.counted, i, 0.0)
     sign = dr.select(inside, -1.0, 1.0)
     # Misses end no farther than ``state.t_miss`` (rays that never entered
     # the bounds: at their start), so the residual is evaluated at a finite point.
@@ -427,6 +441,9 @@ class _Frame:
         self.box = mi.BoundingBox3f(
             opaque([b.min[i] - centre[i] for i in range(3)], mi.Point3f),
             opaque([b.max[i] - centre[i] for i in range(3)], mi.Point3f))
+        #: The bounds where the node is (for :class:`_PrimitiveFrame`).
+        self.placed_box = mi.BoundingBox3f(opaque(list(b.min), mi.Point3f),
+                                           opaque(list(b.max), mi.Point3f))
         self.inv_l = node.inv_lipschitz()
         self.local = node.translate([-c for c in centre]) if any(centre) else node
         self.local.prepare()
@@ -442,17 +459,18 @@ class _Frame:
 
 
 class _PrimitiveFrame:
-    """The frame of a closed-form primitive (:func:`closed_form_primitive`):
-    the node itself, not moved to the centre of its bounds, whose ray
-    interval already takes its roots about the ray's closest approach to
-    the primitive (:mod:`mi_sdf.core.intervals`), so float32 resolves it
-    at its own scale without a shift of the ray; ``inv_l`` as the centred
-    frame's (``frame``). No bounds: its ray is not clipped to them."""
+    """The frame of a tree solved in closed form (:func:`exact_on_the_ray`):
+    the node itself, not moved to the centre of its bounds, whose leaves'
+    ray intervals take their roots about the ray's closest approach to
+    each primitive (:mod:`mi_sdf.core.intervals`), so float32 resolves
+    them at their own scale without a shift of the ray; ``inv_l`` as the centred
+    frame's (``frame``); ``box``: its bounds, where it is (the ray is not
+    clipped to them: they only tell which rays count as traced)."""
 
     centre = None
 
     def __init__(self, node, frame):
-        self.local, self.inv_l = node, frame.inv_l
+        self.local, self.inv_l, self.box = node, frame.inv_l, frame.placed_box
 
 
 def prepare(node):
