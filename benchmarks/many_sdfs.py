@@ -7,10 +7,9 @@ Cases:
 - ``bvh``: N ``sdf`` shapes with ``sdf_path``, the default: the dispatch
   walks the hierarchy over their boxes (plugins/scene/bvh.py) from 8 on, and the
   spheres share one traced tracer (plugins/scene/groups.py);
-- ``clipped``: the same, with the ray of each tree solved in closed form
-  (a sphere, the CSG part) moved to the centre of its bounds and clipped to
-  them before its intervals are solved, as the tracer does for other trees
-  (what the direct path saves);
+- ``clipped``: the same, with each closed-form primitive's ray moved to the
+  centre of its bounds and clipped to them before its interval is solved,
+  as the tracer does for other trees (what the direct path saves);
 - ``ungrouped``: the same with one traced tracer per shape (groups off);
 - ``scan``: the same as ``bvh``, comparing every box at each step (the
   hierarchy off);
@@ -205,12 +204,12 @@ def use_embree_spheres(n, trace=False):
 
 # ------------------------------------------------ the bounds clip kept
 def use_clipped_primitives():
-    """Make the tracer treat trees solved in closed form as other trees:
-    their rays moved to the centre of their bounds and clipped to them."""
+    """Make the tracer treat closed-form primitives as other trees: their
+    rays moved to the centre of their bounds and clipped to them."""
     from mi_sdf.core import tracing
-    exact = tracing.exact_on_the_ray
-    tracing.exact_on_the_ray = lambda node: False
-    return lambda: setattr(tracing, "exact_on_the_ray", exact)
+    closed = tracing.closed_form_primitive
+    tracing.closed_form_primitive = lambda node: False
+    return lambda: setattr(tracing, "closed_form_primitive", closed)
 
 
 # ---------------------------------------------------------- timing

@@ -23,8 +23,8 @@ The defaults (:data:`DEFAULTS`) are the ``sdf`` shape's: ``method="auto"``,
 ``max_iter=1024`` and eps = :data:`DEFAULT_RELATIVE_EPS` x the diagonal of the
 tree's bounding box. :func:`trace` runs as steps whose state is passed
 explicitly: settings, method choice, the ray centred on the bounds,
-normalised and clipped to them (``_RayState``; a tree solved in closed
-form has its ray normalised only: its exact intervals need neither), the tolerance,
+normalised and clipped to them (``_RayState``; a closed-form primitive's
+ray is normalised only: its exact interval needs neither), the tolerance,
 the march (which returns the sign it marched on), the refinement and the
 result.
 """
@@ -141,22 +141,13 @@ def choose_method(node):
 
 def closed_form_primitive(node):
     """Whether ``node`` is one closed-form primitive under transforms: ray-CSG
-    solves its hit exactly, with no loop."""
+    solves its hit exactly, with no loop, inside its bounds, so the tracer
+    neither moves the ray to their centre nor clips it to them
+    (:class:`_PrimitiveFrame`). (Trees with set operations keep the clip:
+    it ends their loops at the bounds' exit.)"""
     from mi_sdf.core.operations import Difference, Intersection, Union
     return raycsg.decomposes(node) and not any(
         isinstance(n, (Union, Intersection, Difference)) for _, n in node.walk())
-
-
-def exact_on_the_ray(node):
-    """Whether ray-CSG solves every leaf of ``node`` in closed form (none is
-    marched): its hits are exact and lie inside the node's bounds, so the
-    tracer neither moves the ray to their centre nor clips it to them
-    (:class:`_PrimitiveFrame`)."""
-    if not raycsg.decomposes(node):
-        return False
-    closed = []
-    raycsg.build(node, mi.Point3f(0.0), mi.Vector3f(0.0, 0.0, 1.0), False, closed)
-    return len(closed) == raycsg.primitive_count(node)
 
 
 def check_settings(func, eps, max_iter, method, omega=DEFAULT_OMEGA):
@@ -241,7 +232,7 @@ def trace(node: Node, ray: mi.Ray3f, eps: float | mi.Float | None = DEFAULTS["ep
     settings = _settings(node, eps, max_iter, method, relative, refine, omega, two_sided)
     frame = prepare(node)
     method = _method(node, frame, settings.method)
-    closed = method == "csg" and exact_on_the_ray(frame.local)
+    closed = method == "csg" and closed_form_primitive(frame.local)
     if closed:
         frame = _PrimitiveFrame(node, frame)
     state = _RayState(frame, ray, active, clip=not closed)
@@ -299,8 +290,7 @@ class _RayState:
     ``t_end``]: the part of [0, maxt] inside the bounds; ``active``: the lanes
     with a non-empty part (``t_start`` is 0 elsewhere). ``scale``: the largest
     coordinate of ``o``, the scale of float32 resolution along the ray. Without
-    ``clip`` (a tree solved in closed form, whose hits lie inside its
-    bounds), [``t_start``, ``t_end``] is [0, maxt]. ``t_miss``: the farthest a
+    ``clip`` (a closed-form primitive, whose hit lies inside its bounds), [``t_start``, ``t_end``] is [0, maxt]. ``t_miss``: the farthest a
     miss ends (its residual is evaluated there, at a finite point): the bounds'
     exit, or without ``clip`` the start. ``counted``: the lanes whose ray
     meets the bounds within [0, maxt], whose work the result reports."""
@@ -459,11 +449,11 @@ class _Frame:
 
 
 class _PrimitiveFrame:
-    """The frame of a tree solved in closed form (:func:`exact_on_the_ray`):
-    the node itself, not moved to the centre of its bounds, whose leaves'
-    ray intervals take their roots about the ray's closest approach to
-    each primitive (:mod:`mi_sdf.core.intervals`), so float32 resolves
-    them at their own scale without a shift of the ray; ``inv_l`` as the centred
+    """The frame of a closed-form primitive (:func:`closed_form_primitive`):
+    the node itself, not moved to the centre of its bounds, whose ray
+    interval takes its roots about the ray's closest approach to the
+    primitive (:mod:`mi_sdf.core.intervals`), so float32 resolves it at
+    its own scale without a shift of the ray; ``inv_l`` as the centred
     frame's (``frame``); ``box``: its bounds, where it is (the ray is not
     clipped to them: they only tell which rays count as traced)."""
 
