@@ -126,12 +126,15 @@ def _miss_field(shape, ray, t, width, active=True):
     return g, n
 
 
-def _surface_slope(shape, p):
-    """|∇f| at ``p`` (detached), at most the Lipschitz bound: f over it is
-    the distance to the surface to first order, where f / L, for a bound L
-    above the slope there (a grid's samples, blends), is shorter by L / |∇f|
-    and would widen the band by as much in true distance."""
-    slope = dr.norm(dr.detach(shape.root.grad(dr.detach(p))))
+def _surface_slope(shape, p, gradient=None):
+    """|∇f| at ``p`` (detached; ``gradient``: ∇f there, if known), at most
+    the Lipschitz bound: f over it is the distance to the surface to first
+    order, where f / L, for a bound L above the slope there (a grid's
+    samples, blends), is shorter by L / |∇f| and would widen the band by as
+    much in true distance."""
+    if gradient is None:
+        gradient = shape.root.grad(dr.detach(p))
+    slope = dr.norm(dr.detach(gradient))
     return dr.clip(slope, 1e-6, dr.rcp(shape.root.inv_lipschitz()))
 
 
@@ -139,7 +142,8 @@ def _miss_distance(shape, p):
     """The distance by which the surface is missed at ``p``, to first
     order (f / |∇f|): a pass of :func:`closest_approach` within the band in
     f / L that lies outside it in true distance is left out."""
-    return dr.detach(shape.root.eval(dr.detach(p))) * dr.rcp(_surface_slope(shape, p))
+    f, gradient = shape.root.eval_grad(dr.detach(p))
+    return dr.detach(f) * dr.rcp(_surface_slope(shape, p, gradient))
 
 
 def _crease(shape, si, active=True, *, band):
