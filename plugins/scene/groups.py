@@ -17,7 +17,8 @@ and surface interaction are traced once into a one-lane kernel, and only
 shapes whose kernels have the same hash (the same code and literals, only
 the inputs' values differ) are grouped. Host values that steer the code
 (a capsule with equal end points, a twist of rate 0) or reach it as
-literals thus keep their shapes apart.
+literals thus keep their shapes apart, and so does a tensor (a grid
+leaf's samples): it is not stacked per member but kept by identity.
 """
 
 import copy
@@ -41,6 +42,10 @@ def _flatten(value, leaves, nodes):
     if isinstance(value, Node):
         nodes.append(value)
         return ("node", value)
+    if isinstance(value, dr.ArrayBase) and dr.is_tensor_v(value):
+        # (A tensor is not stacked per member: it is kept by identity, so
+        # that shapes holding different tensors never share a group.)
+        return ("tensor", value)
     if dr.is_array_v(value):
         leaves.append(value)
         return ("leaf", type(value), dr.width(value))
@@ -93,6 +98,8 @@ def _shape_of_template(template):
     kind = template[0]
     if kind in ("leaf", "host"):
         return template[:3] if kind == "leaf" else ("host",)
+    if kind == "tensor":
+        return ("tensor", id(template[1]))
     if kind == "node":
         return ("node", type(template[1]).__name__)
     if kind == "bbox":
@@ -105,6 +112,17 @@ def _shape_of_template(template):
     items = template[1] if kind == "dict" else template[2]
     return (kind, type(template[1]).__name__ if kind == "object" else "",
             tuple((repr(k), _shape_of_template(t)) for k, t in items))
+
+
+def _holds_tensor(template):
+    """Whether ``template`` holds a tensor anywhere."""
+    kind = template[0]
+    if kind in ("tensor", "leaf", "host", "node"):
+        return kind == "tensor"
+    if kind == "bbox":
+        return False
+    items = template[1] if kind == "dict" else template[2]
+    return any(_holds_tensor(t if kind == "seq" else t[1]) for t in items)
 
 
 class _Inputs:
@@ -124,7 +142,7 @@ class _Inputs:
                 found, nodes = [], []
                 template = _flatten(value, found, nodes)
                 todo += nodes
-                if found:
+                if found or _holds_tensor(template):
                     self.leaves += found
                     self.slots.append((node, name, template))
         self.signature = tuple((type(n).__name__, name, _shape_of_template(t))
