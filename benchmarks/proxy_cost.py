@@ -174,18 +174,18 @@ def _proxy_kind(decimated, split, cached):
     """Within: proxies made so (the module's settings patched)."""
     import numpy as np
     from mi_sdf.plugins.shape import proxy
-    saved = (proxy.DECIMATION_KEPT, proxy.CACHE_SIZE, proxy.meshing_creases.split_creases)
+    saved = (proxy.DECIMATION_KEPT, proxy.CACHE_BYTES, proxy.meshing_creases.split_creases)
     if not decimated:
         proxy.DECIMATION_KEPT = None
     if not cached:
-        proxy.CACHE_SIZE = 0
+        proxy.CACHE_BYTES = 0
     if not split:
         proxy.meshing_creases.split_creases = lambda g, v, f: (v, f, np.zeros_like(v))
     proxy._cache.clear()
     try:
         yield
     finally:
-        proxy.DECIMATION_KEPT, proxy.CACHE_SIZE, proxy.meshing_creases.split_creases = saved
+        proxy.DECIMATION_KEPT, proxy.CACHE_BYTES, proxy.meshing_creases.split_creases = saved
         proxy._cache.clear()
 
 

@@ -443,3 +443,50 @@ def test_copies_of_one_part_mesh_once_and_others_anew(monkeypatch):
     for shape in (a, b, c):
         assert _vertex_distance(shape) < 1e-5
     assert b.proxy.error == pytest.approx(0.5 * a.proxy.error, rel=0.05)
+
+
+def _count_meshing(monkeypatch):
+    calls = []
+    contour = proxy.meshing.contour
+    monkeypatch.setattr(proxy.meshing, "contour", lambda *a: calls.append(1) or contour(*a))
+    proxy._cache.clear()
+    return calls
+
+
+@pytest.mark.parametrize("setting", ["DECIMATION_GROWTH", "CREASE_ANGLE", "NUDGE"])
+def test_a_changed_mesh_setting_meshes_a_cached_part_anew(monkeypatch, setting):
+    """Every setting that changes a meshed part is part of its cache key:
+    after a change the part is meshed anew, not taken from the cache."""
+    calls = _count_meshing(monkeypatch)
+    owner = proxy if hasattr(proxy, setting) else proxy.meshing_creases
+    mi.load_dict({"type": "scene", "part": sdf(CSG)})
+    monkeypatch.setattr(owner, setting, getattr(owner, setting) * 1.1)
+    mi.load_dict({"type": "scene", "part": sdf(CSG)})
+    assert len(calls) == 2
+
+
+def test_the_mesh_cache_keeps_proxy_precision_within_its_byte_budget(monkeypatch):
+    """Cached meshes hold uint32 faces (the proxy's own), and the least
+    recently used are dropped once they exceed CACHE_BYTES."""
+    calls = _count_meshing(monkeypatch)
+    mi.load_dict({"type": "scene", "part": sdf(CSG)})
+    (v, f, offsets), = proxy._cache.values()
+    assert f.dtype == np.uint32
+    monkeypatch.setattr(proxy, "CACHE_BYTES", v.nbytes + f.nbytes + offsets.nbytes)
+    other = CSG | mi_sdf.sphere(radius=0.2, center=(0, 0, 1.2))
+    mi.load_dict({"type": "scene", "part": sdf(other)})
+    assert len(proxy._cache) <= 1
+    mi.load_dict({"type": "scene", "part": sdf(CSG)})
+    assert len(calls) == 3
+
+
+def test_a_parallel_load_of_copies_meshes_few_times(monkeypatch):
+    """Best effort: in a parallel load (Mitsuba's default) copies of one part
+    mostly find one mesh (:func:`proxy._cached` waits on the thread pool so
+    that the queued constructors mesh first); at most each pool thread and
+    the loading thread mesh once. Guards that this still holds with the
+    installed Dr.Jit."""
+    calls = _count_meshing(monkeypatch)
+    copies = {f"copy{i}": sdf(CSG.translate((2.0 * i, 0, 0))) for i in range(8)}
+    mi.load_dict({"type": "scene", **copies})
+    assert len(calls) <= dr.thread_count() + 1

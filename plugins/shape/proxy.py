@@ -59,10 +59,10 @@ REFIT_TOLERANCE = 2.0
 #: costs grows with the triangles (docs/meshing.md). None: not decimated.
 DECIMATION_KEPT = 0.35
 DECIMATION_GROWTH = 1.25
-#: Meshed trees kept (:func:`_meshed`), each of at most CACHE_MAX_TRIANGLES
-#: (about 40 bytes each); 0: none.
-CACHE_SIZE = 32
-CACHE_MAX_TRIANGLES = 1 << 18
+#: Bytes of meshed trees kept (:func:`_meshed`; float64 vertices and
+#: offsets, uint32 faces: about 40 bytes a triangle), the least recently
+#: used dropped first; 0: none kept.
+CACHE_BYTES = 64 << 20
 _cache, _cache_lock = collections.OrderedDict(), threading.Lock()
 
 
@@ -267,12 +267,27 @@ def _meshed(root, resolution):
     one part at other places mesh once."""
     inner, scale, shift = _placement(root)
     key = _tree_key(inner)
-    if key is None or not CACHE_SIZE:
+    if key is None or not CACHE_BYTES:
         v, f, offsets = _local_mesh(inner, resolution)
     else:
-        v, f, offsets = _cached((key, resolution, DECIMATION_KEPT),
-                                lambda: _local_mesh(inner, resolution))
+        v, f, offsets = _cached((key, resolution, _mesh_settings()),
+                                lambda: _compact(*_local_mesh(inner, resolution)))
     return v * scale + shift, f, offsets * scale
+
+
+def _mesh_settings():
+    """Every module setting that changes a meshed part (part of its cache
+    key, so that a changed setting meshes anew)."""
+    return (DECIMATION_KEPT, DECIMATION_GROWTH, meshing_creases.CREASE_ANGLE,
+            meshing_creases.NUDGE)
+
+
+def _compact(v, f, offsets):
+    """A mesh as the cache keeps it: faces as uint32 (the proxy's own);
+    vertices and offsets stay float64, as a copy's placement
+    (:func:`_meshed`) is computed in double precision before it is
+    rounded to the proxy's float32."""
+    return v, f.astype(np.uint32), offsets
 
 
 def _cached(key, make):
@@ -290,12 +305,16 @@ def _cached(key, make):
             _cache.move_to_end(key)
             return _cache[key]
     made = make()
-    if len(made[1]) <= CACHE_MAX_TRIANGLES:
+    if _nbytes(made) <= CACHE_BYTES:
         with _cache_lock:
             _cache[key] = made
-            while len(_cache) > CACHE_SIZE:
+            while sum(_nbytes(kept) for kept in _cache.values()) > CACHE_BYTES:
                 _cache.popitem(last=False)
     return made
+
+
+def _nbytes(arrays):
+    return sum(a.nbytes for a in arrays)
 
 
 def _wait_for_queued_constructors():
