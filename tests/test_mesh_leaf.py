@@ -187,6 +187,30 @@ def test_a_bad_mesh_or_file_is_one_line_naming_it(tmp_path, name):
     assert words in _one_line(error)
 
 
+def test_an_inside_out_mesh_taken_as_open_is_refused_as_enclosing_nothing(tmp_path):
+    """allow_open skips the volume test; an inside-out mesh's winding number
+    is -1 inside, so no sample would lie inside: refused, not an empty leaf."""
+    path = tmp_path / "inside_out.ply"
+    _inside_out().export(str(path))
+    with pytest.raises(ValueError) as error:
+        from_mesh(str(path), resolution=16, allow_open=True)
+    assert "from_mesh(): mesh 'inside_out.ply' encloses nothing at resolution 16: " \
+        in _one_line(error)
+
+
+def test_a_mesh_thinner_than_a_sample_spacing_is_refused_as_enclosing_nothing():
+    """A closed, outward sliver between samples: no sample inside, one line."""
+    sliver = trimesh.creation.box(extents=(1.0, 1.0, 1e-3))
+    mesh = mi.Mesh("sliver", vertex_count=len(sliver.vertices), face_count=len(sliver.faces))
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = np.ravel(sliver.vertices).astype(np.float32)
+    params["faces"] = np.ravel(sliver.faces).astype(np.uint32)
+    params.update()
+    with pytest.raises(ValueError) as error:
+        from_mesh(mesh, resolution=8)
+    assert "mesh 'sliver' encloses nothing at resolution 8" in _one_line(error)
+
+
 def test_a_mesh_without_faces_is_refused():
     empty = mi.Mesh("nothing", vertex_count=3, face_count=0)
     with pytest.raises(ValueError) as error:
@@ -280,6 +304,39 @@ def test_a_bad_sdf_mesh_element_is_named_with_its_problem(tmp_path, properties, 
     with pytest.raises(RuntimeError) as error:
         mi.load_file(str(tmp_path / "scene.xml"))
     assert "SceneError: sdf_mesh 'scan': " in str(error.value) and words in str(error.value)
+
+
+@pytest.mark.parametrize("leaf, words", [
+    ({"type": "sdf_grid", "filename": "x.vol", "normal": "smooth"},
+     "sdf_grid 'root': unknown parameter 'normal'; expected values, filename, normals, "
+     "to_world"),
+    ({"type": "sdf_mesh", "filename": "x.ply", "radius": 1.0},
+     "sdf_mesh 'root': unknown parameter 'radius'; expected filename, resolution, "
+     "allow_open, to_world"),
+])
+def test_a_leaf_from_data_with_an_unknown_parameter_names_the_valid_ones(leaf, words):
+    with pytest.raises(RuntimeError) as error:
+        mi.load_dict({"type": "sdf", "root": leaf})
+    assert f"SceneError: {words}" in str(error.value)
+
+
+@pytest.mark.parametrize("module", ["trimesh", "igl"])
+def test_an_sdf_mesh_without_the_mesh_extra_names_what_to_install(tmp_path, monkeypatch,
+                                                                  module):
+    import builtins
+    real_import = builtins.__import__
+
+    def failing_import(name, *args, **kwargs):
+        if name == module:
+            raise ImportError(f"No module named '{module}'")
+        return real_import(name, *args, **kwargs)
+    _torus().export(str(tmp_path / "torus.ply"))
+    (tmp_path / "scene.xml").write_text(SCENE.format(mesh=_mesh_properties("torus.ply")))
+    monkeypatch.setattr(builtins, "__import__", failing_import)
+    with pytest.raises(RuntimeError) as error:
+        mi.load_file(str(tmp_path / "scene.xml"))
+    assert "SceneError: sdf_mesh 'scan': " in str(error.value)
+    assert "pip install 'mi_sdf[mesh]'" in str(error.value)
 
 
 def _cli(args, cwd):

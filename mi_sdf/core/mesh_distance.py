@@ -26,6 +26,8 @@ import re
 import mitsuba as mi
 import numpy as np
 
+from mi_sdf.core import grid_file
+
 #: File formats read (by their extension).
 FORMATS = ("ply", "obj", "stl")
 #: Sample spacings of margin between the mesh's bounds and the cube's faces,
@@ -65,18 +67,13 @@ def read(source, func: str) -> MeshArrays:
 
 
 def _mesh_name(mesh):
-    """A ``mi.Mesh``'s id, else its name (a PLY file's name; Python reads
-    it only from the mesh's description)."""
+    """A ``mi.Mesh``'s id, else its name (a PLY file's name, or the one it
+    was made with): Mitsuba's Python binding has no accessor for the name,
+    so it is read from the mesh's description."""
     if mesh.id():
         return mesh.id()
     found = re.search(r'name = "([^"]*)"', str(mesh))
     return found.group(1) if found and found.group(1) else "mi.Mesh"
-
-
-def _resolve(path):
-    """A relative file name as Mitsuba resolves its own (against the folder
-    of the scene being loaded, then the working folder)."""
-    return str(mi.file_resolver().resolve(path)) if not os.path.isabs(path) else path
 
 
 def _read_file(path, func):
@@ -85,7 +82,7 @@ def _read_file(path, func):
     if ext not in FORMATS:
         raise ValueError(f"{func}(): mesh file '{path}' must end in one of "
                          f"{', '.join('.' + f for f in FORMATS)}")
-    found = _resolve(path)
+    found = grid_file.resolve(path)
     if not os.path.isfile(found):
         raise ValueError(f"{func}(): mesh file '{path}' not found")
     try:
@@ -205,6 +202,19 @@ class SignedDistance:
         squared = self.tree.squared_distance(v, f, points)[0]
         winding = self.igl.fast_winding_number(v, f, points)
         return np.where(winding > 0.5, -1.0, 1.0) * np.sqrt(squared)
+
+
+def check_encloses(values: np.ndarray, mesh: MeshArrays, func: str) -> None:
+    """ValueError in one line naming the mesh where no sample of its grid
+    (:func:`sampled_grid`) lies inside it: the leaf would be empty (an
+    open mesh facing inwards has winding number -1 inside, so every
+    sample counts as outside; a closed one may be thinner than a sample
+    spacing)."""
+    if not (values < 0).any():
+        raise ValueError(f"{func}(): {mesh.label} encloses nothing at resolution "
+                         f"{values.shape[0]}: no sample lies inside it (are its faces "
+                         f"turned inwards, or is it thinner than a sample spacing? flip "
+                         f"its faces, or raise the resolution)")
 
 
 def sampled_grid(mesh: MeshArrays, resolution: int) -> tuple[np.ndarray, np.ndarray, float]:

@@ -60,8 +60,10 @@ def from_mesh(mesh: str | os.PathLike | mi.Mesh, resolution: int = DEFAULT_RESOL
     The sign is libigl's fast winding number, the distance its exact
     nearest point. A bound, not exact (a grid leaf); Lipschitz bound from
     the samples. A mesh without faces, with vertices that are not finite,
-    open, misoriented or inside out, or a file missing or unreadable, is a
-    ValueError in one line naming the mesh, and nothing is made.
+    open, misoriented or inside out, one that encloses no sample (an open
+    mesh facing inwards, or one thinner than a sample spacing), or a file
+    missing or unreadable, is a ValueError in one line naming the mesh,
+    and nothing is made.
 
     Example: ``mi_sdf.from_mesh(mi_sdf.torus().to_mesh(resolution=32), resolution=48) - mi_sdf.sphere(radius=0.3, center=(1, 0, 0))``
     """
@@ -73,6 +75,7 @@ def from_mesh(mesh: str | os.PathLike | mi.Mesh, resolution: int = DEFAULT_RESOL
     arrays = mesh_distance.read(mesh, func)
     mesh_distance.check(arrays, func, allow_open)
     values, origin, side = mesh_distance.sampled_grid(arrays, resolution)
+    mesh_distance.check_encloses(values, arrays, func)
     return grid(values=values, to_world=cube_to_world(origin, side))
 
 

@@ -28,6 +28,9 @@ its factory, a grid leaf placed where the mesh is, not a node class of its
 own.
 """
 
+import functools
+import inspect
+
 import mitsuba as mi
 
 from mi_sdf.core import grid, mesh_leaf, operations, primitives, transforms, validate, values
@@ -47,6 +50,17 @@ class SceneError(ValueError):
     """A malformed SDF scene description; the message names node and parameter."""
 
 
+@functools.cache
+def parameter_names(cls):
+    """The properties a node element of ``cls`` takes: its parameters, the
+    options its constructor names besides them (keywords with a default,
+    but its children: a grid leaf's ``filename``, ``normals``), and
+    ``to_world``."""
+    keywords = [name for name, p in inspect.signature(cls.__init__).parameters.items()
+                if p.default is not p.empty and name != "children"]
+    return tuple(dict.fromkeys([*cls.PARAMS, *keywords, "to_world"]))
+
+
 def build_node(type_name, props, where):
     """Construct the core node described by ``props``.
 
@@ -63,6 +77,9 @@ def build_node(type_name, props, where):
                              f"{value.class_name()}, not an SDF node (sdf_*)")
         elif key == "to_world" and cls is not Transform:
             to_world = value
+        elif key not in parameter_names(cls):
+            raise SceneError(f"{type_name} {where}: unknown parameter '{key}'; expected "
+                             f"{', '.join(parameter_names(cls))}")
         else:
             check = cls.PARAMS.get(key, (None,))[0]
             params[key] = value if check is None else values.kind_of(check).from_properties(value)
@@ -100,7 +117,7 @@ def build_mesh_leaf(type_name, props, where):
         if "to_world" in given:
             node = node.transform(given["to_world"])
             node.places_element = True
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, ImportError) as e:  # (ImportError: the mesh extra)
         raise SceneError(f"{type_name} {where}: {e}") from None
     return node
 
