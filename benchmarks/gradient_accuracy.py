@@ -8,8 +8,9 @@ test's cases, it measures the cases that are known to be hard: the rims of
 concave cuts under a directional light, interreflection (max_depth 4), and
 how the bias shrinks with the band; an emitting SDF's own parameters on
 the floor it lights (the test's cases, and a tree sampled through its
-bounding sphere); and crease-heavy parts (``CREASES``: AD/FD with the
-standard error of both estimates, from per-seed gradients).
+bounding sphere); and crease-heavy parts (``CREASES`` of
+tests/crease_scenes.py: AD/FD with the standard error of both estimates,
+from per-seed gradients).
 
     .venv/bin/python benchmarks/gradient_accuracy.py [--seeds 8] [--only emitting|creases]
 """
@@ -26,7 +27,7 @@ import mi_sdf  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import test_differentiable as td  # noqa: E402  (the test's scenes and loss)
-from test_crease_gradients import CREASES, per_seed, ratio  # noqa: E402
+from crease_scenes import CREASES, per_seed, ratio  # noqa: E402  (the crease-heavy parts)
 
 CYLINDER = mi_sdf.infinite_cylinder(0.3).rotate((1, 0, 0), 90)
 FLOOR = {"type": "rectangle",

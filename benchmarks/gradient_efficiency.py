@@ -139,10 +139,10 @@ def finite_difference(sc, key, make, spp, size, h=0.01, seeds=2):
 def cases(seeds, spp):
     """``--cases``: sdf_prb's variance x time on the cases of
     tests/test_differentiable.py and the crease-heavy parts of
-    tests/test_crease_gradients.py (their 24x24 scenes and loss), to compare checkouts:
+    tests/crease_scenes.py (their 24x24 scenes and loss), to compare checkouts:
     run it in each (``PYTHONPATH=<checkout>``), in turn."""
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-    import test_crease_gradients as tc
+    import crease_scenes as tc
     import test_differentiable as td
     runs = {name: (td.scene(part, sun=sun, **({"origin": camera[0]} if camera else {})),
                    key, make, x0)
