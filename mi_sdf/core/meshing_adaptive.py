@@ -31,8 +31,8 @@ import numpy as np
 from mi_sdf.core.meshing_topology import is_closed_manifold
 
 #: fast-simplification's aggressiveness: how fast its error threshold grows
-#: between passes. Lower collapses in better order (at 7, its default, the
-#: checked meshes keep three to four times as many triangles).
+#: between passes. Lower collapses in better order, so the checked meshes
+#: keep fewer triangles than at its default, 7 (docs/meshing.md).
 AGGRESSIVENESS = 3.0
 #: Bisection steps on the logarithm of the kept fraction, between all and
 #: SMALLEST_KEPT: seven steps find it within 5 %.
