@@ -194,6 +194,56 @@ def test_smooth_normals_are_bent_to_face_the_viewer_continuously(rng):
     assert [shape.bends_shading for shape in shapes] == [True, False, False]
 
 
+def test_hits_from_inside_are_bent_on_the_inner_side(rng):
+    """A ray leaving a grid ball (a refracted one) meets its surface from
+    inside: its shading normal stays the outward normal where that faces
+    along the ray, as a ray from outside keeps it where it faces back,
+    and faces away from the ray (lit from inside) wherever bent."""
+    from mi_sdf.plugins.shape.sdf_shape import FACING_BLEND
+    scene = mi.load_dict({"type": "scene", "obj": mi_sdf.grid(values=sphere_values(24))
+                          .to_dict(bsdf={"type": "dielectric"})})
+    d = rng.normal(size=(400, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for origin, sign in (([0.5, 0.5, 0.5], 1.0), (0.5 - 2.0 * d, -1.0)):
+        ray = mi.Ray3f(points(np.broadcast_to(origin, d.shape)), mi.Vector3f(*d.T))
+        si = mi_sdf.ray_intersect(scene, ray)
+        assert np.all(numbers(si.is_valid()))
+        n, sh_n = numbers(si.n), numbers(si.sh_frame.n)
+        along = sign * np.sum(n * d.T, axis=0)
+        assert along.min() > 0.0
+        kept = along >= FACING_BLEND
+        assert kept.mean() > 0.9
+        np.testing.assert_array_equal(sh_n[:, kept], n[:, kept])
+        assert (sign * np.sum(sh_n * d.T, axis=0)).min() > 0.0
+
+
+def _glass_ball_mean(node):
+    """The mean of a 1-spp-per-sample render of ``node`` as glass over a
+    checkered floor (sdf_path, 8 bounces), a seed fixed."""
+    look = T().look_at(origin=[0.5, 0.5, 4], target=[0.5, 0.5, 0.5], up=[0, 1, 0])
+    floor = T().translate([0.5, 0.5, -1]).scale(3)
+    return np.array(mi.render(mi.load_dict({
+        "type": "scene", "integrator": {"type": "sdf_path", "max_depth": 8},
+        "sensor": {"type": "perspective", "fov": 30, "to_world": look,
+                   "film": {"type": "hdrfilm", "width": 24, "height": 24,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 32}},
+        "light": {"type": "constant"},
+        "floor": {"type": "rectangle", "to_world": floor,
+                  "bsdf": {"type": "diffuse", "reflectance": {"type": "checkerboard"}}},
+        "obj": node.to_dict(bsdf={"type": "dielectric"})}), seed=1)).mean()
+
+
+@pytest.mark.slow
+def test_a_glass_grid_ball_renders_as_the_glass_sphere():
+    """Smooth normals bent on the side each ray arrives from: the light
+    leaving a glass grid ball refracts out as it leaves the sphere."""
+    n = 24
+    sphere = _glass_ball_mean(mi_sdf.sphere(radius=0.35, center=(0.5, 0.5, 0.5)))
+    ball = _glass_ball_mean(mi_sdf.grid(values=sphere_values(n, 0.35)))
+    assert abs(ball - sphere) < 0.01 * sphere
+
+
 def test_the_lipschitz_bound_is_the_largest_gradient_norm_over_the_cells(rng):
     values = rng.uniform(-1.0, 1.0, (4, 5, 6)).astype(np.float32)
     bound = lipschitz_bound(values)

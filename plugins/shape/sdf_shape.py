@@ -481,8 +481,10 @@ class SDFShape(mi.Mesh):
 
         A shape whose normals are not its surface's (``bends_shading``: a
         grid leaf's smooth normals) gets a shading frame that faces the
-        viewer (:func:`face_the_viewer`; ``si.n`` stays the normal), lit
-        from the viewer's side as its surface is. Such a shape's hits
+        viewer (:func:`face_the_viewer`; ``si.n`` stays the normal) on
+        the side of the surface the ray arrives from (:meth:`_arrival_side`:
+        from inside, the normal's flip), lit from the viewer's side as its
+        surface is. Such a shape's hits
         are re-attached with the field's own slope along the ray
         (:meth:`_slope_along`) in the denominator, not ∇f·d: its
         reported gradient points along the shading normal."""
@@ -517,7 +519,11 @@ class SDFShape(mi.Mesh):
         # The primitive the hit lies on textures it, and its tangents orient
         # the shading frame, as Mitsuba's shapes do (initialize_sh_frame).
         si.uv, si.dp_du, si.dp_dv = frame.local.tex_frame(dr.detach(q))
-        si.sh_frame = mi.Frame3f(face_the_viewer(n, -ray.d) if self.bends_shading else n)
+        if self.bends_shading:
+            side = self._arrival_side(frame, q, ray.d)
+            si.sh_frame = mi.Frame3f(side * face_the_viewer(side * n, -ray.d))
+        else:
+            si.sh_frame = mi.Frame3f(n)
         si.initialize_sh_frame()
         si.wi = si.to_local(-ray.d)
         return si
@@ -531,6 +537,15 @@ class SDFShape(mi.Mesh):
         h = SLOPE_STEP * self.diagonal
         ahead, behind = (dr.detach(frame.local.eval(q + d * s)) for s in (h, -h))
         return (ahead - behind) / (2.0 * h)
+
+    def _arrival_side(self, frame, q, d):
+        """1 where the ray along ``d`` reaches the centred point ``q`` from
+        outside the solid, -1 from inside: the sign of the field
+        SLOPE_STEP of the part's size before ``q``, the side of the
+        surface the ray has just crossed (unlike the slope's sign, which a
+        ray grazing the surface from outside can make either)."""
+        behind = dr.detach(frame.local.eval(dr.detach(q) - d * (SLOPE_STEP * self.diagonal)))
+        return dr.select(behind < 0.0, -1.0, 1.0)
 
     def _followed(self, p):
         """The surface point ``p`` (detached) as it moves with the shape:
