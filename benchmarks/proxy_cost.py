@@ -8,7 +8,7 @@ Mitsuba's own integrators see of it.
     largest |f| at a face centroid over the bounding-box diagonal.
 (b) Load time of 256 separate sdf spheres (benchmarks/many_sdfs.py's grid;
     closed-form proxies) and of 64 separate CSG parts, with the default
-    resolution against 0 (the zero-area triangle of before).
+    resolution against 0 (no proxy mesh).
     Then the same 64 parts with four kinds of proxy, interleaved rounds
     (each load with an empty proxy cache, ``mi.load_dict``'s parallel
     load): the default (decimated, split along creases, cached by tree),
