@@ -533,3 +533,26 @@ def test_meshes_render_like_the_sdf_shape_in_mitsubas_path(tmp_path):
     unsplit = meshing.make_mesh(node, *meshing.contour(node, resolution=24)[:2], "csg_part",
                                 creases=False)
     assert error(unsplit)[0] > 0.0015
+
+
+@pytest.mark.slow
+def test_baking_a_grid_leaf_as_sdfgrid_notes_that_it_keeps_its_samples(tmp_path):
+    """A shape that is one grid leaf keeps its own samples in an sdfgrid:
+    bake says so in one note line naming the shape (--resolution is not
+    used for it); a shape of any other tree is resampled, without a note."""
+    from mi_sdf.core import grid_file
+    x = np.linspace(-1.0, 1.0, 12)
+    z, y, x = np.meshgrid(x, x, x, indexing="ij")
+    grid_file.write(np.sqrt(x * x + y * y + z * z) - 0.6, str(tmp_path / "ball.vol"))
+    scene = tmp_path / "grids.xml"
+    scene.write_text('''<scene version="3.0.0">
+      <shape type="sdf" id="ball"><texture type="sdf_grid">
+        <string name="filename" value="ball.vol"/></texture></shape>
+      <shape type="sdf" id="cube"><texture type="sdf_box"/></shape>
+    </scene>''')
+    result = _run(["bake", str(scene), "-o", str(tmp_path / "g.xml"), "--as", "sdfgrid",
+                   "--resolution", "16"])
+    assert result.returncode == 0, result.stderr
+    notes = [line for line in result.stdout.splitlines() if line.startswith("note: ")]
+    assert notes == ["note: shape 'ball' keeps its 12³ samples (--resolution is not used "
+                     "for it)"]

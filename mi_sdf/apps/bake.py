@@ -213,6 +213,24 @@ def sdfgrid_normals(node: Node) -> str:
     return leaf.normals if isinstance(leaf, Grid) else "smooth"
 
 
+def _write_sdfgrid(new, node, label, resolution, path, notes):
+    """Write the samples of ``node``'s sdfgrid at ``path`` and its settings
+    into the element ``new``; a tree that is one grid leaf keeps its own
+    samples, which ``notes`` tells (``label`` names the shape)."""
+    own = grid_leaf_samples(node)
+    if own is not None:
+        nz, ny, nx = own[0].shape[:3]
+        size = f"{nx}³" if nx == ny == nz else f"{nx}×{ny}×{nz}"
+        notes.append(f"shape '{label}' keeps its {size} samples (--resolution is not used "
+                     f"for it)")
+    values, to_world = own or grid_samples(node, resolution)
+    write_grid(values, path)
+    if sdfgrid_normals(node) != "smooth":
+        ET.SubElement(new, "string", name="normals", value=sdfgrid_normals(node))
+    ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
+                  value=_matrix_text(to_world))
+
+
 def write_grid(values: np.ndarray, path: str) -> None:
     """Write a (z, y, x, 1) grid as a Mitsuba .vol file, atomically."""
     with atomic_path(path) as tmp:
@@ -296,12 +314,8 @@ def bake(scene_path: str, shapes: Mapping[str, mi.Mesh], out_xml: str, route: st
             if route == "mesh":
                 write_mesh(node.to_mesh(**size, name=shape_id), tmp)
             else:
-                values, to_world = grid_leaf_samples(node) or grid_samples(node, resolution)
-                write_grid(values, tmp)
-                if sdfgrid_normals(node) != "smooth":
-                    ET.SubElement(new, "string", name="normals", value=sdfgrid_normals(node))
-                ET.SubElement(ET.SubElement(new, "transform", name="to_world"), "matrix",
-                              value=_matrix_text(to_world))
+                _write_sdfgrid(new, node, element.get("id") or shape_id, resolution, tmp,
+                               notes)
             new.extend(kept)
             new.tail = element.tail
             parent = parents[element]
