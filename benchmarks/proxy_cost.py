@@ -19,7 +19,7 @@ Mitsuba's own integrators see of it.
 
     .venv/bin/python benchmarks/proxy_cost.py --parts b --repeats 5
 (c) sdf_path's render time with proxy meshes against without (0: the
-    tracer then asks the user's scene, as before; with meshes it builds a
+    tracer then asks the user's scene itself; with meshes it builds a
     scene of the other shapes per render): scenes/default.xml (320x240, 16
     spp) and a scene with 4 Mitsuba meshes (cubes) and 3 sdf shapes
     (256², 16 spp); interleaved rounds, the median of the per-round ratios.
