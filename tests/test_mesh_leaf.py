@@ -508,3 +508,18 @@ def test_a_misspelt_sdf_mesh_is_pointed_to_it(tmp_path, capsys):
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "did you mean sdf_mesh?" in lines[0]
     assert "sdf_mesh," in lines[0]  # among the valid node types
+
+
+@pytest.mark.slow
+def test_max_error_holds_at_the_vertices_of_a_mesh_leaf_tree():
+    """Dual contouring can place a vertex off a sampled field's surface
+    (at a feature of its interpolant) while every face centre is within the
+    bound: ``max_error`` is met at the vertices too."""
+    part = (mi_sdf.box(half_extents=(0.75, 0.75, 0.75)) & mi_sdf.sphere(radius=1.0)) - \
+        mi_sdf.union(*[mi_sdf.infinite_cylinder(radius=0.42).rotate(axis, 90)
+                       for axis in ((0, 1, 0), (1, 0, 0), (0, 0, 1))])
+    leaf = mi_sdf.from_mesh(part.to_mesh(max_error=0.002), resolution=64).rotate((1, 0, 0), 90) \
+        - mi_sdf.sphere(0.3, center=(0.7, 0.7, 0.7))
+    vertices, triangles, _ = meshing.contour(leaf, max_error=0.003, adaptive=False)
+    assert np.abs(meshing.evaluate(leaf, vertices)).max() <= 0.003
+    assert meshing.face_error(leaf, vertices, triangles).max() <= 0.003

@@ -745,7 +745,11 @@ def contour(node, resolution=None, max_error=None, method="dual_contouring", ada
     resolution, errors = 32, []
     while True:
         vertices, triangles = mesher(node, Grid(bbox, resolution))
-        errors.append(float(face_error(node, vertices, triangles).max()))
+        # The bound holds at the vertices too: where dual contouring places
+        # one off the surface (a feature of a sampled field), faces alone
+        # would not show it.
+        errors.append(max(float(face_error(node, vertices, triangles).max()),
+                          float(np.abs(evaluate(node, vertices)).max(initial=0.0))))
         if errors[-1] <= max_error:
             if adaptive:
                 vertices, triangles = meshing_adaptive.decimate(
