@@ -9,13 +9,12 @@ mesh does, in the mesh's units, and combines with every node as any leaf.
 
 from __future__ import annotations
 
-import numbers
 import os
 
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf.core import mesh_distance
+from mi_sdf.core import mesh_distance, validate
 from mi_sdf.core.grid import grid
 from mi_sdf.core.node import Node
 
@@ -29,13 +28,8 @@ DEFAULT_RESOLUTION = 128
 def check_resolution(func, resolution):
     """``resolution`` as an int in [MIN_RESOLUTION, MAX_RESOLUTION], or a
     one-line error naming ``func``."""
-    if isinstance(resolution, bool) or not isinstance(resolution, numbers.Integral):
-        raise TypeError(f"{func}(): parameter 'resolution' must be an integer number of "
-                        f"samples, got {resolution!r}")
-    if not MIN_RESOLUTION <= resolution <= MAX_RESOLUTION:
-        raise ValueError(f"{func}(): parameter 'resolution' must be between {MIN_RESOLUTION} "
-                         f"and {MAX_RESOLUTION} samples, got {resolution}")
-    return int(resolution)
+    return validate.integer_in_range(func, "parameter 'resolution'", resolution,
+                                     MIN_RESOLUTION, MAX_RESOLUTION, "samples", TypeError)
 
 
 def from_mesh(mesh: str | os.PathLike | mi.Mesh, resolution: int = DEFAULT_RESOLUTION,

@@ -40,7 +40,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_sdf.core import meshing_adaptive, meshing_creases
+from mi_sdf.core import meshing_adaptive, meshing_creases, validate
 from mi_sdf.core.tracing import bounded_box
 
 if TYPE_CHECKING:  # (annotations only: the node module imports this one's users)
@@ -188,13 +188,8 @@ PATCH_OF_EDGE, PATCH_COUNT = _patch_table()
 def check_resolution(resolution, name="resolution"):
     """``resolution`` as an int in [MIN_RESOLUTION, MAX_RESOLUTION], or
     ValueError naming ``name``."""
-    if isinstance(resolution, bool) or not isinstance(resolution, numbers.Integral):
-        raise ValueError(f"to_mesh(): {name} must be an integer number of cells, "
-                         f"got {resolution!r}")
-    if not MIN_RESOLUTION <= resolution <= MAX_RESOLUTION:
-        raise ValueError(f"to_mesh(): {name} must be between {MIN_RESOLUTION} and "
-                         f"{MAX_RESOLUTION} cells, got {resolution}")
-    return int(resolution)
+    return validate.integer_in_range("to_mesh", name, resolution, MIN_RESOLUTION,
+                                     MAX_RESOLUTION, "cells")
 
 
 # --- field evaluation --------------------------------------------------------------

@@ -89,6 +89,20 @@ def nonzero_vector3(func, name, value):
     return v
 
 
+def integer_in_range(func, label, value, low, high, unit, not_integer=ValueError):
+    """``value`` as an int in [low, high] (a number of ``unit``: cells,
+    samples), else one line naming ``func`` and ``label`` (``"--resolution"``,
+    ``"parameter 'resolution'"``); a value that is no integer raises
+    ``not_integer``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise not_integer(f"{func}(): {label} must be an integer number of {unit}, "
+                          f"got {value!r}")
+    if not low <= value <= high:
+        raise ValueError(f"{func}(): {label} must be between {low} and {high} {unit}, "
+                         f"got {value}")
+    return int(value)
+
+
 def count3(func, name, value):
     """Three integers >= 0 (repetition counts)."""
     v = vector3(func, name, value)
