@@ -182,9 +182,8 @@ class SDFShape(mi.Mesh):
             #: default eps and of the silhouette band of sdf_prb. Both follow a
             #: scale written into to_world later (:meth:`_follow_scale`).
             self.diagonal = tracing.bbox_diagonal(bounds)
-            self._sized = (self.diagonal, settings["eps"] is None,
-                           _linear_scale(self._placement_matrix()))
-            if settings["eps"] is None:
+            default_eps = settings["eps"] is None
+            if default_eps:
                 settings["eps"] = tracing.default_eps(self.root, "sdf")
             self.eps, self.max_iter, method = tracing.check_settings(
                 "sdf", settings["eps"], settings["max_iter"], settings["method"],
@@ -193,7 +192,8 @@ class SDFShape(mi.Mesh):
                 if not isinstance(settings[flag], bool):
                     raise TypeError(f"sdf(): parameter '{flag}' must be a boolean, "
                                     f"got {settings[flag]!r}")
-            self._load_eps = self.eps
+            self._sized = (self.diagonal, self.eps if default_eps else None,
+                           _linear_scale(self._placement_matrix()))
             self.settings = {"eps": self.eps, "max_iter": self.max_iter,
                              "omega": float(settings["omega"]),
                              "relative": settings["relative"], "refine": settings["refine"]}
@@ -373,15 +373,16 @@ class SDFShape(mi.Mesh):
             self.refresh_proxy()
 
     def _follow_scale(self):
-        """Scale the size and, unless the scene set it, the eps by how much
+        """Scale the size and, unless the scene set it, the eps (``_sized``:
+        diagonal, default eps or None, scale as loaded) by how much
         the placement has scaled the part since loading: a part scaled up
         tenfold is traced and differentiated as one loaded ten times larger.
         (Rotations and translations leave both as they are.)"""
-        diagonal, default_eps, scale = self._sized
+        diagonal, eps, scale = self._sized
         ratio = _linear_scale(self._placement_matrix()) / scale
         self.diagonal = diagonal * ratio
-        if default_eps:
-            self.eps = self.settings["eps"] = self._load_eps * ratio
+        if eps is not None:
+            self.eps = self.settings["eps"] = eps * ratio
 
     def refresh_proxy(self):
         """Make the proxy follow the parameters (:func:`.proxy.refit`: a
