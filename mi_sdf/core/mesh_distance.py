@@ -27,6 +27,7 @@ import mitsuba as mi
 import numpy as np
 
 from mi_sdf.core import grid_file
+from mi_sdf.core.meshing_topology import signed_volume, weld
 
 #: File formats read (by their extension).
 FORMATS = ("ply", "obj", "stl")
@@ -136,8 +137,7 @@ def edge_defects(vertices, faces) -> tuple[int, int]:
     an edge used by an odd number of faces is a boundary edge; one used an
     even number of times but more often in one direction than the other
     joins faces of opposite orientation. Degenerate faces are left out."""
-    _, merged = np.unique(vertices, axis=0, return_inverse=True)
-    f = merged.reshape(-1)[faces]
+    _, f = weld(vertices, faces)
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
     a = f.reshape(-1)
     b = np.roll(f, -1, axis=1).reshape(-1)
@@ -149,12 +149,6 @@ def edge_defects(vertices, faces) -> tuple[int, int]:
     boundary = int((uses % 2 == 1).sum())
     flipped = int(((uses % 2 == 0) & (balance != 0)).sum())
     return boundary, flipped
-
-
-def signed_volume(vertices, faces) -> float:
-    """The volume the triangles enclose, positive for outward faces."""
-    p0, p1, p2 = (vertices[faces[:, k]] for k in range(3))
-    return float(np.einsum("ij,ij->", p0, np.cross(p1, p2)) / 6.0)
 
 
 def enclosing_cube(mesh: MeshArrays, resolution: int) -> tuple[np.ndarray, float]:

@@ -28,7 +28,7 @@ check makes its result as safe as the uniform mesh.)
 
 import numpy as np
 
-from mi_sdf.core.meshing_topology import is_closed_manifold
+from mi_sdf.core.meshing_topology import is_closed_manifold, signed_volume
 
 #: fast-simplification's aggressiveness: how fast its error threshold grows
 #: between passes. Lower collapses in better order, so the checked meshes
@@ -49,10 +49,7 @@ def surface_error(evaluate, vertices, triangles):
 
 def closed_outward(vertices, triangles):
     """Is the mesh closed, consistently oriented, manifold and outward?"""
-    if not is_closed_manifold(triangles, len(vertices)):
-        return False
-    a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    return np.einsum("ni,ni->", a, np.cross(b, c)) > 0
+    return is_closed_manifold(triangles, len(vertices)) and signed_volume(vertices, triangles) > 0
 
 
 def acceptable(evaluate, vertices, triangles, max_error):

@@ -99,3 +99,9 @@ def weld(vertices, triangles):
     crease split made merged again): (vertices, triangles)."""
     unique, inverse = np.unique(np.asarray(vertices), axis=0, return_inverse=True)
     return unique, inverse.ravel()[np.asarray(triangles)]
+
+
+def signed_volume(vertices, triangles):
+    """The volume the triangles enclose, positive for outward faces."""
+    a, b, c = (np.asarray(vertices)[np.asarray(triangles)[:, k]] for k in range(3))
+    return float(np.einsum("ni,ni->", a, np.cross(b, c)) / 6.0)
